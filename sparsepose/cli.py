@@ -1,0 +1,51 @@
+"""The ``sparsepose`` command: one entry point, one subcommand module per area.
+
+Each area module exposes ``register(subparsers)`` and sets ``func`` on its parsers. Problems a user
+can fix raise :class:`SparseposeError`; they are printed as one ``error:`` line with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from sparsepose import __version__
+from sparsepose.trainer.errors import SparseposeError
+
+# The areas, in the order their commands appear in --help.
+COMMAND_MODULES = (
+    "sparsepose.trainer.data.cli",
+    "sparsepose.trainer.cli",
+    "sparsepose.codegen.cli",
+    "sparsepose.host.cli",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sparsepose", description="Full-body pose from five body-worn IMUs: data, training, codegen, firmware and device link.")
+    parser.add_argument("--version", action="version", version=f"sparsepose {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not hasattr(args, "func"):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except SparseposeError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

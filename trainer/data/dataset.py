@@ -1,0 +1,313 @@
+"""The movement database: an in-memory container and its versioned on-disk format (``.spd``).
+
+On disk a dataset is an *uncompressed* numpy ``.npz`` archive (zip with stored members) so that
+:func:`load` can memory-map the big arrays instead of reading and copying them. See
+docs/dataset_format.md for the schema; ``FORMAT_VERSION`` is bumped on any incompatible change.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..body import NUM_SEGMENTS, SEGMENTS
+from ..errors import SparseposeError
+from ..fileio import atomic_path
+
+FORMAT_NAME = "sparsepose-dataset"
+FORMAT_VERSION = 1
+UNIT_NORM_TOLERANCE = 1e-3
+
+
+@dataclass
+class Trial:
+    """A contiguous run of frames ``[start, stop)`` of one subject doing one activity."""
+
+    subject: int
+    name: str
+    activity: str
+    start: int
+    stop: int
+    source: str = ""
+
+    @property
+    def frames(self) -> int:
+        return self.stop - self.start
+
+
+@dataclass
+class Dataset:
+    """Segment orientations of many trials, all at one frame rate.
+
+    ``quat``: (F, 23, 4) float32 unit quaternions (w, x, y, z), segment-to-world, identity = N-pose
+    alignment of the segment frame (x forward, y left, z up).
+    ``position``: (F, 3) float32 pelvis position in metres (zeros when the source has none).
+    ``offsets``/``ends``: (S, 23, 3) float32 per-subject segment offsets and leaf end points.
+    ``npose``: (S, 23, 4) each subject's calibration (N-pose) orientations, identity where unknown.
+    """
+
+    quat: np.ndarray
+    frame_rate: float
+    subjects: list[str]
+    trials: list[Trial]
+    offsets: np.ndarray
+    ends: np.ndarray
+    position: np.ndarray | None = None
+    npose: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.position is None:
+            self.position = np.zeros((self.quat.shape[0], 3), dtype=np.float32)
+        if self.npose is None:
+            npose = np.zeros((len(self.subjects), NUM_SEGMENTS, 4), dtype=np.float32)
+            npose[..., 0] = 1.0
+            self.npose = npose
+
+    # -- shape and bookkeeping -------------------------------------------------------------------
+    @property
+    def frames(self) -> int:
+        return int(self.quat.shape[0])
+
+    @property
+    def minutes(self) -> float:
+        return self.frames / self.frame_rate / 60.0
+
+    def frame_subject(self) -> np.ndarray:
+        """Subject index of every frame, (F,) int32."""
+        out = np.full(self.frames, -1, dtype=np.int32)
+        for t in self.trials:
+            out[t.start : t.stop] = t.subject
+        return out
+
+    def frame_trial(self) -> np.ndarray:
+        """Trial index of every frame, (F,) int32."""
+        out = np.full(self.frames, -1, dtype=np.int32)
+        for i, t in enumerate(self.trials):
+            out[t.start : t.stop] = i
+        return out
+
+    def activities(self) -> list[str]:
+        return sorted({t.activity for t in self.trials})
+
+    def subject_index(self, name: str) -> int:
+        if name in self.subjects:
+            return self.subjects.index(name)
+        raise SparseposeError(f"no subject {name!r} in the dataset; subjects are: {', '.join(self.subjects)}")
+
+    def validate(self, source: str = "dataset") -> None:
+        """Check shapes, trial bounds and unit norms; errors name the first offending frame."""
+        if self.quat.ndim != 3 or self.quat.shape[1:] != (NUM_SEGMENTS, 4):
+            raise SparseposeError(f"{source}: quat has shape {self.quat.shape}, expected (frames, 23, 4)")
+        if self.offsets.shape != (len(self.subjects), NUM_SEGMENTS, 3):
+            raise SparseposeError(
+                f"{source}: offsets have shape {self.offsets.shape}, expected ({len(self.subjects)}, 23, 3)"
+            )
+        if not np.isfinite(self.frame_rate) or self.frame_rate <= 0:
+            raise SparseposeError(f"{source}: frame rate {self.frame_rate} is not a positive number")
+        for i, t in enumerate(self.trials):
+            if not (0 <= t.start <= t.stop <= self.frames) or not 0 <= t.subject < len(self.subjects):
+                raise SparseposeError(f"{source}: trial {i} ({t.name!r}) has bad bounds or subject")
+        norms = _norms_chunked(self.quat)
+        bad = ~(np.abs(norms - 1.0) <= UNIT_NORM_TOLERANCE)  # also catches NaN
+        if bad.any():
+            f, s = np.argwhere(bad)[0]
+            raise SparseposeError(
+                f"{source}: frame {f}, segment {SEGMENTS[s]}: quaternion norm {norms[f, s]:.6g} is not 1 "
+                f"({int(bad.sum())} bad quaternions in all)"
+            )
+
+    # -- selection -------------------------------------------------------------------------------
+    def select_trials(self, keep: list[int]) -> Dataset:
+        """A new dataset of the given trials (frames copied once, subjects kept as they are)."""
+        parts, trials, start = [], [], 0
+        for i in keep:
+            t = self.trials[i]
+            parts.append(slice(t.start, t.stop))
+            trials.append(Trial(t.subject, t.name, t.activity, start, start + t.frames, t.source))
+            start += t.frames
+        idx = np.concatenate([np.arange(s.start, s.stop) for s in parts]) if parts else np.zeros(0, int)
+        assert self.position is not None
+        return Dataset(
+            quat=np.ascontiguousarray(self.quat[idx]),
+            frame_rate=self.frame_rate,
+            subjects=list(self.subjects),
+            trials=trials,
+            offsets=self.offsets,
+            ends=self.ends,
+            position=np.ascontiguousarray(self.position[idx]),
+            npose=self.npose,
+            meta=dict(self.meta),
+        )
+
+    def trials_where(self, subject: int | None = None, activity: str | None = None) -> list[int]:
+        return [
+            i
+            for i, t in enumerate(self.trials)
+            if (subject is None or t.subject == subject) and (activity is None or t.activity == activity)
+        ]
+
+
+def _norms_chunked(quat: np.ndarray, chunk: int = 65536) -> np.ndarray:
+    out = np.empty(quat.shape[:2], dtype=np.float64)
+    for s in range(0, quat.shape[0], chunk):
+        out[s : s + chunk] = np.linalg.norm(np.asarray(quat[s : s + chunk], dtype=np.float64), axis=-1)
+    return out
+
+
+def concatenate(parts: list[Dataset]) -> Dataset:
+    """Merge datasets of the same frame rate; subjects with the same name are merged."""
+    if not parts:
+        raise SparseposeError("nothing to merge: no datasets given")
+    rate = parts[0].frame_rate
+    subjects: list[str] = []
+    offsets, ends, npose = [], [], []
+    trials: list[Trial] = []
+    start = 0
+    for d in parts:
+        if abs(d.frame_rate - rate) > 1e-6:
+            raise SparseposeError(f"cannot merge datasets at {rate} Hz and {d.frame_rate} Hz; resample first")
+        assert d.npose is not None
+        for t in d.trials:
+            name = d.subjects[t.subject]
+            if name not in subjects:
+                subjects.append(name)
+                offsets.append(d.offsets[t.subject])
+                ends.append(d.ends[t.subject])
+                npose.append(d.npose[t.subject])
+            trials.append(
+                Trial(subjects.index(name), t.name, t.activity, start + t.start, start + t.stop, t.source)
+            )
+        start += d.frames
+    return Dataset(
+        quat=np.concatenate([d.quat for d in parts]).astype(np.float32, copy=False),
+        frame_rate=rate,
+        subjects=subjects,
+        trials=trials,
+        offsets=np.asarray(offsets, dtype=np.float32).reshape(len(subjects), NUM_SEGMENTS, 3),
+        ends=np.asarray(ends, dtype=np.float32).reshape(len(subjects), NUM_SEGMENTS, 3),
+        position=np.concatenate([d.position for d in parts if d.position is not None]).astype(np.float32),
+        npose=np.asarray(npose, dtype=np.float32).reshape(len(subjects), NUM_SEGMENTS, 4),
+        meta=dict(parts[0].meta),
+    )
+
+
+# -- on-disk format ------------------------------------------------------------------------------
+def save(ds: Dataset, path: str | Path, overwrite: bool = False) -> Path:
+    """Write ``ds`` to ``path`` atomically (temporary file, then rename)."""
+    ds.validate(str(path))
+    header = {
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "segments": list(SEGMENTS),
+        "frame_rate": float(ds.frame_rate),
+        "subjects": list(ds.subjects),
+        "trials": [t.__dict__ for t in ds.trials],
+        "meta": ds.meta,
+    }
+    path = Path(path)
+    with atomic_path(path, overwrite=overwrite) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(
+                fh,
+                header=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8),
+                quat=np.asarray(ds.quat, dtype=np.float32),
+                position=np.asarray(ds.position, dtype=np.float32),
+                offsets=np.asarray(ds.offsets, dtype=np.float32),
+                ends=np.asarray(ds.ends, dtype=np.float32),
+                npose=np.asarray(ds.npose, dtype=np.float32),
+            )
+    return path
+
+
+def load(path: str | Path, mmap: bool = True, validate: bool = True) -> Dataset:
+    """Read a dataset; with ``mmap`` the big arrays are memory-mapped read-only, not copied."""
+    path = Path(path)
+    if not path.is_file():
+        raise SparseposeError(f"{path}: no such dataset file")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+            need = {"header.npy", "quat.npy", "position.npy", "offsets.npy", "ends.npy", "npose.npy"}
+            if missing := need - names:
+                raise SparseposeError(f"{path}: not a sparsepose dataset (missing {', '.join(sorted(missing))})")
+            header = json.loads(np.load(zf.open("header.npy")).tobytes().decode())
+            arrays = {n[:-4]: _member(path, zf, n, mmap) for n in need - {"header.npy"}}
+    except (zipfile.BadZipFile, OSError, ValueError, json.JSONDecodeError, EOFError) as exc:
+        raise SparseposeError(f"{path}: not a readable sparsepose dataset ({exc})") from None
+    if header.get("format") != FORMAT_NAME:
+        raise SparseposeError(f"{path}: not a sparsepose dataset (format {header.get('format')!r})")
+    if header.get("version") != FORMAT_VERSION:
+        raise SparseposeError(
+            f"{path}: dataset format version {header.get('version')} is not supported "
+            f"(this sparsepose reads version {FORMAT_VERSION}); re-create it with `sparsepose data`"
+        )
+    if header.get("segments") != list(SEGMENTS):
+        raise SparseposeError(f"{path}: segment list differs from the 23-segment model")
+    try:
+        trials = [Trial(**t) for t in header["trials"]]
+        ds = Dataset(
+            quat=arrays["quat"],
+            frame_rate=float(header["frame_rate"]),
+            subjects=list(header["subjects"]),
+            trials=trials,
+            offsets=np.asarray(arrays["offsets"]),
+            ends=np.asarray(arrays["ends"]),
+            position=arrays["position"],
+            npose=np.asarray(arrays["npose"]),
+            meta=dict(header.get("meta", {})),
+        )
+    except (KeyError, TypeError) as exc:
+        raise SparseposeError(f"{path}: malformed dataset header ({exc})") from None
+    if validate:
+        ds.validate(str(path))
+    return ds
+
+
+def _member(path: Path, zf: zipfile.ZipFile, name: str, mmap: bool) -> np.ndarray:
+    info = zf.getinfo(name)
+    if not mmap or info.compress_type != zipfile.ZIP_STORED:
+        return np.load(zf.open(name))
+    # A stored member is a plain .npy byte range inside the archive: map it in place.
+    with zf.open(name) as fh:
+        version = np.lib.format.read_magic(fh)
+        shape, fortran, dtype = np.lib.format._read_array_header(fh, version)  # noqa: SLF001
+        header_len = fh.tell()
+    with open(path, "rb") as raw:
+        raw.seek(info.header_offset)
+        local = raw.read(30)
+        name_len = int.from_bytes(local[26:28], "little")
+        extra_len = int.from_bytes(local[28:30], "little")
+    data_offset = info.header_offset + 30 + name_len + extra_len + header_len
+    if int(np.prod(shape)) == 0:
+        return np.zeros(shape, dtype=dtype)
+    return np.memmap(path, dtype=dtype, mode="r", offset=data_offset, shape=shape, order="F" if fortran else "C")
+
+
+def summary(ds: Dataset) -> dict:
+    """What ``sparsepose data info`` prints: subjects, trials, activities, frames, minutes, rate."""
+    fs = ds.frame_subject()
+    per_subject = []
+    for i, s in enumerate(ds.subjects):
+        n = int((fs == i).sum())
+        per_subject.append(
+            {"subject": s, "trials": len(ds.trials_where(subject=i)), "frames": n,
+             "minutes": round(n / ds.frame_rate / 60, 3)}
+        )  # fmt: skip
+    acts: dict[str, int] = {}
+    for t in ds.trials:
+        acts[t.activity] = acts.get(t.activity, 0) + t.frames
+    return {
+        "frames": ds.frames,
+        "minutes": round(ds.minutes, 3),
+        "frame_rate": ds.frame_rate,
+        "segments": list(SEGMENTS),
+        "subjects": per_subject,
+        "trials": len(ds.trials),
+        "activities": {a: acts[a] for a in sorted(acts)},
+        "meta": ds.meta,
+    }
