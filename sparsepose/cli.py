@@ -13,6 +13,8 @@ import sys
 from sparsepose import __version__
 from sparsepose.trainer.errors import SparseposeError
 
+DESCRIPTION = "Full-body pose from five body-worn IMUs: data, training, codegen, firmware and device link."
+
 # The areas, in the order their commands appear in --help.
 COMMAND_MODULES = (
     "sparsepose.trainer.data.cli",
@@ -23,7 +25,7 @@ COMMAND_MODULES = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="sparsepose", description="Full-body pose from five body-worn IMUs: data, training, codegen, firmware and device link.")
+    parser = argparse.ArgumentParser(prog="sparsepose", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"sparsepose {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:

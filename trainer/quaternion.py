@@ -143,7 +143,8 @@ def from_matrix(m: Array) -> Array:
     tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
     cands = np.stack(
         [
-            np.stack([1 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1),
+            np.stack([1 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0],
+                      m[..., 1, 0] - m[..., 0, 1]], -1),
             np.stack([m[..., 2, 1] - m[..., 1, 2], 1 + 2 * m[..., 0, 0] - tr, m[..., 0, 1] + m[..., 1, 0],
                       m[..., 0, 2] + m[..., 2, 0]], -1),
             np.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0], 1 + 2 * m[..., 1, 1] - tr,
@@ -171,14 +172,15 @@ def rotate(q: Array, v: Array) -> Array:
 
 def angle(q: Array) -> Array:
     """Rotation angle (radians, in [0, pi]) of unit quaternions, double-cover aware."""
-    w = np.abs(np.asarray(q)[..., 0])
-    return 2.0 * np.arccos(np.clip(w, 0.0, 1.0))
+    q = np.asarray(q, dtype=float)
+    # atan2 of the vector and scalar parts stays accurate near 0 (arccos of |w| does not) and
+    # tolerates slightly non-unit inputs.
+    return 2.0 * np.arctan2(np.linalg.norm(q[..., 1:], axis=-1), np.abs(q[..., 0]))
 
 
 def angle_between(a: Array, b: Array) -> Array:
     """Shortest rotation angle between orientations ``a`` and ``b`` (radians)."""
-    dot = np.abs(np.sum(np.asarray(a) * np.asarray(b), axis=-1))
-    return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
+    return angle(relative(np.asarray(a, dtype=float), np.asarray(b, dtype=float)))
 
 
 def slerp(a: Array, b: Array, t: Array) -> Array:

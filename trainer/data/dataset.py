@@ -275,7 +275,8 @@ def _member(path: Path, zf: zipfile.ZipFile, name: str, mmap: bool) -> np.ndarra
     # A stored member is a plain .npy byte range inside the archive: map it in place.
     with zf.open(name) as fh:
         version = np.lib.format.read_magic(fh)
-        shape, fortran, dtype = np.lib.format._read_array_header(fh, version)  # noqa: SLF001
+        read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, fortran, dtype = read_header(fh)
         header_len = fh.tell()
     with open(path, "rb") as raw:
         raw.seek(info.header_offset)
