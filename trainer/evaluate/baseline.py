@@ -1,0 +1,60 @@
+"""The mean-pose predictor: every estimated segment gets its training-mean pelvis-relative orientation.
+
+Sensed segments pass through pelvis-relative (as in the learners), the pelvis is the identity. It is
+the floor both learners must beat: it knows the typical pose but nothing about the current one
+beyond the sensed segments themselves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import quaternion as qt
+from ..body import NUM_SEGMENTS, SEGMENT_INDEX, SensorConfiguration
+from ..data.preprocess import relative_to_pelvis
+from ..errors import SparseposeError
+from ..models.features import mean_pose
+
+
+@dataclass
+class MeanPoseModel:
+    config: SensorConfiguration
+    mean_rel: np.ndarray  # (23, 4) training mean pelvis-relative pose, pelvis = identity
+    kind: str = "mean-pose"
+
+    @classmethod
+    def fit(cls, world: np.ndarray, config: SensorConfiguration, max_frames: int = 200_000) -> MeanPoseModel:
+        """Mean pelvis-relative pose of (N, 23, 4) training orientations (strided to ``max_frames``)."""
+        world = np.asarray(world)
+        if world.ndim != 3 or world.shape[1:] != (NUM_SEGMENTS, 4) or world.shape[0] == 0:
+            raise SparseposeError(f"mean-pose baseline needs (frames>0, 23, 4) training data, got {world.shape}")
+        step = max(1, world.shape[0] // max_frames)
+        rel = relative_to_pelvis(np.asarray(world[::step], dtype=np.float64))
+        mean = mean_pose(rel)
+        mean[0] = qt.IDENTITY
+        return cls(config, mean)
+
+    def predict(self, world: np.ndarray) -> np.ndarray:
+        """(N, 23, 4) world orientations, or (N, len(config.segments), 4) in config order → (N, 23, 4)."""
+        world = np.asarray(world, dtype=np.float64)
+        idx = list(self.config.indices)
+        if world.ndim != 3 or world.shape[-1] != 4:
+            raise SparseposeError(f"expected (frames, segments, 4) orientations, got {world.shape}")
+        if world.shape[1] == NUM_SEGMENTS:
+            sensed = world[:, idx]
+        elif world.shape[1] == len(idx):
+            sensed = world
+        else:
+            raise SparseposeError(
+                f"expected 23 or {len(idx)} segment orientations (configuration {self.config.name}), "
+                f"got {world.shape[1]}"
+            )
+        out = np.broadcast_to(self.mean_rel, (world.shape[0], NUM_SEGMENTS, 4)).copy()
+        pelvis = sensed[:, idx.index(SEGMENT_INDEX["Pelvis"]) : idx.index(SEGMENT_INDEX["Pelvis"]) + 1]
+        out[:, idx] = qt.canonical(qt.relative(pelvis, sensed))
+        return out
+
+    def storage_bytes(self) -> int:
+        return int(self.mean_rel.astype(np.float32).nbytes)
