@@ -1,0 +1,459 @@
+"""The sparsepose device protocol, host side: CRC, COBS, frame header and message payloads.
+
+docs/protocol.md is the specification; this module and ``firmware/src/protocol.c`` implement it.
+Pure Python + numpy. Everything little-endian.
+
+A *raw frame* is ``header (6 bytes) + payload + CRC-16/CCITT-FALSE (2 bytes, little-endian)``.
+Over a byte stream (serial) it travels COBS-encoded and terminated by one 0x00 byte; over CAN the
+raw frame is the ISO-TP message.
+"""
+
+from __future__ import annotations
+
+import enum
+import struct
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sparsepose.trainer.body import NUM_SEGMENTS, SEGMENTS
+
+PROTOCOL_VERSION = 1
+HEADER_SIZE = 6
+CRC_SIZE = 2
+MAX_PAYLOAD = 512
+MAX_RAW_FRAME = HEADER_SIZE + MAX_PAYLOAD + CRC_SIZE  # 520
+MAX_ENCODED_FRAME = MAX_RAW_FRAME + (MAX_RAW_FRAME + 253) // 254  # COBS overhead, without the 0x00
+DELIMITER = 0x00
+MAX_SENSORS = NUM_SEGMENTS
+POSE_SEGMENTS = NUM_SEGMENTS
+SEQ_UNSOLICITED = 0xFFFF  # sequence number of device messages that answer no request
+
+_HEADER = struct.Struct("<BBHH")
+
+
+class MsgType(enum.IntEnum):
+    HELLO = 0x01
+    PING = 0x02
+    INFER = 0x03
+    STREAM_START = 0x04
+    STREAM_FRAME = 0x05
+    STREAM_STOP = 0x06
+    RESET = 0x07
+    STATS = 0x08
+    INFO = 0x81
+    PONG = 0x82
+    POSE = 0x83
+    STREAM_STARTED = 0x84
+    STREAM_POSE = 0x85
+    STREAM_STATS = 0x86
+    RESET_ACK = 0x87
+    LINK_STATS = 0x88
+    ERROR = 0xFF
+
+
+REPLY_OF = {
+    MsgType.HELLO: MsgType.INFO,
+    MsgType.PING: MsgType.PONG,
+    MsgType.INFER: MsgType.POSE,
+    MsgType.STREAM_START: MsgType.STREAM_STARTED,
+    MsgType.STREAM_FRAME: MsgType.STREAM_POSE,
+    MsgType.STREAM_STOP: MsgType.STREAM_STATS,
+    MsgType.RESET: MsgType.RESET_ACK,
+    MsgType.STATS: MsgType.LINK_STATS,
+}
+
+
+class ErrorCode(enum.IntEnum):
+    BAD_CRC = 1
+    BAD_LENGTH = 2
+    UNKNOWN_TYPE = 3
+    BAD_INPUT = 4
+    BUSY = 5
+    WRONG_VERSION = 6
+    BAD_FRAME = 7
+    OVERRUN = 8
+    NOT_STREAMING = 9
+    INTERNAL = 10
+
+
+ERROR_TEXT = {
+    ErrorCode.BAD_CRC: "frame CRC mismatch",
+    ErrorCode.BAD_LENGTH: "length field or payload size wrong for the message type",
+    ErrorCode.UNKNOWN_TYPE: "unknown message type",
+    ErrorCode.BAD_INPUT: "sensor input rejected by the inference (not unit, out of range or NaN-like)",
+    ErrorCode.BUSY: "device busy (a stream is running)",
+    ErrorCode.WRONG_VERSION: "protocol version not supported by the device",
+    ErrorCode.BAD_FRAME: "invalid COBS encoding",
+    ErrorCode.OVERRUN: "frame longer than the maximum frame size",
+    ErrorCode.NOT_STREAMING: "stream frame or stop without a running stream",
+    ErrorCode.INTERNAL: "internal device error",
+}
+
+# Detail values of ERROR BAD_INPUT: the sp_infer error codes, negated (see docs/protocol.md).
+KIND_NAMES = {0: "mlp", 1: "nns"}
+CYCLE_UNITS = {0: "cycles", 1: "ns", 2: "instructions"}
+
+
+# ---------------------------------------------------------------------------------------------
+# CRC-16/CCITT-FALSE
+# ---------------------------------------------------------------------------------------------
+def _crc_table() -> list[int]:
+    table = []
+    for byte in range(256):
+        crc = byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
+            crc &= 0xFFFF
+        table.append(crc)
+    return table
+
+
+_CRC_TABLE = _crc_table()
+
+
+def crc16(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
+    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no final xor (check 0x29B1)."""
+    table = _CRC_TABLE
+    for b in bytes(data):
+        crc = ((crc << 8) & 0xFFFF) ^ table[((crc >> 8) ^ b) & 0xFF]
+    return crc
+
+
+# ---------------------------------------------------------------------------------------------
+# COBS
+# ---------------------------------------------------------------------------------------------
+def cobs_encode(data: bytes) -> bytes:
+    """Consistent Overhead Byte Stuffing: the result contains no 0x00 byte (delimiter not added)."""
+    out = bytearray()
+    block = bytearray()
+    for b in data:
+        if b == 0:
+            out.append(len(block) + 1)
+            out += block
+            block.clear()
+        else:
+            block.append(b)
+            if len(block) == 254:
+                out.append(255)
+                out += block
+                block.clear()
+    out.append(len(block) + 1)
+    out += block
+    return bytes(out)
+
+
+class CobsError(ValueError):
+    """Invalid COBS data (a zero byte, or a code byte pointing past the end)."""
+
+
+def cobs_decode(data: bytes) -> bytes:
+    out = bytearray()
+    i, n = 0, len(data)
+    if n == 0:
+        raise CobsError("empty COBS block")
+    while i < n:
+        code = data[i]
+        if code == 0:
+            raise CobsError(f"zero byte inside COBS data at {i}")
+        end = i + code
+        if end > n:
+            raise CobsError(f"COBS code at {i} points past the end ({end} > {n})")
+        chunk = data[i + 1 : end]
+        if 0 in chunk:
+            raise CobsError("zero byte inside COBS data")
+        out += chunk
+        i = end
+        if code < 255 and i < n:
+            out.append(0)
+    return bytes(out)
+
+
+# ---------------------------------------------------------------------------------------------
+# Frames
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Frame:
+    type: int
+    seq: int
+    payload: bytes = b""
+    version: int = PROTOCOL_VERSION
+
+
+class FrameError(ValueError):
+    """A frame that cannot be accepted; ``code`` is the ErrorCode a receiver reports."""
+
+    def __init__(self, code: ErrorCode, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def build_raw(msg_type: int, seq: int, payload: bytes = b"", version: int = PROTOCOL_VERSION) -> bytes:
+    """Header + payload + CRC (the ISO-TP message on CAN; COBS-encode it for a byte stream)."""
+    if len(payload) > MAX_PAYLOAD:
+        raise ValueError(f"payload of {len(payload)} bytes exceeds the maximum {MAX_PAYLOAD}")
+    body = _HEADER.pack(version & 0xFF, msg_type & 0xFF, seq & 0xFFFF, len(payload)) + bytes(payload)
+    return body + struct.pack("<H", crc16(body))
+
+
+def encode_frame(msg_type: int, seq: int, payload: bytes = b"", version: int = PROTOCOL_VERSION) -> bytes:
+    """A complete serial frame: COBS(raw) + 0x00."""
+    return cobs_encode(build_raw(msg_type, seq, payload, version)) + b"\x00"
+
+
+def parse_raw(raw: bytes) -> Frame:
+    """Check a raw frame (length, CRC) and split it; raises FrameError with the code to report."""
+    if len(raw) < HEADER_SIZE + CRC_SIZE:
+        raise FrameError(ErrorCode.BAD_LENGTH, f"frame of {len(raw)} bytes is shorter than header + CRC")
+    if len(raw) > MAX_RAW_FRAME:
+        raise FrameError(ErrorCode.OVERRUN, f"frame of {len(raw)} bytes exceeds {MAX_RAW_FRAME}")
+    version, msg_type, seq, length = _HEADER.unpack_from(raw, 0)
+    (crc,) = struct.unpack_from("<H", raw, len(raw) - CRC_SIZE)
+    if crc16(raw[:-CRC_SIZE]) != crc:
+        raise FrameError(ErrorCode.BAD_CRC, "frame CRC mismatch")
+    if length != len(raw) - HEADER_SIZE - CRC_SIZE:
+        raise FrameError(ErrorCode.BAD_LENGTH, f"length field {length} but {len(raw) - 8} payload bytes")
+    return Frame(msg_type, seq, bytes(raw[HEADER_SIZE:-CRC_SIZE]), version)
+
+
+@dataclass
+class Deframer:
+    """Byte-stream receiver: feed arbitrary bytes, get complete frames and counted errors.
+
+    Mirrors the firmware's receiver: a frame ends at 0x00; anything longer than the maximum encoded
+    frame is dropped up to the next 0x00 (an overrun); empty frames (0x00 0x00) are ignored.
+    """
+
+    buf: bytearray = field(default_factory=bytearray)
+    overflow: bool = False
+    errors: dict[str, int] = field(default_factory=lambda: {c.name: 0 for c in ErrorCode})
+
+    def feed(self, data: bytes) -> list[Frame | FrameError]:
+        out: list[Frame | FrameError] = []
+        for b in data:
+            if b != DELIMITER:
+                if len(self.buf) < MAX_ENCODED_FRAME:
+                    self.buf.append(b)
+                else:
+                    self.overflow = True
+                continue
+            if self.overflow:
+                out.append(FrameError(ErrorCode.OVERRUN, "frame longer than the maximum frame size"))
+            elif self.buf:
+                out.append(self._decode(bytes(self.buf)))
+            self.buf.clear()
+            self.overflow = False
+        for item in out:
+            if isinstance(item, FrameError):
+                self.errors[item.code.name] += 1
+        return out
+
+    @staticmethod
+    def _decode(encoded: bytes) -> Frame | FrameError:
+        try:
+            raw = cobs_decode(encoded)
+        except CobsError as exc:
+            return FrameError(ErrorCode.BAD_FRAME, str(exc))
+        try:
+            return parse_raw(raw)
+        except FrameError as exc:
+            return exc
+
+
+# ---------------------------------------------------------------------------------------------
+# Payloads
+# ---------------------------------------------------------------------------------------------
+def _cstr(b: bytes) -> str:
+    return b.split(b"\x00", 1)[0].decode("ascii", "replace")
+
+
+@dataclass(frozen=True)
+class HalfShape:
+    n_features: int
+    n_outputs: int
+    k: int
+    n_prototypes: int
+    dims: tuple[int, ...]  # layer widths, input first (MLP); empty for NNS
+
+    def to_json(self) -> dict:
+        return {"n_features": self.n_features, "n_outputs": self.n_outputs, "k": self.k,
+                "n_prototypes": self.n_prototypes, "dims": list(self.dims)}
+
+
+_INFO_FIXED = struct.Struct("<BBHI16s16s32sBBBBBB")  # 76 bytes
+_HALF = struct.Struct("<BBBBH8H")  # 22 bytes
+INFO_SIZE = _INFO_FIXED.size + 24 + 16 + 2 * _HALF.size  # 160
+
+
+@dataclass(frozen=True)
+class DeviceInfo:
+    protocol_version: int
+    max_payload: int
+    firmware_version: str
+    build_target: str
+    model_hash: str  # 64 hex digits
+    kind: str
+    q_frac_bits: int
+    pelvis_inclination: bool
+    cycle_unit: str
+    cpu_hz: int
+    sensor_segments: tuple[str, ...]
+    config_name: str
+    halves: dict[str, HalfShape]
+    flags: int = 0
+
+    def to_json(self) -> dict:
+        return {
+            "protocol_version": self.protocol_version, "max_payload": self.max_payload,
+            "firmware_version": self.firmware_version, "build_target": self.build_target,
+            "model_hash": self.model_hash, "kind": self.kind, "q_frac_bits": self.q_frac_bits,
+            "pelvis_inclination": self.pelvis_inclination, "cycle_unit": self.cycle_unit,
+            "cpu_hz": self.cpu_hz, "sensor_config": self.config_name,
+            "sensor_segments": list(self.sensor_segments),
+            "halves": {k: v.to_json() for k, v in self.halves.items()},
+        }
+
+    @property
+    def n_sensors(self) -> int:
+        return len(self.sensor_segments)
+
+
+def pack_info(info: DeviceInfo) -> bytes:
+    """Build an INFO payload (the firmware does this in C; used by tests and the spec example)."""
+    kinds = {v: k for k, v in KIND_NAMES.items()}
+    units = {v: k for k, v in CYCLE_UNITS.items()}
+    idx = [SEGMENTS.index(s) for s in info.sensor_segments]
+    seg = bytes(idx + [0xFF] * (24 - len(idx)))
+    out = _INFO_FIXED.pack(
+        info.protocol_version, info.flags, info.max_payload, info.cpu_hz,
+        info.firmware_version.encode()[:16], info.build_target.encode()[:16], bytes.fromhex(info.model_hash),
+        kinds[info.kind], info.q_frac_bits, len(idx), int(info.pelvis_inclination), units[info.cycle_unit], 0,
+    ) + seg + info.config_name.encode()[:16].ljust(16, b"\x00")
+    for half in ("upper", "lower"):
+        h = info.halves[half]
+        dims = list(h.dims) + [0] * (8 - len(h.dims))
+        out += _HALF.pack(h.n_features, h.n_outputs, len(h.dims), h.k, h.n_prototypes, *dims)
+    return out
+
+
+def unpack_info(payload: bytes) -> DeviceInfo:
+    if len(payload) != INFO_SIZE:
+        raise FrameError(ErrorCode.BAD_LENGTH, f"INFO payload of {len(payload)} bytes, expected {INFO_SIZE}")
+    (pv, flags, max_payload, cpu_hz, fw, target, digest, kind, qbits, n_sensors, pelvis_incl, unit,
+     _res) = _INFO_FIXED.unpack_from(payload, 0)
+    off = _INFO_FIXED.size
+    seg_idx = payload[off : off + 24]
+    off += 24
+    name = _cstr(payload[off : off + 16])
+    off += 16
+    if n_sensors > MAX_SENSORS or any(i >= NUM_SEGMENTS for i in seg_idx[:n_sensors]):
+        raise FrameError(ErrorCode.BAD_LENGTH, "INFO names sensor segments that do not exist")
+    halves = {}
+    for half in ("upper", "lower"):
+        nf, no, nd, k, npro, *dims = _HALF.unpack_from(payload, off)
+        off += _HALF.size
+        halves[half] = HalfShape(nf, no, k, npro, tuple(dims[: min(nd, 8)]))
+    return DeviceInfo(
+        protocol_version=pv, max_payload=max_payload, firmware_version=_cstr(fw), build_target=_cstr(target),
+        model_hash=digest.hex(), kind=KIND_NAMES.get(kind, f"unknown({kind})"), q_frac_bits=qbits,
+        pelvis_inclination=bool(pelvis_incl), cycle_unit=CYCLE_UNITS.get(unit, f"unknown({unit})"),
+        cpu_hz=cpu_hz, sensor_segments=tuple(SEGMENTS[i] for i in seg_idx[:n_sensors]), config_name=name,
+        halves=halves, flags=flags,
+    )
+
+
+def pack_quats(q: np.ndarray) -> bytes:
+    """(n, 4) int16 Q14 quaternions → little-endian bytes (w, x, y, z per quaternion)."""
+    return np.ascontiguousarray(np.asarray(q, dtype="<i2")).tobytes()
+
+
+def unpack_quats(b: bytes, n: int) -> np.ndarray:
+    if len(b) != n * 8:
+        raise FrameError(ErrorCode.BAD_LENGTH, f"{len(b)} bytes for {n} quaternions")
+    return np.frombuffer(b, dtype="<i2").reshape(n, 4).astype(np.int16)
+
+
+POSE_SIZE = 4 + POSE_SEGMENTS * 8  # cycles + pose
+STREAM_POSE_SIZE = 4 + POSE_SIZE
+
+
+@dataclass(frozen=True)
+class Pose:
+    cycles: int
+    pose: np.ndarray  # (23, 4) int16 Q14
+    frame_index: int | None = None
+
+
+def unpack_pose(payload: bytes) -> Pose:
+    if len(payload) != POSE_SIZE:
+        raise FrameError(ErrorCode.BAD_LENGTH, f"POSE payload of {len(payload)} bytes, expected {POSE_SIZE}")
+    (cycles,) = struct.unpack_from("<I", payload, 0)
+    return Pose(cycles, unpack_quats(payload[4:], POSE_SEGMENTS))
+
+
+def unpack_stream_pose(payload: bytes) -> Pose:
+    if len(payload) != STREAM_POSE_SIZE:
+        raise FrameError(ErrorCode.BAD_LENGTH, f"STREAM_POSE of {len(payload)} bytes, expected {STREAM_POSE_SIZE}")
+    index, cycles = struct.unpack_from("<II", payload, 0)
+    return Pose(cycles, unpack_quats(payload[8:], POSE_SEGMENTS), index)
+
+
+def pack_stream_start(rate_hz: int, raw_can: bool = False) -> bytes:
+    return struct.pack("<HBB", rate_hz, 1 if raw_can else 0, 0)
+
+
+def pack_stream_frame(index: int, quats: np.ndarray) -> bytes:
+    return struct.pack("<I", index & 0xFFFFFFFF) + pack_quats(quats)
+
+
+_STREAM_STATS = struct.Struct("<IIIIII")
+STREAM_STATS_FIELDS = ("received", "answered", "dropped", "out_of_order", "bad_input", "last_index")
+
+
+def unpack_stream_stats(payload: bytes) -> dict[str, int]:
+    if len(payload) != _STREAM_STATS.size:
+        raise FrameError(ErrorCode.BAD_LENGTH, f"STREAM_STATS of {len(payload)} bytes")
+    return dict(zip(STREAM_STATS_FIELDS, _STREAM_STATS.unpack(payload), strict=True))
+
+
+_LINK_STATS = struct.Struct("<" + "I" * 12)
+LINK_STATS_FIELDS = (
+    "frames_ok", "crc_errors", "bad_frames", "bad_length", "unknown_type", "overruns", "wrong_version",
+    "bad_input", "inferences", "resets", "isotp_errors", "slcan_errors",
+)
+
+
+def unpack_link_stats(payload: bytes) -> dict[str, int]:
+    if len(payload) != _LINK_STATS.size:
+        raise FrameError(ErrorCode.BAD_LENGTH, f"LINK_STATS of {len(payload)} bytes")
+    return dict(zip(LINK_STATS_FIELDS, _LINK_STATS.unpack(payload), strict=True))
+
+
+@dataclass(frozen=True)
+class DeviceError:
+    code: int
+    request_type: int
+    detail: int
+
+    def describe(self) -> str:
+        try:
+            text = ERROR_TEXT[ErrorCode(self.code)]
+            name = ErrorCode(self.code).name
+        except ValueError:
+            text, name = "unknown error code", str(self.code)
+        try:
+            req = MsgType(self.request_type).name
+        except ValueError:
+            req = f"0x{self.request_type:02x}"
+        return f"{name} ({text}) for {req}, detail {self.detail}"
+
+
+def unpack_error(payload: bytes) -> DeviceError:
+    if len(payload) != 4:
+        raise FrameError(ErrorCode.BAD_LENGTH, f"ERROR payload of {len(payload)} bytes, expected 4")
+    code, req, detail = struct.unpack("<BBh", payload)
+    return DeviceError(code, req, detail)
+
+
+def pack_error(code: int, request_type: int, detail: int = 0) -> bytes:
+    return struct.pack("<BBh", code, request_type, detail)
