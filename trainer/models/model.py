@@ -1,0 +1,169 @@
+"""The model API shared by the learners, the evaluation, codegen and the host tool.
+
+A :class:`PoseModel` holds one :class:`HalfModel` per body half. Each half maps its feature
+quaternions (see :mod:`.features`: pelvis-relative sensed segments, optionally the pelvis
+inclination, expressed relative to ``input_ref`` and sign-canonicalised) to its output segments
+(relative to ``output_ref``), either with an MLP (``layers``) or with the paper's NNS over a
+database of prototypes. :meth:`PoseModel.predict` combines both halves into a full 23-segment,
+pelvis-relative pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import quaternion as qt
+from ..body import HALVES, NUM_SEGMENTS, SEGMENT_INDEX, SensorConfiguration
+from ..errors import SparseposeError
+from ..quantisation import QuantizedLayer, quantize_layer
+from . import fakequant, nns
+from .features import HalfLayout, from_reference, input_quaternions, to_reference
+
+KINDS = ("mlp", "nns")
+
+
+@dataclass
+class DenseLayer:
+    """``y = W x + b``; hidden layers apply hardtanh (clamp to [-1, 1])."""
+
+    weight: np.ndarray  # (out, in) float32
+    bias: np.ndarray  # (out,) float32
+    hidden: bool
+
+
+def mlp_forward(layers: list[DenseLayer], x: np.ndarray) -> np.ndarray:
+    """Float forward pass (float64 arithmetic) of (N, in) inputs: (N, out)."""
+    h = np.asarray(x, dtype=np.float64)
+    for layer in layers:
+        h = h @ layer.weight.astype(np.float64).T + layer.bias.astype(np.float64)
+        if layer.hidden:
+            h = np.clip(h, -1.0, 1.0)
+    return h
+
+
+def mlp_forward_fake_quant(layers: list[DenseLayer], x: np.ndarray) -> np.ndarray:
+    """The integer scheme emulated in float: Q14 inputs/activations, int8 per-channel weights."""
+    h = fakequant.fake_quant_input(x)
+    for layer in layers:
+        w = fakequant.fake_quant_weight(layer.weight)
+        b = fakequant.fake_quant_bias(layer.bias, layer.weight)
+        h = fakequant.requantize_real(h @ w.T + b, layer.hidden)
+    return h
+
+
+@dataclass
+class HalfModel:
+    layout: HalfLayout
+    input_ref: np.ndarray  # (n_features, 4)
+    output_ref: np.ndarray  # (n_out, 4)
+    layers: list[DenseLayer] = field(default_factory=list)
+    prototype_inputs: np.ndarray | None = None  # NNS: (P, n_features, 4), reference-relative canonical
+    prototype_outputs: np.ndarray | None = None  # NNS: (P, n_out, 4), reference-relative canonical
+    k: int = 0
+    _db: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def n_inputs(self) -> int:
+        return self.layout.n_features * 4
+
+    @property
+    def n_outputs(self) -> int:
+        return len(self.layout.outputs) * 4
+
+    def quantized_layers(self) -> list[QuantizedLayer]:
+        return [quantize_layer(layer.weight, layer.bias, layer.hidden) for layer in self.layers]
+
+    def features(self, inputs: np.ndarray) -> np.ndarray:
+        """Reference-relative canonical feature quaternions (N, n_features, 4) of world inputs.
+
+        ``inputs``: (N, 23, 4) or (N, len(layout.inputs), 4) world orientations, pelvis first.
+        """
+        return to_reference(input_quaternions(self.layout, inputs), self.input_ref)
+
+    def _database(self, quantized: bool) -> np.ndarray:
+        key = "q" if quantized else "f"
+        if key not in self._db:
+            assert self.prototype_inputs is not None
+            proto = self.prototype_inputs
+            if quantized:
+                proto = fakequant.fake_quant_input(proto)
+            self._db[key] = nns.as_database(proto)
+        return self._db[key]
+
+    def predict_reference(self, feats: np.ndarray, quantized: bool = False) -> np.ndarray:
+        """Raw reference-relative outputs (N, n_out, 4) (unnormalised for the MLP)."""
+        n = feats.shape[0]
+        if self.layers:
+            x = feats.reshape(n, -1)
+            fwd = mlp_forward_fake_quant if quantized else mlp_forward
+            return fwd(self.layers, x).reshape(n, -1, 4)
+        if self.prototype_inputs is None or self.prototype_outputs is None:
+            raise SparseposeError(f"{self.layout.half} half has neither MLP layers nor NNS prototypes")
+        if quantized:
+            feats = fakequant.fake_quant_input(feats)
+            outs = fakequant.fake_quant_input(self.prototype_outputs)
+        else:
+            outs = self.prototype_outputs
+        return nns.predict(feats, self._database(quantized), outs, self.k)
+
+    def predict(self, inputs: np.ndarray, quantized: bool = False) -> np.ndarray:
+        """Pelvis-relative unit output quaternions (N, n_out, 4), w >= 0."""
+        y = self.predict_reference(self.features(inputs), quantized)
+        return from_reference(y, self.output_ref)
+
+
+@dataclass
+class PoseModel:
+    kind: str
+    config: SensorConfiguration
+    pelvis_inclination: bool
+    halves: dict[str, HalfModel]
+    meta: dict = field(default_factory=dict)
+    content_hash: str = ""
+
+    def _sensed(self, world: np.ndarray) -> np.ndarray:
+        """World orientations of the sensed segments, (N, len(config.segments), 4) in config order."""
+        world = np.asarray(world, dtype=np.float64)
+        if world.ndim == 2:
+            world = world[None]
+        if world.ndim != 3 or world.shape[-1] != 4:
+            raise SparseposeError(f"expected (frames, segments, 4) orientations, got shape {world.shape}")
+        n_sensed = len(self.config.segments)
+        if world.shape[1] == NUM_SEGMENTS and n_sensed != NUM_SEGMENTS:
+            return world[:, list(self.config.indices)]
+        if world.shape[1] == n_sensed:
+            return world
+        raise SparseposeError(
+            f"expected 23 segments or the {n_sensed} sensed segments of configuration {self.config.name} "
+            f"({', '.join(self.config.segments)}), got {world.shape[1]} columns"
+        )
+
+    def _predict(self, world: np.ndarray, quantized: bool) -> np.ndarray:
+        sensed = self._sensed(world)
+        n = sensed.shape[0]
+        out = np.zeros((n, NUM_SEGMENTS, 4))
+        out[..., 0] = 1.0
+        pelvis = sensed[:, :1]
+        rel = qt.canonical(qt.normalize(qt.relative(pelvis, sensed)))
+        for j, seg in enumerate(self.config.segments):
+            if seg != "Pelvis":
+                out[:, SEGMENT_INDEX[seg]] = rel[:, j]
+        col = {s: j for j, s in enumerate(self.config.segments)}
+        for half in HALVES:
+            hm = self.halves[half]
+            if not hm.layout.outputs:
+                continue
+            inputs = sensed[:, [col[s] for s in hm.layout.inputs]]
+            pred = hm.predict(inputs, quantized)
+            out[:, [SEGMENT_INDEX[s] for s in hm.layout.outputs]] = pred
+        return out
+
+    def predict(self, world: np.ndarray) -> np.ndarray:
+        """(N, 23, 4) or (N, len(config.segments), 4) world orientations → (N, 23, 4) pelvis-relative."""
+        return self._predict(world, quantized=False)
+
+    def predict_fake_quant(self, world: np.ndarray) -> np.ndarray:
+        """As :meth:`predict`, with Q14 inputs and the MLP's integer scheme emulated in float."""
+        return self._predict(world, quantized=True)

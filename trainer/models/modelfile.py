@@ -1,0 +1,252 @@
+"""The versioned model file (``.spz``): a zip of ``model.json`` (the manifest) and ``.npy`` arrays.
+
+docs/model_format.md describes the schema. The content hash is the sha256 over the canonical JSON of
+the manifest without its ``content_hash`` field, followed by, for every array member in sorted name
+order, the member name, its dtype string, its shape and its raw C-order bytes. It identifies the
+model: codegen embeds it in the firmware and the host tool compares it with the device's.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from ..body import HALVES, SEGMENTS, SensorConfiguration, sensor_configuration
+from ..errors import SparseposeError
+from ..fileio import atomic_path
+from ..quantisation import (
+    ACT_MAX,
+    ACT_MIN,
+    Q_FRAC_BITS,
+    WEIGHT_BITS,
+    quantize_q14,
+)
+from .features import HalfLayout
+from .model import KINDS, DenseLayer, HalfModel, PoseModel
+
+FORMAT_NAME = "sparsepose-model"
+FORMAT_VERSION = 1
+MANIFEST = "model.json"
+_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+
+
+def _half_manifest(name: str, hm: HalfModel, arrays: dict[str, np.ndarray]) -> dict:
+    def put(key: str, arr: np.ndarray) -> str:
+        member = f"{name}/{key}.npy"
+        arrays[member] = np.ascontiguousarray(arr)
+        return member
+
+    entry: dict = {
+        "inputs": list(hm.layout.inputs),
+        "outputs": list(hm.layout.outputs),
+        "feature_segments": list(hm.layout.feature_segments),
+        "n_inputs": hm.n_inputs,
+        "n_outputs": hm.n_outputs,
+        "input_ref": put("input_ref", hm.input_ref.astype(np.float32)),
+        "output_ref": put("output_ref", hm.output_ref.astype(np.float32)),
+        "layers": [],
+        "k": int(hm.k),
+        "prototypes": None,
+    }
+    for i, (layer, q) in enumerate(zip(hm.layers, hm.quantized_layers(), strict=True)):
+        entry["layers"].append(
+            {
+                "shape": list(layer.weight.shape),
+                "hidden": bool(layer.hidden),
+                "activation": "hardtanh" if layer.hidden else "linear",
+                "weight": put(f"layer{i}/weight", layer.weight.astype(np.float32)),
+                "bias": put(f"layer{i}/bias", layer.bias.astype(np.float32)),
+                "weight_q": put(f"layer{i}/weight_q", q.weight),
+                "bias_q": put(f"layer{i}/bias_q", q.bias),
+                "multiplier": put(f"layer{i}/multiplier", q.multiplier),
+                "shift": put(f"layer{i}/shift", q.shift),
+            }
+        )
+    if hm.prototype_inputs is not None and hm.prototype_outputs is not None:
+        entry["prototypes"] = int(hm.prototype_inputs.shape[0])
+        entry["prototype_inputs"] = put("prototype_inputs", hm.prototype_inputs.astype(np.float32))
+        entry["prototype_outputs"] = put("prototype_outputs", hm.prototype_outputs.astype(np.float32))
+        entry["prototype_inputs_q14"] = put("prototype_inputs_q14", quantize_q14(hm.prototype_inputs))
+        entry["prototype_outputs_q14"] = put("prototype_outputs_q14", quantize_q14(hm.prototype_outputs))
+    return entry
+
+
+def to_manifest(model: PoseModel) -> tuple[dict, dict[str, np.ndarray]]:
+    """The manifest (without ``content_hash``) and the array members of a model."""
+    if model.kind not in KINDS:
+        raise SparseposeError(f"unknown model kind {model.kind!r}; kinds are {', '.join(KINDS)}")
+    arrays: dict[str, np.ndarray] = {}
+    manifest = {
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "kind": model.kind,
+        "config": model.config.to_json(),
+        "pelvis_inclination": bool(model.pelvis_inclination),
+        "segments": list(SEGMENTS),
+        "quaternion": {"order": "wxyz", "frame": "pelvis-relative, then relative to the half's reference",
+                       "canonical": "w >= 0"},
+        "quantisation": {
+            "scheme": "docs/quantisation.md",
+            "q_frac_bits": Q_FRAC_BITS,
+            "input": "int16 Q14",
+            "weight_bits": WEIGHT_BITS,
+            "weight_scales": "per output channel, symmetric",
+            "bias": "int32 at 2^-14 * s_w",
+            "accumulator": "int32",
+            "hidden_activation": {"type": "hardtanh", "min": ACT_MIN, "max": ACT_MAX},
+            "output": "int16 Q14 (unnormalised quaternion components)",
+        },
+        "halves": {h: _half_manifest(h, model.halves[h], arrays) for h in HALVES},
+        "meta": _jsonable(model.meta),
+    }
+    return manifest, arrays
+
+
+def _jsonable(obj: object) -> object:
+    return json.loads(json.dumps(obj, default=lambda o: o.item() if hasattr(o, "item") else str(o)))
+
+
+def hash_content(manifest: dict, arrays: dict[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    body = {k: v for k, v in manifest.items() if k != "content_hash"}
+    h.update(json.dumps(body, sort_keys=True, separators=(",", ":")).encode())
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(name.encode())
+        h.update(a.dtype.str.encode())
+        h.update(repr(tuple(a.shape)).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def content_hash(model: PoseModel) -> str:
+    """The hash the model would carry in its file."""
+    return hash_content(*to_manifest(model))
+
+
+def _npy_bytes(a: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, a, allow_pickle=False)
+    return buf.getvalue()
+
+
+def save_model(model: PoseModel, path: str | Path, overwrite: bool = False) -> Path:
+    """Write the model file atomically; sets and returns ``model.content_hash`` in the manifest."""
+    manifest, arrays = to_manifest(model)
+    manifest["content_hash"] = hash_content(manifest, arrays)
+    model.content_hash = manifest["content_hash"]
+    path = Path(path)
+    with atomic_path(path, overwrite=overwrite) as tmp:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+            zf.writestr(zipfile.ZipInfo(MANIFEST, _ZIP_DATE), json.dumps(manifest, indent=1, sort_keys=True))
+            for name in sorted(arrays):
+                info = zipfile.ZipInfo(name, _ZIP_DATE)
+                info.compress_type = zipfile.ZIP_DEFLATED
+                zf.writestr(info, _npy_bytes(arrays[name]))
+    return path
+
+
+def read_manifest(path: str | Path) -> dict:
+    """Only the manifest of a model file (cheap: no arrays are read)."""
+    manifest, _ = _read(Path(path), arrays=False)
+    return manifest
+
+
+def _read(path: Path, arrays: bool = True) -> tuple[dict, dict[str, np.ndarray]]:
+    if not path.is_file():
+        raise SparseposeError(f"{path}: no such model file")
+    out: dict[str, np.ndarray] = {}
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+            if MANIFEST not in names:
+                raise SparseposeError(f"{path}: not a sparsepose model (no {MANIFEST} inside)")
+            manifest = json.loads(zf.read(MANIFEST).decode())
+            if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
+                raise SparseposeError(f"{path}: not a sparsepose model (format {_get(manifest, 'format')!r})")
+            if manifest.get("version") != FORMAT_VERSION:
+                raise SparseposeError(
+                    f"{path}: model format version {manifest.get('version')!r} is not supported (this "
+                    f"sparsepose reads version {FORMAT_VERSION}); retrain it with `sparsepose train`"
+                )
+            if arrays:
+                for name in sorted(n for n in names if n.endswith(".npy")):
+                    out[name] = np.load(io.BytesIO(zf.read(name)), allow_pickle=False)
+    except zipfile.BadZipFile as exc:
+        raise SparseposeError(f"{path}: not a sparsepose model file (not a zip archive: {exc})") from None
+    except (OSError, ValueError, UnicodeDecodeError, EOFError) as exc:
+        raise SparseposeError(f"{path}: corrupt model file ({exc})") from None
+    return manifest, out
+
+
+def _get(obj: object, key: str) -> object:
+    return obj.get(key) if isinstance(obj, dict) else None
+
+
+def _array(path: Path, arrays: dict[str, np.ndarray], member: str | None, what: str) -> np.ndarray:
+    if not isinstance(member, str) or member not in arrays:
+        raise SparseposeError(f"{path}: corrupt model file (missing member {member!r} for {what})")
+    return arrays[member]
+
+
+def _half(path: Path, name: str, entry: dict, config: SensorConfiguration, incl: bool,
+          arrays: dict[str, np.ndarray]) -> HalfModel:
+    layout = HalfLayout.of(config, name, incl)
+    if list(layout.inputs) != entry.get("inputs") or list(layout.outputs) != entry.get("outputs"):
+        raise SparseposeError(
+            f"{path}: the {name} half's segments {entry.get('inputs')} -> {entry.get('outputs')} do not match "
+            f"configuration {config.name} in this body model"
+        )
+    layers = [
+        DenseLayer(
+            weight=_array(path, arrays, ly.get("weight"), f"{name} layer {i} weight"),
+            bias=_array(path, arrays, ly.get("bias"), f"{name} layer {i} bias"),
+            hidden=bool(ly.get("hidden")),
+        )
+        for i, ly in enumerate(entry.get("layers", []))
+    ]
+    hm = HalfModel(
+        layout=layout,
+        input_ref=_array(path, arrays, entry.get("input_ref"), f"{name} input_ref"),
+        output_ref=_array(path, arrays, entry.get("output_ref"), f"{name} output_ref"),
+        layers=layers,
+        k=int(entry.get("k", 0)),
+    )
+    if entry.get("prototypes") is not None:
+        hm.prototype_inputs = _array(path, arrays, entry.get("prototype_inputs"), f"{name} prototype inputs")
+        hm.prototype_outputs = _array(path, arrays, entry.get("prototype_outputs"), f"{name} prototype outputs")
+    return hm
+
+
+def load_model(path: str | Path, expect_config: str | None = None) -> PoseModel:
+    """Read and verify a model file; ``expect_config`` ("A".."F" or a segment list) must match."""
+    path = Path(path)
+    manifest, arrays = _read(path)
+    stored = manifest.get("content_hash")
+    if stored != hash_content(manifest, arrays):
+        raise SparseposeError(f"{path}: corrupt model file (content hash does not match its contents)")
+    try:
+        cfg = manifest["config"]
+        config = SensorConfiguration(str(cfg["name"]), tuple(cfg["segments"]))
+        incl = bool(manifest["pelvis_inclination"])
+        kind = manifest["kind"]
+        if kind not in KINDS:
+            raise SparseposeError(f"{path}: unknown model kind {kind!r}")
+        if manifest.get("segments") != list(SEGMENTS):
+            raise SparseposeError(f"{path}: the model's segment list differs from the 23-segment model")
+        halves = {h: _half(path, h, manifest["halves"][h], config, incl, arrays) for h in HALVES}
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise SparseposeError(f"{path}: corrupt model manifest (missing or bad field {exc})") from None
+    if expect_config is not None:
+        want = sensor_configuration(expect_config)
+        if want.segments != config.segments:
+            raise SparseposeError(
+                f"{path}: the model was trained for sensor configuration {config.name} "
+                f"({', '.join(config.segments)}), not {want.name} ({', '.join(want.segments)})"
+            )
+    return PoseModel(kind, config, incl, halves, dict(manifest.get("meta", {})), str(stored))

@@ -1,0 +1,142 @@
+"""Train a :class:`PoseModel` (MLP or NNS, one learner per body half) from a movement database."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from ..body import HALVES, SensorConfiguration
+from ..data.dataset import Dataset
+from ..data.sensors import NoiseModel
+from ..errors import SparseposeError
+from . import mlp, prototypes
+from .features import HalfLayout, input_quaternions, mean_pose, to_reference
+from .model import KINDS, HalfModel, PoseModel
+from .modelfile import content_hash
+from .samples import HalfSamples, half_samples, select_frames, validation_split
+
+DEFAULT_K = 500
+
+
+@dataclass
+class TrainOptions:
+    kind: str = "mlp"
+    pelvis_inclination: bool = False
+    exclude_subjects: tuple[str, ...] = ()
+    hidden: tuple[int, ...] = mlp.DEFAULT_HIDDEN
+    max_epochs: int = 1000
+    patience: int = 6
+    qat: bool = True
+    qat_epochs: int = 100
+    batch_size: int = 256
+    lr: float = 1e-3
+    max_seconds: float | None = None  # per half, MLP only
+    augment_heading_deg: float = 0.0
+    k: int = DEFAULT_K
+    prototypes: int | None = None
+    prototype_method: str = "kmeans"
+    prototype_output: str = "mean"
+    seed: int = 0
+    frame_stride: int = 1
+    extra_meta: dict = field(default_factory=dict)
+
+
+def _references(samples: HalfSamples) -> tuple[np.ndarray, np.ndarray]:
+    """The half's reference poses: the training mean of its input features and of its outputs."""
+    return mean_pose(input_quaternions(samples.layout, samples.inputs)), mean_pose(samples.outputs)
+
+
+def _features(samples: HalfSamples, inputs: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    return to_reference(input_quaternions(samples.layout, inputs), ref)
+
+
+def _train_mlp_half(samples: HalfSamples, in_ref: np.ndarray, out_ref: np.ndarray, opts: TrainOptions,
+                    progress: Callable[[str], None] | None) -> tuple[HalfModel, dict]:
+    n = len(samples)
+    y = to_reference(samples.outputs, out_ref).reshape(n, -1)
+    tr, va = validation_split(samples.subject, opts.seed)
+    x_clean = _features(samples, samples.inputs, in_ref).reshape(n, -1)
+    noise = NoiseModel(heading_deg=opts.augment_heading_deg) if opts.augment_heading_deg > 0 else None
+    train_part = samples.subset(tr)
+    rng = np.random.default_rng(opts.seed + 1)
+
+    def x_train(_epoch: int) -> np.ndarray:
+        if noise is None:
+            return x_clean[tr]
+        return _features(train_part, train_part.noisy_inputs(noise, rng), in_ref).reshape(len(tr), -1)
+
+    cfg = mlp.FitConfig(hidden=tuple(opts.hidden), max_epochs=opts.max_epochs, patience=opts.patience,
+                        qat=opts.qat, qat_epochs=opts.qat_epochs, lr=opts.lr, batch_size=opts.batch_size,
+                        max_seconds=opts.max_seconds, seed=opts.seed)
+    result = mlp.fit(x_train if noise is not None else x_clean[tr], y[tr], x_clean[va], y[va], cfg, progress)
+    info = dict(result.info)
+    info["train_samples"], info["val_samples"] = int(len(tr)), int(len(va))
+    info["val_subjects"] = sorted({int(s) for s in samples.subject[va]})
+    return HalfModel(samples.layout, in_ref, out_ref, layers=result.layers), info
+
+
+def _train_nns_half(samples: HalfSamples, in_ref: np.ndarray, out_ref: np.ndarray,
+                    opts: TrainOptions) -> tuple[HalfModel, dict]:
+    feats = _features(samples, samples.inputs, in_ref).astype(np.float32)
+    outs = to_reference(samples.outputs, out_ref).astype(np.float32)
+    info: dict = {"database": int(len(feats))}
+    if opts.prototypes is not None:
+        feats, outs, pinfo = prototypes.select(feats, outs, opts.prototypes, opts.prototype_method,
+                                               opts.prototype_output, opts.seed)
+        info["pruning"] = pinfo
+    k = int(opts.k)
+    if k < 1:
+        raise SparseposeError(f"k must be at least 1, not {k}")
+    if k > len(feats):
+        info["k_clipped_from"] = k
+        k = len(feats)
+    info["k"] = k
+    hm = HalfModel(samples.layout, in_ref, out_ref, prototype_inputs=feats, prototype_outputs=outs, k=k)
+    return hm, info
+
+
+def train(ds: Dataset, config: SensorConfiguration, opts: TrainOptions,
+          progress: Callable[[str], None] | None = None) -> PoseModel:
+    """Train both halves; returns a model with its content hash set."""
+    if opts.kind not in KINDS:
+        raise SparseposeError(f"unknown model kind {opts.kind!r}; use one of {', '.join(KINDS)}")
+    t0 = time.perf_counter()
+    frames = select_frames(ds, exclude_subjects=opts.exclude_subjects, stride=opts.frame_stride)
+    halves: dict[str, HalfModel] = {}
+    half_info: dict[str, dict] = {}
+    for half in HALVES:
+        t_half = time.perf_counter()
+        layout = HalfLayout.of(config, half, opts.pelvis_inclination)
+        samples = half_samples(ds, layout, frames)
+        in_ref, out_ref = _references(samples)
+        if not layout.outputs:
+            hm, info = HalfModel(layout, in_ref, out_ref), {"note": "no unsensed segments"}
+        elif opts.kind == "mlp":
+            hm, info = _train_mlp_half(samples, in_ref, out_ref, opts, progress)
+        else:
+            hm, info = _train_nns_half(samples, in_ref, out_ref, opts)
+        info["seconds"] = time.perf_counter() - t_half
+        halves[half], half_info[half] = hm, info
+    used = sorted({ds.subjects[s] for s in np.unique(ds.frame_subject()[frames])})
+    opt_meta = {k: v for k, v in asdict(opts).items() if k != "extra_meta"}
+    meta = {
+        "dataset": dict(ds.meta),
+        "frame_rate": float(ds.frame_rate),
+        "training_subjects": used,
+        "training_frames": int(len(frames)),
+        "options": opt_meta,
+        "halves": half_info,
+        "training_seconds": time.perf_counter() - t0,
+        **opts.extra_meta,
+    }
+    model = PoseModel(opts.kind, config, opts.pelvis_inclination, halves, meta)
+    model.content_hash = content_hash(model)
+    return model
+
+
+def training_subjects(ds: Dataset, exclude: Iterable[str]) -> list[str]:
+    excl = set(exclude)
+    return [s for s in ds.subjects if s not in excl]
