@@ -1,9 +1,112 @@
-"""Command-line registration for this area (filled in by its issue)."""
+"""``sparsepose train`` and ``sparsepose export-onnx`` (the learners)."""
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
+
+from .errors import SparseposeError
+
+HIGH_RATE_HZ = 100.0
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # noqa: ARG001
+def register(sub: argparse._SubParsersAction) -> None:
     """Add this area's subcommands to the ``sparsepose`` parser."""
+    p = sub.add_parser("train", help="train an MLP or NNS pose model on a movement database")
+    p.add_argument("--data", required=True, help="dataset file (.spd)")
+    p.add_argument("--model", required=True, choices=("mlp", "nns"), help="learner: mlp (eager) or nns (lazy)")
+    p.add_argument("--config", required=True, help="sensor configuration A..F or a comma-separated segment list")
+    p.add_argument("--exclude-subject", action="append", default=[], metavar="S",
+                   help="leave this subject out of training (repeatable)")
+    p.add_argument("--prototypes", type=int, default=None, metavar="P", help="NNS: prune the database to P prototypes")
+    p.add_argument("--prototype-method", default="kmeans", choices=("kmeans", "fps"), help="NNS pruning method")
+    p.add_argument("--prototype-output", default="mean", choices=("mean", "medoid"),
+                   help="NNS pruning: prototype = cluster mean or medoid frame")
+    p.add_argument("--k", type=int, default=500, help="NNS neighbours (default: %(default)s; clipped to P)")
+    p.add_argument("--hidden", default="250,100", help="MLP hidden layer sizes (default: %(default)s)")
+    p.add_argument("--epochs", type=int, default=1000, help="MLP maximum float epochs (default: %(default)s)")
+    p.add_argument("--qat-epochs", type=int, default=100, help="MLP maximum QAT epochs (default: %(default)s)")
+    p.add_argument("--no-qat", action="store_true", help="MLP: skip quantisation-aware fine-tuning")
+    p.add_argument("--max-seconds", type=float, default=None, help="MLP: wall-clock cap per body half")
+    p.add_argument("--pelvis-inclination", action="store_true", help="add the pelvis inclination as an input")
+    p.add_argument("--augment-heading-deg", type=float, default=0.0, metavar="X",
+                   help="MLP: train with Gaussian heading noise of X degrees on the sensor inputs")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="output model file (.spz)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing output file")
+    p.set_defaults(func=_train)
+
+    p = sub.add_parser("export-onnx", help="export a trained MLP model to ONNX (one graph per body half)")
+    p.add_argument("model", help="model file (.spz)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--force", action="store_true", help="overwrite existing files in the folder")
+    p.set_defaults(func=_export_onnx)
+
+
+def parse_hidden(text: str) -> tuple[int, ...]:
+    try:
+        sizes = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        sizes = ()
+    if not sizes or any(s < 1 for s in sizes):
+        raise SparseposeError(f"--hidden {text!r}: give positive layer sizes separated by commas, e.g. 250,100")
+    return sizes
+
+
+def _train(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from .body import sensor_configuration
+    from .data.dataset import load
+    from .fileio import check_writable
+    from .models.modelfile import save_model
+    from .models.train import TrainOptions, train
+
+    out = Path(args.out)
+    check_writable(out, args.force)
+    config = sensor_configuration(args.config)
+    hidden = parse_hidden(args.hidden)
+    for name, value in (("--epochs", args.epochs), ("--k", args.k)):
+        if value < 1:
+            raise SparseposeError(f"{name} must be at least 1, not {value}")
+    if args.prototypes is not None and args.model != "nns":
+        raise SparseposeError("--prototypes applies to --model nns only")
+    if args.augment_heading_deg < 0:
+        raise SparseposeError(f"--augment-heading-deg must not be negative, not {args.augment_heading_deg}")
+    ds = load(args.data)
+    if ds.frame_rate > HIGH_RATE_HZ:
+        print(f"hint: {args.data} is at {ds.frame_rate:g} Hz; adjacent poses are nearly identical. The paper "
+              "down-sampled 240 Hz by 10 (`sparsepose data synth --downsample 10`).", file=sys.stderr)
+    for s in args.exclude_subject:
+        ds.subject_index(s)  # names the existing subjects when it is unknown
+    opts = TrainOptions(
+        kind=args.model, pelvis_inclination=args.pelvis_inclination,
+        exclude_subjects=tuple(args.exclude_subject), hidden=hidden, max_epochs=args.epochs,
+        qat=not args.no_qat, qat_epochs=args.qat_epochs, max_seconds=args.max_seconds,
+        augment_heading_deg=args.augment_heading_deg, k=args.k, prototypes=args.prototypes,
+        prototype_method=args.prototype_method, prototype_output=args.prototype_output, seed=args.seed,
+        extra_meta={"data_file": str(args.data)},
+    )
+    with tqdm(desc=f"train {args.model}", unit="epoch", file=sys.stderr, disable=None) as bar:
+        def progress(msg: str) -> None:
+            bar.set_postfix_str(msg, refresh=False)
+            bar.update(1)
+
+        model = train(ds, config, opts, progress)
+    save_model(model, out, overwrite=args.force)
+    print(f"wrote {out}: {args.model} for configuration {config.name}, "
+          f"{model.meta['training_frames']} training frames, {model.meta['training_seconds']:.1f} s, "
+          f"hash {model.content_hash[:16]}")
+    return 0
+
+
+def _export_onnx(args: argparse.Namespace) -> int:
+    from .models.modelfile import load_model
+    from .models.onnx_export import export_model
+
+    model = load_model(args.model)
+    paths = export_model(model, Path(args.out), overwrite=args.force)
+    for p in paths:
+        print(f"wrote {p}")
+    return 0
