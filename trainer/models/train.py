@@ -46,7 +46,8 @@ class TrainOptions:
 
 def _references(samples: HalfSamples) -> tuple[np.ndarray, np.ndarray]:
     """The half's reference poses: the training mean of its input features and of its outputs."""
-    return mean_pose(input_quaternions(samples.layout, samples.inputs)), mean_pose(samples.outputs)
+    in_ref = mean_pose(input_quaternions(samples.layout, samples.inputs)).astype(np.float32)
+    return in_ref, mean_pose(samples.outputs).astype(np.float32)
 
 
 def _features(samples: HalfSamples, inputs: np.ndarray, ref: np.ndarray) -> np.ndarray:
