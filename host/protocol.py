@@ -15,7 +15,6 @@ import struct
 from dataclasses import dataclass, field
 
 import numpy as np
-
 from sparsepose.trainer.body import NUM_SEGMENTS, SEGMENTS
 
 PROTOCOL_VERSION = 1

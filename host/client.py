@@ -1,0 +1,192 @@
+"""Request/response client for one device: sequence numbers, timeouts, limited retries, counters.
+
+Every call returns within ``timeout * (retries + 1)`` plus the link's own latency: a dead, silent or
+wrong device gives a :class:`SparseposeError` naming the link and what was asked, never a hang.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+from sparsepose.trainer.errors import SparseposeError
+
+from . import protocol as P
+from .transports.base import LinkClosed, Transport
+
+# Errors that mean "your frame was damaged on the way": retry at once.
+_DAMAGED = {P.ErrorCode.BAD_CRC, P.ErrorCode.BAD_FRAME, P.ErrorCode.OVERRUN}
+
+
+class DeviceRejected(SparseposeError):
+    """The device answered with an ERROR message."""
+
+    def __init__(self, url: str, error: P.DeviceError) -> None:
+        super().__init__(f"device at {url} answered ERROR {error.describe()}")
+        self.error = error
+
+
+@dataclass
+class LinkCounters:
+    requests: int = 0
+    retries: int = 0
+    timeouts: int = 0
+    crc_errors: int = 0
+    decode_errors: int = 0
+    stale_replies: int = 0
+    device_errors: int = 0
+    damaged_reports: int = 0
+    device_error_codes: Counter = field(default_factory=Counter)
+
+    def to_json(self) -> dict:
+        return {"requests": self.requests, "retries": self.retries, "timeouts": self.timeouts,
+                "crc_errors": self.crc_errors, "decode_errors": self.decode_errors,
+                "stale_replies": self.stale_replies, "device_errors": self.device_errors,
+                "damaged_reports": self.damaged_reports}
+
+
+class DeviceClient:
+    def __init__(self, transport: Transport, timeout: float = 1.0, retries: int = 2) -> None:
+        self.transport = transport
+        self.timeout = float(timeout)
+        self.retries = int(retries)
+        self.counters = LinkCounters()
+        self._seq = 0
+        self.info: P.DeviceInfo | None = None
+
+    @property
+    def url(self) -> str:
+        return self.transport.url
+
+    def next_seq(self) -> int:
+        self._seq = (self._seq + 1) % 0xFFFF  # never 0xFFFF (reserved for unsolicited messages)
+        return self._seq
+
+    # -- core ------------------------------------------------------------------------------
+    def _note(self, item: P.Frame | P.FrameError) -> None:
+        if isinstance(item, P.FrameError):
+            if item.code == P.ErrorCode.BAD_CRC:
+                self.counters.crc_errors += 1
+            else:
+                self.counters.decode_errors += 1
+
+    def request(self, msg_type: P.MsgType, payload: bytes = b"", timeout: float | None = None,
+                retries: int | None = None) -> P.Frame:
+        """Send a request and return its reply frame (raises DeviceRejected on an ERROR reply)."""
+        timeout = self.timeout if timeout is None else timeout
+        retries = self.retries if retries is None else retries
+        seq = self.next_seq()
+        raw = P.build_raw(msg_type, seq, payload)
+        want = P.REPLY_OF[msg_type]
+        self.counters.requests += 1
+        for attempt in range(retries + 1):
+            if attempt:
+                self.counters.retries += 1
+            try:
+                self.transport.send(raw)
+            except LinkClosed as exc:
+                raise SparseposeError(f"link to the device closed ({exc}) while sending {msg_type.name}") from exc
+            deadline = time.monotonic() + timeout
+            retry_now = False
+            while not retry_now:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                try:
+                    items = self.transport.recv(remaining)
+                except LinkClosed as exc:
+                    raise SparseposeError(
+                        f"link to the device at {self.url} closed ({exc}) while waiting for {want.name}"
+                    ) from exc
+                for item in items:
+                    self._note(item)
+                    if isinstance(item, P.FrameError):
+                        continue
+                    if item.type == P.MsgType.ERROR:
+                        err = P.unpack_error(item.payload)
+                        if item.seq == seq:
+                            self.counters.device_errors += 1
+                            self.counters.device_error_codes[err.code] += 1
+                            if err.code in _DAMAGED:
+                                retry_now = True
+                                break
+                            raise DeviceRejected(self.url, err)
+                        if item.seq == P.SEQ_UNSOLICITED and err.code in _DAMAGED:
+                            self.counters.damaged_reports += 1
+                            retry_now = True
+                            break
+                        self.counters.stale_replies += 1
+                        continue
+                    if item.seq != seq:
+                        self.counters.stale_replies += 1
+                        continue
+                    if item.type != want:
+                        raise SparseposeError(
+                            f"device at {self.url} answered {msg_type.name} with message type 0x{item.type:02x}, "
+                            f"expected {want.name}: is this a sparsepose device of protocol version "
+                            f"{P.PROTOCOL_VERSION}?"
+                        )
+                    return item
+            if not retry_now:
+                self.counters.timeouts += 1
+        raise SparseposeError(
+            f"no valid {want.name} reply from the device at {self.url} to {msg_type.name} after {retries + 1} "
+            f"tries of {timeout:g} s (crc errors {self.counters.crc_errors}, undecodable frames "
+            f"{self.counters.decode_errors}); is the device running and on this link?"
+        )
+
+    # -- messages --------------------------------------------------------------------------
+    def hello(self) -> P.DeviceInfo:
+        frame = self.request(P.MsgType.HELLO)
+        try:
+            info = P.unpack_info(frame.payload)
+        except P.FrameError as exc:
+            raise SparseposeError(f"device at {self.url} sent a malformed INFO: {exc}") from exc
+        if info.protocol_version != P.PROTOCOL_VERSION:
+            raise SparseposeError(
+                f"device at {self.url} speaks protocol version {info.protocol_version}, this host "
+                f"{P.PROTOCOL_VERSION}"
+            )
+        self.info = info
+        return info
+
+    def ping(self, payload: bytes = b"") -> float:
+        """Round-trip time in seconds; checks the echo."""
+        t0 = time.perf_counter()
+        frame = self.request(P.MsgType.PING, payload)
+        dt = time.perf_counter() - t0
+        if frame.payload != payload:
+            raise SparseposeError(f"device at {self.url} echoed a different PING payload")
+        return dt
+
+    def _n_sensors(self) -> int:
+        if self.info is None:
+            self.hello()
+        assert self.info is not None
+        return self.info.n_sensors
+
+    def infer(self, sensors_q14: np.ndarray) -> P.Pose:
+        q = np.asarray(sensors_q14)
+        if q.shape != (self._n_sensors(), 4):
+            raise SparseposeError(f"INFER needs ({self._n_sensors()}, 4) Q14 quaternions, got {q.shape}")
+        frame = self.request(P.MsgType.INFER, P.pack_quats(q))
+        return P.unpack_pose(frame.payload)
+
+    def stream_start(self, rate_hz: int, raw_can: bool = False) -> None:
+        self.request(P.MsgType.STREAM_START, P.pack_stream_start(rate_hz, raw_can))
+
+    def stream_stop(self) -> dict[str, int]:
+        return P.unpack_stream_stats(self.request(P.MsgType.STREAM_STOP).payload)
+
+    def reset(self) -> int:
+        frame = self.request(P.MsgType.RESET)
+        self.info = None
+        return int(np.frombuffer(frame.payload, "<u4")[0])
+
+    def stats(self) -> dict[str, int]:
+        return P.unpack_link_stats(self.request(P.MsgType.STATS).payload)
+
+    def close(self) -> None:
+        self.transport.close()
