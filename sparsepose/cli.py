@@ -19,6 +19,7 @@ DESCRIPTION = "Full-body pose from five body-worn IMUs: data, training, codegen,
 COMMAND_MODULES = (
     "sparsepose.trainer.data.cli",
     "sparsepose.trainer.cli",
+    "sparsepose.trainer.evaluate.cli",
     "sparsepose.codegen.cli",
     "sparsepose.host.cli",
 )

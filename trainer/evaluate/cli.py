@@ -1,0 +1,177 @@
+"""``sparsepose eval MODEL --data DATASET`` and ``sparsepose experiment NAME --data DATASET --out DIR``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import sys
+
+from ..errors import SparseposeError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="joint position/angle errors of a trained model on a dataset")
+    p.add_argument("model", help="model file (.spz) from `sparsepose train`")
+    p.add_argument("--data", required=True, help="dataset file (.spd)")
+    p.add_argument("--subject", action="append", default=None,
+                   help="evaluate only this subject's trials (repeatable; default: all)")  # fmt: skip
+    p.add_argument("--config", default=None,
+                   help="refuse a model trained for another sensor configuration than this (A..F or a list)")
+    p.add_argument("--max-frames", type=int, default=None, help="evaluate at most this many frames")
+    p.add_argument("--noise-heading", type=float, default=0.0, help="Gaussian heading noise σ (deg) on the inputs")
+    p.add_argument("--smooth", action="store_true", help="apply the causal output smoother (≤ 1 frame latency)")
+    p.add_argument("--fake-quant", action="store_true", help="evaluate the integer scheme emulated in float")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_eval)
+
+    from .experiments import EXPERIMENTS
+
+    p = sub.add_parser("experiment", help="run one evaluation experiment: results.json, report.md and plots")
+    p.add_argument("name", choices=sorted(EXPERIMENTS), help="which experiment")
+    p.add_argument("--data", required=True, help="dataset file (.spd)")
+    p.add_argument("--out", required=True, help="output folder (must be empty or new unless --force)")
+    p.add_argument("--quick", action="store_true", help="small and fast (CI): 2 folds, few epochs, small k")
+    p.add_argument("--force", action="store_true", help="write into a non-empty output folder")
+    p.add_argument("--config", default=None, help="sensor configuration A..F or a segment list (default D)")
+    p.add_argument("--learners", default=None, help="comma-separated: mlp,nns (default both)")
+    p.add_argument("--split", default=None,
+                   help="subject (leave-one-subject-out, default) or a trial attribute for leave-one-group-out: "
+                   "style, activity, name, source")  # fmt: skip
+    p.add_argument("--max-folds", type=int, default=None, help="use only the first N folds")
+    p.add_argument("--epochs", type=int, default=None, help="MLP maximum epochs (early stopping still applies)")
+    p.add_argument("--qat-epochs", type=int, default=None, help="MLP quantisation-aware fine-tuning epochs")
+    p.add_argument("--hidden", default=None, help="MLP hidden layer sizes, e.g. 250,100")
+    p.add_argument("--k", type=int, default=None, help="NNS neighbours")
+    p.add_argument("--max-train-frames", type=int, default=None, help="thin each fold's training frames to this")
+    p.add_argument("--max-test-frames", type=int, default=None, help="cap each fold's test frames")
+    p.add_argument("--max-rate", type=float, default=30.0,
+                   help="downsample the dataset by an integer factor to at most this rate in Hz (default 30)")
+    p.add_argument("--trial", default=None, help="timeline: the trial name to plot")
+    p.add_argument("--augment-heading", type=float, default=None, help="beyond: heading augmentation σ (deg)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.set_defaults(func=_experiment)
+
+
+def _load_data(path: str, max_rate: float | None = None):  # noqa: ANN202
+    from ..data import dataset
+    from ..data.preprocess import downsample
+
+    ds = dataset.load(path)
+    if max_rate is not None:
+        if not max_rate > 0:
+            raise SparseposeError(f"--max-rate must be positive, not {max_rate}")
+        factor = int(math.ceil(ds.frame_rate / max_rate - 1e-9))
+        if factor > 1:
+            ds = downsample(ds, factor)
+    return ds
+
+
+def _untracked_segments(ds, segments: tuple[str, ...]) -> list[str]:  # noqa: ANN001
+    """Sensed segments the dataset declares untracked (``meta['untracked_segments']``, set by importers)."""
+    untracked = set(ds.meta.get("untracked_segments", []) or [])
+    return [s for s in segments if s in untracked]
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from ..body import sensor_configuration
+    from ..data.sensors import NoiseModel
+    from ..models.modelfile import load_model
+    from .learners import train_baseline
+    from .runner import evaluate, gather, report_block
+    from .smoothing import ALPHA_MIN_BOUND
+
+    model = load_model(args.model, expect_config=args.config)
+    ds = _load_data(args.data)
+    sensor_configuration(",".join(model.config.segments))  # the model's segments exist in the body model
+    missing = _untracked_segments(ds, model.config.segments)
+    if missing:
+        raise SparseposeError(
+            f"{args.model} needs sensors on {', '.join(missing)}, which {args.data} does not track "
+            f"(its rig leaves them fixed); use a model of another configuration"
+        )
+    if args.subject:
+        idx = {ds.subject_index(s) for s in args.subject}
+        test = [i for i, t in enumerate(ds.trials) if t.subject in idx]
+        if not test:
+            raise SparseposeError(f"subject(s) {', '.join(args.subject)} have no trials in {args.data}")
+    else:
+        test = list(range(len(ds.trials)))
+    trained_on = set(model.meta.get("training_subjects", []))
+    tested = {ds.subjects[ds.trials[i].subject] for i in test}
+    data = gather(ds, test, args.max_frames)
+    noise = NoiseModel(heading_deg=args.noise_heading) if args.noise_heading > 0 else None
+    smooth = {"alpha_min": ALPHA_MIN_BOUND} if args.smooth else None
+    err, _ = evaluate(model, data, noise=noise, smooth=smooth, fake_quant=args.fake_quant)
+    # The mean-pose baseline: from the frames of the subjects not under test (all frames if none are left).
+    train = [i for i, t in enumerate(ds.trials) if i not in set(test)] or test
+    base_err, _ = evaluate(train_baseline(ds.select_trials(train), model.config), data)
+    out = {
+        "model": args.model,
+        "content_hash": model.content_hash,
+        "kind": model.kind,
+        "config": model.config.to_json(),
+        "data": args.data,
+        "frame_rate": ds.frame_rate,
+        "subjects": sorted(tested),
+        "trials": len(data.trials),
+        **report_block(err, base_err),
+        "baseline_trained_on": sorted({ds.subjects[ds.trials[i].subject] for i in train}),
+        "subjects_seen_in_training": sorted(tested & trained_on),
+        "noise_heading_deg": args.noise_heading,
+        "smoothed": bool(args.smooth),
+        "fake_quant": bool(args.fake_quant),
+    }
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    pos, ang = out["joint_position_error_cm"], out["joint_angle_error_deg"]
+    print(f"{args.model} ({model.kind}, configuration {model.config.name}) on {args.data}: {out['frames']} frames "
+          f"of {', '.join(out['subjects'])}")  # fmt: skip
+    print(f"  joint position error {pos['mean']:.2f} cm, joint angle error {ang['mean']:.2f} deg "
+          f"(flexion/extension {ang['flexion_extension_mean']:.2f} deg), jitter {out['jitter']['estimate_m_s3']:.1f} "
+          f"m/s³ (truth {out['jitter']['truth_m_s3']:.1f})")  # fmt: skip
+    b = out["baseline"]
+    print(f"  mean-pose baseline: {b['joint_position_error_cm']['mean']:.2f} cm, "
+          f"{b['joint_angle_error_deg']['mean']:.2f} deg")  # fmt: skip
+    if out["subjects_seen_in_training"]:
+        print(f"  note: {', '.join(out['subjects_seen_in_training'])} were in the training data", file=sys.stderr)
+    return 0
+
+
+def _experiment(args: argparse.Namespace) -> int:
+    from .experiments import Settings, run
+
+    hidden = None
+    if args.hidden:
+        try:
+            hidden = tuple(int(h) for h in args.hidden.split(",") if h.strip())
+        except ValueError:
+            msg = f"--hidden {args.hidden!r}: expected comma-separated integers, e.g. 250,100"
+            raise SparseposeError(msg) from None
+        if not hidden or min(hidden) < 1:
+            raise SparseposeError(f"--hidden {args.hidden!r}: layer sizes must be positive")
+    learners = tuple(x.strip() for x in args.learners.split(",") if x.strip()) if args.learners else None
+    for name, v in (("--epochs", args.epochs), ("--k", args.k), ("--max-train-frames", args.max_train_frames),
+                    ("--max-test-frames", args.max_test_frames), ("--max-folds", args.max_folds)):  # fmt: skip
+        if v is not None and v < 1:
+            raise SparseposeError(f"{name} must be at least 1, not {v}")
+    s = Settings.make(
+        quick=args.quick, config=args.config, learners=learners, split=args.split, max_folds=args.max_folds,
+        max_test_frames=args.max_test_frames, trial=args.trial, augment_heading_deg=args.augment_heading,
+        seed=args.seed, epochs=args.epochs, qat_epochs=args.qat_epochs, hidden=hidden, k=args.k,
+        max_train_frames=args.max_train_frames,
+    )  # fmt: skip
+    if not args.quiet:
+        s.progress = lambda msg: print(msg, file=sys.stderr, flush=True)
+    ds = _load_data(args.data, args.max_rate)
+    command = "sparsepose " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["experiment"] \
+        else f"sparsepose experiment {args.name} --data {args.data} --out {args.out}"
+    results = run(args.name, ds, args.out, s, force=args.force, command=command,
+                  dataset_info={"path": args.data, "rate_used_hz": ds.frame_rate})  # fmt: skip
+    print(f"wrote {args.out}/results.json, report.md and {len(results['plots'])} plots: joint position error "
+          f"{results['joint_position_error_cm']['mean']:.2f} cm (mean-pose baseline "
+          f"{results['baseline']['joint_position_error_cm']['mean']:.2f} cm)")  # fmt: skip
+    return 0
