@@ -35,8 +35,8 @@ Rules (also in docs/data_sources.md):
 * **Up axis**: the signed world axis closest to the mean pelvis -> head direction of the file.
   **Facing**: left = left hip - right hip in the first frame (made horizontal); forward = left x up;
   every trial therefore starts facing +x.
-* **Units**: from the thigh + shank length (m: 0.3-1.5, cm: 30-150, mm: 300-1500,
-  inch: 25-60, CMU ASF units of 1/0.45 inch: 10-25).
+* **Units**: from the thigh + shank length (m: 0.3-1.5, cm: 45-150, mm: 300-1500,
+  inch: 25-45, CMU ASF units of 1/0.45 inch: 10-25); anything else is an error.
 * **Offsets and ends** per file: the frame average of ``q_parent^-1 (p_child - p_parent)``, the
   least-squares constant offset, so forward kinematics of the imported orientations reproduces the
   BVH joint positions as closely as the 23-segment model allows.
@@ -385,8 +385,8 @@ def unit_scale(b: bvhmod.Bvh, m: Mapping) -> tuple[float, str]:
         hip, knee, ankle = (k.pos[0, SEGMENT_INDEX[side + p]] for p in ("UpperLeg", "LowerLeg", "Foot"))
         legs.append(np.linalg.norm(knee - hip) + np.linalg.norm(ankle - knee))
     L = float(np.mean(legs))
-    for lo, hi, scale, name in ((0.3, 1.5, 1.0, "m"), (30, 150, 0.01, "cm"), (300, 1500, 0.001, "mm"),
-                                (25, 60, 0.0254, "inch"), (10, 25, 0.0254 / 0.45, "cmu-asf-unit")):  # fmt: skip
+    for lo, hi, scale, name in ((0.3, 1.5, 1.0, "m"), (45, 150, 0.01, "cm"), (300, 1500, 0.001, "mm"),
+                                (25, 45, 0.0254, "inch"), (10, 25, 0.0254 / 0.45, "cmu-asf-unit")):  # fmt: skip
         if lo <= L <= hi:
             return scale, name
     raise SparseposeError(f"{b.path}: cannot tell the length unit: the legs are {L:.4g} file units long")

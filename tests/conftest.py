@@ -1,0 +1,27 @@
+"""Shared fixtures: the location of the third-party recordings in ``../shared/data``."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+
+def shared_data_dir() -> Path | None:
+    env = os.environ.get("SPARSEPOSE_SHARED_DATA")
+    cands = [Path(env)] if env else []
+    cands.append(Path(__file__).resolve().parents[2] / "shared" / "data")
+    for c in cands:
+        if c.is_dir():
+            return c
+    return None
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    """``../shared/data`` (or ``$SPARSEPOSE_SHARED_DATA``); skips the test when it is absent."""
+    d = shared_data_dir()
+    if d is None:
+        pytest.skip("shared data folder not present (set SPARSEPOSE_SHARED_DATA)")
+    return d
