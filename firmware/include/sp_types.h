@@ -1,0 +1,49 @@
+/* Model descriptors: what the generated headers (sp_mlp.h / sp_nns.h) fill in, in flash. */
+#ifndef SP_TYPES_H
+#define SP_TYPES_H
+
+#include <stdint.h>
+
+/* One dense layer. Weights are int8, interleaved for the kernel: for each group of 4 output rows,
+ * for each chunk of 4 inputs, the 4 rows' 4 weights, each as bytes (w0, w2, w1, w3) so that
+ * SXTB16 / SXTB16 ROR 8 yield the halfword pairs (w0, w1) and (w2, w3). Rows and inputs are
+ * zero-padded to multiples of 4 (out_pad, in_pad). */
+typedef struct {
+    uint16_t n_in, n_out, in_pad, out_pad;
+    const int8_t *weight;    /* out_pad * in_pad, interleaved as above */
+    const int32_t *bias;     /* out_pad, accumulator scale */
+    const int32_t *mult;     /* out_pad, requantisation multiplier M in [2^30, 2^31) */
+    const uint8_t *shift;    /* out_pad, requantisation shift n */
+    uint8_t hidden;          /* 1: hardtanh clamp [-16384, 16384]; 0: int16 saturation */
+} sp_dense_layer;
+
+typedef struct {
+    uint8_t n_inputs;                /* sensed segments of this half, pelvis first */
+    const uint8_t *input_sensors;    /* index into the sp_infer sensor array */
+    const uint8_t *input_segments;   /* body segment index */
+    uint8_t n_features;              /* n_inputs - 1 (+1 with the pelvis inclination) */
+    uint8_t inclination;
+    uint8_t n_outputs;
+    const uint8_t *output_segments;
+    const int16_t (*input_ref)[4];   /* n_features, Q14 */
+    const int16_t (*output_ref)[4];  /* n_outputs, Q14 */
+    /* MLP */
+    uint8_t n_layers;
+    const sp_dense_layer *layers;
+    /* NNS */
+    uint16_t n_protos;
+    uint16_t k;
+    const int16_t *proto_in;         /* n_protos * n_features * 4, Q14 */
+    const int16_t *proto_out;        /* n_protos * n_outputs * 4, Q14 */
+} sp_half_desc;
+
+typedef struct {
+    uint8_t kind;                    /* SP_KIND_MLP / SP_KIND_NNS */
+    uint8_t n_sensors;
+    const sp_half_desc *halves[2];   /* upper, lower */
+    const uint16_t *angle_table;     /* NNS: 2*arccos table (see sp_fixed.h), else NULL */
+} sp_model_desc;
+
+const sp_model_desc *sp_model_desc_get(void);
+
+#endif /* SP_TYPES_H */

@@ -1,0 +1,34 @@
+/* Host port (Linux): stdin/stdout, a monotonic microsecond counter, exit(). */
+#define _POSIX_C_SOURCE 200809L
+#include <poll.h>
+#include <stdlib.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "sp_port.h"
+
+void sp_port_init(void) {}
+
+int sp_port_read(uint8_t *buf, int max) {
+    struct pollfd p = {0, POLLIN, 0};
+    if (max <= 0 || poll(&p, 1, 0) <= 0 || !(p.revents & (POLLIN | POLLHUP))) return 0;
+    const ssize_t n = read(0, buf, (size_t)max);
+    return n > 0 ? (int)n : 0;
+}
+
+void sp_port_write(const uint8_t *buf, int n) {
+    while (n > 0) {
+        const ssize_t w = write(1, buf, (size_t)n);
+        if (w <= 0) return;
+        buf += w;
+        n -= (int)w;
+    }
+}
+
+uint32_t sp_port_cycles(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (uint32_t)((uint64_t)ts.tv_sec * 1000000u + (uint64_t)ts.tv_nsec / 1000u);
+}
+
+void sp_port_exit(int code) { exit(code); }

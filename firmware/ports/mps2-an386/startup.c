@@ -1,0 +1,43 @@
+/* Cortex-M4 startup for the Arm MPS2 AN386 image (qemu-system-arm -M mps2-an386):
+ * vector table, reset handler (copy .data, zero .bss, paint the stack), SysTick overflow count. */
+#include <stdint.h>
+
+extern uint32_t __etext_data, __data_start__, __data_end__, __bss_start__, __bss_end__;
+extern uint32_t __stack_limit__, __stack_top__;
+extern int main(void);
+void Reset_Handler(void);
+void Default_Handler(void);
+void SysTick_Handler(void);
+
+#define SP_STACK_PAINT 0x5AA5F00Du
+
+__attribute__((section(".vectors"), used)) static void (*const vectors[16 + 32])(void) = {
+    (void (*)(void))(&__stack_top__), Reset_Handler, Default_Handler, Default_Handler,
+    Default_Handler, Default_Handler, Default_Handler, 0, 0, 0, 0, Default_Handler, Default_Handler, 0,
+    Default_Handler, SysTick_Handler,
+};
+
+void Reset_Handler(void) {
+    uint32_t *src = &__etext_data, *dst = &__data_start__;
+    while (dst < &__data_end__) *dst++ = *src++;
+    for (dst = &__bss_start__; dst < &__bss_end__; dst++) *dst = 0;
+    /* paint the stack below the current frame for the high-water measurement */
+    uint32_t *sp;
+    __asm volatile("mov %0, sp" : "=r"(sp));
+    for (dst = &__stack_limit__; dst < sp - 16; dst++) *dst = SP_STACK_PAINT;
+    main();
+    for (;;) {
+    }
+}
+
+void Default_Handler(void) {
+    for (;;) {
+    }
+}
+
+/* high-water mark of the stack in bytes (used bytes between the limit and the top) */
+uint32_t sp_port_stack_used(void) {
+    const uint32_t *p = &__stack_limit__;
+    while (p < &__stack_top__ && *p == SP_STACK_PAINT) p++;
+    return (uint32_t)((const uint8_t *)&__stack_top__ - (const uint8_t *)p);
+}

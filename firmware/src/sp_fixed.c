@@ -1,0 +1,125 @@
+/* Fixed-point quaternion maths; see sp_fixed.h and codegen/golden.py (the reference). */
+#include "sp_fixed.h"
+
+#define Q_ONE 16384
+
+int16_t sp_sat16(int64_t v) {
+    if (v > INT16_MAX) return INT16_MAX;
+    if (v < INT16_MIN) return INT16_MIN;
+    return (int16_t)v;
+}
+
+static int16_t round_q28(int64_t s) { return sp_sat16((s + (1 << 13)) >> 14); }
+
+void sp_qmul(const int16_t a[4], const int16_t b[4], int16_t out[4]) {
+    const int64_t aw = a[0], ax = a[1], ay = a[2], az = a[3];
+    const int64_t bw = b[0], bx = b[1], by = b[2], bz = b[3];
+    const int64_t w = aw * bw - ax * bx - ay * by - az * bz;
+    const int64_t x = aw * bx + ax * bw + ay * bz - az * by;
+    const int64_t y = aw * by - ax * bz + ay * bw + az * bx;
+    const int64_t z = aw * bz + ax * by - ay * bx + az * bw;
+    out[0] = round_q28(w);
+    out[1] = round_q28(x);
+    out[2] = round_q28(y);
+    out[3] = round_q28(z);
+}
+
+void sp_qmul_conj(const int16_t a[4], const int16_t b[4], int16_t out[4]) {
+    int16_t c[4];
+    c[0] = a[0];
+    c[1] = sp_sat16(-(int32_t)a[1]);
+    c[2] = sp_sat16(-(int32_t)a[2]);
+    c[3] = sp_sat16(-(int32_t)a[3]);
+    sp_qmul(c, b, out);
+}
+
+void sp_canonical(int16_t q[4]) {
+    if (q[0] < 0) {
+        for (int i = 0; i < 4; i++) q[i] = sp_sat16(-(int32_t)q[i]);
+    }
+}
+
+uint32_t sp_isqrt32(uint32_t n) {
+    uint32_t r = 0, bit = 1u << 30;
+    while (bit > n) bit >>= 2;
+    while (bit) {
+        if (n >= r + bit) {
+            n -= r + bit;
+            r = (r >> 1) + bit;
+        } else {
+            r >>= 1;
+        }
+        bit >>= 2;
+    }
+    return r;
+}
+
+uint32_t sp_isqrt64(uint64_t n) {
+    if (n <= UINT32_MAX) return sp_isqrt32((uint32_t)n);
+    uint64_t r = 0, bit = (uint64_t)1 << 62;
+    while (bit > n) bit >>= 2;
+    while (bit) {
+        if (n >= r + bit) {
+            n -= r + bit;
+            r = (r >> 1) + bit;
+        } else {
+            r >>= 1;
+        }
+        bit >>= 2;
+    }
+    return (uint32_t)r;
+}
+
+static int32_t div_round_away(int32_t a, int32_t b) { /* b > 0 */
+    return a >= 0 ? (a + b / 2) / b : -((-a + b / 2) / b);
+}
+
+void sp_normalize(const int16_t y[4], int16_t out[4]) {
+    uint32_t n2 = 0;
+    for (int i = 0; i < 4; i++) n2 += (uint32_t)((int32_t)y[i] * (int32_t)y[i]); /* < 2^32 */
+    const uint32_t r = sp_isqrt32(n2);
+    if (r == 0) {
+        out[0] = Q_ONE;
+        out[1] = out[2] = out[3] = 0;
+        return;
+    }
+    for (int i = 0; i < 4; i++) out[i] = sp_sat16(div_round_away((int32_t)y[i] * Q_ONE, (int32_t)r));
+}
+
+void sp_inclination(const int16_t p[4], int16_t out[4]) {
+    const int64_t w = p[0], x = p[1], y = p[2], z = p[3];
+    const int64_t fx = ((int64_t)1 << 28) - 2 * (y * y + z * z); /* exact Q28 */
+    const int64_t fy = 2 * (x * y + w * z);
+    const int64_t h = (int64_t)sp_isqrt64((uint64_t)(fx * fx + fy * fy));
+    int16_t qz[4] = {Q_ONE, 0, 0, 0};
+    if (h != 0) {
+        int64_t cn = ((h + fx) * ((int64_t)1 << 27)) / h;
+        int64_t sn = ((h - fx) * ((int64_t)1 << 27)) / h;
+        if (cn < 0) cn = 0;
+        if (sn < 0) sn = 0;
+        int32_t c = (int32_t)sp_isqrt64((uint64_t)cn);
+        int32_t s = (int32_t)sp_isqrt64((uint64_t)sn);
+        if (fy < 0) s = -s;
+        qz[0] = sp_sat16(c);
+        qz[3] = sp_sat16(-s);
+    }
+    sp_qmul(qz, p, out);
+}
+
+int32_t sp_angle_q13(uint32_t abs_dot_q28, const uint16_t *table) {
+    const uint32_t one = (uint32_t)1 << 28;
+    const uint32_t t = abs_dot_q28 >= one ? 0u : one - abs_dot_q28;
+    if (t < (1u << SP_ANGLE_SEG_BITS)) return table[t];
+    const int e = 31 - __builtin_clz(t); /* floor(log2 t), one CLZ on Cortex-M */
+    const int fb = e - SP_ANGLE_SEG_BITS;
+    const uint32_t m = (t >> fb) - (1u << SP_ANGLE_SEG_BITS);
+    uint32_t frac = t & ((1u << fb) - 1u);
+    int bits = fb;
+    if (bits > SP_ANGLE_INTERP_BITS) {
+        frac >>= (bits - SP_ANGLE_INTERP_BITS);
+        bits = SP_ANGLE_INTERP_BITS;
+    }
+    const uint32_t base = 16u + (uint32_t)(e - SP_ANGLE_MIN_EXP) * SP_ANGLE_KNOTS + m;
+    const int32_t a = table[base], b = table[base + 1];
+    return a + (int32_t)(((b - a) * (int32_t)frac + ((1 << bits) >> 1)) >> bits);
+}

@@ -1,0 +1,96 @@
+/* Pose assembly: input checks, per-half features, MLP or NNS, output transform, the 23-segment pose. */
+#include "sp_infer.h"
+
+#include <stddef.h>
+
+#include "sp_fixed.h"
+#include "sp_kernels.h"
+#include "sp_types.h"
+
+#if SP_MODEL_KIND_ID == 1
+typedef char sp_hist_size_check[(SP_WS_HIST_LEN == SP_NNS_HIST_BINS) ? 1 : -1];
+#endif
+
+int sp_check_quaternion(const int16_t q[4]) {
+    int zero = 1;
+    for (int i = 0; i < 4; i++) {
+        if (q[i] == INT16_MIN) return SP_ERR_INPUT_NAN_LIKE;
+        if (q[i] != 0) zero = 0;
+    }
+    if (zero) return SP_ERR_INPUT_NAN_LIKE;
+    int32_t n2 = 0;
+    for (int i = 0; i < 4; i++) {
+        const int32_t c = q[i];
+        if (c > SP_RANGE_MAX_Q14 || c < -SP_RANGE_MAX_Q14) return SP_ERR_INPUT_RANGE;
+        n2 += c * c; /* |c| <= 16547: fits */
+    }
+    const int32_t dev = n2 - ((int32_t)1 << 28);
+    if (dev > SP_UNIT_TOL_Q28 || dev < -SP_UNIT_TOL_Q28) return SP_ERR_INPUT_NOT_UNIT;
+    return SP_OK;
+}
+
+static void run_half(const sp_model_desc *m, const sp_half_desc *h, const int16_t sensors[][4],
+                     int16_t pose[SP_NUM_SEGMENTS][4], sp_workspace *ws) {
+    const int16_t *pelvis = sensors[h->input_sensors[0]];
+    int16_t *feat = ws->feat.v;
+    int nf = 0;
+    for (int j = 1; j < h->n_inputs; j++) {
+        int16_t *rel = ws->rel[j - 1];
+        sp_qmul_conj(pelvis, sensors[h->input_sensors[j]], rel);
+        int16_t *dst = pose[h->input_segments[j]];
+        for (int c = 0; c < 4; c++) dst[c] = rel[c];
+        sp_canonical(dst);
+        sp_qmul_conj(h->input_ref[nf], rel, feat + 4 * nf);
+        sp_canonical(feat + 4 * nf);
+        nf++;
+    }
+    if (h->inclination) {
+        int16_t inc[4];
+        sp_inclination(pelvis, inc);
+        sp_qmul_conj(h->input_ref[nf], inc, feat + 4 * nf);
+        sp_canonical(feat + 4 * nf);
+        nf++;
+    }
+    if (h->n_outputs == 0) return;
+    const int16_t *y;
+    if (m->kind == SP_KIND_MLP) {
+        const int in_pad = h->layers[0].in_pad;
+        for (int i = 4 * nf; i < in_pad; i++) feat[i] = 0;
+        const int16_t *x = feat;
+        for (int l = 0; l < h->n_layers; l++) {
+            int16_t *out = ws->act[l & 1].v;
+            sp_dense(&h->layers[l], x, out);
+            x = out;
+        }
+        y = x;
+    } else {
+        int32_t dmax;
+        uint16_t nearest;
+        const int k = sp_nns_select(feat, (uint8_t)nf, h->proto_in, h->n_protos, h->k, m->angle_table, ws->dist,
+                                    ws->hist, ws->sel, &dmax, &nearest);
+        sp_nns_weights(ws->dist, ws->sel, (uint16_t)k, dmax, ws->w);
+        sp_nns_blend(h->proto_out, h->n_outputs, ws->sel, ws->w, (uint16_t)k, nearest, ws->acc, ws->act[0].v);
+        y = ws->act[0].v;
+    }
+    for (int o = 0; o < h->n_outputs; o++) {
+        int16_t u[4];
+        int16_t *dst = pose[h->output_segments[o]];
+        sp_normalize(y + 4 * o, u);
+        sp_qmul(h->output_ref[o], u, dst);
+        sp_canonical(dst);
+    }
+}
+
+int sp_infer(const int16_t sensors_q14[][4], int16_t pose_q14[SP_NUM_SEGMENTS][4], sp_workspace *ws) {
+    if (sensors_q14 == NULL || pose_q14 == NULL || ws == NULL) return SP_ERR_NULL;
+    const sp_model_desc *m = sp_model_desc_get();
+    for (int s = 0; s < m->n_sensors; s++) {
+        const int rc = sp_check_quaternion(sensors_q14[s]);
+        if (rc != SP_OK) return rc;
+    }
+    pose_q14[0][0] = SP_Q_ONE;
+    pose_q14[0][1] = pose_q14[0][2] = pose_q14[0][3] = 0;
+    run_half(m, m->halves[0], sensors_q14, pose_q14, ws);
+    run_half(m, m->halves[1], sensors_q14, pose_q14, ws);
+    return SP_OK;
+}

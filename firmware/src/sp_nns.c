@@ -1,0 +1,110 @@
+/* Nearest-neighbour search (paper eqs. 1-3) in fixed point; see codegen/golden.py. */
+#include "sp_fixed.h"
+#include "sp_kernels.h"
+
+static int32_t dot_q28(const int16_t *a, const int16_t *b) {
+#if SP_HAVE_SIMD && !defined(SP_EMULATE_SIMD)
+    return SP_SMLAD(sp_ld32(a), sp_ld32(b), SP_SMUAD(sp_ld32(a + 2), sp_ld32(b + 2)));
+#else
+    return (int32_t)a[0] * b[0] + (int32_t)a[1] * b[1] + (int32_t)a[2] * b[2] + (int32_t)a[3] * b[3];
+#endif
+}
+
+/* smallest value v such that at least `need` entries (of those passing the filter) are <= v:
+ * found with one histogram of SP_NNS_HIST_BINS bins; *below gets the count strictly below v's bin */
+static uint32_t hist_find(const uint16_t *hist, uint32_t need, uint32_t *below) {
+    uint32_t cum = 0, b = 0;
+    for (; b < SP_NNS_HIST_BINS - 1; b++) {
+        if (cum + hist[b] >= need) break;
+        cum += hist[b];
+    }
+    *below = cum;
+    return b;
+}
+
+int sp_nns_select(const int16_t *x, uint8_t n_features, const int16_t *protos, uint16_t n_protos, uint16_t k,
+                  const uint16_t *angle_table, int32_t *dist, uint16_t *hist, uint16_t *sel, int32_t *dmax,
+                  uint16_t *nearest) {
+    const uint32_t stride = 4u * n_features;
+    int32_t best = INT32_MAX, worst = 0;
+    uint16_t best_i = 0;
+    for (uint32_t p = 0; p < n_protos; p++) {
+        const int16_t *pp = protos + p * stride;
+        int32_t d = 0;
+        for (int s = 0; s < n_features; s++) {
+            int32_t dot = dot_q28(x + 4 * s, pp + 4 * s);
+            if (dot < 0) dot = -dot;
+            d += sp_angle_q13((uint32_t)dot, angle_table);
+        }
+        dist[p] = d;
+        if (d < best) {
+            best = d;
+            best_i = (uint16_t)p;
+        }
+        if (d > worst) worst = d;
+    }
+    *nearest = best_i;
+    if (k >= n_protos) {
+        for (uint32_t p = 0; p < n_protos; p++) sel[p] = (uint16_t)p;
+        *dmax = worst;
+        return n_protos;
+    }
+    /* radix select of the k-th smallest distance: high bits, then low bits within the bin */
+    for (int b = 0; b < SP_NNS_HIST_BINS; b++) hist[b] = 0;
+    for (uint32_t p = 0; p < n_protos; p++) hist[(uint32_t)dist[p] >> SP_NNS_HIST_BITS]++;
+    uint32_t below_hi, below_lo;
+    const uint32_t hi = hist_find(hist, k, &below_hi);
+    for (int b = 0; b < SP_NNS_HIST_BINS; b++) hist[b] = 0;
+    for (uint32_t p = 0; p < n_protos; p++) {
+        if (((uint32_t)dist[p] >> SP_NNS_HIST_BITS) == hi) hist[dist[p] & (SP_NNS_HIST_BINS - 1)]++;
+    }
+    const uint32_t lo = hist_find(hist, k - below_hi, &below_lo);
+    const int32_t vk = (int32_t)((hi << SP_NNS_HIST_BITS) | lo);
+    uint32_t ties = k - below_hi - below_lo; /* entries equal to vk to take, lowest index first */
+    int n = 0;
+    for (uint32_t p = 0; p < n_protos; p++) {
+        const int32_t d = dist[p];
+        if (d < vk) {
+            sel[n++] = (uint16_t)p;
+        } else if (d == vk && ties) {
+            sel[n++] = (uint16_t)p;
+            ties--;
+        }
+    }
+    *dmax = vk;
+    return n;
+}
+
+void sp_nns_weights(const int32_t *dist, const uint16_t *sel, uint16_t k, int32_t dmax, uint16_t *w) {
+    uint64_t total = 0;
+    for (int l = 0; l < k; l++) total += (uint64_t)(dmax - dist[sel[l]]);
+    if (total == 0) {
+        for (int l = 0; l < k; l++) w[l] = (uint16_t)((1u << 15) / k);
+        return;
+    }
+    for (int l = 0; l < k; l++) {
+        const uint64_t u = (uint64_t)(dmax - dist[sel[l]]);
+        w[l] = (uint16_t)(((u << 15) + total / 2) / total);
+    }
+}
+
+void sp_nns_blend(const int16_t *proto_out, uint8_t n_outputs, const uint16_t *sel, const uint16_t *w,
+                  uint16_t k, uint16_t nearest, int32_t *acc, int16_t *y) {
+    const uint32_t stride = 4u * n_outputs;
+    for (uint32_t i = 0; i < stride; i++) acc[i] = 0;
+    const int16_t *first = proto_out + nearest * stride;
+    for (int l = 0; l < k; l++) {
+        const int32_t wl = w[l];
+        if (wl == 0) continue; /* adds nothing (the farthest selected always has weight 0) */
+        const int16_t *p = proto_out + sel[l] * stride;
+        for (int o = 0; o < n_outputs; o++) {
+            const int16_t *q = p + 4 * o;
+            const int32_t s = dot_q28(q, first + 4 * o) < 0 ? -wl : wl;
+            acc[4 * o] += s * q[0];
+            acc[4 * o + 1] += s * q[1];
+            acc[4 * o + 2] += s * q[2];
+            acc[4 * o + 3] += s * q[3];
+        }
+    }
+    for (uint32_t i = 0; i < stride; i++) y[i] = sp_sat16(((int64_t)acc[i] + (1 << 14)) >> 15);
+}
