@@ -124,9 +124,9 @@ def make_subject(rng: np.random.Generator, index: int) -> Subject:
     ends = scaled_ends(height) * prop[:, None]
     style_offset = np.zeros(sm.C)
     style_offset[: sm.NJ] = rng.normal(0.0, 2.0, sm.NJ)
-    style_offset[sm.CH_PITCH] = rng.normal(0.0, 2.5)
+    style_offset[sm.CH_PITCH] = rng.normal(0.0, 2.0)
     gain = np.ones(sm.C)
-    gain[: sm.NJ + 3] = np.clip(rng.normal(1.0, 0.08, sm.NJ + 3), 0.8, 1.2)
+    gain[: sm.NJ + 3] = np.clip(rng.normal(1.0, 0.05, sm.NJ + 3), 0.9, 1.1)
     npose = np.zeros(sm.C)
     npose[: sm.NJ] = rng.normal(0.0, 0.8, sm.NJ)
     npose[sm.CH_PITCH] = rng.normal(0.0, 1.0)

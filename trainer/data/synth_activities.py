@@ -212,10 +212,10 @@ JACKS = Pattern("jacks", {
     "lift": [(0, 0), (0.15, 0), (0.25, 0.08), (0.35, 0), (0.65, 0), (0.75, 0.08), (0.85, 0)],
 }, mode="same")  # fmt: skip
 CRAWL = Pattern("crawl", {
-    "pelvis.pitch": [(0, 64), (0.25, 62), (0.5, 64), (0.75, 62)],
-    "hip.flex": [(0, 78), (0.5, 52)], "knee.flex": [(0, 95), (0.25, 108), (0.5, 92), (0.75, 88)],
-    "ankle.dorsi": -35, "shoulder.flex": [(0, 50), (0.5, 78)],
-    "elbow.flex": [(0, 8), (0.25, 20), (0.5, 8)], "elbow.pron": 70, "wrist.flex": -55, "shoulder.abd": 8,
+    "pelvis.pitch": [(0, 71), (0.25, 69), (0.5, 71), (0.75, 69)],
+    "hip.flex": [(0, 83), (0.5, 60)], "knee.flex": [(0, 118), (0.25, 118), (0.5, 100), (0.75, 106)],
+    "ankle.dorsi": -45, "shoulder.flex": [(0, 62), (0.5, 80)],
+    "elbow.flex": [(0, 4), (0.25, 14), (0.5, 4)], "elbow.pron": 70, "wrist.flex": -55, "shoulder.abd": 8,
     "neck.flex": -30, "trunk.flex": -3, "trunk.twist": [(0, 4), (0.5, -4)], "pelvis.roll": [(0, 3), (0.5, -3)],
     "v.fwd": 0.35,
 })  # fmt: skip
@@ -426,8 +426,8 @@ def throws(ctx: Ctx, n: int) -> np.ndarray:
 def crawling(ctx: Ctx, n: int) -> np.ndarray:
     kneel = {"pelvis.pitch": 30, "hip.flex": 40, "knee.flex": 100, "ankle.dorsi": -35, "trunk.flex": 20,
              "shoulder.flex": 40, "neck.flex": -10}  # fmt: skip
-    four = {"pelvis.pitch": 63, "hip.flex": 65, "knee.flex": 95, "ankle.dorsi": -35, "shoulder.flex": 64,
-            "elbow.flex": 10, "elbow.pron": 70, "wrist.flex": -55, "neck.flex": -30, "trunk.flex": -3}  # fmt: skip
+    four = {"pelvis.pitch": 70, "hip.flex": 71, "knee.flex": 108, "ankle.dorsi": -45, "shoulder.flex": 71,
+            "elbow.flex": 8, "elbow.pron": 70, "wrist.flex": -55, "neck.flex": -30, "trunk.flex": -3}  # fmt: skip
     rest = pose(ctx.stand, four)
     down = int(min(2.5 * ctx.rate, n * 0.25))
     up = int(min(2.5 * ctx.rate, n * 0.25))
@@ -554,7 +554,7 @@ def kneeling(ctx: Ctx, n: int) -> np.ndarray:
     """Trial 15: kneel down and tie the shoelaces (alternating sides over repetitions)."""
     s = ctx.side()
     kneel = _side_keys({"pelvis.pitch": 10, "r_hip.flex": 100, "r_knee.flex": 100, "r_ankle.dorsi": 10,
-                        "l_hip.flex": -5, "l_knee.flex": 95, "l_ankle.dorsi": -40, "l_toe.ext": 50,
+                        "l_hip.flex": -5, "l_knee.flex": 80, "l_ankle.dorsi": -40, "l_toe.ext": 50,
                         "trunk.flex": 20}, s)  # fmt: skip
     tie = _with(kneel, pelvis__pitch=25, trunk__flex=55, shoulder__flex=75, elbow__flex=50, neck__flex=25,
                 wrist__flex=20, **{("r" if s == "R" else "l") + "_hip__flex": 115,
