@@ -91,7 +91,7 @@ ERROR_TEXT = {
 
 # Detail values of ERROR BAD_INPUT: the sp_infer error codes, negated (see docs/protocol.md).
 KIND_NAMES = {0: "mlp", 1: "nns"}
-CYCLE_UNITS = {0: "cycles", 1: "ns", 2: "instructions"}
+CYCLE_UNITS = {0: "cycles", 1: "us", 2: "instructions"}
 
 
 # ---------------------------------------------------------------------------------------------
