@@ -34,7 +34,7 @@ def _dist_to(db: np.ndarray, feats: np.ndarray) -> np.ndarray:
 def farthest_point(features: np.ndarray, p: int, seed: int = 0) -> np.ndarray:
     """Indices of ``p`` frames chosen by farthest-point sampling under eq. 1."""
     db = nns.as_database(features)
-    n = db.shape[1]
+    n = nns.database_size(db)
     rng = np.random.default_rng(seed)
     chosen = [int(rng.integers(n))]
     mind = _dist_to(db, features[chosen[0]])
@@ -48,7 +48,7 @@ def farthest_point(features: np.ndarray, p: int, seed: int = 0) -> np.ndarray:
 def kmeanspp_seeds(features: np.ndarray, p: int, seed: int = 0) -> np.ndarray:
     """k-means++ seeding under eq. 1 (probability proportional to squared distance)."""
     db = nns.as_database(features)
-    n = db.shape[1]
+    n = nns.database_size(db)
     rng = np.random.default_rng(seed)
     chosen = [int(rng.integers(n))]
     mind = _dist_to(db, features[chosen[0]]).astype(np.float64)

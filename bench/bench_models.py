@@ -1,0 +1,175 @@
+"""Learner speed and storage, as ratios against baselines run in the same process (one core).
+
+    python bench/bench_models.py [--n 124000] [--k 500] [--queries 200]
+
+* NNS: one query against an N-pose database, k neighbours: the vectorised search of
+  ``trainer/models/nns.py`` (float32 matrix products, argpartition) against a straightforward
+  per-query implementation (float64 distances with a Python loop over features, full ``np.argsort``),
+  both including eq. 3 weights and the eq. 2 average.
+* MLP (250, 100): one sample in numpy and in onnxruntime, and per sample in a batch of 1024.
+* Storage of each model in bytes, float and quantised.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+from sparsepose.trainer import quaternion as qt  # noqa: E402
+from sparsepose.trainer.body import sensor_configuration  # noqa: E402
+from sparsepose.trainer.models import nns  # noqa: E402
+from sparsepose.trainer.models.features import HalfLayout  # noqa: E402
+from sparsepose.trainer.models.model import DenseLayer, HalfModel, mlp_forward  # noqa: E402
+
+
+def naive_query(query: np.ndarray, feats: np.ndarray, outputs: np.ndarray, k: int) -> np.ndarray:
+    """The straightforward reference: all distances in float64, loop over features, full sort."""
+    d = np.zeros(feats.shape[0])
+    for s in range(feats.shape[1]):
+        dot = np.abs(feats[:, s].astype(np.float64) @ query[s].astype(np.float64))
+        d += 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
+    d /= feats.shape[1]
+    order = np.argsort(d)[:k]
+    sel = d[order]
+    w = (sel.max() - sel) / max((sel.max() - sel).sum(), 1e-300)
+    neigh = qt.align_signs(outputs[order].astype(np.float64), outputs[order[0]])
+    return qt.normalize(np.einsum("k,koc->oc", w, neigh))
+
+
+def _time(fn, repeat: int) -> float:
+    """Median seconds per call."""
+    fn()
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def synthetic_features(n: int, queries: int, incl: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Config A upper-half features and outputs of the synthetic default database (6 subjects at
+    24 Hz); the database is the first ``n`` frames, the queries come from the frames after it."""
+    from sparsepose.trainer.data import synth
+    from sparsepose.trainer.models.features import input_quaternions, mean_pose, output_quaternions, to_reference
+
+    minutes = (n + 20 * queries) / 6 / 60 / 24 * 1.02
+    ds = synth.generate(subjects=6, minutes=minutes, rate=24.0, seed=0)
+    layout = HalfLayout.of(sensor_configuration("A"), "upper", incl)
+    world = np.asarray(ds.quat, dtype=np.float64)
+    f = input_quaternions(layout, world)
+    o = output_quaternions(layout, world)
+    feats = to_reference(f, mean_pose(f[:n:10])).astype(np.float32)
+    outs = to_reference(o, mean_pose(o[:n:10])).astype(np.float32)
+    return feats[:n], outs[:n], feats[n::20][:queries].astype(np.float64)
+
+
+def bench_nns(n: int, k: int, incl: bool, queries: int) -> dict:
+    feats, outs, qs = synthetic_features(n, queries, incl)
+    s = feats.shape[1]
+    queries = len(qs)
+    db = nns.as_database(feats)
+    it = iter(range(10**9))
+
+    def fast() -> np.ndarray:
+        q = qs[next(it) % queries]
+        return nns.predict(q[None], db, outs, k)[0]
+
+    def slow() -> np.ndarray:
+        q = qs[next(it) % queries]
+        return naive_query(q, feats, outs, k)
+
+    diff = max(float(np.abs(qt.canonical(nns.predict(qs[i : i + 1], db, outs, k)[0])
+                            - qt.canonical(naive_query(qs[i], feats, outs, k))).max()) for i in range(5))
+    t_fast, t_slow = _time(fast, queries), _time(slow, max(10, queries // 10))
+    t_batch = _time(lambda: nns.predict(qs[:64], db, outs, k), 3) / 64
+    return {"S": s, "fast_ms": t_fast * 1e3, "naive_ms": t_slow * 1e3, "ratio": t_slow / t_fast,
+            "batched_ms": t_batch * 1e3, "max_diff": diff}
+
+
+def _mlp_half(rng: np.random.Generator) -> HalfModel:
+    layout = HalfLayout.of(sensor_configuration("A"), "upper", False)
+    sizes = (layout.n_features * 4, 250, 100, len(layout.outputs) * 4)
+    layers = [DenseLayer((rng.normal(size=(b, a)) / np.sqrt(a)).astype(np.float32),
+                         (0.1 * rng.normal(size=b)).astype(np.float32), i < len(sizes) - 2)
+              for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True))]
+    ident = np.tile(qt.IDENTITY, (layout.n_features, 1)).astype(np.float32)
+    return HalfModel(layout, ident, np.tile(qt.IDENTITY, (len(layout.outputs), 1)).astype(np.float32), layers)
+
+
+def bench_mlp(rng: np.random.Generator) -> dict:
+    from sparsepose.trainer.models.onnx_export import half_graph
+
+    hm = _mlp_half(rng)
+    x1 = rng.normal(size=(1, hm.n_inputs)).astype(np.float32)
+    xb = rng.normal(size=(1024, hm.n_inputs)).astype(np.float32)
+    layers32 = [(la.weight, la.bias, la.hidden) for la in hm.layers]
+
+    def np32(x: np.ndarray) -> np.ndarray:
+        for w, b, hidden in layers32:
+            x = x @ w.T + b
+            if hidden:
+                np.clip(x, -1.0, 1.0, out=x)
+        return x
+
+    out = {"numpy64_1_us": _time(lambda: mlp_forward(hm.layers, x1), 2000) * 1e6,
+           "numpy32_1_us": _time(lambda: np32(x1), 2000) * 1e6,
+           "numpy32_batch_us": _time(lambda: np32(xb), 50) / 1024 * 1e6}
+    try:
+        import onnxruntime as ort
+    except ImportError:
+        return out
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    opts.inter_op_num_threads = 1
+    sess = ort.InferenceSession(half_graph(hm, "upper").SerializeToString(), opts,
+                                providers=["CPUExecutionProvider"])
+    out["onnxruntime_1_us"] = _time(lambda: sess.run(["raw"], {"features": x1}), 2000) * 1e6
+    out["onnxruntime_batch_us"] = _time(lambda: sess.run(["raw"], {"features": xb}), 50) / 1024 * 1e6
+    return out
+
+
+def storage(n_features: int, n_out: int, hidden: tuple[int, ...], n_db: int) -> list[tuple[str, int, int]]:
+    """(model, float bytes, quantised bytes) for one half."""
+    sizes = (n_features * 4, *hidden, n_out * 4)
+    w = sum(a * b for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+    b = sum(sizes[1:])
+    mlp = (f"MLP {sizes}", 4 * (w + b), w + 4 * b + 8 * b)  # int8 weights, int32 bias, M and shift
+    rows = [mlp]
+    for p in (n_db, 4000, 1000, 300):
+        per = (n_features + n_out) * 4
+        rows.append((f"NNS P={p}", 4 * per * p, 2 * per * p))
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=124_000)
+    ap.add_argument("--k", type=int, default=500)
+    ap.add_argument("--queries", type=int, default=200)
+    args = ap.parse_args()
+    rng = np.random.default_rng(0)
+    print(f"NNS, one query, N={args.n}, k={args.k}, one core (median); synthetic data, config A upper half,")
+    print("S = 2 features (upper arms) or 3 (with the pelvis inclination)")
+    print(f"{'S':>3} {'fast ms':>9} {'naive ms':>9} {'ratio':>7} {'batched ms/q':>13} {'max |diff|':>11}")
+    for incl in (False, True):
+        r = bench_nns(args.n, args.k, incl, args.queries)
+        print(f"{r['S']:>3} {r['fast_ms']:>9.3f} {r['naive_ms']:>9.3f} {r['ratio']:>6.1f}x "
+              f"{r['batched_ms']:>13.3f} {r['max_diff']:>11.2e}")
+    print("\nMLP (250, 100), config A upper half, one core (median, microseconds per sample)")
+    for key, val in bench_mlp(rng).items():
+        print(f"  {key:<22} {val:>9.1f}")
+    print("\nStorage per half (config A upper: 2 features, 7 outputs), bytes")
+    print(f"  {'model':<34} {'float32':>12} {'quantised':>12}")
+    for name, f, q in storage(2, 7, (250, 100), args.n):
+        print(f"  {name:<34} {f:>12,} {q:>12,}")
+
+
+if __name__ == "__main__":
+    main()
