@@ -1,9 +1,213 @@
-"""Command-line registration for this area (filled in by its issue)."""
+"""``sparsepose device start|info``, ``sparsepose verify`` and ``sparsepose stream`` (docs/protocol.md 6)."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import signal
+import sys
+from pathlib import Path
+
+from sparsepose.trainer.errors import SparseposeError
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # noqa: ARG001
+def _int_id(text: str) -> int:
+    try:
+        return int(text, 0)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a CAN identifier (e.g. 0x6A0)") from exc
+
+
+def _link_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("url", nargs="?", help="device URL: /dev/pts/N, socket://127.0.0.1:PORT, can://slcan/CHANNEL")
+    p.add_argument("--can-interface", help="python-can interface (slcan, socketcan, pcan, ...)")
+    p.add_argument("--can-channel", help="python-can channel (for slcan: a serial port, pty or socket:// URL)")
+    p.add_argument("--can-bitrate", type=int, default=500000, help="CAN bit rate (default 500000)")
+    p.add_argument("--can-tx-id", type=_int_id, default=None, help="ISO-TP id host -> device (default 0x6A0)")
+    p.add_argument("--can-rx-id", type=_int_id, default=None, help="ISO-TP id device -> host (default 0x6A8)")
+    p.add_argument("--timeout", type=float, default=1.0, help="seconds to wait for each reply (default 1)")
+    p.add_argument("--retries", type=int, default=2, help="retries of an unanswered request (default 2)")
+
+
+def open_client(args: argparse.Namespace):
+    from .client import DeviceClient
+    from .transports import open_transport
+
+    if args.timeout <= 0 or args.retries < 0:
+        raise SparseposeError("--timeout must be > 0 and --retries >= 0")
+    transport = open_transport(args.url, can_interface=args.can_interface, can_channel=args.can_channel,
+                               can_bitrate=args.can_bitrate, can_tx_id=args.can_tx_id, can_rx_id=args.can_rx_id)
+    return DeviceClient(transport, timeout=args.timeout, retries=args.retries)
+
+
+# ------------------------------------------------------------------------------ device start/info
+def _cmd_start(args: argparse.Namespace) -> int:
+    from . import emulator
+
+    root = Path(args.build_dir) if args.build_dir else emulator.default_build_root()
+    last = root / f"last-{args.target}"
+    if args.model:
+        binary = emulator.build_device(args.model, args.target, root)
+        root.mkdir(parents=True, exist_ok=True)
+        last.write_text(str(binary))
+    elif last.exists() and Path(last.read_text().strip()).exists():
+        binary = Path(last.read_text().strip())
+    else:
+        raise SparseposeError(f"no device built yet for {args.target}; pass --model MODEL.spz")
+    dev = emulator.start_device(binary, args.target, args.link, tcp=args.tcp, port=args.port)
+    print(dev.url, flush=True)
+    print(f"device {args.target} ({args.link}) running; Ctrl-C stops it", file=sys.stderr, flush=True)
+    stop = {"now": False}
+
+    def _term(*_: object) -> None:
+        stop["now"] = True
+
+    signal.signal(signal.SIGTERM, _term)
+    try:
+        while not stop["now"]:
+            if not dev.alive():
+                raise SparseposeError(f"the device exited with code {dev.process.returncode}")
+            try:
+                dev.process.wait(timeout=0.2)
+            except Exception:  # noqa: BLE001 - subprocess.TimeoutExpired: still running
+                pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        dev.stop()
+        print("device stopped", file=sys.stderr)
+    return 0
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    client = open_client(args)
+    try:
+        info = client.hello()
+    finally:
+        client.close()
+    if args.json:
+        print(json.dumps(info.to_json(), indent=1))
+        return 0
+    j = info.to_json()
+    print(f"device at {client.url}: protocol {j['protocol_version']}, firmware {j['firmware_version']}, "
+          f"target {j['build_target']}")
+    print(f"  model {j['model_hash']} ({j['kind']}), sensors {j['sensor_config']}: {', '.join(j['sensor_segments'])}")
+    for half, h in j["halves"].items():
+        shape = "-".join(map(str, h["dims"])) if h["dims"] else f"{h['n_prototypes']} prototypes, k={h['k']}"
+        print(f"  {half}: {h['n_features']} feature and {h['n_outputs']} output quaternions, {shape}")
+    print(f"  Q{j['q_frac_bits']}, pelvis inclination {'on' if j['pelvis_inclination'] else 'off'}, "
+          f"cycles in {j['cycle_unit']}" + (f" at {j['cpu_hz']} Hz" if j["cpu_hz"] else ""))
+    return 0
+
+
+# ------------------------------------------------------------------------------ verify
+def _cmd_verify(args: argparse.Namespace) -> int:
+    from sparsepose.trainer.fileio import check_writable
+    from sparsepose.trainer.models.modelfile import load_model
+
+    from . import verify as V
+
+    if args.frames < 1:
+        raise SparseposeError("--frames must be at least 1")
+    if args.junit:
+        check_writable(Path(args.junit), args.force)
+    model = load_model(args.model)
+    model.meta.setdefault("path", str(args.model))
+    frames = V.load_check_frames(model, args.data, args.frames)
+    client = open_client(args)
+    try:
+        result = V.verify(client, model, frames, tolerance_deg=args.tolerance_deg,
+                          progress=not args.json and sys.stderr.isatty())
+    finally:
+        client.close()
+    if args.junit:
+        V.write_junit(result, args.junit, overwrite=args.force)
+    print(json.dumps(result, indent=1) if args.json else V.summary_text(result))
+    return 0 if result["passed"] else 1
+
+
+# ------------------------------------------------------------------------------ stream
+def _cmd_stream(args: argparse.Namespace) -> int:
+    import numpy as np
+    from sparsepose.codegen import golden
+    from sparsepose.trainer.data.dataset import load
+    from sparsepose.trainer.fileio import atomic_path, check_writable
+    from sparsepose.trainer.quaternion import relative
+
+    from .stream import run_stream
+
+    if args.out:
+        check_writable(Path(args.out), args.force)
+    ds = load(args.data)
+    if not 0 <= args.trial < len(ds.trials):
+        raise SparseposeError(f"--trial {args.trial}: {args.data} has trials 0..{len(ds.trials) - 1}")
+    tr = ds.trials[args.trial]
+    stop = tr.stop if args.frames is None else min(tr.stop, tr.start + args.frames)
+    world = np.asarray(ds.quat[tr.start:stop], dtype=np.float64)
+    client = open_client(args)
+    try:
+        info = client.hello()
+        idx = [ds_seg for ds_seg in info.sensor_segments]
+        from sparsepose.trainer.body import SEGMENT_INDEX
+
+        sensors = world[:, [SEGMENT_INDEX[s] for s in idx]]
+        sensors = golden.quantize_q14(sensors / np.linalg.norm(sensors, axis=-1, keepdims=True)).astype(np.int16)
+        reference = relative(world[:, :1], world)
+        print(f"streaming trial {args.trial} ({tr.name}, {len(world)} frames) at {args.rate} Hz to {client.url}",
+              file=sys.stderr)
+        res = run_stream(client, sensors, args.rate, reference=reference, display=not args.json)
+    finally:
+        client.close()
+    if args.out:
+        with atomic_path(args.out, overwrite=args.force) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, poses=res.poses.astype(np.float32), reference=reference.astype(np.float32))
+    report = res.to_json()
+    print(json.dumps(report, indent=1) if args.json else
+          f"sent {res.sent}, answered {res.answered}, late {res.late}, lost {res.lost}, restarts {res.restarts}; "
+          f"mean error vs recording {res.mean_angle_deg:.2f} deg; latency p50 {res.latency_ms_p50:.2f} ms, "
+          f"p99 {res.latency_ms_p99:.2f} ms; device {res.device_stats}")
+    return 0 if res.lost == 0 and res.answered == res.sent else 1
+
+
+def register(sub: argparse._SubParsersAction) -> None:
     """Add this area's subcommands to the ``sparsepose`` parser."""
+    from .emulator import LINKS, TARGETS
+
+    dev = sub.add_parser("device", help="emulated devices and device information")
+    dsub = dev.add_subparsers(dest="device_command", metavar="ACTION")
+    start = dsub.add_parser("start", help="build (if needed) and start an emulated device; prints its URL")
+    start.add_argument("--target", choices=TARGETS, default="host")
+    start.add_argument("--link", choices=LINKS, default="serial")
+    start.add_argument("--model", help="model file (.spz) to build the device for")
+    start.add_argument("--tcp", action="store_true", help="host target: listen on TCP instead of a pty")
+    start.add_argument("--port", type=int, default=None, help="TCP port (default: any free one)")
+    start.add_argument("--build-dir", help="where builds go (default $TMPDIR/sparsepose-device)")
+    start.set_defaults(func=_cmd_start)
+    info = dsub.add_parser("info", help="ask a device for its INFO (firmware, model signature)")
+    _link_args(info)
+    info.add_argument("--json", action="store_true")
+    info.set_defaults(func=_cmd_info)
+    dev.set_defaults(func=lambda a: (dev.print_help(), 2)[1])
+
+    ver = sub.add_parser("verify", help="check a device against a model: bit-exact and float tolerance")
+    _link_args(ver)
+    ver.add_argument("--model", required=True, help="model file (.spz)")
+    ver.add_argument("--data", help="dataset (.spd) to take held-out test frames from")
+    ver.add_argument("--frames", type=int, default=200, help="number of test frames (default 200)")
+    ver.add_argument("--tolerance-deg", type=float, default=5.0, help="max angle to the float model (default 5)")
+    ver.add_argument("--json", action="store_true", help="print one JSON object (docs/protocol.md 6.1)")
+    ver.add_argument("--junit", help="also write a JUnit XML report")
+    ver.add_argument("--force", action="store_true", help="overwrite an existing --junit file")
+    ver.set_defaults(func=_cmd_verify)
+
+    st = sub.add_parser("stream", help="stream a recorded trial through a device at a rate")
+    _link_args(st)
+    st.add_argument("--data", required=True, help="dataset (.spd)")
+    st.add_argument("--trial", type=int, default=0, help="trial index (default 0)")
+    st.add_argument("--rate", type=float, default=60.0, help="frames per second (default 60)")
+    st.add_argument("--frames", type=int, default=None, help="stop after this many frames")
+    st.add_argument("--out", help="save the poses (.npz)")
+    st.add_argument("--json", action="store_true")
+    st.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    st.set_defaults(func=_cmd_stream)

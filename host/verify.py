@@ -1,0 +1,215 @@
+"""``sparsepose verify``: prove that a device computes what the model computes.
+
+Checks, in order: the device's model signature equals the model file's (else a clear refusal);
+every test frame's device pose equals the golden integer model's bit for bit; the device poses are
+within ``tolerance_deg`` of the float model (quaternion angle; joint position delta reported); the
+link was healthy (CRC errors, retries, timeouts reported). docs/protocol.md 6.1 has the JSON schema.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from sparsepose.trainer.errors import SparseposeError
+
+from . import protocol as P
+from .client import DeviceClient, DeviceRejected
+
+DEFAULT_TOLERANCE_DEG = 5.0
+
+
+@dataclass
+class CheckFrames:
+    world: np.ndarray  # (N, 23, 4) float world orientations
+    offsets: np.ndarray  # (N, 23, 3) segment offsets for forward kinematics
+    source: str
+
+
+def signature_mismatch(model, info: P.DeviceInfo) -> list[str]:
+    """Differences between a model file and a device's INFO (empty when they match)."""
+    diffs = []
+    if info.model_hash != model.content_hash:
+        diffs.append(f"model hash: device {info.model_hash[:16]}…, file {model.content_hash[:16]}…")
+    if info.kind != model.kind:
+        diffs.append(f"kind: device {info.kind}, file {model.kind}")
+    if tuple(info.sensor_segments) != tuple(model.config.segments):
+        diffs.append(f"sensors: device {','.join(info.sensor_segments)}, file {','.join(model.config.segments)}")
+    if info.pelvis_inclination != bool(model.pelvis_inclination):
+        diffs.append("pelvis inclination feature differs")
+    if info.q_frac_bits != 14:
+        diffs.append(f"Q format: device Q{info.q_frac_bits}, file Q14")
+    return diffs
+
+
+def load_check_frames(model, data: str | None, frames: int, seed: int = 0) -> CheckFrames:
+    """A held-out slice of ``data`` (subjects the model was not trained on, when there are any), or
+    synthetic movement generated for the check."""
+
+    if data:
+        from sparsepose.trainer.data.dataset import load
+
+        ds = load(data)
+        trained = set(model.meta.get("training_subjects", []))
+        subj = ds.frame_subject()
+        held = [i for i, s in enumerate(ds.subjects) if s not in trained]
+        idx = np.flatnonzero(np.isin(subj, held)) if held else np.arange(ds.frames)
+        what = "held-out subjects " + ",".join(ds.subjects[i] for i in held) if held else "all subjects"
+        if len(idx) == 0:
+            raise SparseposeError(f"{data} has no frames")
+        pick = idx[np.linspace(0, len(idx) - 1, min(frames, len(idx))).round().astype(int)]
+        return CheckFrames(np.asarray(ds.quat[pick], dtype=np.float64), np.asarray(ds.offsets[subj[pick]]),
+                          f"{data} ({what}, {len(pick)} frames)")
+    from sparsepose.trainer.models import toy
+
+    ds = toy.generate(subjects=1, frames_per_subject=max(frames, 2), seed=1000 + seed)
+    pick = np.arange(min(frames, ds.frames))
+    return CheckFrames(np.asarray(ds.quat[pick], dtype=np.float64), np.asarray(ds.offsets[ds.frame_subject()[pick]]),
+                      f"generated movement (toy generator, seed {1000 + seed}, {len(pick)} frames)")
+
+
+def _pct(x: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(x) * 1e3, q)) if x else float("nan")
+
+
+def verify(client: DeviceClient, model, frames: CheckFrames, tolerance_deg: float = DEFAULT_TOLERANCE_DEG,
+           pings: int = 20, progress: bool = False) -> dict:
+    from sparsepose.codegen import golden
+    from sparsepose.trainer.kinematics import joint_positions
+    from sparsepose.trainer.quaternion import angle_between
+
+    info = client.hello()
+    diffs = signature_mismatch(model, info)
+    if diffs:
+        raise SparseposeError(
+            f"the device at {client.url} runs another model than {model.meta.get('path', 'the model file')}: "
+            + "; ".join(diffs) + " — flash/start the device with this model"
+        )
+    im = golden.integer_model(model)
+    sensors = golden.sensors_from_world(im, frames.world)
+    codes = golden.validate(sensors.astype(np.int64))
+    keep = np.flatnonzero(codes == golden.SP_OK)
+    sensors, world, offsets = sensors[keep], frames.world[keep], frames.offsets[keep]
+    if len(sensors) == 0:
+        raise SparseposeError("no valid test frames (every frame has an invalid sensor quaternion)")
+    expected = golden.infer(im, sensors)
+    floats = model.predict(world)
+
+    ping_rtt = [client.ping(bytes(range(16))) for _ in range(pings)]
+    n = len(sensors)
+    device = np.zeros((n, 23, 4), dtype=np.int16)
+    rtt, cycles = [], []
+    failures: list[str] = []
+    device_errors = 0
+    it = range(n)
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc="verify", unit="frame", leave=False)
+    t_start = time.perf_counter()
+    for i in it:
+        t0 = time.perf_counter()
+        try:
+            pose = client.infer(sensors[i])
+        except DeviceRejected as exc:
+            device_errors += 1
+            failures.append(f"frame {i}: {exc}")
+            device[i] = 0
+            continue
+        rtt.append(time.perf_counter() - t0)
+        device[i] = pose.pose
+        cycles.append(pose.cycles)
+    elapsed = time.perf_counter() - t_start
+
+    mismatch = np.any(device != expected, axis=(1, 2))
+    bit_exact = not bool(np.any(mismatch))
+    dq = device.astype(np.float64) / 16384.0
+    dq /= np.maximum(np.linalg.norm(dq, axis=-1, keepdims=True), 1e-12)
+    ang = np.rad2deg(angle_between(dq, floats))
+    pos_dev = joint_positions(dq, offsets)
+    pos_flt = joint_positions(floats, offsets)
+    delta_cm = float(np.mean(np.linalg.norm(pos_dev - pos_flt, axis=-1)) * 100.0)
+    max_ang = float(np.max(ang))
+    if not bit_exact:
+        first = int(np.flatnonzero(mismatch)[0])
+        failures.append(f"{int(mismatch.sum())} of {n} frames differ from the golden integer model (first: {first})")
+    if max_ang > tolerance_deg:
+        failures.append(f"max quaternion angle to the float model {max_ang:.3f} deg > tolerance {tolerance_deg} deg")
+    c = client.counters
+    if c.timeouts:
+        failures.append(f"{c.timeouts} request timeouts")
+    unit = info.cycle_unit
+    result = {
+        "passed": not failures,
+        "bit_exact": bit_exact,
+        "mismatched_frames": int(mismatch.sum()),
+        "frames": int(n),
+        "skipped_invalid_frames": int(len(frames.world) - n),
+        "max_quat_angle_deg": max_ang,
+        "mean_quat_angle_deg": float(np.mean(ang)),
+        "joint_position_delta_cm": delta_cm,
+        "tolerance_deg": float(tolerance_deg),
+        "latency_ms": {"p50": _pct(rtt, 50), "p99": _pct(rtt, 99), "max": _pct(rtt, 100)},
+        "ping_latency_ms": {"p50": _pct(ping_rtt, 50), "p99": _pct(ping_rtt, 99)},
+        "throughput_hz": float(len(rtt) / elapsed) if elapsed > 0 else 0.0,
+        "device_cycles": {"mean": float(np.mean(cycles)) if cycles else 0.0,
+                          "max": int(max(cycles)) if cycles else 0, "unit": unit},
+        "crc_errors": int(c.crc_errors),
+        "timeouts": int(c.timeouts),
+        "retries": int(c.retries),
+        "device_errors": int(device_errors),
+        "link": c.to_json(),
+        "device": info.to_json(),
+        "model_hash": model.content_hash,
+        "source": frames.source,
+        "url": client.url,
+        "failures": failures,
+    }
+    return result
+
+
+def write_junit(result: dict, path: str | Path, overwrite: bool = True) -> Path:
+    from sparsepose.trainer.fileio import atomic_path
+
+    cases = [
+        ("model_signature", None),
+        ("bit_exact_vs_golden", None if result["bit_exact"] else
+         f"{result['mismatched_frames']} of {result['frames']} frames differ"),
+        ("float_tolerance", None if result["max_quat_angle_deg"] <= result["tolerance_deg"] else
+         f"max angle {result['max_quat_angle_deg']:.3f} deg > {result['tolerance_deg']} deg"),
+        ("link_health", None if result["timeouts"] == 0 and result["device_errors"] == 0 else
+         f"{result['timeouts']} timeouts, {result['device_errors']} device errors"),
+    ]
+    failures = sum(1 for _, f in cases if f)
+    suite = ET.Element("testsuite", name="sparsepose.verify", tests=str(len(cases)), failures=str(failures))
+    for name, fail in cases:
+        case = ET.SubElement(suite, "testcase", classname="sparsepose.verify", name=name)
+        if fail:
+            ET.SubElement(case, "failure", message=fail).text = fail
+    ET.SubElement(suite, "system-out").text = json.dumps(result, indent=1)
+    with atomic_path(path, overwrite=overwrite) as tmp:
+        ET.ElementTree(suite).write(tmp, encoding="utf-8", xml_declaration=True)
+    return Path(path)
+
+
+def summary_text(r: dict) -> str:
+    lines = [
+        f"{'PASSED' if r['passed'] else 'FAILED'}: {r['frames']} frames from {r['source']}",
+        f"  device {r['device']['build_target']} fw {r['device']['firmware_version']}, model {r['model_hash'][:16]}…",
+        f"  bit-exact vs golden integer model: {'yes' if r['bit_exact'] else 'NO'} "
+        f"({r['mismatched_frames']} frames differ)",
+        f"  vs float model: max {r['max_quat_angle_deg']:.3f} deg, mean {r['mean_quat_angle_deg']:.3f} deg "
+        f"(tolerance {r['tolerance_deg']} deg), joint position delta {r['joint_position_delta_cm']:.3f} cm",
+        f"  INFER round trip p50 {r['latency_ms']['p50']:.3f} ms, p99 {r['latency_ms']['p99']:.3f} ms, "
+        f"{r['throughput_hz']:.1f}/s; PING p50 {r['ping_latency_ms']['p50']:.3f} ms",
+        f"  device cycles mean {r['device_cycles']['mean']:.0f} {r['device_cycles']['unit']}, "
+        f"max {r['device_cycles']['max']}",
+        f"  link: crc errors {r['crc_errors']}, retries {r['retries']}, timeouts {r['timeouts']}, "
+        f"device errors {r['device_errors']}",
+    ]
+    lines += [f"  failure: {f}" for f in r["failures"]]
+    return "\n".join(lines)
