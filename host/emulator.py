@@ -44,7 +44,6 @@ def check_toolchain(target: str) -> None:
 def build_device(model_path: str | Path, target: str, build_root: str | Path | None = None,
                  extra_make: tuple[str, ...] = ()) -> Path:
     """Codegen the model (once per model hash) and make the device app; returns the binary/image."""
-    from sparsepose.codegen.codegen import generate
     from sparsepose.trainer.models.modelfile import load_model
 
     check_toolchain(target)
@@ -52,10 +51,7 @@ def build_device(model_path: str | Path, target: str, build_root: str | Path | N
     root = Path(build_root) if build_root else default_build_root()
     key = model.content_hash[:16]
     model_dir = root / key / "model"
-    stamp = model_dir / ".complete"
-    if not stamp.exists():
-        generate(model, model_dir, overwrite=True, command=f"sparsepose codegen {model_path} --out {model_dir}")
-        stamp.write_text(model.content_hash + "\n")
+    _codegen_into(model, model_path, model_dir)
     suffix = "-".join(a.replace("=", "") for a in extra_make)
     build = root / key / (f"{target}-device" + (f"-{suffix}" if suffix else ""))
     cmd = ["make", "-s", "-C", str(FIRMWARE_DIR), f"TARGET={target}", f"MODEL_DIR={model_dir}", "APP=device",
@@ -67,6 +63,20 @@ def build_device(model_path: str | Path, target: str, build_root: str | Path | N
     if not out.exists():
         raise SparseposeError(f"the firmware build did not produce {out}")
     return out
+
+
+def _codegen_into(model, model_path: str | Path, model_dir: Path) -> None:
+    """Run codegen into a scratch folder and copy only files that changed (keeps make incremental,
+    and a newer codegen always wins over an older build)."""
+    from sparsepose.codegen.codegen import generate
+
+    model_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=model_dir.parent) as tmp:
+        files = generate(model, tmp, overwrite=True, command=f"sparsepose codegen {model_path} --out {model_dir}")
+        for f in files:
+            dst = model_dir / f.name
+            if not dst.exists() or dst.read_bytes() != f.read_bytes():
+                os.replace(f, dst)
 
 
 def free_port() -> int:
