@@ -310,6 +310,41 @@ def local_translations(bvh: Bvh, index: int, frames: slice | None = None) -> np.
     return t
 
 
+def _axis_matrices(axis: str, rad: np.ndarray) -> np.ndarray:
+    c, s = np.cos(rad), np.sin(rad)
+    m = np.zeros(rad.shape + (3, 3))
+    i = "xyz".index(axis)
+    j, k = (i + 1) % 3, (i + 2) % 3
+    m[..., i, i] = 1.0
+    m[..., j, j] = c
+    m[..., k, k] = c
+    m[..., j, k] = -s
+    m[..., k, j] = s
+    return m
+
+
+def local_matrices(bvh: Bvh, joints: list[int], motion: np.ndarray) -> np.ndarray:
+    """(F, len(joints), 3, 3) local rotation matrices, joints grouped by channel order."""
+    out = np.broadcast_to(np.eye(3), (motion.shape[0], len(joints), 3, 3)).copy()
+    groups: dict[str, tuple[list[int], list[list[int]]]] = {}
+    for n, i in enumerate(joints):
+        j = bvh.joints[i]
+        rot = [(k, c[0].lower()) for k, c in enumerate(j.channels) if c.endswith("rotation")]
+        if not rot:
+            continue
+        seq = "".join(a for _, a in rot)
+        g = groups.setdefault(seq, ([], []))
+        g[0].append(n)
+        g[1].append([j.channel_start + k for k, _ in rot])
+    for seq, (slots, cols) in groups.items():
+        ang = np.radians(motion[:, np.array(cols)])  # (F, m, len(seq))
+        m = _axis_matrices(seq[0], ang[..., 0])
+        for a in range(1, len(seq)):
+            m = m @ _axis_matrices(seq[a], ang[..., a])
+        out[:, slots] = m
+    return out
+
+
 def forward_kinematics(
     bvh: Bvh, joints: list[int] | None = None, frames: slice | None = None, rest: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -319,31 +354,42 @@ def forward_kinematics(
     rest pose (all channels zero, offsets only), returned with F = 1.
     """
     n = len(bvh.joints)
-    need = set(range(n)) if joints is None else {a for i in joints for a in bvh.ancestors(i)}
+    need = sorted(range(n) if joints is None else {a for i in joints for a in bvh.ancestors(i)})
     if rest:
-        nf = 1
+        motion = np.zeros((1, bvh.num_channels))
     else:
-        nf = bvh.frames if frames is None else len(range(*frames.indices(bvh.frames)))
+        motion = bvh.motion if frames is None else bvh.motion[frames]
+    nf = motion.shape[0]
+    slot = {i: k for k, i in enumerate(need)}
+    R = local_matrices(bvh, need, motion)
+    G = np.empty_like(R)
+    P = np.empty((nf, len(need), 3))
+    for k, i in enumerate(need):  # parents precede children in file order
+        j = bvh.joints[i]
+        t = np.broadcast_to(j.offset, (nf, 3)) if rest else _translation(j, motion)
+        if j.parent < 0:
+            G[:, k] = R[:, k]
+            P[:, k] = t
+        else:
+            pk = slot[j.parent]
+            G[:, k] = G[:, pk] @ R[:, k]
+            P[:, k] = P[:, pk] + np.einsum("fab,fb->fa", G[:, pk], t)
     rot = np.full((nf, n, 4), np.nan)
     pos = np.full((nf, n, 3), np.nan)
-    for i in range(n):  # parents precede children in file order
-        if i not in need:
-            continue
-        j = bvh.joints[i]
-        if rest:
-            lq = np.array([[1.0, 0.0, 0.0, 0.0]])
-            lt = j.offset[None, :]
-        else:
-            lq = local_rotations(bvh, i, frames)
-            lt = local_translations(bvh, i, frames)
-        if j.parent < 0:
-            rot[:, i] = lq
-            pos[:, i] = lt
-        else:
-            pq = rot[:, j.parent]
-            rot[:, i] = qt.multiply(pq, lq)
-            pos[:, i] = pos[:, j.parent] + qt.rotate(pq, lt)
+    rot[:, need] = qt.from_matrix(G)
+    pos[:, need] = P
     return rot, pos
+
+
+def _translation(j: Joint, motion: np.ndarray) -> np.ndarray:
+    t = np.broadcast_to(j.offset, (motion.shape[0], 3))
+    keyed = [(k, c) for k, c in enumerate(j.channels) if c.endswith("position")]
+    if not keyed:
+        return t
+    t = t.copy()
+    for k, c in keyed:
+        t[:, "XYZ".index(c[0])] = motion[:, j.channel_start + k]
+    return t
 
 
 def end_site_positions(bvh: Bvh, rot: np.ndarray, pos: np.ndarray, index: int) -> np.ndarray | None:
