@@ -91,6 +91,7 @@ class LayerC:
     in_pad: int
     out_pad: int
     hidden: int
+    min_shift: int
     weight: str
     bias: str
     mult: str
@@ -115,6 +116,7 @@ def _layer_c(prefix: str, layer: QuantizedLayer) -> LayerC:
         in_pad=pad4(n_in),
         out_pad=op,
         hidden=int(layer.hidden),
+        min_shift=int(shift.min()),
         weight=c_values(interleave_weights(layer.weight)),
         bias=c_values(bias, per_line=8),
         mult=c_values(mult, per_line=8),

@@ -138,21 +138,47 @@ def normalize(y: np.ndarray) -> np.ndarray:
     return np.where(r == 0, ident, out)
 
 
+INCL_BITS = 14  # the forward components are scaled to 14 significant bits before the 32-bit maths
+
+
+def bit_length(x: np.ndarray) -> np.ndarray:
+    """Number of significant bits of non-negative integers (0 for 0), exact."""
+    x = _i64(x)
+    n = np.zeros_like(x)
+    for shift in (32, 16, 8, 4, 2, 1):
+        big = (x >> np.int64(shift)) > 0
+        n = np.where(big, n + shift, n)
+        x = np.where(big, x >> np.int64(shift), x)
+    return n + (x > 0)
+
+
 def inclination(p: np.ndarray) -> np.ndarray:
     """Pelvis inclination ``q_z(-yaw) ⊗ q_p`` without trigonometry (yaw from the forward axis).
 
-    ``fx = 1 - 2(y²+z²)``, ``fy = 2(xy + wz)`` (exact Q28), ``h = isqrt(fx²+fy²)`` (Q28, 64-bit),
-    ``cos(yaw/2) = isqrt(((h+fx)·2**27) // h)``, ``sin(yaw/2) = ±isqrt(((h-fx)·2**27) // h)`` with
-    the sign of ``fy`` (``h == 0``: no heading, identity), then the quaternion product.
+    ``fx = 1 - 2(y²+z²)``, ``fy = 2(xy + wz)`` exactly in Q28, both arithmetic-shifted right by
+    ``k = max(0, bits(max(|fx|, |fy|)) - 14)`` (14 significant bits, the precision is relative),
+    ``h = isqrt(fx² + fy²)``, ``t = round(fy·2**16 / h)`` (sin yaw, Q16); the larger of the half-angle
+    components ``b = isqrt((((h + |fx|) << 16) // h) << 11)`` (cos(yaw/2) when fx >= 0, else
+    |sin(yaw/2)|, Q14) and the other from ``sin yaw = 2 c s``: ``round(|t|·2**11 / b)``; sin takes the
+    sign of ``fy`` (``h == 0``: no heading, identity); then the quaternion product. 32-bit after the
+    shift; rounding of the divisions half away from zero.
     """
     p = _i64(p)
     w, x, y, z = (p[..., i] for i in range(4))
     fx = (np.int64(1) << np.int64(28)) - 2 * (y * y + z * z)  # exact Q28
     fy = 2 * (x * y + w * z)
-    h = isqrt(fx * fx + fy * fy)  # Q28, < 2**30
+    k = np.maximum(bit_length(np.maximum(np.abs(fx), np.abs(fy))) - INCL_BITS, 0)
+    fx = fx >> k
+    fy = fy >> k
+    h = isqrt(fx * fx + fy * fy)
     safe = np.where(h == 0, 1, h)
-    c = isqrt(np.clip(((h + fx) << np.int64(27)) // safe, 0, None))
-    s = isqrt(np.clip(((h - fx) << np.int64(27)) // safe, 0, None))
+    t = div_round_away(fy << np.int64(16), safe)  # sin(yaw), Q16
+    # the larger half-angle component from its square root, the other from sin(yaw) = 2 c s
+    big = isqrt((((h + np.abs(fx)) << np.int64(16)) // safe) << np.int64(11))
+    big_safe = np.where(big == 0, 1, big)
+    small = div_round_away(np.abs(t) << np.int64(11), big_safe)
+    c = np.where(fx >= 0, big, small)
+    s = np.where(fx >= 0, small, big)
     s = np.where(fy < 0, -s, s)
     c = np.where(h == 0, Q_ONE, c)
     s = np.where(h == 0, 0, s)

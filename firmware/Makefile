@@ -1,7 +1,9 @@
 # sparsepose firmware: one entry point for every target and application.
 #
 #   make -C firmware TARGET=host|mps2-an386 MODEL_DIR=<codegen out> APP=<name> [BUILD=<dir>]
-#        [SANITIZE=1] [PORTABLE=1] [SIMD_EMU=1] [OPT=-O2] [HOST_CC=gcc]
+#        [SANITIZE=1] [PORTABLE=1] [SIMD_EMU=1] [NO_ASM=1] [OPT=-O2] [HOST_CC=gcc]
+#   PORTABLE=1  plain C kernels (no SIMD);  SIMD_EMU=1  host: the SIMD kernel with emulated intrinsics
+#   NO_ASM=1    board: the ACLE-intrinsics inner loop instead of src/sp_mac4_armv7em.S
 #   make -C firmware ... run        # build, then run (host binary, or qemu-system-arm for the board)
 #
 # An application lives in app/<name>/ (APP=tests: tests/) with an app.mk that sets
@@ -73,8 +75,12 @@ CROSS ?= arm-none-eabi-
 CC := $(CROSS)gcc
 OBJCOPY := $(CROSS)objcopy
 PORT_SRCS := ports/mps2-an386/startup.c ports/mps2-an386/port_mps2.c
+ifneq ($(NO_ASM),1)
+PORT_SRCS += src/sp_mac4_armv7em.S
+ASM_DEFS := -DSP_USE_ASM
+endif
 ARCH := -mcpu=cortex-m4 -mthumb -mfloat-abi=soft
-CFLAGS := $(COMMON_CFLAGS) $(ARCH) -ffunction-sections -fdata-sections -fstack-usage -ffreestanding
+CFLAGS := $(COMMON_CFLAGS) $(ARCH) $(ASM_DEFS) -ffunction-sections -fdata-sections -fstack-usage
 LDFLAGS := $(ARCH) -T $(FW)/ports/mps2-an386/mps2_an386.ld -nostartfiles -Wl,--gc-sections \
 	-Wl,-Map=$(BUILD)/$(APP).map --specs=nano.specs --specs=nosys.specs
 OUT := $(BUILD)/$(APP).elf
@@ -90,7 +96,7 @@ CFLAGS += -DSP_PORTABLE
 endif
 
 SRCS := $(LIB_SRCS) $(PORT_SRCS) $(APP_PORT_SRCS) $(addprefix $(patsubst $(FW)/%,%,$(APP_DIR))/,$(APP_SRCS))
-OBJS := $(addprefix $(BUILD)/obj/,$(SRCS:.c=.o))
+OBJS := $(addprefix $(BUILD)/obj/,$(patsubst %.S,%.o,$(SRCS:.c=.o)))
 
 .PHONY: all run clean print-run
 all: $(OUT) $(IMAGES)
@@ -98,6 +104,10 @@ all: $(OUT) $(IMAGES)
 $(BUILD)/obj/%.o: $(FW)/%.c
 	@mkdir -p $(dir $@)
 	$(CC) $(CFLAGS) -c $< -o $@
+
+$(BUILD)/obj/%.o: $(FW)/%.S
+	@mkdir -p $(dir $@)
+	$(CC) $(ARCH) -c $< -o $@
 
 $(OUT): $(OBJS)
 	@mkdir -p $(dir $@)

@@ -10,8 +10,13 @@
 #include <arm_acle.h>
 #define SP_HAVE_SIMD 1
 #define SP_SXTB16(x) ((uint32_t)__sxtb16((int8x4_t)(x)))
-static inline uint32_t sp_ror8(uint32_t x) { return (x >> 8) | (x << 24); }
-#define SP_SXTB16_ROR8(x) ((uint32_t)__sxtb16((int8x4_t)sp_ror8((uint32_t)(x))))
+/* SXTB16 with its built-in rotation (gcc does not fuse a separate ROR into it) */
+static inline uint32_t sp_sxtb16_ror8(uint32_t x) {
+    uint32_t r;
+    __asm("sxtb16 %0, %1, ror #8" : "=r"(r) : "r"(x));
+    return r;
+}
+#define SP_SXTB16_ROR8(x) sp_sxtb16_ror8((uint32_t)(x))
 #define SP_SMLAD(a, b, acc) __smlad((int16x2_t)(a), (int16x2_t)(b), (acc))
 #define SP_SMUAD(a, b) __smuad((int16x2_t)(a), (int16x2_t)(b))
 #elif defined(SP_EMULATE_SIMD)

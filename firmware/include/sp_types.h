@@ -15,6 +15,7 @@ typedef struct {
     const int32_t *mult;     /* out_pad, requantisation multiplier M in [2^30, 2^31) */
     const uint8_t *shift;    /* out_pad, requantisation shift n */
     uint8_t hidden;          /* 1: hardtanh clamp [-16384, 16384]; 0: int16 saturation */
+    uint8_t min_shift;       /* smallest shift[] of the layer (>= 33 enables the high-word path) */
 } sp_dense_layer;
 
 typedef struct {

@@ -40,18 +40,16 @@ void sp_canonical(int16_t q[4]) {
 }
 
 uint32_t sp_isqrt32(uint32_t n) {
-    uint32_t r = 0, bit = 1u << 30;
-    while (bit > n) bit >>= 2;
-    while (bit) {
-        if (n >= r + bit) {
-            n -= r + bit;
-            r = (r >> 1) + bit;
-        } else {
-            r >>= 1;
-        }
-        bit >>= 2;
+    /* Newton's method from above: x0 = 2^ceil(bits/2) >= sqrt(n); x_{k+1} = (x_k + n / x_k) / 2
+     * decreases until it reaches floor(sqrt(n)) exactly (a few hardware divisions) */
+    if (n < 2) return n;
+    const int bits = 32 - __builtin_clz(n);
+    uint32_t x = (uint32_t)1 << ((bits + 1) / 2);
+    for (;;) {
+        const uint32_t y = (x + n / x) >> 1;
+        if (y >= x) return x;
+        x = y;
     }
-    return r;
 }
 
 uint32_t sp_isqrt64(uint64_t n) {
@@ -88,20 +86,29 @@ void sp_normalize(const int16_t y[4], int16_t out[4]) {
 
 void sp_inclination(const int16_t p[4], int16_t out[4]) {
     const int64_t w = p[0], x = p[1], y = p[2], z = p[3];
-    const int64_t fx = ((int64_t)1 << 28) - 2 * (y * y + z * z); /* exact Q28 */
-    const int64_t fy = 2 * (x * y + w * z);
-    const int64_t h = (int64_t)sp_isqrt64((uint64_t)(fx * fx + fy * fy));
+    int64_t fx = ((int64_t)1 << 28) - 2 * (y * y + z * z); /* exact Q28 */
+    int64_t fy = 2 * (x * y + w * z);
+    const uint64_t ax = (uint64_t)(fx < 0 ? -fx : fx), ay = (uint64_t)(fy < 0 ? -fy : fy);
+    const uint64_t m = ax > ay ? ax : ay;
     int16_t qz[4] = {Q_ONE, 0, 0, 0};
-    if (h != 0) {
-        int64_t cn = ((h + fx) * ((int64_t)1 << 27)) / h;
-        int64_t sn = ((h - fx) * ((int64_t)1 << 27)) / h;
-        if (cn < 0) cn = 0;
-        if (sn < 0) sn = 0;
-        int32_t c = (int32_t)sp_isqrt64((uint64_t)cn);
-        int32_t s = (int32_t)sp_isqrt64((uint64_t)sn);
-        if (fy < 0) s = -s;
-        qz[0] = sp_sat16(c);
-        qz[3] = sp_sat16(-s);
+    if (m != 0) {
+        const int bits = 64 - __builtin_clzll(m);
+        const int k = bits > 14 ? bits - 14 : 0;
+        const int32_t fx14 = (int32_t)(fx >> k), fy14 = (int32_t)(fy >> k); /* |.| <= 2^14 */
+        const uint32_t h = sp_isqrt32((uint32_t)(fx14 * fx14) + (uint32_t)(fy14 * fy14));
+        if (h != 0) {
+            const int32_t t = div_round_away(fy14 * 65536, (int32_t)h); /* sin(yaw), Q16 */
+            const int32_t afx = fx14 < 0 ? -fx14 : fx14;
+            /* the larger half-angle component from a square root, the other from sin yaw = 2 c s */
+            const uint32_t q = ((uint32_t)((int32_t)h + afx) << 16) / h;
+            const int32_t big = (int32_t)sp_isqrt32(q << 11);
+            const int32_t small = big ? div_round_away((t < 0 ? -t : t) * 2048, big) : 0;
+            int32_t c = fx14 >= 0 ? big : small;
+            int32_t s = fx14 >= 0 ? small : big;
+            if (fy14 < 0) s = -s;
+            qz[0] = sp_sat16(c);
+            qz[3] = sp_sat16(-s);
+        }
     }
     sp_qmul(qz, p, out);
 }

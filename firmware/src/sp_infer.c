@@ -59,7 +59,7 @@ static void run_half(const sp_model_desc *m, const sp_half_desc *h, const int16_
         const int16_t *x = feat;
         for (int l = 0; l < h->n_layers; l++) {
             int16_t *out = ws->act[l & 1].v;
-            sp_dense(&h->layers[l], x, out);
+            sp_dense(&h->layers[l], x, out, ws->acc32);
             x = out;
         }
         y = x;

@@ -3,13 +3,15 @@
  * bit-identical; tests/test_kernels.c checks it on host (emulated SIMD) and on the Cortex-M4. */
 #include "sp_kernels.h"
 
-int16_t sp_requant(int32_t acc, int32_t mult, uint8_t shift, uint8_t hidden) {
+#include <string.h>
+
+static inline int16_t requant(int32_t acc, int32_t mult, uint8_t shift, uint8_t hidden) {
     const int64_t p = (int64_t)acc * (int64_t)mult;
     int32_t y;
     if (shift >= 33) {
         /* floor((p + 2^(n-1)) / 2^n) == (floor(p / 2^(n-1)) + 1) >> 1, from the high word */
         const int32_t t = (int32_t)(p >> 32) >> (shift - 33);
-        y = (t >> 1) + (t & 1);
+        y = (t + 1) >> 1;
     } else {
         const int64_t r = (p + ((int64_t)1 << (shift - 1))) >> shift;
         y = r > INT32_MAX ? INT32_MAX : (r < INT32_MIN ? INT32_MIN : (int32_t)r);
@@ -24,36 +26,70 @@ int16_t sp_requant(int32_t acc, int32_t mult, uint8_t shift, uint8_t hidden) {
     return (int16_t)y;
 }
 
-void sp_dense_portable(const sp_dense_layer *L, const int16_t *x, int16_t *y) {
+int16_t sp_requant(int32_t acc, int32_t mult, uint8_t shift, uint8_t hidden) {
+    return requant(acc, mult, shift, hidden);
+}
+#define sp_requant requant
+
+static void requant_all(const sp_dense_layer *L, const int32_t *acc, int16_t *y) {
+    const int32_t *mult = L->mult;
+    const uint8_t *shift = L->shift;
+    const int n = L->out_pad;
+    if (L->min_shift >= 33) {
+        /* every shift >= 33 (typical: weight scales below 2^-2): the rounding bit lies in the high
+         * word of the 64-bit product, so one SMULL and two shifts give the exact result;
+         * out_pad is a multiple of 4, so 4 outputs per iteration */
+        const int32_t lo = L->hidden ? -16384 : INT16_MIN, hi_lim = L->hidden ? 16384 : INT16_MAX;
+        for (int o = 0; o < n; o += 4) {
+            for (int r = 0; r < 4; r++) {
+                const int32_t hi = (int32_t)(((int64_t)acc[o + r] * mult[o + r]) >> 32);
+                int32_t v = ((hi >> (shift[o + r] - 33)) + 1) >> 1;
+                v = v > hi_lim ? hi_lim : v;
+                v = v < lo ? lo : v;
+                y[o + r] = (int16_t)v;
+            }
+        }
+        return;
+    }
+    if (L->hidden) {
+        for (int o = 0; o < n; o++) y[o] = sp_requant(acc[o], mult[o], shift[o], 1);
+    } else {
+        for (int o = 0; o < n; o++) y[o] = sp_requant(acc[o], mult[o], shift[o], 0);
+    }
+}
+
+void sp_dense_portable(const sp_dense_layer *L, const int16_t *x, int16_t *y, int32_t *acc) {
     const int n_chunks = L->in_pad / 4;
     const int8_t *w = L->weight;
     for (int g = 0; g < L->out_pad / 4; g++) {
-        int32_t acc[4];
-        for (int r = 0; r < 4; r++) acc[r] = L->bias[4 * g + r];
+        int32_t *a = acc + 4 * g;
+        for (int r = 0; r < 4; r++) a[r] = L->bias[4 * g + r];
         for (int c = 0; c < n_chunks; c++) {
             const int16_t *xc = x + 4 * c;
             for (int r = 0; r < 4; r++) {
                 const int8_t *b = w + 4 * r; /* bytes (w0, w2, w1, w3) */
-                acc[r] += (int32_t)xc[0] * b[0] + (int32_t)xc[1] * b[2] + (int32_t)xc[2] * b[1] +
-                          (int32_t)xc[3] * b[3];
+                a[r] += (int32_t)xc[0] * b[0] + (int32_t)xc[1] * b[2] + (int32_t)xc[2] * b[1] + (int32_t)xc[3] * b[3];
             }
             w += 16;
         }
-        for (int r = 0; r < 4; r++) {
-            const int o = 4 * g + r;
-            y[o] = sp_requant(acc[r], L->mult[o], L->shift[o], L->hidden);
-        }
     }
+    requant_all(L, acc, y);
 }
 
 #if SP_HAVE_SIMD
-void sp_dense_simd(const sp_dense_layer *L, const int16_t *x, int16_t *y) {
-    const int n_chunks = L->in_pad / 4;
-    const int8_t *w = L->weight;
-    for (int g = 0; g < L->out_pad / 4; g++) {
-        int32_t a0 = L->bias[4 * g], a1 = L->bias[4 * g + 1], a2 = L->bias[4 * g + 2], a3 = L->bias[4 * g + 3];
+#if defined(SP_USE_ASM)
+/* firmware/src/sp_mac4_armv7em.S: the same loop in assembly (gcc spills the intrinsic version) */
+void sp_mac_layer_armv7em(const int16_t *x, const int8_t *w, uint32_t n_chunks, uint32_t n_groups,
+                          const int32_t *bias, int32_t *acc);
+#else
+/* 4 output rows per pass with ACLE intrinsics: each pair of input words is loaded once for the 4
+ * rows; per 4 inputs and row one weight word, SXTB16, SXTB16 ROR 8 and two SMLAD. */
+static void sp_mac_layer_acle(const int16_t *x, const int8_t *w, uint32_t n_chunks, uint32_t n_groups,
+                              const int32_t *bias, int32_t *acc) {
+    for (uint32_t g = 0; g < n_groups; g++) {
+        int32_t a0 = bias[4 * g], a1 = bias[4 * g + 1], a2 = bias[4 * g + 2], a3 = bias[4 * g + 3];
         const int16_t *xp = x;
-        for (int c = 0; c < n_chunks; c++) {
+        for (uint32_t c = 0; c < n_chunks; c++) {
             const uint32_t x01 = sp_ld32(xp), x23 = sp_ld32(xp + 2);
             const uint32_t w0 = sp_ld32(w), w1 = sp_ld32(w + 4), w2 = sp_ld32(w + 8), w3 = sp_ld32(w + 12);
             a0 = SP_SMLAD(SP_SXTB16(w0), x01, a0);
@@ -67,20 +103,29 @@ void sp_dense_simd(const sp_dense_layer *L, const int16_t *x, int16_t *y) {
             w += 16;
             xp += 4;
         }
-        const int o = 4 * g;
-        y[o] = sp_requant(a0, L->mult[o], L->shift[o], L->hidden);
-        y[o + 1] = sp_requant(a1, L->mult[o + 1], L->shift[o + 1], L->hidden);
-        y[o + 2] = sp_requant(a2, L->mult[o + 2], L->shift[o + 2], L->hidden);
-        y[o + 3] = sp_requant(a3, L->mult[o + 3], L->shift[o + 3], L->hidden);
+        acc[4 * g] = a0;
+        acc[4 * g + 1] = a1;
+        acc[4 * g + 2] = a2;
+        acc[4 * g + 3] = a3;
     }
 }
 #endif
 
-void sp_dense(const sp_dense_layer *layer, const int16_t *x, int16_t *y) {
-#if SP_HAVE_SIMD && !defined(SP_EMULATE_SIMD)
-    sp_dense_simd(layer, x, y);
+void sp_dense_simd(const sp_dense_layer *L, const int16_t *x, int16_t *y, int32_t *acc) {
+#if defined(SP_USE_ASM)
+    sp_mac_layer_armv7em(x, L->weight, L->in_pad / 4u, L->out_pad / 4u, L->bias, acc);
 #else
-    sp_dense_portable(layer, x, y);
+    sp_mac_layer_acle(x, L->weight, L->in_pad / 4u, L->out_pad / 4u, L->bias, acc);
+#endif
+    requant_all(L, acc, y);
+}
+#endif
+
+void sp_dense(const sp_dense_layer *layer, const int16_t *x, int16_t *y, int32_t *acc) {
+#if SP_HAVE_SIMD && !defined(SP_EMULATE_SIMD)
+    sp_dense_simd(layer, x, y, acc);
+#else
+    sp_dense_portable(layer, x, y, acc);
 #endif
 }
 

@@ -10,6 +10,7 @@
 #include "sp_golden_vectors.h"
 #include "sp_infer.h"
 #include "sp_kernels.h"
+#include "sp_types.h"
 #include "sp_port.h"
 #include "sp_print.h"
 
@@ -53,6 +54,23 @@ int main(void) {
         sp_print_kv("rc", rc);
         sp_print_kv("ticks", (int32_t)dt);
         sp_print("\n");
+    }
+    /* per dense layer (MLP): 8 repetitions to beat the tick granularity */
+    const sp_model_desc *m = sp_model_desc_get();
+    for (int h = 0; h < 2 && m->kind == SP_KIND_MLP; h++) {
+        for (int l = 0; l < m->halves[h]->n_layers; l++) {
+            const sp_dense_layer *L = &m->halves[h]->layers[l];
+            memset(ws.act[0].v, 0, sizeof ws.act[0].v);
+            t0 = sp_port_cycles();
+            for (int r = 0; r < 8; r++) sp_dense(L, ws.act[0].v, ws.act[1].v, ws.acc32);
+            const uint32_t dt = sp_port_cycles() - t0;
+            sp_print("layer");
+            sp_print_kv("half", h);
+            sp_print_kv("index", l);
+            sp_print_kv("macs", (int32_t)L->n_in * L->n_out);
+            sp_print_kv("ticks_x8", (int32_t)dt);
+            sp_print("\n");
+        }
     }
     sp_print("stack");
     sp_print_kv("used", (int32_t)sp_port_stack_used());

@@ -48,7 +48,8 @@ uint32_t sp_port_cycles(void) {
         hi = systick_wraps;
         lo = SYST_CVR;
     } while (hi != systick_wraps);
-    return hi * (SYST_RELOAD + 1u) + (SYST_RELOAD - lo);
+    /* lo counts RELOAD..1, 0 (the wrap interrupt fires on reaching 0): ticks within the period */
+    return hi * (SYST_RELOAD + 1u) + ((SYST_RELOAD - lo + 1u) & SYST_RELOAD);
 }
 
 static int semihost(int op, void *arg) {
