@@ -125,7 +125,7 @@ class Lab:
         self, fold: splits.Fold, kind: str, config: SensorConfiguration, learn: LearnSettings | None = None
     ) -> Trained:
         learn = learn or self.s.learn
-        key = (fold.name, tuple(fold.train), kind, config.name, learn)
+        key = (tuple(fold.train), kind, config.name, learn)  # folds with the same training data share it
         if key not in self._models:
             self.s.say(f"  training {kind} ({config.name}) for {fold.name}")
             self._models[key] = train_kind(self.train_ds(fold), kind, config, learn)

@@ -1,0 +1,101 @@
+"""`sparsepose eval` and `sparsepose experiment`: JSON keys, errors, the three kinds of output."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from sparsepose.trainer.body import sensor_configuration
+from sparsepose.trainer.data import dataset, synth
+from sparsepose.trainer.models.modelfile import save_model
+from sparsepose.trainer.models.train import TrainOptions, train
+
+from sparsepose.cli import main
+
+HEADLINE = ("joint_position_error_cm", "joint_angle_error_deg", "jitter", "frames", "baseline")
+
+
+@pytest.fixture(scope="module")
+def synth_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    ds = synth.generate(subjects=3, minutes=1.5, rate=24.0, seed=3)
+    return dataset.save(ds, tmp_path_factory.mktemp("data") / "synth.spd")
+
+
+@pytest.fixture(scope="module")
+def nns_model(synth_file: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    ds = dataset.load(synth_file)
+    model = train(ds, sensor_configuration("D"), TrainOptions(kind="nns", k=20, exclude_subjects=("synth03",)))
+    return save_model(model, tmp_path_factory.mktemp("model") / "nns.spz")
+
+
+def _check_block(block: dict) -> None:
+    for key in ("joint_position_error_cm", "joint_angle_error_deg"):
+        assert isinstance(block[key]["mean"], float)
+        assert len(block[key]["per_joint"]) == 22
+
+
+def test_eval_json_has_the_schema_and_beats_the_baseline(nns_model: Path, synth_file: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["eval", str(nns_model), "--data", str(synth_file), "--subject", "synth03", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in HEADLINE:
+        assert key in out
+    _check_block(out)
+    _check_block(out["baseline"])
+    assert out["subjects"] == ["synth03"] and out["subjects_seen_in_training"] == []
+    assert out["baseline_trained_on"] == ["synth01", "synth02"]
+    assert out["frames"] > 100
+    assert set(out["jitter"]) >= {"estimate_m_s3", "truth_m_s3"}
+    assert out["joint_position_error_cm"]["mean"] < out["baseline"]["joint_position_error_cm"]["mean"]
+
+
+def test_eval_errors_name_what_exists(nns_model: Path, synth_file: Path, capsys: pytest.CaptureFixture[str],
+                                      tmp_path: Path) -> None:
+    assert main(["eval", str(nns_model), "--data", str(synth_file), "--subject", "nobody"]) == 2
+    err = capsys.readouterr().err
+    assert "error:" in err and "synth01" in err and "Traceback" not in err
+    assert main(["eval", str(nns_model), "--data", str(synth_file), "--config", "A"]) == 2
+    assert "configuration D" in capsys.readouterr().err
+    bad = tmp_path / "bad.spz"
+    bad.write_bytes(b"not a model")
+    assert main(["eval", str(bad), "--data", str(synth_file)]) == 2
+    assert "bad.spz" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["activities", "cost", "beyond"])
+def test_experiment_quick_writes_results_report_and_plots(name: str, synth_file: Path, tmp_path: Path) -> None:
+    out = tmp_path / name
+    args = ["experiment", name, "--data", str(synth_file), "--out", str(out), "--quick", "--quiet", "--max-folds", "1"]
+    assert main(args) == 0
+    results = json.loads((out / "results.json").read_text())
+    for key in HEADLINE:
+        assert key in results
+    _check_block(results)
+    _check_block(results["baseline"])
+    assert results["experiment"] == name
+    report = (out / "report.md").read_text()
+    assert f"sparsepose experiment {name}" in report
+    pngs = sorted(out.glob("*.png"))
+    assert pngs and all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
+    assert sorted(p.name for p in pngs) == sorted(results["plots"])
+    if name == "activities":
+        assert set(results["cases"]) == {"A", "B", "C", "D", "E", "F"}
+    if name == "beyond":
+        cond = results["conditions"]
+        assert cond["nns + smoother"]["jitter"]["estimate_m_s3"] < cond["nns faithful"]["jitter"]["estimate_m_s3"]
+        assert "mlp + heading augmentation" in cond
+    # A second run into the same folder is refused without --force, and allowed with it.
+    assert main(args) == 2
+
+
+def test_experiment_bad_arguments(synth_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    base = ["experiment", "cost", "--data", str(synth_file), "--out", str(tmp_path / "o"), "--quick", "--quiet"]
+    assert main(base + ["--config", "Q"]) == 2
+    assert "configurations are" in capsys.readouterr().err
+    assert main(base + ["--hidden", "a,b"]) == 2
+    assert "--hidden" in capsys.readouterr().err
+    assert main(base + ["--learners", "svm"]) == 2
+    assert "unknown learner" in capsys.readouterr().err
+    assert main(["experiment", "cost", "--data", str(tmp_path / "none.spd"), "--out", str(tmp_path / "p")]) == 2
+    assert "no such dataset" in capsys.readouterr().err
