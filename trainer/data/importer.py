@@ -114,13 +114,17 @@ def _bandai_labels(path: Path) -> tuple[str, str] | None:
     if js.is_file() and cfg.is_dir():
         try:
             lab = json.loads(js.read_text())
-            contents = [ln.strip().split("_", 1)[-1] for ln in (cfg / "content_label.txt").read_text().splitlines() if ln.strip()]
-            styles = [ln.strip().split("_", 1)[-1] for ln in (cfg / "style_label.txt").read_text().splitlines() if ln.strip()]
+            contents = _labels(cfg / "content_label.txt")
+            styles = _labels(cfg / "style_label.txt")
             content = contents[int(lab["content"])]
             style = styles[int(lab["style"])]
         except (OSError, ValueError, KeyError, IndexError, TypeError):
             pass
     return content, style
+
+
+def _labels(path: Path) -> list[str]:
+    return [ln.strip().split("_", 1)[-1] for ln in path.read_text().splitlines() if ln.strip()]
 
 
 def activity_of(path: Path) -> str:

@@ -162,7 +162,8 @@ def read(path: str | Path) -> Mvnx:
             return _parse(p, tracker)
         except ET.ParseError as exc:
             line = exc.position[0] if exc.position else tracker.line
-            raise SparseposeError(f"{p}: line {line}: malformed MVNX XML ({exc.msg if hasattr(exc, 'msg') else exc})") from None
+            msg = getattr(exc, "msg", str(exc))
+            raise SparseposeError(f"{p}: line {line}: malformed MVNX XML ({msg})") from None
 
 
 def _parse(p: str, tracker: _LineTracker) -> Mvnx:
