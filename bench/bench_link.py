@@ -1,0 +1,91 @@
+"""Inferences per second and round-trip latency over each link, next to PING on the same link.
+
+    python bench/bench_link.py [--model M.spz] [--n 300] [--json]
+
+Builds the device app (host and, if the toolchain is there, mps2-an386 under qemu), then per link
+measures PING (16-byte payload) and INFER round trips in one process. Without --model a tiny MLP
+is trained on the toy generator (a few seconds). The figures go in docs/protocol.md section 7.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from sparsepose.host import emulator
+from sparsepose.host.client import DeviceClient
+from sparsepose.host.transports import open_transport
+
+
+def tiny_model(folder: Path) -> Path:
+    from sparsepose.trainer.body import sensor_configuration
+    from sparsepose.trainer.models import toy, train
+    from sparsepose.trainer.models.modelfile import save_model
+
+    ds = toy.generate(subjects=2, frames_per_subject=200, seed=3)
+    model = train.train(ds, sensor_configuration("D"), train.TrainOptions(hidden=(250, 100), max_epochs=3,
+                                                                         qat_epochs=1))
+    return save_model(model, folder / "bench.spz", overwrite=True)
+
+
+def measure(client: DeviceClient, n: int) -> dict:
+    info = client.hello()
+    q = np.zeros((info.n_sensors, 4), np.int16)
+    q[:, 0] = 16384
+    for _ in range(10):  # warm up
+        client.ping(b"x" * 16)
+        client.infer(q)
+    ping = [client.ping(bytes(16)) for _ in range(n)]
+    t0 = time.perf_counter()
+    rtt, cyc = [], []
+    for _ in range(n):
+        t = time.perf_counter()
+        pose = client.infer(q)
+        rtt.append(time.perf_counter() - t)
+        cyc.append(pose.cycles)
+    wall = time.perf_counter() - t0
+    ms = lambda x, p: float(np.percentile(x, p) * 1e3)  # noqa: E731
+    return {"ping_p50_ms": ms(ping, 50), "ping_p99_ms": ms(ping, 99), "infer_p50_ms": ms(rtt, 50),
+            "infer_p99_ms": ms(rtt, 99), "infer_per_s": n / wall, "device_cycles": float(np.median(cyc)),
+            "cycle_unit": info.cycle_unit, "retries": client.counters.retries, "timeouts": client.counters.timeouts}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model")
+    ap.add_argument("--n", type=int, default=300)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    work = Path(tempfile.mkdtemp(prefix="sparsepose-bench-"))
+    model = Path(args.model) if args.model else tiny_model(work)
+    runs = [("host", "serial", False), ("host", "serial", True), ("host", "can", True)]
+    if shutil.which("qemu-system-arm") and shutil.which("arm-none-eabi-gcc"):
+        runs += [("mps2-an386", "serial", True), ("mps2-an386", "can", True)]
+    results = []
+    for target, link, tcp in runs:
+        binary = emulator.build_device(model, target, work / "build")
+        with emulator.start_device(binary, target, link, tcp=tcp) as dev:
+            client = DeviceClient(open_transport(dev.url), timeout=3.0)
+            try:
+                r = measure(client, args.n if link == "serial" else max(50, args.n // 4))
+            finally:
+                client.close()
+        name = f"{target} {link} ({'qemu tcp' if target != 'host' else ('tcp' if tcp else 'pty')})"
+        results.append({"link": name, **r})
+    if args.json:
+        print(json.dumps(results, indent=1))
+        return
+    print("| link | PING p50 / p99 ms | INFER p50 / p99 ms | INFER/s | device cycles (median) |")
+    print("|---|---|---|---|---|")
+    for r in results:
+        print(f"| {r['link']} | {r['ping_p50_ms']:.3f} / {r['ping_p99_ms']:.3f} | {r['infer_p50_ms']:.3f} / "
+              f"{r['infer_p99_ms']:.3f} | {r['infer_per_s']:.0f} | {r['device_cycles']:.0f} {r['cycle_unit']} |")
+
+
+if __name__ == "__main__":
+    main()
