@@ -47,4 +47,8 @@ typedef struct {
 
 const sp_model_desc *sp_model_desc_get(void);
 
+/* One half only (0 upper, 1 lower), without the input checks: for per-learner measurements. */
+struct sp_workspace;
+int sp_infer_half(int half, const int16_t sensors_q14[][4], int16_t pose_q14[23][4], struct sp_workspace *ws);
+
 #endif /* SP_TYPES_H */

@@ -94,3 +94,10 @@ int sp_infer(const int16_t sensors_q14[][4], int16_t pose_q14[SP_NUM_SEGMENTS][4
     run_half(m, m->halves[1], sensors_q14, pose_q14, ws);
     return SP_OK;
 }
+
+int sp_infer_half(int half, const int16_t sensors_q14[][4], int16_t pose_q14[SP_NUM_SEGMENTS][4], sp_workspace *ws) {
+    if (sensors_q14 == NULL || pose_q14 == NULL || ws == NULL || half < 0 || half > 1) return SP_ERR_NULL;
+    const sp_model_desc *m = sp_model_desc_get();
+    run_half(m, m->halves[half], sensors_q14, pose_q14, ws);
+    return SP_OK;
+}

@@ -2,7 +2,9 @@
  * Output (parsed by codegen/budget.py):
  *   calib loop_instructions=N ticks=T empty_ticks=E
  *   infer index=i rc=r ticks=T
- *   stack used=B
+ *   half index=h ticks=T            (each learner alone, first vector)
+ *   layer half=h index=l macs=M ticks_x8=T   (MLP)
+ *   stack used=B simd=0|1
  */
 #include <stdint.h>
 #include <string.h>
@@ -52,6 +54,17 @@ int main(void) {
         sp_print("infer");
         sp_print_kv("index", i);
         sp_print_kv("rc", rc);
+        sp_print_kv("ticks", (int32_t)dt);
+        sp_print("\n");
+    }
+    /* per half (learner), on the first vector */
+    memcpy(sensors, &sp_gv_inputs[0], sizeof sensors);
+    for (int h = 0; h < 2; h++) {
+        t0 = sp_port_cycles();
+        sp_infer_half(h, (const int16_t(*)[4])sensors, pose, &ws);
+        const uint32_t dt = sp_port_cycles() - t0;
+        sp_print("half");
+        sp_print_kv("index", h);
         sp_print_kv("ticks", (int32_t)dt);
         sp_print("\n");
     }

@@ -1,0 +1,308 @@
+"""Flash, RAM and time budgets of a model's firmware on a target (``sparsepose budget``).
+
+The firmware (``APP=cycles``) is built for the Cortex-M4 board that qemu emulates
+(``-M mps2-an386``) and run with ``-icount shift=0``. qemu does not model a pipeline, wait states or
+multi-cycle instructions: it **counts instructions**, and advances its virtual clock by a fixed
+time per instruction; SysTick runs off that clock. The app first times a loop of known length
+(``SUBS``/``BNE``, exactly 2 instructions per iteration) to get instructions per SysTick tick, then
+times ``sp_infer``. Latency at a target is ``instructions × cycles_per_instruction / clock``, where
+``cycles_per_instruction`` is the target file's stated estimate (not a measurement).
+
+Flash comes from ``arm-none-eabi-size -A`` (sections) and ``arm-none-eabi-nm`` (model data are the
+``spm_*`` symbols of the generated headers; the golden-vector inputs the app carries, ``sp_gv_*``,
+are excluded), RAM from ``.data`` + ``.bss`` + the stack high-water mark measured by painting the
+stack, and the per-function ``-fstack-usage`` numbers are reported beside it.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from sparsepose.trainer.errors import SparseposeError
+
+from . import build, codegen, golden, synthetic
+
+TARGETS_DIR = Path(__file__).resolve().parent / "targets"
+MEASURED_ON = "qemu-system-arm -M mps2-an386 -icount shift=0 (Cortex-M4, instructions counted, not cycles)"
+NOTE = ("qemu counts instructions, not cycles: latency_ms = instructions x the target's assumed "
+        "cycles_per_instruction / clock_hz")
+FLASH_SECTIONS = (".text", ".rodata", ".ARM.exidx", ".data")
+
+
+@dataclass(frozen=True)
+class Target:
+    name: str
+    description: str
+    core: str
+    clock_hz: int
+    flash_bytes: int
+    ram_bytes: int
+    simd: bool
+    cycles_per_instruction: float = 1.0
+    frame_hz: float = 60.0
+
+
+def _target_from(data: dict, where: str) -> Target:
+    try:
+        t = Target(
+            name=str(data["name"]),
+            description=str(data.get("description", "")),
+            core=str(data.get("core", "cortex-m4")),
+            clock_hz=int(data["clock_hz"]),
+            flash_bytes=int(data["flash_bytes"]),
+            ram_bytes=int(data["ram_bytes"]),
+            simd=bool(data.get("simd", True)),
+            cycles_per_instruction=float(data.get("cycles_per_instruction", 1.0)),
+            frame_hz=float(data.get("frame_hz", 60.0)),
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SparseposeError(f"{where}: a target needs name, clock_hz, flash_bytes, ram_bytes ({exc})") from None
+    if t.clock_hz <= 0 or t.flash_bytes <= 0 or t.ram_bytes <= 0 or t.cycles_per_instruction <= 0 or t.frame_hz <= 0:
+        raise SparseposeError(f"{where}: target {t.name!r} has a non-positive clock, memory size, CPI or frame rate")
+    return t
+
+
+def load_targets(targets_file: str | Path | None = None) -> dict[str, Target]:
+    """The built-in targets plus those of ``targets_file`` (one object or a list of them)."""
+    targets = {}
+    for path in sorted(TARGETS_DIR.glob("*.json")):
+        t = _target_from(json.loads(path.read_text()), str(path))
+        targets[t.name] = t
+    if targets_file is not None:
+        path = Path(targets_file)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise SparseposeError(f"targets file {path} does not exist") from None
+        except (OSError, json.JSONDecodeError) as exc:
+            raise SparseposeError(f"targets file {path} is not readable JSON: {exc}") from None
+        for item in data if isinstance(data, list) else [data]:
+            if not isinstance(item, dict):
+                raise SparseposeError(f"targets file {path}: each target must be a JSON object")
+            t = _target_from(item, str(path))
+            targets[t.name] = t
+    return targets
+
+
+def get_target(name: str, targets_file: str | Path | None = None) -> Target:
+    targets = load_targets(targets_file)
+    if name not in targets:
+        raise SparseposeError(f"unknown target {name!r}; targets are: {', '.join(sorted(targets))}")
+    return targets[name]
+
+
+# --------------------------------------------------------------------------- measurement
+
+
+def section_sizes(elf: Path) -> dict[str, int]:
+    out = subprocess.run(["arm-none-eabi-size", "-A", str(elf)], capture_output=True, text=True, check=True).stdout
+    sizes = {}
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) >= 3 and parts[0].startswith(".") and parts[1].isdigit():
+            sizes[parts[0]] = int(parts[1])
+    return sizes
+
+
+def symbol_sizes(elf: Path) -> dict[str, int]:
+    out = subprocess.run(["arm-none-eabi-nm", "-S", "--size-sort", str(elf)], capture_output=True, text=True,
+                         check=True).stdout
+    sizes = {}
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) == 4:
+            sizes[parts[3]] = int(parts[1], 16)
+    return sizes
+
+
+def stack_usage(obj_dir: Path) -> dict[str, int]:
+    """``-fstack-usage`` per function of the library (``src/*.su``)."""
+    usage = {}
+    for su in sorted(Path(obj_dir).rglob("*.su")):
+        for line in su.read_text().splitlines():
+            parts = line.split("\t")
+            if len(parts) >= 2 and parts[1].strip().isdigit():
+                usage[parts[0].rsplit(":", 1)[-1]] = int(parts[1])
+    return usage
+
+
+def _vectors(im: golden.IntegerModel, frames: int, seed: int) -> np.ndarray:
+    from sparsepose.trainer.body import SEGMENTS
+
+    config = ",".join(SEGMENTS[i] for i in im.sensor_segments)
+    return golden.sensors_from_world(im, synthetic.random_world(config, frames, seed=seed))
+
+
+@dataclass
+class Measurement:
+    instructions_per_tick: float
+    instructions: int  # per inference, max over the vectors
+    half_instructions: dict[str, int]
+    sections: dict[str, int]
+    flash_bytes: int
+    model_data_bytes: dict[str, int]  # per half + "shared"
+    code_bytes: int
+    ram: dict[str, int]
+    stack_usage: dict[str, int]
+    simd: bool
+
+
+def measure(model, simd: bool = True, frames: int = 4, seed: int = 0, work_dir: str | Path | None = None,
+            k_max: int = golden.K_MAX_DEFAULT) -> Measurement:
+    """Build APP=cycles for the board, run it under qemu, read sizes; needs the ARM toolchain + qemu."""
+    if not build.have_arm_toolchain():
+        raise SparseposeError("budget needs arm-none-eabi-gcc and qemu-system-arm "
+                              "(apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm)")
+    im = golden.integer_model(model, k_max=k_max)
+    tmp = tempfile.TemporaryDirectory(prefix="sparsepose-budget-") if work_dir is None else None
+    root = Path(tmp.name if tmp else work_dir)
+    try:
+        model_dir, build_dir = root / "model", root / "build"
+        model_dir.mkdir(parents=True, exist_ok=True)
+        for name, text in codegen.render(im, "sparsepose budget").items():
+            (model_dir / name).write_text(text)
+        (model_dir / "sp_golden_vectors.h").write_text(codegen.render_vectors(im, _vectors(im, frames, seed)))
+        elf = build.make("mps2-an386", "cycles", build_dir, model_dir, {} if simd else {"PORTABLE": 1})
+        rc, out = build.run("mps2-an386", elf)
+        if rc != 0:
+            raise SparseposeError(f"the measurement firmware failed (exit {rc}):\n{out}")
+        return _parse(out, elf, build_dir, simd)
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+
+
+def _parse(out: str, elf: Path, build_dir: Path, simd: bool) -> Measurement:
+    calib = infer = None
+    ticks, halves, stack = [], {}, 0
+    for line in out.splitlines():
+        kv = build.parse_kv(line)
+        if line.startswith("calib"):
+            calib = kv
+        elif line.startswith("infer"):
+            infer = kv
+            if int(kv["rc"]) == 0:
+                ticks.append(int(kv["ticks"]))
+        elif line.startswith("half"):
+            halves[("upper", "lower")[int(kv["index"])]] = int(kv["ticks"])
+        elif line.startswith("stack"):
+            stack = int(kv["used"])
+    if calib is None or infer is None or not ticks:
+        raise SparseposeError(f"unexpected output of the measurement firmware:\n{out}")
+    loop_ticks = int(calib["ticks"]) - int(calib["empty_ticks"])
+    if loop_ticks <= 0:
+        raise SparseposeError("SysTick did not advance over the calibration loop (is qemu run with -icount?)")
+    ipt = int(calib["loop_instructions"]) / loop_ticks
+    empty = int(calib["empty_ticks"])
+    sections = section_sizes(elf)
+    symbols = symbol_sizes(elf)
+    data = {"upper": 0, "lower": 0, "shared": 0}
+    for name, size in symbols.items():
+        if name.startswith("spm_upper"):
+            data["upper"] += size
+        elif name.startswith("spm_lower"):
+            data["lower"] += size
+        elif name.startswith("spm_"):
+            data["shared"] += size
+    vectors = sum(size for name, size in symbols.items() if name.startswith("sp_gv_"))
+    flash = sum(sections.get(s, 0) for s in FLASH_SECTIONS) - vectors
+    model_bytes = sum(data.values())
+    ram = {"data": sections.get(".data", 0), "bss": sections.get(".bss", 0), "stack": stack}
+    return Measurement(
+        instructions_per_tick=ipt,
+        instructions=int(round((max(ticks) - empty) * ipt)),
+        half_instructions={h: int(round((t - empty) * ipt)) for h, t in halves.items()},
+        sections=sections,
+        flash_bytes=flash,
+        model_data_bytes=data,
+        code_bytes=flash - model_bytes,
+        ram=ram,
+        stack_usage=stack_usage(build_dir / "obj" / "src"),
+        simd=simd,
+    )
+
+
+# --------------------------------------------------------------------------- the report
+
+
+def _entry(flash: int, ram: int, macs: int, instr: int, t: Target) -> dict:
+    latency = instr * t.cycles_per_instruction / t.clock_hz * 1000.0
+    frame_ms = 1000.0 / t.frame_hz
+    return {
+        "flash_bytes": int(flash),
+        "ram_bytes": int(ram),
+        "macs": int(macs),
+        "instructions_per_inference": int(instr),
+        "instructions_per_mac": round(instr / macs, 3) if macs else None,
+        "latency_ms": round(latency, 4),
+        "fits": bool(flash <= t.flash_bytes and ram <= t.ram_bytes and latency <= frame_ms),
+    }
+
+
+def report(model, target: Target, m: Measurement) -> dict:
+    im = golden.integer_model(model)
+    ram_total = sum(m.ram.values())
+    learners = {}
+    for h in im.halves:
+        # the learners run one after the other in one image: code, workspace and stack are shared
+        flash = m.model_data_bytes[h.half] + m.model_data_bytes["shared"] + m.code_bytes
+        learners[h.half] = _entry(flash, ram_total, h.macs, m.half_instructions.get(h.half, 0), target)
+    return {
+        "model": {"hash": im.content_hash, "kind": im.kind, "config": im.config},
+        "target": asdict(target),
+        "measured_on": MEASURED_ON,
+        "note": NOTE,
+        "kernel": "simd (SXTB16/SMLAD, 4 rows per pass)" if m.simd else "portable C",
+        "instructions_per_tick": round(m.instructions_per_tick, 4),
+        "learners": learners,
+        "total": _entry(m.flash_bytes, ram_total, im.macs, m.instructions, target),
+        "frame_ms": round(1000.0 / target.frame_hz, 3),
+        "flash_sections": {k: v for k, v in m.sections.items() if k in FLASH_SECTIONS},
+        "flash_model_data_bytes": sum(m.model_data_bytes.values()),
+        "flash_model_data_by_half": m.model_data_bytes,
+        "flash_code_bytes": m.code_bytes,
+        "ram": m.ram,
+        "stack_usage_bytes_per_function": m.stack_usage,
+        "stack_bound_bytes": sum(m.stack_usage.values()),
+    }
+
+
+def format_report(r: dict) -> str:
+    t = r["target"]
+    lines = [
+        f"model {r['model']['hash'][:16]} ({r['model']['kind']}, configuration {r['model']['config']}) "
+        f"on {t['name']}: {t['description']}",
+        f"measured on {r['measured_on']}; kernel: {r['kernel']}",
+        f"  note: {r['note']} (here {t['cycles_per_instruction']} cycles/instruction at "
+        f"{t['clock_hz'] / 1e6:g} MHz); {r['instructions_per_tick']:g} instructions per SysTick tick (calibrated)",
+        "flash by section: " + ", ".join(f"{k} {v} B" for k, v in r["flash_sections"].items()),
+        f"  model data {r['flash_model_data_bytes']} B (upper {r['flash_model_data_by_half']['upper']}, "
+        f"lower {r['flash_model_data_by_half']['lower']}, shared {r['flash_model_data_by_half']['shared']}), "
+        f"code and constants {r['flash_code_bytes']} B",
+        f"RAM: data {r['ram']['data']} B, bss {r['ram']['bss']} B, stack {r['ram']['stack']} B measured "
+        f"(-fstack-usage bound {r['stack_bound_bytes']} B)",
+        f"{'':8}{'flash':>10}{'RAM':>9}{'MACs':>9}{'instr':>10}{'instr/MAC':>10}{'latency':>11}  fits "
+        f"(flash {t['flash_bytes'] // 1024} KB, RAM {t['ram_bytes'] // 1024} KB, frame {r['frame_ms']:.2f} ms)",
+    ]
+    for name, e in list(r["learners"].items()) + [("total", r["total"])]:
+        ipm = "-" if e["instructions_per_mac"] is None else f"{e['instructions_per_mac']:.3f}"
+        lines.append(f"{name:8}{e['flash_bytes']:>10}{e['ram_bytes']:>9}{e['macs']:>9}"
+                     f"{e['instructions_per_inference']:>10}{ipm:>10}{e['latency_ms']:>9.3f}ms  "
+                     f"{'yes' if e['fits'] else 'NO'}")
+    return "\n".join(lines)
+
+
+def parse_ticks_line(line: str) -> int:
+    m = re.search(r"ticks=(\d+)", line)
+    return int(m.group(1)) if m else 0
+
+
+def toolchain_available() -> bool:
+    return build.have_arm_toolchain() and shutil.which("arm-none-eabi-size") is not None
