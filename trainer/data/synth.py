@@ -201,10 +201,11 @@ def _angles_to_quat(x: np.ndarray, heading: np.ndarray) -> np.ndarray:
     n = x.shape[0]
     ja = x[:, : sm.NJ].reshape(n, -1, 3) * sm.ANAT_SIGN  # joint_angles convention, degrees
     raw = np.where(sm.LEFT_JOINT[:, None], ja * np.array([1.0, -1.0, -1.0]), ja)
-    qj = _yxz_quat(np.deg2rad(raw).transpose(1, 0, 2))  # (4, 22, n)
+    # float32 from here on (the output precision): halves the cost of the trig and the products.
+    qj = _yxz_quat(np.deg2rad(raw).transpose(1, 0, 2).astype(np.float32))  # (4, 22, n)
     pel = np.stack([heading + np.deg2rad(x[:, sm.CH_YAW]), np.deg2rad(x[:, sm.CH_PITCH]),
                     np.deg2rad(x[:, sm.CH_ROLL])], axis=-1)  # fmt: skip
-    g = np.empty((4, NUM_SEGMENTS, n))
+    g = np.empty((4, NUM_SEGMENTS, n), dtype=np.float32)
     g[:, 0] = np.moveaxis(qt.from_euler("zyx", pel), -1, 0)
     for i in range(1, NUM_SEGMENTS):
         _mul(g[:, PARENTS[i]], qj[:, i - 1], g[:, i])
@@ -273,6 +274,7 @@ def make_trial(sub: Subject, activity: str, rep: int, n: int, rate: float, seed:
     pos[:, 0] = start[0] + np.cumsum(vx) / rate
     pos[:, 1] = start[1] + np.cumsum(vy) / rate
     pos[:, 2] = -ground + x[:, sm.CH_LIFT] + np.cumsum(x[:, sm.CH_VU]) / rate
+    g /= np.sqrt((g * g).sum(axis=0, keepdims=True))
     q = np.ascontiguousarray(g.transpose(2, 1, 0), dtype=np.float32)
     return q, pos.astype(np.float32)
 
