@@ -1,0 +1,154 @@
+"""The C firmware against the golden model: bit-exact on host (also under ASan/UBSan, clang, emulated
+SIMD) and on the Cortex-M4 under qemu; the kernels' C unit tests; bad inputs; the budget tool."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from sparsepose.codegen import budget, build, codegen, golden, synthetic
+from sparsepose.trainer.errors import SparseposeError
+from sparsepose.trainer.models.modelfile import save_model
+
+from sparsepose.cli import main
+
+needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None, reason="no gcc/make")
+needs_arm = pytest.mark.skipif(not build.have_arm_toolchain(), reason="arm-none-eabi-gcc / qemu-system-arm missing")
+
+
+def _vectors(im: golden.IntegerModel, n: int = 40, seed: int = 0) -> np.ndarray:
+    from sparsepose.trainer.body import SEGMENTS
+
+    cfg = ",".join(SEGMENTS[i] for i in im.sensor_segments)
+    s = golden.sensors_from_world(im, synthetic.random_world(cfg, n, seed=seed)).astype(np.int64)
+    # bad frames the firmware must reject with the right code
+    s[1, 0, 2] = -32768  # NaN-like sentinel
+    s[2, 1] = 0  # all-zero quaternion
+    s[3, 2] = [16384 + 300, 0, 0, 0]  # out of range
+    s[4, -1] = [12000, 12000, 0, 0]  # not unit
+    s[5] = [16384, 0, 0, 0]  # all identity: valid
+    s[6] = -s[6]  # the other half of the double cover: valid
+    return s
+
+
+def _model_dir(tmp_path, model, n=40):
+    im = golden.integer_model(model)
+    out = tmp_path / f"model_{model.kind}"
+    codegen.generate(model, out)
+    codegen.write_vectors(im, _vectors(im, n), out)
+    return im, out
+
+
+@pytest.fixture(scope="module")
+def models():
+    return {
+        "mlp": synthetic.random_pose_model("mlp", hidden=(40, 20), seed=5),
+        "nns": synthetic.random_pose_model("nns", n_prototypes=200, k=9, seed=6),
+        "nns_k1": synthetic.random_pose_model("nns", config="A", n_prototypes=30, k=1, seed=7,
+                                              pelvis_inclination=False),
+    }
+
+
+def _check_golden(out: str, rc: int, n: int) -> None:
+    assert rc == 0, out
+    assert f"golden: vectors={n} mismatches=0" in out, out
+
+
+@needs_gcc
+@pytest.mark.parametrize("kind", ["mlp", "nns", "nns_k1"])
+@pytest.mark.parametrize("options", [{}, {"SANITIZE": 1}, {"SIMD_EMU": 1, "SANITIZE": 1}])
+def test_host_firmware_is_bit_exact(tmp_path, models, kind, options):
+    _, mdir = _model_dir(tmp_path, models[kind])
+    binary = build.make("host", "golden", tmp_path / "build", mdir, options)
+    rc, out = build.run("host", binary)
+    _check_golden(out, rc, 40)
+
+
+@pytest.mark.skipif(shutil.which("clang") is None or shutil.which("make") is None, reason="no clang")
+def test_host_firmware_with_clang(tmp_path, models):
+    _, mdir = _model_dir(tmp_path, models["mlp"])
+    binary = build.make("host", "golden", tmp_path / "build", mdir, {"HOST_CC": "clang", "SANITIZE": 1})
+    rc, out = build.run("host", binary)
+    _check_golden(out, rc, 40)
+
+
+@needs_gcc
+@pytest.mark.parametrize("options", [{}, {"SIMD_EMU": 1, "SANITIZE": 1}])
+def test_kernel_unit_tests_host(tmp_path, options):
+    binary = build.make("host", "tests", tmp_path / "build", None, options)
+    rc, out = build.run("host", binary)
+    assert rc == 0 and "kernels: 8 passed, 0 failed" in out, out
+
+
+@needs_arm
+@pytest.mark.parametrize("options", [{}, {"NO_ASM": 1}, {"PORTABLE": 1}])
+def test_kernel_unit_tests_cortex_m4(tmp_path, options):
+    elf = build.make("mps2-an386", "tests", tmp_path / "build", None, options)
+    assert (tmp_path / "build" / "tests.bin").exists() and (tmp_path / "build" / "tests.hex").exists()
+    rc, out = build.run("mps2-an386", elf)
+    assert rc == 0 and "kernels: 8 passed, 0 failed" in out, out
+    assert ("simd kernel: on" in out) == ("PORTABLE" not in options)
+
+
+@needs_arm
+@pytest.mark.parametrize("kind", ["mlp", "nns", "nns_k1"])
+def test_cortex_m4_firmware_is_bit_exact(tmp_path, models, kind):
+    _, mdir = _model_dir(tmp_path, models[kind])
+    elf = build.make("mps2-an386", "golden", tmp_path / "build", mdir)
+    rc, out = build.run("mps2-an386", elf)
+    _check_golden(out, rc, 40)
+    assert "simd=1" in out
+
+
+@needs_arm
+def test_cortex_m4_exit_code_reports_mismatches(tmp_path, models):
+    """Vectors whose expectations were tampered with must fail (the check can fail)."""
+    _, mdir = _model_dir(tmp_path, models["mlp"])
+    path = mdir / "sp_golden_vectors.h"
+    text = path.read_text()
+    start = text.index("sp_gv_poses[SP_GV_COUNT * 23 * 4] = {")
+    first = text.index("16384", start)  # pelvis identity of vector 0
+    path.write_text(text[:first] + "16383" + text[first + 5:])
+    elf = build.make("mps2-an386", "golden", tmp_path / "build", mdir)
+    rc, out = build.run("mps2-an386", elf)
+    assert rc == 1 and "mismatches=1" in out and "vector=0" in out, out
+
+
+def test_bad_inputs_are_expected_to_be_rejected(models):
+    im = golden.integer_model(models["mlp"])
+    codes = golden.validate(_vectors(im))
+    assert list(codes[1:7]) == [golden.SP_ERR_INPUT_NAN_LIKE, golden.SP_ERR_INPUT_NAN_LIKE,
+                                golden.SP_ERR_INPUT_RANGE, golden.SP_ERR_INPUT_NOT_UNIT, 0, 0]
+
+
+@needs_arm
+def test_budget_json(tmp_path, models, capsys):
+    path = save_model(models["mlp"], tmp_path / "m.spz")
+    assert main(["budget", str(path), "--target", "cortex-m4-64mhz", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    im = golden.integer_model(models["mlp"])
+    for entry in [rep["total"], rep["learners"]["upper"], rep["learners"]["lower"]]:
+        assert set(entry) == {"flash_bytes", "ram_bytes", "macs", "instructions_per_inference",
+                              "instructions_per_mac", "latency_ms", "fits"}
+        assert entry["fits"] is True and entry["instructions_per_inference"] > entry["macs"] > 0
+    assert rep["total"]["macs"] == im.macs
+    assert 39.0 < rep["instructions_per_tick"] < 41.0  # 25 MHz SysTick, 1 ns per instruction
+    assert rep["flash_model_data_bytes"] > sum(layer.weight.size for h in im.halves for layer in h.layers)
+    assert "instructions, not cycles" in rep["note"]
+    # text output and a user target file
+    (tmp_path / "t.json").write_text(json.dumps({"name": "tiny", "clock_hz": 1000, "flash_bytes": 1024,
+                                                 "ram_bytes": 512, "simd": False}))
+    assert main(["budget", str(path), "--target", "tiny", "--targets-file", str(tmp_path / "t.json")]) == 0
+    text = capsys.readouterr().out
+    assert "portable C" in text and "NO" in text and "qemu counts instructions, not cycles" in text
+
+
+def test_budget_target_errors(tmp_path):
+    with pytest.raises(SparseposeError, match="unknown target 'nope'.*cortex-m4-64mhz"):
+        budget.get_target("nope")
+    (tmp_path / "bad.json").write_text('{"name": "x"}')
+    with pytest.raises(SparseposeError, match="needs name, clock_hz"):
+        budget.load_targets(tmp_path / "bad.json")
+    assert {"cortex-m4-64mhz", "stm32l4", "cortex-m0plus-48mhz"} <= set(budget.load_targets())
