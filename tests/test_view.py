@@ -29,6 +29,12 @@ def test_draw_frame_writes_png_and_refuses_overwrite(ds, tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["f.png"]  # no temporary files left
 
 
+def test_unknown_image_format_is_a_clean_error(ds, tmp_path):
+    with pytest.raises(SparseposeError, match="cannot draw"):
+        view.draw_frame(ds, 0, tmp_path / "pose.xyz")
+    assert not list(tmp_path.iterdir())
+
+
 @pytest.mark.parametrize("frame", [-1, 10**9])
 def test_bad_frame_names_the_range(ds, tmp_path, frame):
     with pytest.raises(SparseposeError, match=rf"0\.\.{ds.frames - 1}"):

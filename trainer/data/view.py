@@ -34,6 +34,19 @@ _VIEWS = {
 }
 
 
+FORMATS = ("png", "pdf", "svg", "jpg", "jpeg")
+
+
+def _check_out(out: Path | str, overwrite: bool) -> Path:
+    out = Path(out)
+    fmt = out.suffix.lstrip(".").lower()
+    if fmt not in FORMATS:
+        raise SparseposeError(f"{out}: cannot draw to a {out.suffix or 'suffix-less'} file; use one of "
+                              f"{', '.join('.' + f for f in FORMATS)}")
+    check_writable(out, overwrite)
+    return out
+
+
 def _colour(name: str) -> str:
     if name.startswith("Left"):
         return LEFT_COLOUR
@@ -130,8 +143,7 @@ def draw_frame(ds, frame: int, out: Path | str, overwrite: bool = False) -> Path
         raise SparseposeError(f"frame must be an integer, not {frame!r}")
     if not 0 <= frame < ds.frames:
         raise SparseposeError(f"frame {frame} is out of range; the dataset has frames 0..{ds.frames - 1}")
-    out = Path(out)
-    check_writable(out, overwrite)
+    out = _check_out(out, overwrite)
     p, subject = frame_positions(ds, int(frame))
     trial = next((t for t in ds.trials if t.start <= frame < t.stop), None)
     title = f"frame {frame}  subject {ds.subjects[subject]}"
@@ -174,8 +186,7 @@ def draw_poses(
     for v in views:
         if v not in _VIEWS:
             raise SparseposeError(f"unknown view {v!r}; views are: {', '.join(_VIEWS)}")
-    out = Path(out)
-    check_writable(out, overwrite)
+    out = _check_out(out, overwrite)
     plt = _pyplot()
     fig, axes = plt.subplots(len(views), len(poses), figsize=(2.6 * len(poses) + 0.4, 3.3 * len(views)),
                              squeeze=False)  # fmt: skip
@@ -193,7 +204,7 @@ def draw_poses(
 def _save(fig, out: Path, overwrite: bool, plt) -> Path:
     try:
         with atomic_path(out, overwrite=overwrite) as tmp:
-            fig.savefig(tmp, dpi=110, format=out.suffix.lstrip(".").lower() or "png")
+            fig.savefig(tmp, dpi=110, format=out.suffix.lstrip(".").lower())
     finally:
         plt.close(fig)
     return out
