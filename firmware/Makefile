@@ -52,7 +52,7 @@ MODEL_INC :=
 endif
 
 WARN := -Wall -Wextra -Werror -Wshadow -Wdouble-promotion -Wundef
-COMMON_CFLAGS := -std=c99 $(OPT) -g $(WARN) -I$(FW)/include $(MODEL_INC) -MMD -MP $(APP_CFLAGS)
+COMMON_CFLAGS := -std=c99 $(OPT) -g $(WARN) -I$(FW)/include $(MODEL_INC) -MMD -MP
 
 ifeq ($(TARGET),host)
 HOST_CC ?= gcc
@@ -94,6 +94,7 @@ endif
 ifeq ($(PORTABLE),1)
 CFLAGS += -DSP_PORTABLE
 endif
+CFLAGS += $(APP_CFLAGS)
 
 SRCS := $(LIB_SRCS) $(PORT_SRCS) $(APP_PORT_SRCS) $(addprefix $(patsubst $(FW)/%,%,$(APP_DIR))/,$(APP_SRCS))
 OBJS := $(addprefix $(BUILD)/obj/,$(patsubst %.S,%.o,$(SRCS:.c=.o)))

@@ -18,6 +18,9 @@ __attribute__((section(".vectors"), used)) static void (*const vectors[16 + 32])
 };
 
 void Reset_Handler(void) {
+    /* grant CP10/CP11 (the FPU): the library never uses it, third-party benchmark code may */
+    *(volatile uint32_t *)0xE000ED88u |= 0xFu << 20;
+    __asm volatile("dsb\n isb" ::: "memory");
     uint32_t *src = &__etext_data, *dst = &__data_start__;
     while (dst < &__data_end__) *dst++ = *src++;
     for (dst = &__bss_start__; dst < &__bss_end__; dst++) *dst = 0;
