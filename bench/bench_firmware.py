@@ -23,7 +23,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from sparsepose.codegen import budget, build, golden
 from sparsepose.trainer import kinematics
 from sparsepose.trainer.body import SEGMENT_INDEX, sensor_configuration
