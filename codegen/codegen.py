@@ -14,6 +14,7 @@ gives byte-identical headers.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -243,6 +244,7 @@ def generate(model, out_dir: str | Path, overwrite: bool = False, command: str |
     for name, text in files.items():
         with atomic_path(out / name, overwrite=overwrite) as tmp:
             tmp.write_text(text, encoding="utf-8")
+            os.chmod(tmp, 0o644)  # an ordinary source file, not the temporary file's 0600
         written.append(out / name)
     return written
 
@@ -276,4 +278,5 @@ def write_vectors(im: IntegerModel, sensors: np.ndarray, out_dir: str | Path, ov
     path = Path(out_dir) / "sp_golden_vectors.h"
     with atomic_path(path, overwrite=overwrite) as tmp:
         tmp.write_text(render_vectors(im, sensors), encoding="utf-8")
+        os.chmod(tmp, 0o644)
     return path
