@@ -15,6 +15,11 @@
 int16_t sp_sat16(int64_t v);
 /* out = a (x) b: exact Q28 sums, round half up to Q14, int16 saturation. out may alias a or b. */
 void sp_qmul(const int16_t a[4], const int16_t b[4], int16_t out[4]);
+/* The same in 32-bit arithmetic, for operands whose components are all within +-17408 (1.0625);
+ * every product in sp_infer is (validated inputs <= 1.01, references and normalised values <= 1,
+ * pelvis-relative values <= 1.01^2), so both give identical results there. */
+void sp_qmul_bounded(const int16_t a[4], const int16_t b[4], int16_t out[4]);
+void sp_qmul_conj_bounded(const int16_t a[4], const int16_t b[4], int16_t out[4]);
 /* out = conj(a) (x) b */
 void sp_qmul_conj(const int16_t a[4], const int16_t b[4], int16_t out[4]);
 void sp_canonical(int16_t q[4]);

@@ -24,6 +24,25 @@ void sp_qmul(const int16_t a[4], const int16_t b[4], int16_t out[4]) {
     out[3] = round_q28(z);
 }
 
+void sp_qmul_bounded(const int16_t a[4], const int16_t b[4], int16_t out[4]) {
+    /* |a|, |b| components <= 17408 (1.0625): each sum <= 4 * 17408^2 < 2^31 - 2^13 */
+    const int32_t aw = a[0], ax = a[1], ay = a[2], az = a[3];
+    const int32_t bw = b[0], bx = b[1], by = b[2], bz = b[3];
+    const int32_t w = aw * bw - ax * bx - ay * by - az * bz;
+    const int32_t x = aw * bx + ax * bw + ay * bz - az * by;
+    const int32_t y = aw * by - ax * bz + ay * bw + az * bx;
+    const int32_t z = aw * bz + ax * by - ay * bx + az * bw;
+    out[0] = sp_sat16((w + (1 << 13)) >> 14);
+    out[1] = sp_sat16((x + (1 << 13)) >> 14);
+    out[2] = sp_sat16((y + (1 << 13)) >> 14);
+    out[3] = sp_sat16((z + (1 << 13)) >> 14);
+}
+
+void sp_qmul_conj_bounded(const int16_t a[4], const int16_t b[4], int16_t out[4]) {
+    const int16_t c[4] = {a[0], (int16_t)-a[1], (int16_t)-a[2], (int16_t)-a[3]};
+    sp_qmul_bounded(c, b, out);
+}
+
 void sp_qmul_conj(const int16_t a[4], const int16_t b[4], int16_t out[4]) {
     int16_t c[4];
     c[0] = a[0];
@@ -110,7 +129,7 @@ void sp_inclination(const int16_t p[4], int16_t out[4]) {
             qz[3] = sp_sat16(-s);
         }
     }
-    sp_qmul(qz, p, out);
+    sp_qmul_bounded(qz, p, out); /* |qz| <= 1, |p| <= 1.01 (validated input) */
 }
 
 int32_t sp_angle_q13(uint32_t abs_dot_q28, const uint16_t *table) {

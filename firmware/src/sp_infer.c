@@ -36,18 +36,18 @@ static void run_half(const sp_model_desc *m, const sp_half_desc *h, const int16_
     int nf = 0;
     for (int j = 1; j < h->n_inputs; j++) {
         int16_t *rel = ws->rel[j - 1];
-        sp_qmul_conj(pelvis, sensors[h->input_sensors[j]], rel);
+        sp_qmul_conj_bounded(pelvis, sensors[h->input_sensors[j]], rel);
         int16_t *dst = pose[h->input_segments[j]];
         for (int c = 0; c < 4; c++) dst[c] = rel[c];
         sp_canonical(dst);
-        sp_qmul_conj(h->input_ref[nf], rel, feat + 4 * nf);
+        sp_qmul_conj_bounded(h->input_ref[nf], rel, feat + 4 * nf);
         sp_canonical(feat + 4 * nf);
         nf++;
     }
     if (h->inclination) {
         int16_t inc[4];
         sp_inclination(pelvis, inc);
-        sp_qmul_conj(h->input_ref[nf], inc, feat + 4 * nf);
+        sp_qmul_conj_bounded(h->input_ref[nf], inc, feat + 4 * nf);
         sp_canonical(feat + 4 * nf);
         nf++;
     }
@@ -76,7 +76,7 @@ static void run_half(const sp_model_desc *m, const sp_half_desc *h, const int16_
         int16_t u[4];
         int16_t *dst = pose[h->output_segments[o]];
         sp_normalize(y + 4 * o, u);
-        sp_qmul(h->output_ref[o], u, dst);
+        sp_qmul_bounded(h->output_ref[o], u, dst);
         sp_canonical(dst);
     }
 }
