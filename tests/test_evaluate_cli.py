@@ -99,3 +99,10 @@ def test_experiment_bad_arguments(synth_file: Path, tmp_path: Path, capsys: pyte
     assert "unknown learner" in capsys.readouterr().err
     assert main(["experiment", "cost", "--data", str(tmp_path / "none.spd"), "--out", str(tmp_path / "p")]) == 2
     assert "no such dataset" in capsys.readouterr().err
+
+
+def test_cli_lists_every_experiment_without_importing_them():
+    from sparsepose.trainer.evaluate.cli import EXPERIMENT_NAMES
+    from sparsepose.trainer.evaluate.experiments import EXPERIMENTS
+
+    assert EXPERIMENT_NAMES == tuple(sorted(EXPERIMENTS))

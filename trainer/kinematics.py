@@ -8,8 +8,11 @@ Cardan angles in the order y-x-z of the parent frame (x forward, y left, z up in
 * abduction/adduction about the once-rotated x (anterior axis),
 * internal/external rotation about the twice-rotated z (longitudinal axis).
 
-For left-side joints the abduction and rotation angles are negated so that both sides read the same
-for mirrored motion (positive = abduction, positive = internal rotation on both sides).
+Signs are those of right-handed rotations about these axes (docs/body_model.md has a table):
+knee and trunk flexion are positive; hip, shoulder and elbow flexion and ankle dorsiflexion are
+negative; for the right side, rotation about +x moves a hanging limb towards the midline
+(adduction positive). Left-side joints have their x and z angles negated so that mirrored motion
+reads the same on both sides.
 """
 
 from __future__ import annotations

@@ -112,14 +112,7 @@ class Dataset:
         for i, t in enumerate(self.trials):
             if not (0 <= t.start <= t.stop <= self.frames) or not 0 <= t.subject < len(self.subjects):
                 raise SparseposeError(f"{source}: trial {i} ({t.name!r}) has bad bounds or subject")
-        norms = _norms_chunked(self.quat)
-        bad = ~(np.abs(norms - 1.0) <= UNIT_NORM_TOLERANCE)  # also catches NaN
-        if bad.any():
-            f, s = np.argwhere(bad)[0]
-            raise SparseposeError(
-                f"{source}: frame {f}, segment {SEGMENTS[s]}: quaternion norm {norms[f, s]:.6g} is not 1 "
-                f"({int(bad.sum())} bad quaternions in all)"
-            )
+        _check_unit_norms(self.quat, source)
 
     # -- selection -------------------------------------------------------------------------------
     def select_trials(self, keep: list[int]) -> Dataset:
@@ -152,11 +145,24 @@ class Dataset:
         ]
 
 
-def _norms_chunked(quat: np.ndarray, chunk: int = 65536) -> np.ndarray:
-    out = np.empty(quat.shape[:2], dtype=np.float64)
+def _check_unit_norms(quat: np.ndarray, source: str, chunk: int = 65536) -> None:
+    """Raise naming the first non-unit (or NaN) quaternion; works chunk-wise to bound memory."""
+    first: tuple[int, int, float] | None = None
+    count = 0
     for s in range(0, quat.shape[0], chunk):
-        out[s : s + chunk] = np.linalg.norm(np.asarray(quat[s : s + chunk], dtype=np.float64), axis=-1)
-    return out
+        norms = np.linalg.norm(np.asarray(quat[s : s + chunk], dtype=np.float64), axis=-1)
+        bad = ~(np.abs(norms - 1.0) <= UNIT_NORM_TOLERANCE)  # also catches NaN
+        if bad.any():
+            count += int(bad.sum())
+            if first is None:
+                f, seg = np.argwhere(bad)[0]
+                first = (s + int(f), int(seg), float(norms[f, seg]))
+    if first is not None:
+        f, seg, norm = first
+        raise SparseposeError(
+            f"{source}: frame {f}, segment {SEGMENTS[seg]}: quaternion norm {norm:.6g} is not 1 "
+            f"({count} bad quaternions in all)"
+        )
 
 
 def concatenate(parts: list[Dataset]) -> Dataset:

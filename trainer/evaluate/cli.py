@@ -10,6 +10,10 @@ import sys
 
 from ..errors import SparseposeError
 
+# The names of experiments.EXPERIMENTS, listed here so that `sparsepose --help` does not import
+# torch and matplotlib (a test keeps the two in step).
+EXPERIMENT_NAMES = ("activities", "beyond", "configs", "cost", "cv", "noise", "poses", "subjects", "timeline")
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="joint position/angle errors of a trained model on a dataset")
@@ -26,10 +30,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_eval)
 
-    from .experiments import EXPERIMENTS
-
     p = sub.add_parser("experiment", help="run one evaluation experiment: results.json, report.md and plots")
-    p.add_argument("name", choices=sorted(EXPERIMENTS), help="which experiment")
+    p.add_argument("name", choices=EXPERIMENT_NAMES, help="which experiment")
     p.add_argument("--data", required=True, help="dataset file (.spd)")
     p.add_argument("--out", required=True, help="output folder (must be empty or new unless --force)")
     p.add_argument("--quick", action="store_true", help="small and fast (CI): 2 folds, few epochs, small k")
