@@ -83,8 +83,13 @@ void sp_nns_weights(const int32_t *dist, const uint16_t *sel, uint16_t k, int32_
         return;
     }
     for (int l = 0; l < k; l++) {
-        const uint64_t u = (uint64_t)(dmax - dist[sel[l]]);
-        w[l] = (uint16_t)(((u << 15) + total / 2) / total);
+        const uint64_t num = ((uint64_t)(dmax - dist[sel[l]]) << 15) + total / 2;
+        /* the same quotient with the hardware 32-bit divider whenever it fits (the usual case) */
+        if ((num >> 32) == 0 && (total >> 32) == 0) {
+            w[l] = (uint16_t)((uint32_t)num / (uint32_t)total);
+        } else {
+            w[l] = (uint16_t)(num / total);
+        }
     }
 }
 
