@@ -23,7 +23,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--prototype-method", default="kmeans", choices=("kmeans", "fps"), help="NNS pruning method")
     p.add_argument("--prototype-output", default="mean", choices=("mean", "medoid"),
                    help="NNS pruning: prototype = cluster mean or medoid frame")
-    p.add_argument("--k", type=int, default=500, help="NNS neighbours (default: %(default)s; clipped to P)")
+    p.add_argument("--k", type=int, default=None,
+                   help="NNS neighbours (default: 500, or 20 with --prototypes; clipped to P)")
     p.add_argument("--hidden", default="250,100", help="MLP hidden layer sizes (default: %(default)s)")
     p.add_argument("--epochs", type=int, default=1000, help="MLP maximum float epochs (default: %(default)s)")
     p.add_argument("--qat-epochs", type=int, default=100, help="MLP maximum QAT epochs (default: %(default)s)")
@@ -68,7 +69,7 @@ def _train(args: argparse.Namespace) -> int:
     config = sensor_configuration(args.config)
     hidden = parse_hidden(args.hidden)
     for name, value in (("--epochs", args.epochs), ("--k", args.k)):
-        if value < 1:
+        if value is not None and value < 1:
             raise SparseposeError(f"{name} must be at least 1, not {value}")
     if args.prototypes is not None and args.model != "nns":
         raise SparseposeError("--prototypes applies to --model nns only")

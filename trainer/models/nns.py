@@ -142,6 +142,14 @@ def knn(query: np.ndarray, db: np.ndarray, k: int, chunk_bytes: int = CHUNK_BYTE
             d = np.matmul(qb[:, s, :], db[s])  # (B, N)
             np.abs(d, out=d)
             dots.append(d)
+        if n < 32 * k:  # small database: all sums at once, one argpartition per chunk
+            sums = _sum_arccos(dots)
+            part = np.argpartition(sums, k - 1, axis=1)[:, :k] if k < n else np.broadcast_to(np.arange(n), sums.shape)
+            d = np.take_along_axis(sums, part, axis=1)
+            order = np.argsort(d, axis=1, kind="stable")
+            idx_out[b0 : b0 + len(qb)] = np.take_along_axis(part, order, axis=1)
+            dist_out[b0 : b0 + len(qb)] = np.take_along_axis(d, order, axis=1) * scale
+            continue
         for r in range(qb.shape[0]):
             part, d = _row_knn([x[r] for x in dots], k)
             order = np.argsort(d, kind="stable")

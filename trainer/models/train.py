@@ -18,7 +18,8 @@ from .model import KINDS, HalfModel, PoseModel
 from .modelfile import content_hash
 from .samples import HalfSamples, half_samples, select_frames, validation_split
 
-DEFAULT_K = 500
+DEFAULT_K = 500  # the paper's Table 2, for the full database
+DEFAULT_K_PRUNED = 20  # measured best on prototype-pruned databases (docs/learners.md)
 
 
 @dataclass
@@ -35,7 +36,7 @@ class TrainOptions:
     lr: float = 1e-3
     max_seconds: float | None = None  # per half, MLP only
     augment_heading_deg: float = 0.0
-    k: int = DEFAULT_K
+    k: int | None = None  # None: DEFAULT_K, or DEFAULT_K_PRUNED with prototypes
     prototypes: int | None = None
     prototype_method: str = "kmeans"
     prototype_output: str = "mean"
@@ -88,7 +89,7 @@ def _train_nns_half(samples: HalfSamples, in_ref: np.ndarray, out_ref: np.ndarra
         feats, outs, pinfo = prototypes.select(feats, outs, opts.prototypes, opts.prototype_method,
                                                opts.prototype_output, opts.seed)
         info["pruning"] = pinfo
-    k = int(opts.k)
+    k = int(opts.k if opts.k is not None else (DEFAULT_K if opts.prototypes is None else DEFAULT_K_PRUNED))
     if k < 1:
         raise SparseposeError(f"k must be at least 1, not {k}")
     if k > len(feats):
