@@ -1,6 +1,6 @@
 """Movement-database throughput: synthetic generation, dataset save and load (frames per second).
 
-    python bench/bench_data.py --minutes 2 --subjects 2 --rate 240
+    python bench/bench_data.py --minutes 2 --subjects 2 --rate 240 [--bvh ../shared/data/cmu]
 
 Prints one table row per case with frames/s and, for comparison across machines, the ratio to a
 baseline measured in the same process: drawing the same number of float32 quaternion frames with
@@ -42,6 +42,9 @@ def baseline(frames: int) -> int:
     return frames
 
 
+DEFAULT_BVH = Path(__file__).resolve().parents[2] / "shared" / "data" / "cmu"
+
+
 class State:
     ds: dataset.Dataset | None = None
     path: Path | None = None
@@ -71,6 +74,14 @@ def case_load_copy(args: argparse.Namespace, work: Path) -> int:
     return ds.frames
 
 
+def case_import_bvh(args: argparse.Namespace, work: Path) -> int:
+    """BVH import (parse, FK, rig mapping, N-pose alignment) of a folder of real recordings."""
+    from sparsepose.trainer.data import importer
+
+    ds = importer.import_paths([args.bvh], subject_rule="folder", rig="auto", progress=False)
+    return ds.frames
+
+
 CASES: dict[str, Callable[[argparse.Namespace, Path], int]] = {
     "synth generate": case_generate,
     "dataset save": case_save,
@@ -85,14 +96,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--subjects", type=int, default=2, help="subjects (default: %(default)s)")
     ap.add_argument("--rate", type=float, default=240.0, help="frame rate in Hz (default: %(default)s)")
     ap.add_argument("--repeat", type=int, default=1, help="best of N runs per case (default: %(default)s)")
+    ap.add_argument("--bvh", type=Path, default=DEFAULT_BVH,
+                    help="folder of BVH files for the import case (default: %(default)s; skipped if absent)")
     args = ap.parse_args(argv)
+    cases = dict(CASES)
+    if args.bvh.exists():
+        cases[f"BVH import ({args.bvh.name})"] = case_import_bvh
+    else:
+        print(f"note: {args.bvh} not found, BVH import case skipped", file=sys.stderr)
     frames = int(round(args.minutes * 60 * args.rate)) * args.subjects
     t_base, _ = timed(lambda: baseline(frames), args.repeat)
     base_fps = frames / t_base
     rows = [("numpy.random baseline (same size)", frames, t_base, base_fps, 1.0)]
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        for name, fn in CASES.items():
+        for name, fn in cases.items():
             t, n = timed(lambda fn=fn: fn(args, work), args.repeat)
             rows.append((name, n, t, n / t, (n / t) / base_fps))
     print(f"{args.subjects} subjects x {args.minutes:g} min at {args.rate:g} Hz = {frames} frames "
