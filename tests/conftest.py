@@ -9,13 +9,11 @@ import pytest
 
 
 def shared_data_dir() -> Path | None:
+    """``$SPARSEPOSE_SHARED_DATA`` when set (and then only it, so a run can prove the skips), else
+    ``shared/data`` beside the repository."""
     env = os.environ.get("SPARSEPOSE_SHARED_DATA")
-    cands = [Path(env)] if env else []
-    cands.append(Path(__file__).resolve().parents[2] / "shared" / "data")
-    for c in cands:
-        if c.is_dir():
-            return c
-    return None
+    path = Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "data"
+    return path if path.is_dir() else None
 
 
 @pytest.fixture
