@@ -142,7 +142,7 @@ def knn(query: np.ndarray, db: np.ndarray, k: int, chunk_bytes: int = CHUNK_BYTE
             d = np.matmul(qb[:, s, :], db[s])  # (B, N)
             np.abs(d, out=d)
             dots.append(d)
-        if n < 32 * k:  # small database: all sums at once, one argpartition per chunk
+        if n < max(32 * k, 16384):  # small database: all sums at once, one argpartition per chunk
             sums = _sum_arccos(dots)
             part = np.argpartition(sums, k - 1, axis=1)[:, :k] if k < n else np.broadcast_to(np.arange(n), sums.shape)
             d = np.take_along_axis(sums, part, axis=1)
