@@ -2,7 +2,7 @@
 
 * ``host``: the native binary, on a pseudo-terminal (serial link) or a TCP port on 127.0.0.1;
 * ``mps2-an386``: the Cortex-M4 image under ``qemu-system-arm -M mps2-an386`` with the UART on
-  ``-serial tcp:127.0.0.1:PORT,server=on,wait=on``.
+  ``-serial tcp:127.0.0.1:PORT,server=on,wait=on,nodelay=on`` (Nagle off, as on the host links).
 
 ``--link can`` makes the device speak SLCAN + ISO-TP on the same line (docs/protocol.md 5.2).
 """
@@ -160,7 +160,7 @@ def start_device(binary: str | Path, target: str, link: str = "serial", tcp: boo
     else:
         port = port or free_port()
         args = [QEMU, "-M", "mps2-an386", "-display", "none", "-monitor", "none", "-nodefaults",
-                "-serial", f"tcp:127.0.0.1:{port},server=on,wait=on",
+                "-serial", f"tcp:127.0.0.1:{port},server=on,wait=on,nodelay=on",
                 "-semihosting-config", "enable=on,target=native", "-icount", "shift=0", "-kernel", str(binary)]
         proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         serial_url = f"socket://127.0.0.1:{port}"

@@ -16,6 +16,7 @@ from sparsepose.trainer.errors import SparseposeError
 
 from ..protocol import MAX_RAW_FRAME, Frame, FrameError, parse_raw
 from .base import LinkClosed, Transport
+from .serial import set_nodelay
 
 DEFAULT_TX_ID = 0x6A0  # host -> device
 DEFAULT_RX_ID = 0x6A8  # device -> host
@@ -48,6 +49,8 @@ class CanTransport(Transport):
                         f"cannot open CAN interface {interface!r} channel {channel!r}: {exc}"
                     ) from exc
                 time.sleep(0.05)
+        # python-can's slcan opens a socket:// channel through pyserial, which leaves Nagle on.
+        set_nodelay(getattr(self.bus, "serialPortOrig", None))
         self._raw: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
         self._isotp_errors: list[str] = []
         self._closed = threading.Event()
