@@ -172,3 +172,14 @@ def test_concatenate_merges_subjects_by_name():
     assert merged.subjects == ["anna", "ben"] and len(merged.trials) == 8
     assert merged.frames == a.frames + b.frames
     np.testing.assert_array_equal(merged.quat[a.frames :], b.quat)
+
+
+def test_saved_files_get_ordinary_permissions(tmp_path):
+    import os
+
+    umask = os.umask(0o022)
+    try:
+        path = dataset.save(make_dataset(), tmp_path / "set.spd")
+    finally:
+        os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o644
