@@ -5,7 +5,8 @@ out="$1"
 log="$out/device.log"
 sparsepose device start --target host --link serial --model "$out/mlp.spz" --build-dir "$out/device" >"$log" 2>&1 &
 dev=$!
-trap 'kill -INT $dev 2>/dev/null || true; wait $dev 2>/dev/null || true' EXIT
+# SIGTERM, not SIGINT: background jobs of a non-interactive shell ignore SIGINT.
+trap 'kill -TERM $dev 2>/dev/null || true; wait $dev 2>/dev/null || true' EXIT
 url=""
 for _ in $(seq 1 600); do  # the first start builds the firmware: allow up to 60 s
   url=$(head -n 1 "$log" 2>/dev/null | grep -E '^(/dev/|socket://)' || true)
