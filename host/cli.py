@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import signal
+import subprocess
 import sys
 from pathlib import Path
 
@@ -54,9 +55,14 @@ def _cmd_start(args: argparse.Namespace) -> int:
         binary = Path(last.read_text().strip())
     else:
         raise SparseposeError(f"no device built yet for {args.target}; pass --model MODEL.spz")
-    dev = emulator.start_device(binary, args.target, args.link, tcp=args.tcp, port=args.port)
+    dev = emulator.start_device(binary, args.target, args.link, tcp=args.tcp, port=args.port,
+                                can_rx_id=args.can_rx_id, can_tx_id=args.can_tx_id)
     print(dev.url, flush=True)
-    print(f"device {args.target} ({args.link}) running; Ctrl-C stops it", file=sys.stderr, flush=True)
+    ids = ""
+    if args.link == "can" and (args.can_rx_id is not None or args.can_tx_id is not None):
+        ids = (f"; connect with --can-tx-id 0x{0x6A0 if args.can_rx_id is None else args.can_rx_id:03X} "
+               f"--can-rx-id 0x{0x6A8 if args.can_tx_id is None else args.can_tx_id:03X}")
+    print(f"device {args.target} ({args.link}) running{ids}; Ctrl-C stops it", file=sys.stderr, flush=True)
     stop = {"now": False}
 
     def _term(*_: object) -> None:
@@ -65,12 +71,11 @@ def _cmd_start(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _term)
     try:
         while not stop["now"]:
-            if not dev.alive():
-                raise SparseposeError(f"the device exited with code {dev.process.returncode}")
             try:
-                dev.process.wait(timeout=0.2)
-            except Exception:  # noqa: BLE001 - subprocess.TimeoutExpired: still running
-                pass
+                code = dev.process.wait(timeout=0.2)
+            except subprocess.TimeoutExpired:
+                continue
+            raise SparseposeError(f"the device exited by itself with code {code}")
     except KeyboardInterrupt:
         pass
     finally:
@@ -183,6 +188,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     start.add_argument("--tcp", action="store_true", help="host target: listen on TCP instead of a pty")
     start.add_argument("--port", type=int, default=None, help="TCP port (default: any free one)")
     start.add_argument("--build-dir", help="where builds go (default $TMPDIR/sparsepose-device)")
+    start.add_argument("--can-rx-id", type=_int_id, default=None,
+                       help="--link can, host target: ISO-TP id the device receives on (default 0x6A0)")
+    start.add_argument("--can-tx-id", type=_int_id, default=None,
+                       help="--link can, host target: ISO-TP id the device sends on (default 0x6A8)")
     start.set_defaults(func=_cmd_start)
     info = dsub.add_parser("info", help="ask a device for its INFO (firmware, model signature)")
     _link_args(info)

@@ -8,13 +8,17 @@ from __future__ import annotations
 
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
 from sparsepose.trainer.errors import SparseposeError
 
 from . import protocol as P
 from .transports.base import LinkClosed, Transport
+
+T = TypeVar("T")
 
 # Errors that mean "your frame was damaged on the way": retry at once.
 _DAMAGED = {P.ErrorCode.BAD_CRC, P.ErrorCode.BAD_FRAME, P.ErrorCode.OVERRUN}
@@ -104,8 +108,16 @@ class DeviceClient:
                     self._note(item)
                     if isinstance(item, P.FrameError):
                         continue
+                    if item.version != P.PROTOCOL_VERSION:
+                        if item.seq != seq:
+                            self.counters.stale_replies += 1
+                            continue
+                        raise SparseposeError(
+                            f"device at {self.url} answered {msg_type.name} in protocol version {item.version}, "
+                            f"this host speaks version {P.PROTOCOL_VERSION}"
+                        )
                     if item.type == P.MsgType.ERROR:
-                        err = P.unpack_error(item.payload)
+                        err = self._error_of(item, msg_type)
                         if item.seq == seq:
                             self.counters.device_errors += 1
                             self.counters.device_error_codes[err.code] += 1
@@ -131,19 +143,33 @@ class DeviceClient:
                     return item
             if not retry_now:
                 self.counters.timeouts += 1
+        c = self.counters
+        hint = self.transport.hint()
         raise SparseposeError(
             f"no valid {want.name} reply from the device at {self.url} to {msg_type.name} after {retries + 1} "
-            f"tries of {timeout:g} s (crc errors {self.counters.crc_errors}, undecodable frames "
-            f"{self.counters.decode_errors}); is the device running and on this link?"
+            f"tries of {timeout:g} s (crc errors {c.crc_errors}, undecodable frames {c.decode_errors}, "
+            f"requests reported damaged {c.damaged_reports}, replies to other requests {c.stale_replies}); "
+            f"is the device running and on this link?" + (f" {hint}" if hint else "")
         )
+
+    def _error_of(self, item: P.Frame, msg_type: P.MsgType) -> P.DeviceError:
+        try:
+            return P.unpack_error(item.payload)
+        except P.FrameError as exc:
+            raise SparseposeError(
+                f"device at {self.url} answered {msg_type.name} with a malformed ERROR: {exc}"
+            ) from exc
+
+    def _decode(self, frame: P.Frame, unpack: Callable[[bytes], T], what: str) -> T:
+        """Unpack a reply payload; a malformed one (good CRC, wrong content) is a clear error."""
+        try:
+            return unpack(frame.payload)
+        except P.FrameError as exc:
+            raise SparseposeError(f"device at {self.url} sent a malformed {what}: {exc}") from exc
 
     # -- messages --------------------------------------------------------------------------
     def hello(self) -> P.DeviceInfo:
-        frame = self.request(P.MsgType.HELLO)
-        try:
-            info = P.unpack_info(frame.payload)
-        except P.FrameError as exc:
-            raise SparseposeError(f"device at {self.url} sent a malformed INFO: {exc}") from exc
+        info = self._decode(self.request(P.MsgType.HELLO), P.unpack_info, "INFO")
         if info.protocol_version != P.PROTOCOL_VERSION:
             raise SparseposeError(
                 f"device at {self.url} speaks protocol version {info.protocol_version}, this host "
@@ -171,22 +197,25 @@ class DeviceClient:
         q = np.asarray(sensors_q14)
         if q.shape != (self._n_sensors(), 4):
             raise SparseposeError(f"INFER needs ({self._n_sensors()}, 4) Q14 quaternions, got {q.shape}")
-        frame = self.request(P.MsgType.INFER, P.pack_quats(q))
-        return P.unpack_pose(frame.payload)
+        return self._decode(self.request(P.MsgType.INFER, P.pack_quats(q)), P.unpack_pose, "POSE")
 
     def stream_start(self, rate_hz: int, raw_can: bool = False) -> None:
-        self.request(P.MsgType.STREAM_START, P.pack_stream_start(rate_hz, raw_can))
+        frame = self.request(P.MsgType.STREAM_START, P.pack_stream_start(rate_hz, raw_can))
+        if frame.payload != P.pack_stream_start(rate_hz, raw_can):
+            raise SparseposeError(f"device at {self.url} acknowledged another stream than it was asked for")
 
     def stream_stop(self) -> dict[str, int]:
-        return P.unpack_stream_stats(self.request(P.MsgType.STREAM_STOP).payload)
+        return self._decode(self.request(P.MsgType.STREAM_STOP), P.unpack_stream_stats, "STREAM_STATS")
 
     def reset(self) -> int:
         frame = self.request(P.MsgType.RESET)
         self.info = None
-        return int(np.frombuffer(frame.payload, "<u4")[0])
+        if len(frame.payload) != 4:
+            raise SparseposeError(f"device at {self.url} sent a malformed RESET_ACK of {len(frame.payload)} bytes")
+        return int.from_bytes(frame.payload, "little")
 
     def stats(self) -> dict[str, int]:
-        return P.unpack_link_stats(self.request(P.MsgType.STATS).payload)
+        return self._decode(self.request(P.MsgType.STATS), P.unpack_link_stats, "LINK_STATS")
 
     def close(self) -> None:
         self.transport.close()

@@ -143,14 +143,35 @@ def _read_url(proc: subprocess.Popen, timeout: float) -> str:
 
 
 def start_device(binary: str | Path, target: str, link: str = "serial", tcp: bool = False,
-                 port: int | None = None, timeout: float = 10.0) -> EmulatedDevice:
-    """Start a built device. Host: pty (default) or TCP; mps2-an386: qemu with the UART on TCP."""
+                 port: int | None = None, timeout: float = 10.0, can_rx_id: int | None = None,
+                 can_tx_id: int | None = None) -> EmulatedDevice:
+    """Start a built device. Host: pty (default) or TCP; mps2-an386: qemu with the UART on TCP.
+
+    ``can_rx_id``/``can_tx_id`` are the ISO-TP identifiers the *device* receives and sends on
+    (defaults 0x6A0/0x6A8; host build only). The device runs in its own process group, so a Ctrl-C
+    in the terminal reaches only the caller, which stops it (:meth:`EmulatedDevice.stop`); the host
+    binary also exits by itself when its starter dies (``--exit-with-parent``).
+    """
     if link not in LINKS:
         raise SparseposeError(f"unknown --link {link!r}; use serial or can")
     check_toolchain(target)
+    ids: list[str] = []
+    for flag, value in (("--can-rx-id", can_rx_id), ("--can-tx-id", can_tx_id)):
+        if value is None:
+            continue
+        if not 0 <= value <= 0x7FF:
+            raise SparseposeError(f"{flag} 0x{value:x} is not an 11-bit CAN identifier")
+        ids += [flag, f"0x{value:03X}"]
+    if ids and target != "host":
+        raise SparseposeError(f"target {target} uses the fixed ISO-TP ids 0x6A0/0x6A8; --can-rx-id/--can-tx-id "
+                              "are for --target host")
+    if (0x6A0 if can_rx_id is None else can_rx_id) == (0x6A8 if can_tx_id is None else can_tx_id):
+        raise SparseposeError("the device's --can-rx-id and --can-tx-id must differ")
     if target == "host":
-        args = [str(binary), "--link", link] + (["--tcp", str(port or 0)] if tcp else ["--pty"])
-        proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        args = [str(binary), "--link", link, *ids, "--exit-with-parent"] + (
+            ["--tcp", str(port or 0)] if tcp else ["--pty"])
+        proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                process_group=0)
         try:
             serial_url = _read_url(proc, timeout)
         except BaseException:
@@ -162,7 +183,8 @@ def start_device(binary: str | Path, target: str, link: str = "serial", tcp: boo
         args = [QEMU, "-M", "mps2-an386", "-display", "none", "-monitor", "none", "-nodefaults",
                 "-serial", f"tcp:127.0.0.1:{port},server=on,wait=on,nodelay=on",
                 "-semihosting-config", "enable=on,target=native", "-icount", "shift=0", "-kernel", str(binary)]
-        proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                process_group=0)
         serial_url = f"socket://127.0.0.1:{port}"
         deadline = time.monotonic() + timeout
         while True:  # qemu listens before it starts the CPU (wait=on): poll for the socket
@@ -173,6 +195,7 @@ def start_device(binary: str | Path, target: str, link: str = "serial", tcp: boo
                 break
             if time.monotonic() > deadline:
                 proc.kill()
+                proc.wait()
                 raise SparseposeError(f"qemu did not open 127.0.0.1:{port} within {timeout:g} s")
             time.sleep(0.05)
     url = f"can://slcan/{serial_url}" if link == "can" else serial_url

@@ -89,7 +89,13 @@ ERROR_TEXT = {
     ErrorCode.INTERNAL: "internal device error",
 }
 
-# Detail values of ERROR BAD_INPUT: the sp_infer error codes, negated (see docs/protocol.md).
+# Detail values of ERROR BAD_INPUT: the sp_infer error codes (firmware/include/sp_infer.h).
+INFER_ERROR_TEXT = {
+    -1: "a NaN-like quaternion (a component is -32768, or all four are 0)",
+    -2: "a quaternion whose norm is not 1 (within the firmware's tolerance)",
+    -3: "a quaternion component out of range",
+    -4: "a NULL pointer inside the firmware",
+}
 KIND_NAMES = {0: "mlp", 1: "nns"}
 CYCLE_UNITS = {0: "cycles", 1: "us", 2: "instructions"}
 
@@ -444,7 +450,14 @@ class DeviceError:
             req = MsgType(self.request_type).name
         except ValueError:
             req = f"0x{self.request_type:02x}"
-        return f"{name} ({text}) for {req}, detail {self.detail}"
+        what = f"{name} ({text}) for {req}, detail {self.detail}"
+        if self.code == ErrorCode.BAD_INPUT and self.detail in INFER_ERROR_TEXT:
+            what += f": {INFER_ERROR_TEXT[self.detail]}"
+        elif self.code == ErrorCode.BAD_LENGTH and self.detail > 0:
+            what += f": the device expects a {self.detail}-byte payload"
+        elif self.code == ErrorCode.WRONG_VERSION:
+            what += f": the device speaks protocol version {self.detail}"
+        return what
 
 
 def unpack_error(payload: bytes) -> DeviceError:

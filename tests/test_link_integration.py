@@ -27,31 +27,27 @@ def _need(*tools: str) -> None:
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    from sparsepose.trainer.body import sensor_configuration
-    from sparsepose.trainer.data.dataset import save
-    from sparsepose.trainer.models import toy, train
-    from sparsepose.trainer.models.modelfile import save_model
+    """The session's tiny MLP (16-8, configuration D) and toy dataset (shared with test_host_*)."""
+    from sparsepose.host import testing
 
-    root = tmp_path_factory.mktemp("link")
-    ds = toy.generate(subjects=2, frames_per_subject=200, seed=3)
-    opts = train.TrainOptions(kind="mlp", hidden=(16, 8), max_epochs=3, qat_epochs=1, seed=1)
-    model = train.train(ds, sensor_configuration("D"), opts)
-    return {"root": root, "model": save_model(model, root / "tiny.spz"), "data": save(ds, root / "toy.spd"),
-            "hash": model.content_hash}
+    root = testing.shared_folder(tmp_path_factory)
+    return {"root": root, "model": testing.tiny_model(root, "mlp"), "data": testing.tiny_dataset(root)}
 
 
 @pytest.fixture(scope="module")
 def host_binary(tiny: dict) -> Path:
     _need("make", "gcc")
-    return emulator.build_device(tiny["model"], "host", tiny["root"] / "build")
+    from sparsepose.host import testing
+
+    return testing.built_device(tiny["model"], "host", tiny["root"])
 
 
-def _verify_cli(url_args: list[str], tiny: dict, tmp: Path, frames: int = 40) -> dict:
+def _verify_cli(url_args: list[str], tiny: dict, tmp: Path, frames: int = 40, model: Path | None = None) -> dict:
     import subprocess
     import sys
 
     junit = tmp / "verify.xml"
-    cmd = [sys.executable, "-m", "sparsepose.cli", "verify", *url_args, "--model", str(tiny["model"]),
+    cmd = [sys.executable, "-m", "sparsepose.cli", "verify", *url_args, "--model", str(model or tiny["model"]),
            "--data", str(tiny["data"]), "--frames", str(frames), "--json", "--junit", str(junit), "--timeout", "3"]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr + res.stdout
@@ -85,11 +81,61 @@ def test_verify_host_over_slcan_isotp(tiny: dict, host_binary: Path, tmp_path: P
 
 def test_verify_cortex_m4_under_qemu(tiny: dict, tmp_path: Path) -> None:
     _need("make", "arm-none-eabi-gcc", "qemu-system-arm")
-    elf = emulator.build_device(tiny["model"], "mps2-an386", tiny["root"] / "build")
+    from sparsepose.host import testing
+
+    elf = testing.built_device(tiny["model"], "mps2-an386", tiny["root"])
     with emulator.start_device(elf, "mps2-an386", "serial") as dev:
         out = _verify_cli([dev.url], tiny, tmp_path, frames=30)
         _check(out, 30)
         assert out["device"]["build_target"] == "mps2-an386" and out["device_cycles"]["unit"] == "cycles"
+
+
+@pytest.fixture(scope="module")
+def nns(tiny: dict) -> dict:
+    """A small NNS (64 prototypes per half, k = 8) and its host build (shared with test_host_*)."""
+    _need("make", "gcc")
+    from sparsepose.host import testing
+
+    model = testing.tiny_model(tiny["root"], "nns")
+    return {"model": model, "binary": testing.built_device(model, "host", tiny["root"])}
+
+
+def test_verify_nns_over_pty(tiny: dict, nns: dict, tmp_path: Path) -> None:
+    with emulator.start_device(nns["binary"], "host", "serial") as dev:
+        out = _verify_cli([dev.url], tiny, tmp_path, frames=40, model=nns["model"])
+    _check(out, 40)
+    assert out["mismatched_frames"] == 0 and out["device"]["kind"] == "nns"
+    assert "held-out subjects toy2" in out["source"]
+    for half in out["device"]["halves"].values():  # the NNS shape travels in INFO
+        assert (half["n_prototypes"], half["k"], half["dims"]) in ((64, 8, []), (0, 0, []))
+    assert any(h["n_prototypes"] == 64 for h in out["device"]["halves"].values())
+
+
+def test_can_id_overrides(tiny: dict, host_binary: Path, tmp_path: Path) -> None:
+    """A device on non-default ISO-TP ids: matching host ids pass verify; the defaults time out, clearly."""
+    import subprocess
+    import sys
+
+    with emulator.start_device(host_binary, "host", "can", tcp=True, can_rx_id=0x321, can_tx_id=0x329) as dev:
+        chan = ["--can-interface", "slcan", "--can-channel", dev.serial_url]
+        out = _verify_cli([*chan, "--can-tx-id", "0x321", "--can-rx-id", "0x329"], tiny, tmp_path, frames=10)
+        _check(out, 10)
+        t0 = time.monotonic()
+        res = subprocess.run([sys.executable, "-m", "sparsepose.cli", "device", "info", *chan, "--timeout", "0.3",
+                              "--retries", "1"], capture_output=True, text=True, timeout=30)
+        elapsed = time.monotonic() - t0
+        assert dev.alive()
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    assert "error: no valid INFO reply" in res.stderr and "2 tries of 0.3 s" in res.stderr
+    assert "sends on 0x6A0 and listens on 0x6A8" in res.stderr  # names the ids to check
+    assert elapsed < 6.0  # 2 x 0.3 s of waiting + interpreter start-up and CAN set-up
+
+
+def test_device_refuses_bad_can_ids(host_binary: Path) -> None:
+    with pytest.raises(SparseposeError, match="must differ"):
+        emulator.start_device(host_binary, "host", "can", can_rx_id=0x6A8)
+    with pytest.raises(SparseposeError, match="not an 11-bit"):
+        emulator.start_device(host_binary, "host", "can", can_tx_id=0x800)
 
 
 def test_verify_refuses_another_model(tiny: dict, host_binary: Path, tmp_path: Path) -> None:

@@ -12,8 +12,10 @@ int sp_link_pty_open(char *name, size_t cap);
 
 /* Listen on 127.0.0.1:port (0 = any free port) and return the bound port, or -1. */
 int sp_link_tcp_listen(int port);
-/* Accept one client and put it on fds 0 and 1; blocks. Returns 0 or -1. */
-int sp_link_tcp_accept(void);
+/* Accept one client and put it on fds 0 and 1 (with TCP_NODELAY: Nagle off); blocks. With
+ * watch_parent != 0 it returns 1 as soon as getppid() differs from watch_parent (the starter died).
+ * Returns 0 (a client is connected), 1 (parent gone) or -1 (error). */
+int sp_link_tcp_accept(long watch_parent);
 /* 1 when the TCP client has closed the connection (then call sp_link_tcp_accept again). */
 int sp_link_tcp_closed(void);
 

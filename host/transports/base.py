@@ -41,6 +41,10 @@ class Transport(abc.ABC):
         """Write bytes as they are (serial links only; used to inject garbage in tests)."""
         raise NotImplementedError(f"{type(self).__name__} cannot send raw bytes")
 
+    def hint(self) -> str:
+        """What to check on this link when the device does not answer (used in timeout errors)."""
+        return ""
+
     @abc.abstractmethod
     def close(self) -> None:
         """Release the link; idempotent."""

@@ -34,6 +34,7 @@ class CanTransport(Transport):
             if not 0 <= value <= 0x7FF:
                 raise SparseposeError(f"{name} 0x{value:x} is not an 11-bit CAN identifier")
         self.url = f"can://{interface}/{channel}"
+        self.tx_id, self.rx_id = tx_id, rx_id
         self.interface, self.channel = interface, channel
         kwargs: dict = {"bitrate": bitrate}
         if interface == "slcan":
@@ -70,6 +71,10 @@ class CanTransport(Transport):
     def _on_isotp_error(self, error: Exception) -> None:
         self._isotp_errors.append(f"{type(error).__name__}: {error}")
         self.rx_errors["ISOTP"] += 1
+
+    def hint(self) -> str:
+        return (f"ISO-TP identifiers: this host sends on 0x{self.tx_id:03X} and listens on 0x{self.rx_id:03X} "
+                "(--can-tx-id/--can-rx-id); the device must receive on the first and send on the second.")
 
     @property
     def isotp_errors(self) -> list[str]:

@@ -5,7 +5,11 @@
  *   --pty | --tcp PORT | --stdio      where the link is (default --pty; PORT 0 = any free port)
  *   --link serial|can|auto            protocol on it (default serial)
  *   --can-rx-id ID --can-tx-id ID     ISO-TP identifiers (default 0x6A0 / 0x6A8)
+ *   --exit-with-parent                exit when the process that started it is gone (no orphans)
  * and it prints "sparsepose-device: URL" on stderr (the URL a host connects to). */
+#if !defined(__arm__)
+#define _POSIX_C_SOURCE 200809L /* getppid, pid_t */
+#endif
 #include <stdint.h>
 #include <string.h>
 
@@ -25,6 +29,7 @@
 #define SP_CYCLES_PER_MS 1000u /* the host port counts microseconds */
 #include <stdio.h>
 #include <stdlib.h>
+#include <unistd.h>
 
 #include "sp_protocol_link.h"
 #endif
@@ -70,6 +75,7 @@ int main(int argc, char **argv)
     sp_device_config cfg = {SP_BUILD_TARGET, SP_CYCLE_UNIT, SP_CPU_HZ, SP_LINK_SERIAL, SP_CAN_DEFAULT_RX_ID,
                             SP_CAN_DEFAULT_TX_ID};
     int use_tcp = 0, use_stdio = 0, tcp_port = 0;
+    pid_t parent = 0; /* with --exit-with-parent: the starter's pid, watched in the loop */
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
         const char *v = i + 1 < argc ? argv[i + 1] : NULL;
@@ -77,6 +83,8 @@ int main(int argc, char **argv)
             use_tcp = 0;
         } else if (strcmp(a, "--stdio") == 0) {
             use_stdio = 1;
+        } else if (strcmp(a, "--exit-with-parent") == 0) {
+            parent = getppid();
         } else if (strcmp(a, "--tcp") == 0 && v != NULL) {
             use_tcp = 1;
             tcp_port = atoi(v);
@@ -99,7 +107,7 @@ int main(int argc, char **argv)
         } else {
             fprintf(stderr, "sparsepose-device: unknown or incomplete option %s\n"
                             "usage: %s [--pty | --tcp PORT | --stdio] [--link serial|can|auto] "
-                            "[--can-rx-id ID] [--can-tx-id ID]\n", a, argv[0]);
+                            "[--can-rx-id ID] [--can-tx-id ID] [--exit-with-parent]\n", a, argv[0]);
             return 2;
         }
     }
@@ -116,8 +124,9 @@ int main(int argc, char **argv)
         }
         fprintf(stderr, "sparsepose-device: socket://127.0.0.1:%d link=%s\n", port, kind);
         fflush(stderr);
-        if (sp_link_tcp_accept() != 0) {
-            return 1;
+        int r = sp_link_tcp_accept((long)parent);
+        if (r != 0) {
+            return r > 0 ? 0 : 1;
         }
     } else if (!use_stdio) {
         char name[128];
@@ -147,11 +156,15 @@ int main(void)
         }
         sp_device_poll(&dev, tick_ms());
 #if defined(SP_HOST_LINKS)
+        if (parent != 0 && getppid() != parent) {
+            return 0; /* the starter is gone (killed without stopping us): do not linger */
+        }
         if (use_tcp && sp_link_tcp_closed()) {
             /* The client went away: drop any partial frame and serve the next one. */
             sp_device_feed(&dev, (const uint8_t *)"\0", 1);
-            if (sp_link_tcp_accept() != 0) {
-                return 1;
+            int r = sp_link_tcp_accept((long)parent);
+            if (r != 0) {
+                return r > 0 ? 0 : 1;
             }
             continue;
         }

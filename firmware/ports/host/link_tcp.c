@@ -3,6 +3,7 @@
 #define _POSIX_C_SOURCE 200809L
 #define _DEFAULT_SOURCE
 #include <arpa/inet.h>
+#include <errno.h>
 #include <netinet/in.h>
 #include <netinet/tcp.h>
 #include <poll.h>
@@ -41,14 +42,32 @@ int sp_link_tcp_listen(int port)
     return (int)ntohs(a.sin_port);
 }
 
-int sp_link_tcp_accept(void)
+int sp_link_tcp_accept(long watch_parent)
 {
-    int c = accept(listen_fd, NULL, NULL);
-    if (c < 0) {
+    int c = -1;
+    while (c < 0) {
+        struct pollfd p = {listen_fd, POLLIN, 0};
+        int r = poll(&p, 1, watch_parent != 0 ? 200 : -1);
+        if (watch_parent != 0 && (long)getppid() != watch_parent) {
+            return 1;
+        }
+        if (r < 0 && errno != EINTR) {
+            return -1;
+        }
+        if (r <= 0) {
+            continue;
+        }
+        c = accept(listen_fd, NULL, NULL);
+        if (c < 0 && errno != EINTR && errno != ECONNABORTED && errno != EAGAIN) {
+            return -1;
+        }
+    }
+    /* Nagle off: every reply is one write that must leave at once, not wait for the host's ACK. */
+    int one = 1;
+    if (setsockopt(c, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one) != 0) {
+        close(c);
         return -1;
     }
-    int one = 1;
-    setsockopt(c, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
     if (dup2(c, 0) < 0 || dup2(c, 1) < 0) {
         close(c);
         return -1;

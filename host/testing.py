@@ -1,0 +1,66 @@
+"""Small real models, datasets and built devices for the link tests and benches.
+
+Nothing here is faked: the data come from the toy movement generator, the models from the trainer,
+the devices from codegen + the firmware Makefile. Only the sizes are small. Each helper caches its
+result by file name in the folder it is given, so the test modules of one pytest session share one
+model and one firmware build when they pass the same folder (``shared_folder``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+#: subjects, frames per subject and seed of the tiny toy dataset; subject "toy2" is held out of training
+TOY_SUBJECTS, TOY_FRAMES, TOY_SEED = 3, 160, 3
+HELD_OUT = ("toy2",)
+
+
+def shared_folder(tmp_path_factory: object) -> Path:
+    """One folder per pytest session (``tmp_path_factory`` is pytest's session fixture)."""
+    base = Path(tmp_path_factory.getbasetemp())  # type: ignore[attr-defined]
+    folder = base / "sparsepose-link-shared"
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def tiny_dataset(folder: str | Path) -> Path:
+    """The toy dataset (3 subjects x 160 frames, 24 Hz) as ``folder/toy.spd``."""
+    from sparsepose.trainer.data.dataset import save
+    from sparsepose.trainer.models import toy
+
+    path = Path(folder) / "toy.spd"
+    if not path.exists():
+        save(toy.generate(subjects=TOY_SUBJECTS, frames_per_subject=TOY_FRAMES, seed=TOY_SEED), path)
+    return path
+
+
+def tiny_model(folder: str | Path, kind: str = "mlp", config: str = "D") -> Path:
+    """A small model trained on :func:`tiny_dataset` without the ``HELD_OUT`` subject.
+
+    ``mlp``: hidden layers 16-8, 3 epochs + 1 QAT epoch; ``nns``: 64 k-means prototypes, k = 8.
+    Saved as ``folder/tiny-<kind>-<config>.spz``.
+    """
+    from sparsepose.trainer.body import sensor_configuration
+    from sparsepose.trainer.data.dataset import load
+    from sparsepose.trainer.models import train
+    from sparsepose.trainer.models.modelfile import save_model
+
+    path = Path(folder) / f"tiny-{kind}-{config}.spz"
+    if path.exists():
+        return path
+    ds = load(tiny_dataset(folder))
+    if kind == "mlp":
+        opts = train.TrainOptions(kind="mlp", hidden=(16, 8), max_epochs=3, qat_epochs=1, seed=1,
+                                  exclude_subjects=HELD_OUT)
+    elif kind == "nns":
+        opts = train.TrainOptions(kind="nns", prototypes=64, k=8, seed=1, exclude_subjects=HELD_OUT)
+    else:
+        raise ValueError(f"kind must be mlp or nns, not {kind!r}")
+    return save_model(train.train(ds, sensor_configuration(config), opts), path)
+
+
+def built_device(model: str | Path, target: str, folder: str | Path) -> Path:
+    """The device app for ``model`` built for ``target`` under ``folder/build`` (make is incremental)."""
+    from . import emulator
+
+    return emulator.build_device(model, target, Path(folder) / "build")
