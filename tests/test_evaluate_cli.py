@@ -106,3 +106,44 @@ def test_cli_lists_every_experiment_without_importing_them():
     from sparsepose.trainer.evaluate.experiments import EXPERIMENTS
 
     assert EXPERIMENT_NAMES == tuple(sorted(EXPERIMENTS))
+
+
+def test_model_cache_is_shared_between_experiments_and_poses_are_drawn(synth_file: Path, tmp_path: Path) -> None:
+    cache = tmp_path / "cache"
+    common = ["--data", str(synth_file), "--quick", "--quiet", "--cache", str(cache)]
+    # poses and timeline both hold out the first subject (timeline: its longest trial): same training data.
+    assert main(["experiment", "poses", "--out", str(tmp_path / "poses"), *common]) == 0
+    poses = json.loads((tmp_path / "poses" / "results.json").read_text())
+    assert sorted(p.name for p in (tmp_path / "poses").glob("*.png")) == ["fig2_poses_1.png"] == poses["plots"]
+    assert set(poses["frames_drawn"][0]["position_error_cm"]) == {"MLP (ANN)", "NNS", "mean pose"}
+    assert poses["models"] == {"trained": 2, "loaded_from_cache": 0}
+    assert len(list(cache.glob("*.spz"))) == 2
+    assert main(["experiment", "timeline", "--out", str(tmp_path / "timeline"), *common]) == 0
+    timeline = json.loads((tmp_path / "timeline" / "results.json").read_text())
+    assert timeline["models"] == {"trained": 0, "loaded_from_cache": 2}
+    # A cached model predicts exactly what the freshly trained one did.
+    fresh_dir = tmp_path / "fresh"
+    assert main(["experiment", "timeline", "--out", str(fresh_dir), *common[:-2]]) == 0
+    fresh = json.loads((fresh_dir / "results.json").read_text())
+    assert fresh["models"] == {"trained": 2, "loaded_from_cache": 0}
+    assert fresh["joint_position_error_cm"] == timeline["joint_position_error_cm"]
+    # The cost experiment measures training time: it never loads from the cache.
+    out = tmp_path / "cost"
+    assert main(["experiment", "cost", "--out", str(out), *common]) == 0
+    assert json.loads((out / "results.json").read_text())["models"]["loaded_from_cache"] == 0
+
+
+def test_model_cache_key_depends_on_data_settings_and_learner_code(synth_file: Path) -> None:
+    from sparsepose.trainer.evaluate.cache import model_key
+    from sparsepose.trainer.evaluate.learners import LearnSettings
+
+    ds = dataset.load(synth_file)
+    cfg = sensor_configuration("D")
+    learn = LearnSettings(k=20)
+    key = model_key(ds, "nns", cfg, learn, "src")
+    assert key == model_key(dataset.load(synth_file), "nns", cfg, LearnSettings(k=20), "src")
+    other_data = ds.select_trials(list(range(len(ds.trials) - 1)))
+    changed = [model_key(other_data, "nns", cfg, learn, "src"), model_key(ds, "mlp", cfg, learn, "src"),
+               model_key(ds, "nns", sensor_configuration("A"), learn, "src"),
+               model_key(ds, "nns", cfg, learn.with_(k=21), "src"), model_key(ds, "nns", cfg, learn, "src2")]
+    assert key not in changed and len(set(changed)) == len(changed)

@@ -52,6 +52,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="downsample the dataset by an integer factor to at most this rate in Hz (default 30)")
     p.add_argument("--trial", default=None, help="timeline: the trial name to plot")
     p.add_argument("--augment-heading", type=float, default=None, help="beyond: heading augmentation σ (deg)")
+    p.add_argument("--max-seconds", type=float, default=None,
+                   help="cap each MLP half's training at this many seconds (early stopping still applies)")
+    p.add_argument("--cache", default=None,
+                   help="folder of trained models shared between experiments (same data, settings and code)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=_experiment)
@@ -160,11 +164,13 @@ def _experiment(args: argparse.Namespace) -> int:
                     ("--max-test-frames", args.max_test_frames), ("--max-folds", args.max_folds)):  # fmt: skip
         if v is not None and v < 1:
             raise SparseposeError(f"{name} must be at least 1, not {v}")
+    if args.max_seconds is not None and not args.max_seconds > 0:
+        raise SparseposeError(f"--max-seconds must be positive, not {args.max_seconds}")
     s = Settings.make(
         quick=args.quick, config=args.config, learners=learners, split=args.split, max_folds=args.max_folds,
         max_test_frames=args.max_test_frames, trial=args.trial, augment_heading_deg=args.augment_heading,
         seed=args.seed, epochs=args.epochs, qat_epochs=args.qat_epochs, hidden=hidden, k=args.k,
-        max_train_frames=args.max_train_frames,
+        max_train_frames=args.max_train_frames, max_seconds=args.max_seconds, cache_dir=args.cache,
     )  # fmt: skip
     if not args.quiet:
         s.progress = lambda msg: print(msg, file=sys.stderr, flush=True)

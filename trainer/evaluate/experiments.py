@@ -25,6 +25,7 @@ from ..data.sensors import PAPER_MEASURED_NOISE, NoiseModel
 from ..errors import SparseposeError
 from ..kinematics import joint_positions
 from . import plots, report, splits
+from .cache import ModelCache
 from .learners import LearnSettings, Trained, train_baseline, train_kind, training_data
 from .metrics import PoseErrors, concat_errors
 from .runner import TestData, evaluate, gather, report_block
@@ -52,6 +53,7 @@ class Settings:
     augment_heading_deg: float = 5.0  # beyond
     cv_k: tuple[int, ...] = (50, 200, 500)
     cv_hidden: tuple[tuple[int, ...], ...] = ((100, 50), (250, 100))
+    cache_dir: str | None = None  # trained models shared between experiments (cache.ModelCache)
     progress: Callable[[str], None] | None = None
 
     @classmethod
@@ -101,13 +103,21 @@ def folds_for(ds: Dataset, s: Settings) -> list[splits.Fold]:
 
 
 class Lab:
-    """Trains and evaluates per fold, caching models and baselines within one experiment."""
+    """Trains and evaluates per fold, caching models and baselines within one experiment.
 
-    def __init__(self, ds: Dataset, s: Settings) -> None:
+    With ``Settings.cache_dir`` trained models are also kept on disk for later experiments
+    (:class:`cache.ModelCache`); ``use_disk_cache=False`` trains afresh (timings).
+    """
+
+    #: Models trained and loaded from the disk cache by every Lab of this process (for the report).
+    counts: dict[str, int] = {"trained": 0, "loaded_from_cache": 0}
+
+    def __init__(self, ds: Dataset, s: Settings, use_disk_cache: bool = True) -> None:
         self.ds, self.s = ds, s
         self._models: dict[tuple, Trained] = {}
         self._train: dict[tuple, Dataset] = {}
         self._test: dict[tuple, TestData] = {}
+        self._disk = ModelCache(s.cache_dir) if s.cache_dir and use_disk_cache else None
 
     def train_ds(self, fold: splits.Fold) -> Dataset:
         key = tuple(fold.train)
@@ -127,8 +137,19 @@ class Lab:
         learn = learn or self.s.learn
         key = (tuple(fold.train), kind, config.name, learn)  # folds with the same training data share it
         if key not in self._models:
-            self.s.say(f"  training {kind} ({config.name}) for {fold.name}")
-            self._models[key] = train_kind(self.train_ds(fold), kind, config, learn)
+            train_ds = self.train_ds(fold)
+            disk_key = self._disk.key(train_ds, kind, config, learn) if self._disk else None
+            stored = self._disk.load(disk_key) if self._disk and disk_key else None
+            if stored is not None:
+                self.s.say(f"  {kind} ({config.name}) for {fold.name} from the model cache")
+                Lab.counts["loaded_from_cache"] += 1
+                self._models[key] = Trained(stored, float(stored.meta.get("training_seconds", float("nan"))))
+            else:
+                self.s.say(f"  training {kind} ({config.name}) for {fold.name}")
+                Lab.counts["trained"] += 1
+                self._models[key] = train_kind(train_ds, kind, config, learn)
+                if self._disk and disk_key:
+                    self._disk.store(disk_key, self._models[key].model)
         return self._models[key]
 
     def baseline(self, fold: splits.Fold, config: SensorConfiguration) -> PoseErrors:
@@ -185,10 +206,7 @@ def _with_baseline(conditions: dict[str, dict]) -> dict[str, dict]:
     if "baseline" not in first:
         return conditions
     b = first["baseline"]
-    base = {
-        "joint_position_error_cm": b["joint_position_error_cm"],
-        "joint_angle_error_deg": b["joint_angle_error_deg"],
-    }
+    base = {k: b[k] for k in ("joint_position_error_cm", "joint_angle_error_deg", "jitter") if k in b}
     return {**conditions, "mean-pose baseline": base}
 
 
@@ -267,7 +285,7 @@ def exp_configs(ds: Dataset, s: Settings, out: Path) -> Outcome:
                 b["joint_position_error_cm"]["mean"],
                 b["joint_angle_error_deg"]["mean"],
                 b["joint_angle_error_deg"]["flexion_extension_mean"],
-                None,
+                b.get("jitter", {}).get("estimate_m_s3"),
             ]
         )
     jrows = [[j] + [cond[c][k]["joint_position_error_cm"]["per_joint"][j] for c in configs for k in s.learners]
@@ -613,10 +631,13 @@ def _time_per_sample(fn: Callable[[np.ndarray], np.ndarray], inputs: np.ndarray,
 
 
 def exp_cost(ds: Dataset, s: Settings, out: Path) -> Outcome:
-    """Table 4: training time, run time per sample (one at a time and batched), storage."""
+    """Table 4: training time, run time per sample (one at a time and batched), storage.
+
+    Models are always trained here (never loaded from ``--cache``), so the training times are measured.
+    """
     cfg = sensor_configuration(s.config)
     fold = folds_for(ds, s)[0]
-    lab = Lab(ds, s)
+    lab = Lab(ds, s, use_disk_cache=False)
     data = lab.test_data(fold)
     inputs = data.world[:, list(cfg.indices)]
     base = lab.baseline(fold, cfg)
@@ -689,41 +710,70 @@ def exp_cost(ds: Dataset, s: Settings, out: Path) -> Outcome:
 
 
 def exp_poses(ds: Dataset, s: Settings, out: Path) -> Outcome:
-    """Fig. 2: true and estimated skeletons side by side for a few frames of a held-out subject."""
+    """Fig. 2: true and estimated skeletons side by side for a few frames of a held-out subject.
+
+    One PNG per frame, drawn with ``trainer/data/view.py``'s ``draw_poses`` (front and side views,
+    shared axes): the measured pose, then each learner's estimate with that frame's mean joint
+    position error, then the mean-pose baseline.
+    """
+    from ..data.view import draw_poses
+
     cfg = sensor_configuration(s.config)
     fold = folds_for(ds, s)[0]
     lab = Lab(ds, s)
     data = lab.test_data(fold)
     base = lab.baseline(fold, cfg)
-    frames = np.linspace(0, data.frames - 1, 4 if s.quick else 6).round().astype(int)
+    n_draw = 1 if s.quick else 3
+    frames = np.linspace(0, data.frames - 1, n_draw + 2)[1:-1].round().astype(int)
     truth = relative_to_pelvis(data.world[frames])
-    offs, ends = data.offsets[frames], data.ends[frames[0]]
+    offs, ends = data.offsets[frames], data.ends[frames]
+    blocks, per_frame = {}, {}
     rows = {"measured": joint_positions(truth, offs, ends)}
-    blocks = {}
     for k in s.learners:
         m = lab.model(fold, k, cfg)
         est = m.model.predict(data.world[frames][:, list(cfg.indices)])
         rows[_label(k)] = joint_positions(est, offs, ends)
-        blocks[k] = report_block(lab.errors(fold, k, cfg), base)
-    titles = [f"frame {int(f)}" for f in frames]
-    made = [
-        plots.skeletons(
-            out / "fig2_poses.png",
-            rows,
-            f"True and estimated poses, held out {fold.held_out} (configuration {cfg.name})",
-            titles,
-        ).name
-    ]
+        e = lab.errors(fold, k, cfg)
+        per_frame[_label(k)] = e.frame_position_error_cm()[frames]
+        blocks[k] = report_block(e, base)
+    bmodel = train_baseline(lab.train_ds(fold), cfg)
+    rows["mean pose"] = joint_positions(bmodel.predict(data.world[frames][:, list(cfg.indices)]), offs, ends)
+    per_frame["mean pose"] = base.frame_position_error_cm()[frames]
+    trial_of = {}
+    for ti, (a, b) in zip(data.trials, data.segments, strict=True):
+        for f in frames:
+            if a <= f < b:
+                trial_of[int(f)] = (ds.trials[ti], (f - a) / data.frame_rate)
+    made = []
+    for n, f in enumerate(frames):
+        trial, t = trial_of[int(f)]
+        titles = [f"measured ({trial.activity}, {t:.1f} s)"] + [
+            f"{name}: {per_frame[name][n]:.1f} cm" for name in list(rows)[1:]
+        ]
+        path = out / f"fig2_poses_{n + 1}.png"
+        draw_poses([rows[name][n] for name in rows], titles, path, overwrite=True)
+        made.append(path.name)
     results = _headline(blocks[s.learners[0]], learner=s.learners[0], config=cfg.name, fold=fold.name)
-    results["frames_drawn"] = frames.tolist()
+    results["frames_drawn"] = [
+        {"test_frame": int(f), "trial": trial_of[int(f)][0].name, "activity": trial_of[int(f)][0].activity,
+         "time_s": float(trial_of[int(f)][1]),
+         "position_error_cm": {name: float(per_frame[name][n]) for name in per_frame}}
+        for n, f in enumerate(frames)
+    ]  # fmt: skip
     results["conditions"] = blocks
+    frows = [[d["trial"], d["activity"], round(d["time_s"], 2), *d["position_error_cm"].values()]
+             for d in results["frames_drawn"]]  # fmt: skip
     sections = [
         (
             "Errors on the held-out data",
             report.table(
                 ["learner", *report.ERROR_HEADERS], _rows(_with_baseline({_label(k): b for k, b in blocks.items()}))
             ),
-        )
+        ),
+        (
+            f"Frames drawn (held out {fold.held_out})",
+            report.table(["trial", "activity", "time (s)", *[f"{n} error (cm)" for n in per_frame]], frows),
+        ),
     ]
     return Outcome(results, sections, made)
 
@@ -947,11 +997,13 @@ def run(
             raise SparseposeError(f"unknown learner {k!r}; use mlp and/or nns")
     out = report.prepare_out_dir(out_dir, force)
     t0 = time.perf_counter()
+    Lab.counts = {"trained": 0, "loaded_from_cache": 0}
     outcome = EXPERIMENTS[name](ds, s, out)
     info = {"frames": ds.frames, "frame_rate": ds.frame_rate, "subjects": list(ds.subjects),
             "trials": len(ds.trials), **(dataset_info or {})}  # fmt: skip
     results = {"experiment": name, "command": command, "dataset": info, "settings": s.to_json(),
-               **outcome.results, "seconds": time.perf_counter() - t0, "plots": outcome.plots}  # fmt: skip
+               **outcome.results, "seconds": time.perf_counter() - t0, "models": dict(Lab.counts),
+               "plots": outcome.plots}  # fmt: skip
     report.write_json(out / "results.json", results)
     head = results["headline"]
     summary = (
@@ -966,8 +1018,12 @@ def run(
     settings_txt.write(
         f"config {s.config}, learners {', '.join(s.learners)}, split {s.split}, quick {s.quick}, "
         f"MLP hidden {lr.hidden} max epochs {lr.epochs} (QAT {lr.qat}, {lr.qat_epochs} epochs), "
-        f"NNS k {lr.k}, max train frames {lr.max_train_frames}, max test frames {s.max_test_frames}, "
-        f"run time {results['seconds']:.1f} s."
+        f"NNS k {lr.k}, max train frames {lr.max_train_frames}, max test frames {s.max_test_frames}"
+        + (f", MLP time cap {lr.max_seconds:g} s per half" if lr.max_seconds else "")
+        + (f", {s.max_folds} folds at most" if s.max_folds else "")
+        + f"; run time {results['seconds']:.1f} s; models trained {Lab.counts['trained']}, loaded from the "
+        f"model cache {Lab.counts['loaded_from_cache']} (`--cache`: the same training data, settings and "
+        "learner code, trained by an earlier experiment)."
     )
     text = report.report_markdown(
         TITLES[name],

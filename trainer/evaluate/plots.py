@@ -1,4 +1,7 @@
-"""PNG figures of the experiments (matplotlib, headless), each written atomically."""
+"""PNG figures of the experiments (matplotlib, headless), each written atomically.
+
+Skeleton figures (Fig. 2) are drawn by ``trainer/data/view.py``'s ``draw_poses``.
+"""
 
 from __future__ import annotations
 
@@ -10,7 +13,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..body import LEAVES, PARENTS  # noqa: E402
 from ..fileio import atomic_path  # noqa: E402
 
 
@@ -84,53 +86,3 @@ def histograms(path: Path, panels: dict[str, dict[str, dict]], title: str) -> Pa
         ax.grid(alpha=0.3)
     fig.suptitle(title)
     return _save(fig, path)
-
-
-def _bones() -> list[tuple[int, int]]:
-    bones = [(PARENTS[i], i) for i in range(1, len(PARENTS))]
-    bones += [(leaf, 23 + j) for j, leaf in enumerate(LEAVES)]
-    return bones
-
-
-def skeletons(path: Path, rows: dict[str, np.ndarray], title: str, column_titles: list[str] | None = None) -> Path:
-    """Fig. 2-like grid: one row per source (truth, learners), one column per frame.
-
-    ``rows[name]``: (F, 28, 3) FK positions (joints + leaf ends), pelvis at the origin. Drawn from
-    the side (x forward, z up) with the subject's left side faded.
-    """
-    names = list(rows)
-    n_frames = rows[names[0]].shape[0]
-    fig, axes = plt.subplots(len(names), n_frames, figsize=(2.2 * n_frames, 2.8 * len(names)), squeeze=False)
-    allp = np.concatenate([rows[n].reshape(-1, 3) for n in names])
-    lo, hi = allp.min(axis=0) - 0.1, allp.max(axis=0) + 0.1
-    for r, name in enumerate(names):
-        for c in range(n_frames):
-            ax = axes[r][c]
-            p = rows[name][c]
-            for a, b in _bones():
-                left = b < 23 and "Left" in _segment_name(b)
-                ax.plot(
-                    [p[a, 1], p[b, 1]],
-                    [p[a, 2], p[b, 2]],
-                    color="tab:blue" if r == 0 else "tab:red",
-                    alpha=0.45 if left else 1.0,
-                    linewidth=2,
-                )
-            ax.scatter(p[:23, 1], p[:23, 2], s=5, color="black")
-            ax.set_xlim(hi[1], lo[1])  # frontal view: subject's left on the right of the picture
-            ax.set_ylim(lo[2], hi[2])
-            ax.set_aspect("equal")
-            ax.set_xticks([])
-            ax.set_yticks([])
-            if c == 0:
-                ax.set_ylabel(name)
-            if r == 0 and column_titles:
-                ax.set_title(column_titles[c], fontsize=8)
-    fig.suptitle(title)
-    return _save(fig, path)
-
-
-def _segment_name(i: int) -> str:
-    from ..body import SEGMENTS
-
-    return SEGMENTS[i]

@@ -127,5 +127,6 @@ def report_block(err: metrics.PoseErrors, baseline: metrics.PoseErrors | None) -
             "kind": "mean-pose",
             "joint_position_error_cm": baseline.position_summary(),
             "joint_angle_error_deg": baseline.angle_summary(),
+            "jitter": baseline.jitter_summary(),
         }
     return out

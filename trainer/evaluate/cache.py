@@ -1,0 +1,98 @@
+"""An on-disk cache of the models trained for evaluation folds, shared between experiments.
+
+Several experiments train the same learner on the same fold (``subjects``, ``noise``, ``beyond``,
+``timeline`` and ``poses`` all use the configuration-D leave-one-subject-out models). With
+``--cache DIR`` the first experiment saves each trained model as ``DIR/<key>.spz`` and the later ones
+load it instead of training again.
+
+The key is a sha256 over everything the trained model depends on: the fold's training data (every
+orientation, the subjects' offsets, the frame rate and the trial ranges), the learner kind, the
+sensor configuration, every :class:`LearnSettings` field, and the source code of the learners
+(``trainer/models/*.py`` and the shared modules they build on), so a changed learner never returns a
+stale model. Timings (the ``cost`` experiment) are never taken from the cache.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from ..body import SensorConfiguration
+from ..data.dataset import Dataset
+from ..errors import SparseposeError
+
+_TRAINER = Path(__file__).resolve().parents[1]
+#: Source files whose change invalidates every cached model.
+SOURCES = ("models/*.py", "body.py", "quaternion.py", "quantisation.py", "kinematics.py", "data/sensors.py",
+           "data/preprocess.py")  # fmt: skip
+
+
+def source_hash() -> str:
+    h = hashlib.sha256()
+    for pattern in SOURCES:
+        for p in sorted(_TRAINER.glob(pattern)):
+            h.update(p.relative_to(_TRAINER).as_posix().encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def data_hash(ds: Dataset) -> str:
+    h = hashlib.sha256()
+    for arr in (ds.quat, ds.offsets, ds.ends):
+        a = np.ascontiguousarray(arr)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    h.update(repr(float(ds.frame_rate)).encode())
+    h.update(repr(list(ds.subjects)).encode())
+    h.update(repr([(t.subject, t.start, t.stop, t.activity) for t in ds.trials]).encode())
+    return h.hexdigest()
+
+
+def model_key(train_ds: Dataset, kind: str, config: SensorConfiguration, learn: object, sources: str) -> str:
+    h = hashlib.sha256()
+    for part in (data_hash(train_ds), kind, repr(tuple(config.segments)), repr(sorted(asdict(learn).items())),
+                 sources):  # fmt: skip
+        h.update(part.encode())
+        h.update(b"\0")
+    return h.hexdigest()[:32]
+
+
+class ModelCache:
+    """``load``/``store`` trained models by key in one folder."""
+
+    def __init__(self, folder: str | Path) -> None:
+        self.folder = Path(folder)
+        if self.folder.exists() and not self.folder.is_dir():
+            raise SparseposeError(f"model cache {self.folder} exists and is not a folder; choose another --cache")
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.sources = source_hash()
+
+    def key(self, train_ds: Dataset, kind: str, config: SensorConfiguration, learn: object) -> str:
+        return model_key(train_ds, kind, config, learn, self.sources)
+
+    def path(self, key: str) -> Path:
+        return self.folder / f"{key}.spz"
+
+    def load(self, key: str):  # noqa: ANN201 -> PoseModel | None
+        from ..models.modelfile import load_model
+
+        p = self.path(key)
+        if not p.is_file():
+            return None
+        try:
+            return load_model(p)
+        except SparseposeError:
+            return None  # unreadable (e.g. another model-file version): train again and replace it
+
+    def store(self, key: str, model: object) -> None:
+        from ..models.modelfile import save_model
+
+        p = self.path(key)
+        try:
+            save_model(model, p, overwrite=True)  # type: ignore[arg-type]
+        except SparseposeError:
+            if not p.is_file():  # a concurrent experiment may have written it first; anything else is real
+                raise
