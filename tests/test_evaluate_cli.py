@@ -93,6 +93,8 @@ def test_experiment_bad_arguments(synth_file: Path, tmp_path: Path, capsys: pyte
     base = ["experiment", "cost", "--data", str(synth_file), "--out", str(tmp_path / "o"), "--quick", "--quiet"]
     assert main(base + ["--config", "Q"]) == 2
     assert "configurations are" in capsys.readouterr().err
+    assert main(base + ["--configs", "A,Q"]) == 2
+    assert "configurations are" in capsys.readouterr().err
     assert main(base + ["--hidden", "a,b"]) == 2
     assert "--hidden" in capsys.readouterr().err
     assert main(base + ["--learners", "svm"]) == 2

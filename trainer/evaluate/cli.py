@@ -37,6 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true", help="small and fast (CI): 2 folds, few epochs, small k")
     p.add_argument("--force", action="store_true", help="write into a non-empty output folder")
     p.add_argument("--config", default=None, help="sensor configuration A..F or a segment list (default D)")
+    p.add_argument("--configs", default=None,
+                   help="configs experiment: comma-separated configurations to compare (default A,B,C,D,E,F)")
     p.add_argument("--learners", default=None, help="comma-separated: mlp,nns (default both)")
     p.add_argument("--split", default=None,
                    help="subject (leave-one-subject-out, default) or a trial attribute for leave-one-group-out: "
@@ -159,6 +161,7 @@ def _experiment(args: argparse.Namespace) -> int:
             raise SparseposeError(msg) from None
         if not hidden or min(hidden) < 1:
             raise SparseposeError(f"--hidden {args.hidden!r}: layer sizes must be positive")
+    configs = tuple(x.strip() for x in args.configs.split(",") if x.strip()) if args.configs else None
     learners = tuple(x.strip() for x in args.learners.split(",") if x.strip()) if args.learners else None
     for name, v in (("--epochs", args.epochs), ("--k", args.k), ("--max-train-frames", args.max_train_frames),
                     ("--max-test-frames", args.max_test_frames), ("--max-folds", args.max_folds)):  # fmt: skip
@@ -167,7 +170,8 @@ def _experiment(args: argparse.Namespace) -> int:
     if args.max_seconds is not None and not args.max_seconds > 0:
         raise SparseposeError(f"--max-seconds must be positive, not {args.max_seconds}")
     s = Settings.make(
-        quick=args.quick, config=args.config, learners=learners, split=args.split, max_folds=args.max_folds,
+        quick=args.quick, config=args.config, configs=configs, learners=learners, split=args.split,
+        max_folds=args.max_folds,
         max_test_frames=args.max_test_frames, trial=args.trial, augment_heading_deg=args.augment_heading,
         seed=args.seed, epochs=args.epochs, qat_epochs=args.qat_epochs, hidden=hidden, k=args.k,
         max_train_frames=args.max_train_frames, max_seconds=args.max_seconds, cache_dir=args.cache,

@@ -43,6 +43,7 @@ SMOOTHER = {"min_cutoff_hz": 1.0, "beta": 0.6}
 class Settings:
     quick: bool = False
     config: str = "D"
+    configs: tuple[str, ...] | None = None  # configs experiment: which of A-F (default all; quick A, D)
     learners: tuple[str, ...] = ("mlp", "nns")
     split: str = "subject"  # or a trial attribute for leave-one-group-out (e.g. "style")
     max_folds: int | None = None
@@ -217,7 +218,7 @@ def _label(kind: str) -> str:
 # -- experiments -------------------------------------------------------------------------------------
 def exp_configs(ds: Dataset, s: Settings, out: Path) -> Outcome:
     """Fig. 4-5: sensor configurations A-F, both learners, leave-one-subject-out."""
-    configs = ("A", "D") if s.quick else tuple(CONFIGURATION_SITES)
+    configs = s.configs or (("A", "D") if s.quick else tuple(CONFIGURATION_SITES))
     folds = folds_for(ds, s)
     lab = Lab(ds, s)
     cond: dict[str, dict[str, dict]] = {}
@@ -991,7 +992,8 @@ def run(
     """Run one experiment and write results.json, report.md and its PNG plots into ``out_dir``."""
     if name not in EXPERIMENTS:
         raise SparseposeError(f"unknown experiment {name!r}; experiments are: {', '.join(EXPERIMENTS)}")
-    sensor_configuration(s.config)  # validate early
+    for c in (s.config, *(s.configs or ())):
+        sensor_configuration(c)  # validate early
     for k in s.learners:
         if k not in ("mlp", "nns"):
             raise SparseposeError(f"unknown learner {k!r}; use mlp and/or nns")
