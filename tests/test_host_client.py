@@ -1,0 +1,443 @@
+"""Unit tests of the host client's logic (host/client.py) against the real firmware host binary.
+
+Faults the real device never makes on its own (a damaged reply, a wrong sequence number, a reply of
+another type or protocol version, a malformed payload, garbage on the line) are injected by a TCP
+man-in-the-middle (``FaultProxy``) between the real client transport and the real device: it splits
+both byte streams into frames at the 0x00 delimiter and rewrites the next frame(s) of a direction.
+Only the "device" that echoes every byte (pyserial's ``loop://``) and a talker of another protocol are
+not the firmware. Every wait is bounded; the timing assertions leave room for a loaded 2-core machine.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import shutil
+import signal
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sparsepose.host import emulator
+from sparsepose.host import protocol as P
+from sparsepose.host.client import DeviceClient, DeviceRejected
+from sparsepose.host.transports import open_transport
+from sparsepose.host.transports.serial import SerialTransport
+from sparsepose.trainer.errors import SparseposeError
+
+Fault = Callable[[bytes], bytes]  # encoded frame (no delimiter) -> bytes to forward (b"" = drop)
+
+
+# ------------------------------------------------------------------------------------------ faults
+def drop(_seg: bytes) -> bytes:
+    return b""
+
+
+def flip_bit(bit: int) -> Fault:
+    """Flip one bit of the raw frame (so its CRC fails), keep the COBS framing valid."""
+
+    def fault(seg: bytes) -> bytes:
+        raw = bytearray(P.cobs_decode(seg))
+        raw[bit // 8] ^= 1 << (bit % 8)
+        return P.cobs_encode(bytes(raw)) + b"\x00"
+
+    return fault
+
+
+def rewrite(**changes: object) -> Fault:
+    """Re-encode the frame with some header fields or the payload changed (and a valid CRC)."""
+
+    def fault(seg: bytes) -> bytes:
+        f = P.parse_raw(P.cobs_decode(seg))
+        fields = {"msg_type": f.type, "seq": f.seq, "payload": f.payload, "version": f.version}
+        for key, value in changes.items():
+            fields[key] = value(fields[key]) if callable(value) else value
+        return P.encode_frame(**fields)  # type: ignore[arg-type]
+
+    return fault
+
+
+def prefix(garbage: bytes) -> Fault:
+    return lambda seg: garbage + seg + b"\x00"
+
+
+class FaultProxy:
+    """127.0.0.1 TCP proxy client <-> device that applies queued faults frame by frame."""
+
+    def __init__(self, device_url: str) -> None:
+        assert device_url.startswith("socket://127.0.0.1:")
+        self.device_port = int(device_url.rsplit(":", 1)[1])
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.url = f"socket://127.0.0.1:{self.server.getsockname()[1]}"
+        self.faults: dict[str, deque[Fault]] = {"to_device": deque(), "to_host": deque()}
+        self.drop_all_to_device = False
+        self.log: list[tuple[str, P.Frame]] = []  # frames as each side sent them (before faults)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def sent(self, direction: str) -> list[P.Frame]:
+        return [f for d, f in self.log if d == direction]
+
+    def _apply(self, direction: str, seg: bytes) -> bytes:
+        if not seg:
+            return b"\x00"
+        item = P.Deframer._decode(seg)
+        if isinstance(item, P.Frame):
+            self.log.append((direction, item))
+        if self.faults[direction]:
+            return self.faults[direction].popleft()(seg)
+        if direction == "to_device" and self.drop_all_to_device:
+            return b""
+        return seg + b"\x00"
+
+    def _run(self) -> None:
+        self.server.settimeout(0.05)
+        conn = None
+        while not self._stop.is_set() and conn is None:
+            try:
+                conn, _ = self.server.accept()
+            except TimeoutError:
+                continue
+        if conn is None:
+            return
+        dev = socket.create_connection(("127.0.0.1", self.device_port), timeout=5)
+        for s in (conn, dev):
+            s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        bufs = {conn: bytearray(), dev: bytearray()}
+        try:
+            while not self._stop.is_set():
+                ready, _, _ = select.select([conn, dev], [], [], 0.05)
+                for s in ready:
+                    data = s.recv(4096)
+                    if not data:
+                        return
+                    other, direction = (dev, "to_device") if s is conn else (conn, "to_host")
+                    buf = bufs[s]
+                    buf += data
+                    while 0 in buf:
+                        i = buf.index(0)
+                        seg = bytes(buf[:i])
+                        del buf[: i + 1]
+                        out = self._apply(direction, seg)
+                        if out:
+                            other.sendall(out)
+        except OSError:
+            return
+        finally:
+            conn.close()
+            dev.close()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self.server.close()
+
+
+# ------------------------------------------------------------------------------------------ fixtures
+@pytest.fixture(scope="module")
+def binary(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The host build of the session's tiny NNS (shared with test_link_integration)."""
+    if shutil.which("make") is None or shutil.which("gcc") is None:
+        pytest.skip("make/gcc not installed")
+    from sparsepose.host import testing
+
+    root = testing.shared_folder(tmp_path_factory)
+    return testing.built_device(testing.tiny_model(root, "nns"), "host", root)
+
+
+@pytest.fixture()
+def tcp_device(binary: Path) -> Iterator[emulator.EmulatedDevice]:
+    with emulator.start_device(binary, "host", "serial", tcp=True) as dev:
+        yield dev
+
+
+@pytest.fixture()
+def proxied(tcp_device: emulator.EmulatedDevice) -> Iterator[tuple[FaultProxy, DeviceClient]]:
+    proxy = FaultProxy(tcp_device.url)
+    client = DeviceClient(open_transport(proxy.url), timeout=0.3, retries=2)
+    try:
+        yield proxy, client
+    finally:
+        client.close()
+        proxy.close()
+
+
+def identity(n: int) -> np.ndarray:
+    q = np.zeros((n, 4), np.int16)
+    q[:, 0] = 16384
+    return q
+
+
+# ------------------------------------------------------------------------------------------ sequence numbers
+def test_sequence_numbers_increment_wrap_and_are_echoed(proxied) -> None:
+    proxy, c = proxied
+    for payload in (b"a", b"bb", b"ccc"):
+        c.ping(payload)
+    c._seq = 0xFFFD  # the next ones are 0xFFFE, then 0 and 1: 0xFFFF is the device's "unsolicited" mark
+    for _ in range(3):
+        c.ping(b"w")
+    requests = [f.seq for f in proxy.sent("to_device")]
+    replies = [f.seq for f in proxy.sent("to_host")]
+    assert requests == [1, 2, 3, 0xFFFE, 0, 1]
+    assert replies == requests  # the real device copies each request's seq into its reply
+    assert [f.type for f in proxy.sent("to_host")] == [P.MsgType.PONG] * 6
+    assert c.counters.requests == 6 and c.counters.retries == 0 and c.counters.stale_replies == 0
+
+
+def test_lost_request_is_retried_with_the_same_seq(proxied) -> None:
+    proxy, c = proxied
+    proxy.faults["to_device"].append(drop)
+    t0 = time.monotonic()
+    assert c.ping(b"again") > 0
+    elapsed = time.monotonic() - t0
+    seqs = [f.seq for f in proxy.sent("to_device")]
+    assert len(seqs) == 2 and seqs[0] == seqs[1]  # one request, sent twice
+    assert c.counters.timeouts == 1 and c.counters.retries == 1
+    assert 0.3 <= elapsed < 1.3  # one timeout, then the answer
+
+
+def test_retries_are_limited_and_bounded_in_time(proxied) -> None:
+    proxy, c = proxied
+    c.hello()
+    proxy.drop_all_to_device = True
+    t0 = time.monotonic()
+    with pytest.raises(SparseposeError, match=r"no valid PONG reply .* after 3 tries of 0\.3 s") as exc:
+        c.ping(b"x")
+    elapsed = time.monotonic() - t0
+    assert 0.9 <= elapsed < 2.0
+    assert "is the device running" in str(exc.value) and proxy.url in str(exc.value)
+    pings = [f for f in proxy.sent("to_device") if f.type == P.MsgType.PING]
+    assert len(pings) == 3 and len({f.seq for f in pings}) == 1
+    assert c.counters.timeouts == 3 and c.counters.retries == 2
+
+
+def test_stale_reply_is_skipped(tcp_device: emulator.EmulatedDevice) -> None:
+    c = DeviceClient(open_transport(tcp_device.url), timeout=1.0, retries=0)
+    try:
+        c.transport.send_bytes(P.encode_frame(P.MsgType.PING, 0x1234, b"old"))  # its PONG arrives first
+        time.sleep(0.05)
+        assert c.ping(b"mine") > 0  # the echo is checked: the stale PONG "old" was not taken
+        assert c.counters.stale_replies == 1 and c.counters.timeouts == 0
+    finally:
+        c.close()
+
+
+def test_reply_with_a_wrong_seq_is_never_accepted(proxied) -> None:
+    proxy, c = proxied
+    proxy.faults["to_host"].append(rewrite(seq=lambda s: (s + 1) & 0xFFFF))
+    c.ping(b"p")
+    assert c.counters.stale_replies == 1 and c.counters.timeouts == 1 and c.counters.retries == 1
+
+
+# ------------------------------------------------------------------------------------------ damaged frames
+def test_crc_error_in_a_reply_is_counted_and_retried(proxied) -> None:
+    proxy, c = proxied
+    info = c.hello()
+    expected = c.infer(identity(info.n_sensors)).pose
+    proxy.faults["to_host"].append(flip_bit(8 * 20 + 3))  # inside the POSE payload
+    pose = c.infer(identity(info.n_sensors)).pose
+    assert np.array_equal(pose, expected)
+    assert c.counters.crc_errors == 1 and c.transport.rx_errors["BAD_CRC"] == 1
+    assert c.counters.timeouts == 1 and c.counters.retries == 1
+
+
+def test_damaged_request_is_retried_at_once(proxied) -> None:
+    proxy, c = proxied
+    c.timeout = 3.0
+    proxy.faults["to_device"].append(flip_bit(8 * 7))  # the device answers ERROR BAD_CRC, seq 0xFFFF
+    t0 = time.monotonic()
+    assert c.ping(b"hello") > 0
+    assert time.monotonic() - t0 < 1.5  # no timeout was waited for
+    errors = [f for f in proxy.sent("to_host") if f.type == P.MsgType.ERROR]
+    assert len(errors) == 1 and errors[0].seq == P.SEQ_UNSOLICITED
+    assert P.unpack_error(errors[0].payload).code == P.ErrorCode.BAD_CRC
+    assert c.counters.damaged_reports == 1 and c.counters.retries == 1 and c.counters.timeouts == 0
+    assert c.stats()["crc_errors"] == 1  # the device counted it too
+
+
+def test_resync_after_garbage_before_a_reply(proxied) -> None:
+    proxy, c = proxied
+    info = c.hello()
+    # garbage ended by a delimiter: one undecodable frame, the reply after it is received normally
+    proxy.faults["to_host"].append(prefix(b"\x17garbage\xff\xfe\x00"))
+    c.infer(identity(info.n_sensors))
+    assert c.counters.decode_errors + c.counters.crc_errors == 1 and c.counters.retries == 0
+    # garbage glued to the reply (no delimiter): that reply is lost; the retry brings the next one
+    proxy.faults["to_host"].append(prefix(b"\x03\x99"))
+    c.infer(identity(info.n_sensors))
+    assert c.counters.decode_errors + c.counters.crc_errors == 2
+    assert c.counters.retries == 1 and c.counters.timeouts == 1
+
+
+def test_garbage_towards_the_device_never_breaks_the_link(tcp_device: emulator.EmulatedDevice) -> None:
+    rng = np.random.default_rng(7)
+    c = DeviceClient(open_transport(tcp_device.url), timeout=1.0, retries=2)
+    try:
+        info = c.hello()
+        expected = c.infer(identity(info.n_sensors)).pose
+        for size in (1, 7, 100, 523, 524, 2000):
+            c.transport.send_bytes(rng.integers(0, 256, size, dtype=np.uint8).tobytes())
+            t0 = time.monotonic()
+            assert np.array_equal(c.infer(identity(info.n_sensors)).pose, expected)
+            assert time.monotonic() - t0 < 1.5
+        assert c.counters.timeouts == 0
+    finally:
+        c.close()
+
+
+# ------------------------------------------------------------------------------------------ wrong devices
+def test_reply_of_another_type_is_a_clear_error(proxied) -> None:
+    proxy, c = proxied
+    proxy.faults["to_host"].append(rewrite(msg_type=P.MsgType.POSE))
+    with pytest.raises(SparseposeError, match="answered PING with message type 0x83, expected PONG"):
+        c.ping(b"t")
+
+
+def test_reply_in_another_protocol_version_is_a_clear_error(proxied) -> None:
+    proxy, c = proxied
+    proxy.faults["to_host"].append(rewrite(version=2))
+    with pytest.raises(SparseposeError, match="answered HELLO in protocol version 2, this host speaks version 1"):
+        c.hello()
+
+
+@pytest.mark.parametrize(("request_name", "reply_fix", "message"), [
+    ("hello", rewrite(payload=lambda p: p[:-1]), "malformed INFO"),
+    ("infer", rewrite(payload=lambda p: p[:100]), "malformed POSE"),
+    ("stats", rewrite(payload=lambda p: p + b"\x00"), "malformed LINK_STATS"),
+    ("reset", rewrite(payload=b""), "malformed RESET_ACK"),
+    ("bad_infer", rewrite(payload=lambda p: p[:3]), "malformed ERROR"),
+])
+def test_malformed_reply_payloads_are_clear_errors(proxied, request_name: str, reply_fix: Fault,
+                                                   message: str) -> None:
+    proxy, c = proxied
+    n = c.hello().n_sensors
+    bad = identity(n)
+    bad[0, 1] = -32768
+    call = {"hello": c.hello, "infer": lambda: c.infer(identity(n)), "stats": c.stats, "reset": c.reset,
+            "bad_infer": lambda: c.infer(bad)}[request_name]
+    proxy.faults["to_host"].append(reply_fix)
+    with pytest.raises(SparseposeError, match=message):
+        call()
+
+
+def test_echoing_line_is_a_clear_error() -> None:
+    """pyserial's loop:// gives back every byte sent: a 'device' that echoes (e.g. a loopback plug)."""
+    c = DeviceClient(open_transport("loop://"), timeout=0.2, retries=0)
+    with pytest.raises(SparseposeError, match="answered HELLO with message type 0x01.*protocol version 1"):
+        c.hello()
+    c.close()
+
+
+def test_talker_of_another_protocol_times_out_bounded() -> None:
+    """Something else on the port (an NMEA GPS streaming text): a timeout error, never a hang."""
+    srv = socket.create_server(("127.0.0.1", 0))
+    stop = threading.Event()
+
+    def talk() -> None:
+        conn, _ = srv.accept()
+        with conn:
+            while not stop.is_set():
+                try:
+                    conn.sendall(b"$GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,*47\r\n")
+                except OSError:
+                    return
+                time.sleep(0.005)
+
+    t = threading.Thread(target=talk, daemon=True)
+    t.start()
+    c = DeviceClient(open_transport(f"socket://127.0.0.1:{srv.getsockname()[1]}"), timeout=0.25, retries=1)
+    t0 = time.monotonic()
+    try:
+        with pytest.raises(SparseposeError, match="no valid INFO reply.*2 tries"):
+            c.hello()
+        assert time.monotonic() - t0 < 1.5
+    finally:
+        c.close()
+        stop.set()
+        t.join(timeout=5)
+        srv.close()
+
+
+# ------------------------------------------------------------------------------------------ ERROR replies
+def test_error_replies_map_to_clear_errors(proxied) -> None:
+    proxy, c = proxied
+    n = c.hello().n_sensors
+    bad = identity(n)
+    bad[2, 3] = -32768
+    with pytest.raises(DeviceRejected) as exc:
+        c.infer(bad)
+    assert isinstance(exc.value, SparseposeError) and exc.value.error.detail == -1
+    text = str(exc.value)
+    assert proxy.url in text and "ERROR BAD_INPUT" in text and "for INFER" in text and "NaN-like" in text
+    half = identity(n)
+    half[0, 0] = 8192  # |q| = 0.5
+    with pytest.raises(DeviceRejected, match="norm is not 1") as exc:
+        c.infer(half)
+    assert exc.value.error.detail == -2
+    with pytest.raises(DeviceRejected, match=f"BAD_LENGTH.*for INFER.*expects a {8 * n}-byte payload"):
+        c.request(P.MsgType.INFER, b"\x00" * 8)
+    with pytest.raises(DeviceRejected, match="NOT_STREAMING"):
+        c.stream_stop()
+    c.stream_start(50)
+    with pytest.raises(DeviceRejected, match="BUSY.*for INFER"):
+        c.infer(identity(n))
+    assert c.stream_stop()["received"] == 0
+    proxy.faults["to_device"].append(rewrite(version=3))  # the real device answers WRONG_VERSION
+    with pytest.raises(DeviceRejected, match="WRONG_VERSION.*speaks protocol version 1"):
+        c.ping(b"v3")
+    assert c.counters.device_errors == 6 and c.counters.retries == 0  # rejections are not retried
+    assert c.ping(b"still fine") > 0
+
+
+# ------------------------------------------------------------------------------------------ dead or silent devices
+def test_silent_device_times_out_bounded_and_recovers(binary: Path) -> None:
+    with emulator.start_device(binary, "host", "serial") as dev:  # pty
+        c = DeviceClient(open_transport(dev.url), timeout=0.25, retries=1)
+        try:
+            c.hello()
+            os.kill(dev.process.pid, signal.SIGSTOP)
+            t0 = time.monotonic()
+            try:
+                with pytest.raises(SparseposeError, match="no valid PONG reply.*2 tries of 0.25 s"):
+                    c.ping(b"anyone?")
+                elapsed = time.monotonic() - t0
+            finally:
+                os.kill(dev.process.pid, signal.SIGCONT)
+            assert 0.5 <= elapsed < 1.5
+            assert c.ping(b"back") > 0  # the two queued PONGs of the old request are skipped as stale
+            assert c.counters.stale_replies >= 1
+        finally:
+            c.close()
+
+
+@pytest.mark.parametrize("tcp", [False, True], ids=["pty", "tcp"])
+def test_device_dying_is_reported_at_once(binary: Path, tcp: bool) -> None:
+    with emulator.start_device(binary, "host", "serial", tcp=tcp) as dev:
+        c = DeviceClient(open_transport(dev.url), timeout=5.0, retries=2)
+        try:
+            c.hello()
+            dev.process.kill()
+            dev.process.wait(timeout=5)
+            t0 = time.monotonic()
+            with pytest.raises(SparseposeError, match="link to the device.*closed"):
+                c.ping(b"x")
+                c.ping(b"y")  # a TCP write into a freshly closed socket may still succeed once
+            assert time.monotonic() - t0 < 2.0  # noticed from the link, not by waiting 3 x 5 s
+        finally:
+            c.close()
+
+
+def test_tcp_transport_switches_nagle_off(tcp_device: emulator.EmulatedDevice) -> None:
+    tr = open_transport(tcp_device.url)
+    try:
+        assert isinstance(tr, SerialTransport) and tr.nodelay
+        sock = tr._port._socket
+        assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) != 0
+    finally:
+        tr.close()
