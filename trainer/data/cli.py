@@ -59,10 +59,7 @@ def _synth(args: argparse.Namespace) -> int:
     )
     if args.downsample > 1:
         ds = downsample(ds, args.downsample)
-    dataset.save(ds, args.out, overwrite=args.force)
-    print(f"wrote {args.out}: {len(ds.subjects)} subjects, {len(ds.trials)} trials, {ds.frames} frames "
-          f"({ds.minutes:.1f} min at {ds.frame_rate:g} Hz)")
-    return 0
+    return _save(ds, args)
 
 
 def _import(args: argparse.Namespace) -> int:
@@ -73,6 +70,10 @@ def _import(args: argparse.Namespace) -> int:
                                progress=True)
     if args.rate:
         ds = resample(ds, args.rate)
+    return _save(ds, args)
+
+
+def _save(ds: dataset.Dataset, args: argparse.Namespace) -> int:
     dataset.save(ds, args.out, overwrite=args.force)
     print(f"wrote {args.out}: {len(ds.subjects)} subjects, {len(ds.trials)} trials, {ds.frames} frames "
           f"({ds.minutes:.1f} min at {ds.frame_rate:g} Hz)")
