@@ -149,3 +149,9 @@ def test_model_cache_key_depends_on_data_settings_and_learner_code(synth_file: P
                model_key(ds, "nns", sensor_configuration("A"), learn, "src"),
                model_key(ds, "nns", cfg, learn.with_(k=21), "src"), model_key(ds, "nns", cfg, learn, "src2")]
     assert key not in changed and len(set(changed)) == len(changed)
+    # The learner code in the key: the modules training imports, followed through their imports.
+    from sparsepose.trainer.evaluate.cache import _TRAINER, learner_sources
+
+    names = {p.relative_to(_TRAINER).as_posix() for p in learner_sources()}
+    assert {"models/train.py", "models/mlp.py", "models/nns.py", "quantisation.py", "quaternion.py"} <= names
+    assert not any(n.startswith("evaluate/") for n in names)

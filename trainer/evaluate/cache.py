@@ -7,13 +7,18 @@ load it instead of training again.
 
 The key is a sha256 over everything the trained model depends on: the fold's training data (every
 orientation, the subjects' offsets, the frame rate and the trial ranges), the learner kind, the
-sensor configuration, every :class:`LearnSettings` field, and the source code of the learners
-(``trainer/models/*.py`` and the shared modules they build on), so a changed learner never returns a
-stale model. Timings (the ``cost`` experiment) are never taken from the cache.
+sensor configuration, every :class:`LearnSettings` field, and the source code of the learners: every
+module of ``sparsepose.trainer`` (outside ``evaluate``) that training and the model file load, so a
+changed learner never returns a stale model, while a file nothing imports (someone's work in
+progress) does not invalidate the cache. The modules are found by following the imports
+(top-level and inside functions) of ``models/train.py``, ``models/model.py`` and
+``models/modelfile.py`` through ``sparsepose.trainer``. Timings (the ``cost`` experiment) are never taken from the
+cache.
 """
 
 from __future__ import annotations
 
+import ast
 import hashlib
 from dataclasses import asdict
 from pathlib import Path
@@ -25,17 +30,65 @@ from ..data.dataset import Dataset
 from ..errors import SparseposeError
 
 _TRAINER = Path(__file__).resolve().parents[1]
-#: Source files whose change invalidates every cached model.
-SOURCES = ("models/*.py", "body.py", "quaternion.py", "quantisation.py", "kinematics.py", "data/sensors.py",
-           "data/preprocess.py")  # fmt: skip
+
+
+#: The modules a trained model comes from; their imports are followed (see :func:`learner_sources`).
+ROOTS = ("models/train.py", "models/model.py", "models/modelfile.py")
+
+
+def _module_file(dotted: str) -> Path | None:
+    """``a.b`` relative to trainer/ -> its file (module or package ``__init__``), if it exists."""
+    base = _TRAINER.joinpath(*dotted.split(".")) if dotted else _TRAINER
+    for cand in (base.with_suffix(".py"), base / "__init__.py"):
+        if cand.is_file():
+            return cand
+    return None
+
+
+def _imports(path: Path) -> set[Path]:
+    """trainer/ modules imported anywhere in ``path`` (top level or inside functions)."""
+    pkg = path.parent.relative_to(_TRAINER).parts
+    found: set[Path] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        names: list[str] = []
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                parts = list(pkg[: len(pkg) - (node.level - 1)]) if node.level > 1 else list(pkg)
+                mod = ".".join(parts + ([node.module] if node.module else []))
+            elif node.module and node.module.startswith("sparsepose.trainer"):
+                mod = node.module[len("sparsepose.trainer") :].lstrip(".")
+            else:
+                continue
+            names = [mod] + [f"{mod}.{a.name}" if mod else a.name for a in node.names]
+        elif isinstance(node, ast.Import):
+            names = [a.name[len("sparsepose.trainer") :].lstrip(".") for a in node.names
+                     if a.name.startswith("sparsepose.trainer.")]  # fmt: skip
+        for n in names:
+            f = _module_file(n)
+            if f is not None:
+                found.add(f)
+    return found
+
+
+def learner_sources() -> list[Path]:
+    """The root modules and every trainer/ module they import, transitively (``evaluate`` excluded)."""
+    todo = [_TRAINER / r for r in ROOTS]
+    seen: set[Path] = set()
+    while todo:
+        p = todo.pop()
+        if p in seen or "evaluate" in p.relative_to(_TRAINER).parts:
+            continue
+        seen.add(p)
+        todo.extend(_imports(p) - seen)
+    return sorted(seen)
 
 
 def source_hash() -> str:
+    """sha256 over the source of :func:`learner_sources` (a file nothing imports does not count)."""
     h = hashlib.sha256()
-    for pattern in SOURCES:
-        for p in sorted(_TRAINER.glob(pattern)):
-            h.update(p.relative_to(_TRAINER).as_posix().encode())
-            h.update(p.read_bytes())
+    for p in learner_sources():
+        h.update(p.relative_to(_TRAINER).as_posix().encode())
+        h.update(p.read_bytes())
     return h.hexdigest()
 
 
