@@ -63,7 +63,7 @@ def test_eval_errors_name_what_exists(nns_model: Path, synth_file: Path, capsys:
     assert "bad.spz" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("name", ["activities", "cost", "beyond"])
+@pytest.mark.parametrize("name", ["activities", "cost", "beyond", "subjects"])
 def test_experiment_quick_writes_results_report_and_plots(name: str, synth_file: Path, tmp_path: Path) -> None:
     out = tmp_path / name
     args = ["experiment", name, "--data", str(synth_file), "--out", str(out), "--quick", "--quiet", "--max-folds", "1"]
@@ -81,6 +81,9 @@ def test_experiment_quick_writes_results_report_and_plots(name: str, synth_file:
     assert sorted(p.name for p in pngs) == sorted(results["plots"])
     if name == "activities":
         assert set(results["cases"]) == {"A", "B", "C", "D", "E", "F"}
+    if name == "subjects":
+        assert set(results["pooled"]) == {"mlp", "nns"}
+        assert results["pooled"]["mlp"]["joint_position_error_cm"] == results["joint_position_error_cm"]
     if name == "beyond":
         cond = results["conditions"]
         assert cond["nns + smoother"]["jitter"]["estimate_m_s3"] < cond["nns faithful"]["jitter"]["estimate_m_s3"]

@@ -494,6 +494,7 @@ def exp_subjects(ds: Dataset, s: Settings, out: Path) -> Outcome:
             per[k][f.held_out] = report_block(e, b)
     pooled = report_block(concat_errors(all_err[s.learners[0]]), concat_errors(bases))
     results = _headline(pooled, learner=s.learners[0], config=cfg.name)
+    results["pooled"] = {k: report_block(concat_errors(all_err[k]), concat_errors(bases)) for k in s.learners}
     results["per_subject"] = per
     results["folds"] = _fold_info(ds, folds)
     panels = {_label(k): {g: per[k][g]["error_distribution"] for g in per[k]} for k in s.learners}
@@ -519,7 +520,12 @@ def exp_subjects(ds: Dataset, s: Settings, out: Path) -> Outcome:
                     b["baseline"]["joint_position_error_cm"]["mean"],
                 ]
             )
+    pooled_rows = _rows(_with_baseline({_label(k): results["pooled"][k] for k in s.learners}))
     sections = [
+        (
+            f"Pooled over the {len(folds)} folds (all test frames)",
+            report.table(["learner", *report.ERROR_HEADERS], pooled_rows),
+        ),
         (
             "Per held-out group",
             report.table(
