@@ -65,6 +65,14 @@ def build_device(model_path: str | Path, target: str, build_root: str | Path | N
     return out
 
 
+def codegen_model(model_path: str | Path, model_dir: str | Path) -> Path:
+    """``sparsepose codegen MODEL --out MODEL_DIR``, rewriting only files that changed."""
+    from sparsepose.trainer.models.modelfile import load_model
+
+    _codegen_into(load_model(model_path), model_path, Path(model_dir))
+    return Path(model_dir)
+
+
 def _codegen_into(model, model_path: str | Path, model_dir: Path) -> None:
     """Run codegen into a scratch folder and copy only files that changed (keeps make incremental,
     and a newer codegen always wins over an older build)."""
