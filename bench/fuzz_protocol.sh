@@ -29,11 +29,22 @@ run_fuzzer() { # name seconds corpus
   fi
 }
 
-# ---------------------------------------------------------------- 1. the input side
-mkdir -p "$WORK/corpus"
+# ---------------------------------------------------------------- build (both at once)
+if [ -n "$MODEL_DIR" ]; then
+  [ -f "$MODEL_DIR/sp_model.h" ] || { echo "fuzz_protocol: $MODEL_DIR has no sp_model.h" >&2; exit 3; }
+  make -s -j2 -C "$FW" TARGET=host HOST_CC="$CLANG" SANITIZE=1 OPT=-O1 APP=fuzz_device \
+    APP_DIR="$FW/fuzz/device" MODEL_DIR="$(cd "$MODEL_DIR" && pwd)" BUILD="$WORK/device-build" &
+  MAKE_PID=$!
+fi
 "$CLANG" -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all \
   -Wall -Wextra -Werror -I"$FW/include" "$FW/fuzz/fuzz_frame.c" "$FW/src/crc16.c" "$FW/src/cobs.c" \
   "$FW/src/protocol.c" "$FW/src/isotp.c" "$FW/src/slcan.c" -o "$WORK/fuzz_frame"
+if [ -n "$MODEL_DIR" ]; then
+  wait "$MAKE_PID" || { echo "fuzz_protocol: building fuzz_device failed" >&2; exit 3; }
+fi
+
+# ---------------------------------------------------------------- 1. the input side
+mkdir -p "$WORK/corpus"
 # Seeds: a valid PING frame, an INFER frame, SLCAN commands.
 printf '\x04\x01\x02\x01\x02\x03\x01\x05\x68\x69\x48\x55\x00' > "$WORK/corpus/ping"
 printf 'O\rt6A0810300102030405\rt6A00\rV\rC\r' > "$WORK/corpus/slcan"
@@ -42,9 +53,6 @@ echo "fuzz_protocol: fuzz_frame: no crash in ${SECONDS_TO_RUN}s"
 
 # ---------------------------------------------------------------- 2. the device with a model
 [ -n "$MODEL_DIR" ] || { echo "fuzz_protocol: no crash (work dir $WORK)"; exit 0; }
-[ -f "$MODEL_DIR/sp_model.h" ] || { echo "fuzz_protocol: $MODEL_DIR has no sp_model.h" >&2; exit 3; }
-make -s -j2 -C "$FW" TARGET=host HOST_CC="$CLANG" SANITIZE=1 OPT=-O1 APP=fuzz_device \
-  APP_DIR="$FW/fuzz/device" MODEL_DIR="$(cd "$MODEL_DIR" && pwd)" BUILD="$WORK/device-build"
 cp "$WORK/device-build/fuzz_device" "$WORK/fuzz_device"
 # Seeds in the harness's record format (fuzz_device.c, build_request/raw_can_frame): identity
 # quaternions, one per sensor (as many as the model has; the fuzzer adapts the rest).

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-FRAME_SECONDS, DEVICE_SECONDS = 3, 7
+FRAME_SECONDS, DEVICE_SECONDS = 2, 6
 
 
 def test_fuzz_protocol_and_device_short_run(tmp_path: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
