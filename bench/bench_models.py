@@ -43,13 +43,13 @@ def naive_query(query: np.ndarray, feats: np.ndarray, outputs: np.ndarray, k: in
 
 
 def _time(fn, repeat: int) -> float:
-    """Median seconds per call."""
+    """Median CPU seconds per call (``time.thread_time``)."""
     fn()
     times = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(time.thread_time() - t0)
     return float(np.median(times))
 
 
@@ -70,27 +70,59 @@ def synthetic_features(n: int, queries: int, incl: bool) -> tuple[np.ndarray, np
     return feats[:n], outs[:n], feats[n::20][:queries].astype(np.float64)
 
 
+def _interleaved(fast, slow, items: int, block: int = 10) -> tuple[float, float]:
+    """Median CPU seconds per call (``time.thread_time``: the time this thread ran, so other
+    processes on a shared machine do not inflate it) of ``fast(i)`` and ``slow(i)``. They alternate
+    in blocks — ``block`` fast calls, then one slow call — so both see the same machine state, while
+    the fast calls run as in a stream of queries (the slow call's 10 MB of temporaries evict the
+    caches; the first fast call after it is counted too)."""
+    fast(0), slow(0)
+    tf, ts = [], []
+    i = 0
+    while len(ts) < max(1, items // block):
+        for _ in range(block):
+            t0 = time.thread_time()
+            fast(i)
+            tf.append(time.thread_time() - t0)
+            i += 1
+        t0 = time.thread_time()
+        slow(i)
+        ts.append(time.thread_time() - t0)
+    return float(np.median(tf)), float(np.median(ts))
+
+
 def bench_nns(n: int, k: int, incl: bool, queries: int) -> dict:
     feats, outs, qs = synthetic_features(n, queries, incl)
     s = feats.shape[1]
     queries = len(qs)
-    db = nns.as_database(feats)
-    it = iter(range(10**9))
+    t0 = time.perf_counter()
+    db = nns.database(feats)
+    t_build = time.perf_counter() - t0
 
-    def fast() -> np.ndarray:
-        q = qs[next(it) % queries]
-        return nns.predict(q[None], db, outs, k)[0]
+    def fast(i: int) -> np.ndarray:
+        return nns.predict(qs[i % queries][None], db, outs, k)[0]
 
-    def slow() -> np.ndarray:
-        q = qs[next(it) % queries]
-        return naive_query(q, feats, outs, k)
+    def slow(i: int) -> np.ndarray:
+        return naive_query(qs[i % queries], feats, outs, k)
 
-    diff = max(float(np.abs(qt.canonical(nns.predict(qs[i : i + 1], db, outs, k)[0])
-                            - qt.canonical(naive_query(qs[i], feats, outs, k))).max()) for i in range(5))
-    t_fast, t_slow = _time(fast, queries), _time(slow, max(10, queries // 10))
-    t_batch = _time(lambda: nns.predict(qs[:64], db, outs, k), 3) / 64
+    diff = 0.0
+    same = 0
+    for i in range(min(queries, 20)):
+        diff = max(diff, float(np.abs(qt.canonical(fast(i)) - qt.canonical(slow(i))).max()))
+        idx, _d = nns.knn(qs[i : i + 1], db, k)
+        same += int(len(set(idx[0]) & set(_naive_neighbours(qs[i], feats, k))))
+    t_fast, t_slow = _interleaved(fast, slow, queries)
+    t_batch = _time(lambda: nns.predict(qs[:64], db, outs, k), 3) / min(64, queries)
     return {"S": s, "fast_ms": t_fast * 1e3, "naive_ms": t_slow * 1e3, "ratio": t_slow / t_fast,
-            "batched_ms": t_batch * 1e3, "max_diff": diff}
+            "batched_ms": t_batch * 1e3, "max_diff": diff, "same_neighbours": same / (min(queries, 20) * k),
+            "build_s": t_build}
+
+
+def _naive_neighbours(query: np.ndarray, feats: np.ndarray, k: int) -> np.ndarray:
+    d = np.zeros(feats.shape[0])
+    for s in range(feats.shape[1]):
+        d += np.arccos(np.clip(np.abs(feats[:, s].astype(np.float64) @ query[s].astype(np.float64)), 0.0, 1.0))
+    return np.argsort(d)[:k]
 
 
 def _mlp_half(rng: np.random.Generator) -> HalfModel:
@@ -157,11 +189,13 @@ def main() -> None:
     rng = np.random.default_rng(0)
     print(f"NNS, one query, N={args.n}, k={args.k}, one core (median); synthetic data, config A upper half,")
     print("S = 2 features (upper arms) or 3 (with the pelvis inclination)")
-    print(f"{'S':>3} {'fast ms':>9} {'naive ms':>9} {'ratio':>7} {'batched ms/q':>13} {'max |diff|':>11}")
+    print(f"{'S':>3} {'fast ms':>9} {'naive ms':>9} {'ratio':>7} {'batched ms/q':>13} {'max |diff|':>11} "
+          f"{'same nbrs':>10} {'index s':>8}")
     for incl in (False, True):
         r = bench_nns(args.n, args.k, incl, args.queries)
         print(f"{r['S']:>3} {r['fast_ms']:>9.3f} {r['naive_ms']:>9.3f} {r['ratio']:>6.1f}x "
-              f"{r['batched_ms']:>13.3f} {r['max_diff']:>11.2e}")
+              f"{r['batched_ms']:>13.3f} {r['max_diff']:>11.2e} {100 * r['same_neighbours']:>9.2f}% "
+              f"{r['build_s']:>8.2f}")
     print("\nMLP (250, 100), config A upper half, one core (median, microseconds per sample)")
     for key, val in bench_mlp(rng).items():
         print(f"  {key:<22} {val:>9.1f}")

@@ -89,7 +89,7 @@ class HalfModel:
             proto = self.prototype_inputs
             if quantized:
                 proto = fakequant.fake_quant_input(proto)
-            self._db[key] = nns.as_database(proto)
+            self._db[key] = nns.database(proto)
         return self._db[key]
 
     def predict_reference(self, feats: np.ndarray, quantized: bool = False) -> np.ndarray:

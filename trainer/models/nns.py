@@ -4,13 +4,16 @@ Eq. 1, the distance between a query's feature quaternions ``q_s`` and database p
 
     d_n = (1/S) * sum_s 2 * arccos(|w(q_s^-1 ⊗ q_n,s)|)
 
-``w(a^-1 ⊗ b)`` of unit quaternions is their 4-D dot product, so ``|w|`` for all ``N`` poses is one
-matrix-vector product per feature on a database stored component-major as (S, 4, N) float32 (each
-component a contiguous row, which BLAS streams fastest); ``|.|`` folds the double cover. The k
-nearest, exactly, without arccos on the whole database: the eq. 1 sums of every 16th pose give a
-threshold T; every pose within T passes the per-feature test ``|dot_s| >= cos(T)``; arccos runs (in
-float32) on those candidates only and ``np.argpartition`` picks the k nearest among them (see
-:func:`_row_knn` for why this is exact); no full sort anywhere.
+``w(a^-1 ⊗ b)`` of unit quaternions is their 4-D dot product, and ``|.|`` folds the double cover.
+Two search paths, both exact (the k smallest float32 eq. 1 distances, the same neighbours up to ties):
+
+* a large database (at least ``nnsindex.MIN_INDEXED`` poses) is searched through a
+  :class:`~.nnsindex.ClusterIndex` built once (k-means clusters, triangle-inequality pruning: only a
+  few percent of the poses get a distance), see :func:`database`;
+* a small one, or a raw (S, 4, N) array from :func:`as_database`, by a full scan: one matrix-vector
+  product per feature on the component-major database, an arccos-free pre-filter (every 16th pose
+  gives a threshold T; a pose within T has ``|dot_s| >= cos(T)`` for all s), float32 arccos on the
+  candidates and ``np.argpartition``.
 
 Eq. 3, as we read it: the weights are computed over the k selected neighbours only::
 
@@ -24,9 +27,11 @@ quaternions, each sign-aligned to the nearest neighbour's, normalised to unit le
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from .. import quaternion as qt
+from .nnsindex import MIN_INDEXED, ClusterIndex
 
 #: Upper bound on the bytes of one (queries x database) float32 block of distances.
 CHUNK_BYTES = 64 << 20
@@ -37,8 +42,24 @@ def as_database(features: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.transpose(np.asarray(features, dtype=np.float32), (1, 2, 0)))
 
 
-def database_size(db: np.ndarray) -> int:
-    return int(db.shape[2])
+Database = np.ndarray | ClusterIndex
+
+
+def database(features: np.ndarray, min_indexed: int = MIN_INDEXED) -> Database:
+    """The search structure for (N, S, 4) feature quaternions: a :class:`ClusterIndex` when N is at
+    least ``min_indexed``, else the full-scan layout of :func:`as_database`."""
+    features = np.asarray(features, dtype=np.float32)
+    if features.shape[0] >= min_indexed:
+        return ClusterIndex.build(features)
+    return as_database(features)
+
+
+def database_size(db: Database) -> int:
+    return db.size if isinstance(db, ClusterIndex) else int(db.shape[2])
+
+
+def database_features(db: Database) -> int:
+    return db.n_features if isinstance(db, ClusterIndex) else int(db.shape[0])
 
 
 def angle_sums(query: np.ndarray, db: np.ndarray) -> np.ndarray:
@@ -126,15 +147,17 @@ def _row_knn(dots: list[np.ndarray], k: int) -> tuple[np.ndarray, np.ndarray]:
     return part, sums[part]
 
 
-def knn(query: np.ndarray, db: np.ndarray, k: int, chunk_bytes: int = CHUNK_BYTES) -> tuple[np.ndarray, np.ndarray]:
-    """Indices (B, k) and eq. 1 distances (B, k) of the k nearest poses, nearest first."""
-    query = np.asarray(query, dtype=np.float32)
+def _knn_unsorted(query: np.ndarray, db: Database, k: int,
+                  chunk_bytes: int = CHUNK_BYTES) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (B, k) and angle sums (B, k) float32 of the k nearest, in no particular order."""
+    query = np.asarray(query, dtype=np.float32 if not isinstance(db, ClusterIndex) else np.float64)
+    if isinstance(db, ClusterIndex):
+        return db.knn(query, k)
     n_feat, n = db.shape[0], database_size(db)
     k = int(min(max(k, 1), n))
     per_chunk = max(1, int(chunk_bytes // max(1, n * 4 * n_feat)))
     idx_out = np.empty((query.shape[0], k), dtype=np.int64)
-    dist_out = np.empty((query.shape[0], k), dtype=np.float32)
-    scale = np.float32(2.0 / n_feat)
+    sum_out = np.empty((query.shape[0], k), dtype=np.float32)
     for b0 in range(0, query.shape[0], per_chunk):
         qb = query[b0 : b0 + per_chunk]
         dots = []
@@ -144,18 +167,24 @@ def knn(query: np.ndarray, db: np.ndarray, k: int, chunk_bytes: int = CHUNK_BYTE
             dots.append(d)
         if n < max(32 * k, 16384):  # small database: all sums at once, one argpartition per chunk
             sums = _sum_arccos(dots)
-            part = np.argpartition(sums, k - 1, axis=1)[:, :k] if k < n else np.broadcast_to(np.arange(n), sums.shape)
-            d = np.take_along_axis(sums, part, axis=1)
-            order = np.argsort(d, axis=1, kind="stable")
-            idx_out[b0 : b0 + len(qb)] = np.take_along_axis(part, order, axis=1)
-            dist_out[b0 : b0 + len(qb)] = np.take_along_axis(d, order, axis=1) * scale
+            if k < n:
+                part = np.argpartition(sums, k - 1, axis=1)[:, :k]
+            else:
+                part = np.broadcast_to(np.arange(n), sums.shape)
+            idx_out[b0 : b0 + len(qb)] = part
+            sum_out[b0 : b0 + len(qb)] = np.take_along_axis(sums, part, axis=1)
             continue
         for r in range(qb.shape[0]):
-            part, d = _row_knn([x[r] for x in dots], k)
-            order = np.argsort(d, kind="stable")
-            idx_out[b0 + r] = part[order]
-            dist_out[b0 + r] = d[order] * scale
-    return idx_out, dist_out
+            idx_out[b0 + r], sum_out[b0 + r] = _row_knn([x[r] for x in dots], k)
+    return idx_out, sum_out
+
+
+def knn(query: np.ndarray, db: Database, k: int, chunk_bytes: int = CHUNK_BYTES) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (B, k) and eq. 1 distances (B, k) of the k nearest poses, nearest first."""
+    idx, sums = _knn_unsorted(query, db, k, chunk_bytes)
+    order = np.argsort(sums, axis=1, kind="stable")
+    scale = np.float32(2.0 / database_features(db))
+    return np.take_along_axis(idx, order, axis=1), np.take_along_axis(sums, order, axis=1) * scale
 
 
 def eq3_weights(d: np.ndarray) -> np.ndarray:
@@ -163,30 +192,115 @@ def eq3_weights(d: np.ndarray) -> np.ndarray:
     d = np.asarray(d, dtype=np.float64)
     gap = d.max(axis=-1, keepdims=True) - d
     total = gap.sum(axis=-1, keepdims=True)
-    uniform = np.full_like(d, 1.0 / d.shape[-1])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        w = np.where(total > 0, gap / np.where(total > 0, total, 1.0), uniform)
-    return w
+    ok = total > 0
+    if ok.all():
+        return gap / total
+    return np.where(ok, gap / np.where(ok, total, 1.0), 1.0 / d.shape[-1])
 
 
-def weighted_pose(outputs: np.ndarray, idx: np.ndarray, weights: np.ndarray) -> np.ndarray:
+def _eq3_unnormalised(d: np.ndarray) -> np.ndarray:
+    """Eq. 3 up to the positive factor per query that eq. 2's normalisation removes: max(d) - d_n
+    (plus 1e-30, which makes all-equal distances uniform weights and changes nothing else)."""
+    gap = d.max(axis=-1, keepdims=True) - d
+    gap += 1e-30
+    return gap
+
+
+@dataclass
+class OutputTable:
+    """NNS outputs prepared for eq. 2: rows (N, 4 O) float32 and, per row, the largest angle on the
+    unit-quaternion sphere of its outputs from the identity, ``max_o arccos(w_o)``. Two outputs
+    within pi/2 together have a positive dot product, so a query whose neighbours all stay within
+    pi/2 of its nearest one needs no sign alignment (outputs are relative to a reference pose, so
+    that is nearly every query)."""
+
+    rows: np.ndarray
+    spread: np.ndarray
+
+    @classmethod
+    def of(cls, outputs: np.ndarray) -> OutputTable:
+        out = np.asarray(outputs, dtype=np.float32)
+        rows = np.ascontiguousarray(out.reshape(out.shape[0], -1))
+        spread = np.arccos(np.clip(out[..., 0], -1.0, 1.0)).max(axis=-1) if out.shape[1] else np.zeros(len(out))
+        return cls(rows, spread.astype(np.float32))
+
+    @property
+    def n_out(self) -> int:
+        return self.rows.shape[1] // 4
+
+
+#: Spread sum below which no sign flips are possible (pi/2 with a margin for float32 rounding).
+_SAFE_SPREAD = np.float32(np.pi / 2 - 1e-3)
+
+
+def weighted_pose(outputs: np.ndarray | OutputTable, idx: np.ndarray, weights: np.ndarray,
+                  nearest: np.ndarray | None = None) -> np.ndarray:
     """Eq. 2: per query, the weighted sign-aligned average of the neighbours' outputs, normalised.
 
-    ``outputs``: (N, O, 4); ``idx``/``weights``: (B, k), nearest first. Returns (B, O, 4).
+    ``outputs``: (N, O, 4) or an :class:`OutputTable`; ``idx``/``weights``: (B, k); the signs are
+    aligned to the nearest neighbour's outputs, ``idx[:, 0]`` unless ``nearest`` (B,) gives its
+    column. Returns (B, O, 4) float64.
+
+    Computed (float32, summed by BLAS) as the plain weighted sum, one matrix-vector product per
+    query, corrected for the neighbours whose sign flips, which are few.
     """
-    neigh = np.asarray(outputs)[idx].astype(np.float64)  # (B, k, O, 4)
-    signs = np.where(np.einsum("bkoc,boc->bko", neigh, neigh[:, 0]) < 0, -1.0, 1.0)
-    avg = np.einsum("bko,bkoc->boc", signs * weights[:, :, None], neigh)
+    table = outputs if isinstance(outputs, OutputTable) else None
+    if table is None:
+        out = np.asarray(outputs)
+        n_out = out.shape[1]
+        flat = out.reshape(out.shape[0], 4 * n_out)
+    else:
+        n_out, flat = table.n_out, table.rows
+    idx = np.asarray(idx)
+    b, k = idx.shape
+    neigh = flat.take(idx, axis=0)  # (B, k, 4 O)
+    col = np.zeros(b, dtype=np.int64) if nearest is None else np.asarray(nearest, dtype=np.int64)
+    w = np.asarray(weights, dtype=neigh.dtype)
+    if b == 1:
+        avg = np.matmul(w[0], neigh[0]).astype(np.float64).reshape(1, n_out, 4)
+        check = table is None or table.spread.take(idx[0]).max() + table.spread[idx[0, col[0]]] >= _SAFE_SPREAD
+    else:
+        avg = np.matmul(w[:, None, :], neigh)[:, 0].astype(np.float64).reshape(b, n_out, 4)
+        if table is None:
+            check = True
+        else:
+            spread = table.spread.take(idx)
+            check = bool((spread.max(axis=1) + spread[np.arange(b), col] >= _SAFE_SPREAD).any())
+    if check:
+        rows = np.arange(4 * n_out)
+        ref = np.zeros((b, 4 * n_out, n_out), dtype=neigh.dtype)
+        ref[:, rows, rows // 4] = neigh[np.arange(b), col]
+        flip = np.matmul(neigh, ref) < 0  # (B, k, O): dot with the nearest neighbour's output < 0
+        if flip.any():
+            bb, kk, oo = np.nonzero(flip)
+            np.add.at(avg, (bb, oo), -2.0 * w[bb, kk, None] * neigh.reshape(b, k, n_out, 4)[bb, kk, oo])
     # A degenerate (zero) average cannot happen with aligned signs unless all weights are zero.
-    return qt.normalize(avg)
+    norm = np.sqrt(np.square(avg).sum(axis=-1, keepdims=True))
+    return np.divide(avg, norm, out=avg)
 
 
-def predict(query: np.ndarray, db: np.ndarray, outputs: np.ndarray, k: int) -> np.ndarray:
+def predict(query: np.ndarray, db: Database, outputs: np.ndarray, k: int) -> np.ndarray:
     """Eqs. 1-3 for queries (B, S, 4): (B, O, 4) unit quaternions (in the outputs' frame)."""
-    out = np.empty((query.shape[0],) + outputs.shape[1:], dtype=np.float64)
+    query = np.asarray(query)
     k_eff = min(max(int(k), 1), outputs.shape[0])
-    step = max(1, int(CHUNK_BYTES // (k_eff * int(np.prod(outputs.shape[1:])) * 8)))
+    step = max(1, CHUNK_BYTES // (k_eff * outputs[0].size * 8))
+    if isinstance(db, ClusterIndex):  # neighbours as index rows, outputs in the index's order
+        outputs = db.in_order(outputs, OutputTable.of)
+    out = None
     for b0 in range(0, query.shape[0], step):
-        idx, d = knn(query[b0 : b0 + step], db, k)
-        out[b0 : b0 + step] = weighted_pose(outputs, idx, eq3_weights(d))
+        qb = query[b0 : b0 + step]
+        if isinstance(db, ClusterIndex) and len(qb) == 1:
+            rows, sums, _ = db.query_rows(qb[0], k)
+            idx, sums = rows[None], sums[None]
+        elif isinstance(db, ClusterIndex):
+            idx, sums = db.knn(qb, k, stored_rows=True)
+        else:
+            idx, sums = _knn_unsorted(qb, db, k)
+        pose = weighted_pose(outputs, idx, _eq3_unnormalised(sums), sums.argmin(axis=1))
+        if out is None and b0 + step >= query.shape[0]:
+            return pose
+        if out is None:
+            out = np.empty((query.shape[0],) + pose.shape[1:])
+        out[b0 : b0 + step] = pose
+    assert out is not None
     return out
