@@ -156,5 +156,7 @@ def test_model_cache_key_depends_on_data_settings_and_learner_code(synth_file: P
     from sparsepose.trainer.evaluate.cache import _TRAINER, learner_sources
 
     names = {p.relative_to(_TRAINER).as_posix() for p in learner_sources()}
-    assert {"models/train.py", "models/mlp.py", "models/nns.py", "quantisation.py", "quaternion.py"} <= names
+    assert {"models/train.py", "models/mlp.py", "models/model.py", "quantisation.py", "quaternion.py"} <= names
     assert not any(n.startswith("evaluate/") for n in names)
+    mlp_names = {p.relative_to(_TRAINER).as_posix() for p in learner_sources("mlp")}
+    assert "models/mlp.py" in mlp_names and "models/prototypes.py" not in mlp_names

@@ -7,12 +7,14 @@ load it instead of training again.
 
 The key is a sha256 over everything the trained model depends on: the fold's training data (every
 orientation, the subjects' offsets, the frame rate and the trial ranges), the learner kind, the
-sensor configuration, every :class:`LearnSettings` field, and the source code of the learners: every
-module of ``sparsepose.trainer`` (outside ``evaluate``) that training and the model file load, so a
-changed learner never returns a stale model, while a file nothing imports (someone's work in
-progress) does not invalidate the cache. The modules are found by following the imports
-(top-level and inside functions) of ``models/train.py``, ``models/model.py`` and
-``models/modelfile.py`` through ``sparsepose.trainer``. Timings (the ``cost`` experiment) are never taken from the
+sensor configuration, every :class:`LearnSettings` field, and the source code of the training: every
+module of ``sparsepose.trainer`` (outside ``evaluate``) that ``models/train.py`` imports, followed
+transitively (top-level imports and those inside functions), plus the model container
+(``models/model.py``) and file format (``models/modelfile.py``). So a changed trainer never returns a
+stale model, while a file nothing imports (someone's work in progress) or a change in prediction
+code only (the NNS search: the file holds the parameters, prediction runs the current code) does
+not invalidate the cache. The MLP's key leaves out the NNS prototype pruning (and the NNS code it
+imports), which MLP training never runs. Timings (the ``cost`` experiment) are never taken from the
 cache.
 """
 
@@ -32,8 +34,14 @@ from ..errors import SparseposeError
 _TRAINER = Path(__file__).resolve().parents[1]
 
 
-#: The modules a trained model comes from; their imports are followed (see :func:`learner_sources`).
-ROOTS = ("models/train.py", "models/model.py", "models/modelfile.py")
+#: The module that trains; its imports are followed (see :func:`learner_sources`).
+ROOTS = ("models/train.py",)
+#: Hashed, but their imports are not followed: the model container and its file format. A cached file
+#: holds the trained *parameters*; prediction always runs the current code (e.g. ``models/nns.py``'s
+#: search), so a change in prediction code alone does not make a cached model stale.
+NO_FOLLOW = ("models/model.py", "models/modelfile.py")
+#: Per learner: modules its training never runs (the MLP never prunes an NNS database).
+NOT_USED_BY = {"mlp": ("models/prototypes.py",)}
 
 
 def _module_file(dotted: str) -> Path | None:
@@ -70,23 +78,27 @@ def _imports(path: Path) -> set[Path]:
     return found
 
 
-def learner_sources() -> list[Path]:
-    """The root modules and every trainer/ module they import, transitively (``evaluate`` excluded)."""
-    todo = [_TRAINER / r for r in ROOTS]
-    seen: set[Path] = set()
+def learner_sources(kind: str = "nns") -> list[Path]:
+    """The training module and every trainer/ module it imports, transitively (``evaluate`` excluded;
+    :data:`NO_FOLLOW` modules are included but their imports are not followed)."""
+    todo = [_TRAINER / r for r in (*ROOTS, *NO_FOLLOW)]
+    stop = {_TRAINER / r for r in NO_FOLLOW}
+    skip = {_TRAINER / r for r in NOT_USED_BY.get(kind, ())}
+    seen: set[Path] = set(skip)
     while todo:
         p = todo.pop()
         if p in seen or "evaluate" in p.relative_to(_TRAINER).parts:
             continue
         seen.add(p)
-        todo.extend(_imports(p) - seen)
-    return sorted(seen)
+        if p not in stop:
+            todo.extend(_imports(p) - seen)
+    return sorted(seen - skip)
 
 
-def source_hash() -> str:
+def source_hash(kind: str = "nns") -> str:
     """sha256 over the source of :func:`learner_sources` (a file nothing imports does not count)."""
     h = hashlib.sha256()
-    for p in learner_sources():
+    for p in learner_sources(kind):
         h.update(p.relative_to(_TRAINER).as_posix().encode())
         h.update(p.read_bytes())
     return h.hexdigest()
@@ -121,10 +133,10 @@ class ModelCache:
         if self.folder.exists() and not self.folder.is_dir():
             raise SparseposeError(f"model cache {self.folder} exists and is not a folder; choose another --cache")
         self.folder.mkdir(parents=True, exist_ok=True)
-        self.sources = source_hash()
+        self.sources = {kind: source_hash(kind) for kind in ("mlp", "nns")}
 
     def key(self, train_ds: Dataset, kind: str, config: SensorConfiguration, learn: object) -> str:
-        return model_key(train_ds, kind, config, learn, self.sources)
+        return model_key(train_ds, kind, config, learn, self.sources.get(kind) or source_hash(kind))
 
     def path(self, key: str) -> Path:
         return self.folder / f"{key}.spz"
