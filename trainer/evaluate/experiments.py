@@ -626,15 +626,18 @@ def _model_file_bytes(model: object) -> int:
 
 
 def _time_per_sample(fn: Callable[[np.ndarray], np.ndarray], inputs: np.ndarray, single: int) -> dict:
+    """Wall-clock and process-CPU time per sample, one sample at a time and as one batch."""
     n1 = min(single, len(inputs))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(n1):
         fn(inputs[i : i + 1])
-    one = (time.perf_counter() - t0) / max(n1, 1)
-    t0 = time.perf_counter()
+    one, one_cpu = ((time.perf_counter() - t0) / max(n1, 1), (time.process_time() - c0) / max(n1, 1))
+    t0, c0 = time.perf_counter(), time.process_time()
     fn(inputs)
-    batch = (time.perf_counter() - t0) / max(len(inputs), 1)
-    return {"single_ms": one * 1e3, "batched_ms": batch * 1e3, "single_samples": n1, "batch_samples": int(len(inputs))}
+    n = max(len(inputs), 1)
+    batch, batch_cpu = (time.perf_counter() - t0) / n, (time.process_time() - c0) / n
+    return {"single_ms": one * 1e3, "batched_ms": batch * 1e3, "single_cpu_ms": one_cpu * 1e3,
+            "batched_cpu_ms": batch_cpu * 1e3, "single_samples": n1, "batch_samples": int(len(inputs))}  # fmt: skip
 
 
 def exp_cost(ds: Dataset, s: Settings, out: Path) -> Outcome:
@@ -653,6 +656,7 @@ def exp_cost(ds: Dataset, s: Settings, out: Path) -> Outcome:
         m = lab.model(fold, k, cfg)
         costs[k] = {
             "training_seconds": m.seconds,
+            "training_cpu_seconds": m.cpu_seconds,
             "training_frames": int(m.model.meta.get("training_frames", 0)),
             "run_time": _time_per_sample(m.model.predict, inputs, 50 if s.quick else 300),
             "storage_bytes": storage_bytes(m.model),
@@ -667,9 +671,12 @@ def exp_cost(ds: Dataset, s: Settings, out: Path) -> Outcome:
         [
             _label(k),
             c["training_seconds"],
+            c["training_cpu_seconds"],
             c["training_frames"],
             c["run_time"]["single_ms"],
+            c["run_time"]["single_cpu_ms"],
             c["run_time"]["batched_ms"],
+            c["run_time"]["batched_cpu_ms"],
             c["storage_bytes"]["float32"],
             c["storage_bytes"]["quantised"],
             c["model_file_bytes"],
@@ -681,10 +688,10 @@ def exp_cost(ds: Dataset, s: Settings, out: Path) -> Outcome:
             out / "table4_runtime.png",
             [_label(k) for k in costs],
             {
-                "one sample at a time": [c["run_time"]["single_ms"] for c in costs.values()],
-                "batched": [c["run_time"]["batched_ms"] for c in costs.values()],
+                "one sample at a time": [c["run_time"]["single_cpu_ms"] for c in costs.values()],
+                "batched": [c["run_time"]["batched_cpu_ms"] for c in costs.values()],
             },
-            "ms per sample",
+            "CPU ms per sample",
             "Run time per sample (Table 4)",
         ).name
     ]
@@ -694,10 +701,13 @@ def exp_cost(ds: Dataset, s: Settings, out: Path) -> Outcome:
             report.table(
                 [
                     "learner",
-                    "training (s)",
+                    "training wall (s)",
+                    "training CPU (s)",
                     "training frames",
-                    "run time, single (ms/sample)",
-                    "run time, batched (ms/sample)",
+                    "single wall (ms/sample)",
+                    "single CPU (ms/sample)",
+                    "batched wall (ms/sample)",
+                    "batched CPU (ms/sample)",
                     "storage float32 (B)",
                     "storage quantised (B)",
                     "model file (B)",
@@ -705,6 +715,13 @@ def exp_cost(ds: Dataset, s: Settings, out: Path) -> Outcome:
                 rows,
                 digits=3,
             ),
+        ),
+        (
+            "Reading the timings",
+            "Wall-clock times depend on what else runs on the machine; CPU times are this process's CPU "
+            "time (`time.process_time`; run with `OMP_NUM_THREADS=1`, so one core) and are the fairer "
+            "figure on a shared machine. The run time is the Python/numpy implementation on the host, "
+            "one sample at a time (a device's view) and as one batch.",
         ),
         (
             "Errors on the same fold",

@@ -41,7 +41,8 @@ class LearnSettings:
 @dataclass
 class Trained:
     model: PoseModel
-    seconds: float
+    seconds: float  # wall clock
+    cpu_seconds: float | None = None  # CPU time of this process (unaffected by other jobs' load)
 
 
 def training_data(ds: Dataset, trials: list[int]) -> Dataset:
@@ -73,9 +74,9 @@ def train_kind(train_ds: Dataset, kind: str, config: SensorConfiguration, s: Lea
         seed=s.seed,
         frame_stride=stride_for(train_ds.frames, s.max_train_frames),
     )
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     model = train(train_ds, config, opts)
-    return Trained(model, time.perf_counter() - t0)
+    return Trained(model, time.perf_counter() - t0, time.process_time() - c0)
 
 
 def train_baseline(train_ds: Dataset, config: SensorConfiguration) -> MeanPoseModel:
