@@ -82,14 +82,16 @@ class HalfModel:
         """
         return to_reference(input_quaternions(self.layout, inputs), self.input_ref)
 
-    def _database(self, quantized: bool) -> np.ndarray:
+    def _database(self, quantized: bool) -> tuple[nns.Database, np.ndarray]:
+        """The NNS search structure (built on first use: a cluster index for large databases) and
+        the prototype outputs, float or on the Q14 grid."""
         key = "q" if quantized else "f"
         if key not in self._db:
-            assert self.prototype_inputs is not None
-            proto = self.prototype_inputs
+            assert self.prototype_inputs is not None and self.prototype_outputs is not None
+            proto, outs = self.prototype_inputs, self.prototype_outputs
             if quantized:
-                proto = fakequant.fake_quant_input(proto)
-            self._db[key] = nns.database(proto)
+                proto, outs = fakequant.fake_quant_input(proto), fakequant.fake_quant_input(outs)
+            self._db[key] = (nns.database(proto), np.asarray(outs, dtype=np.float32))
         return self._db[key]
 
     def predict_reference(self, feats: np.ndarray, quantized: bool = False) -> np.ndarray:
@@ -103,10 +105,8 @@ class HalfModel:
             raise SparseposeError(f"{self.layout.half} half has neither MLP layers nor NNS prototypes")
         if quantized:
             feats = fakequant.fake_quant_input(feats)
-            outs = fakequant.fake_quant_input(self.prototype_outputs)
-        else:
-            outs = self.prototype_outputs
-        return nns.predict(feats, self._database(quantized), outs, self.k)
+        db, outs = self._database(quantized)
+        return nns.predict(feats, db, outs, self.k)
 
     def predict(self, inputs: np.ndarray, quantized: bool = False) -> np.ndarray:
         """Pelvis-relative unit output quaternions (N, n_out, 4), w >= 0."""

@@ -12,8 +12,8 @@ cluster sorted by the pose's distance to its centre ``d(p, c)``; each cluster ke
 Query ``q`` with ``k`` neighbours:
 
 1. distances to all centres ``d(q, c)`` (C products per feature);
-2. *estimate*: the clusters with the nearest centres, as many as hold ``4 k`` poses on average
-   (more if they hold fewer than k); exact distances of those poses; ``tau`` = their k-th
+2. *estimate*: the clusters with the nearest centres until they hold ``3 k`` poses; exact
+   distances of those poses; ``tau`` = their k-th
    smallest, an upper bound of the true k-th distance;
 3. *prune*: a pose ``p`` of cluster ``c`` satisfies ``d(q, p) >= |d(q, c) - d(p, c)|``; so only the
    clusters with ``d(q, c) - r_c <= tau`` are visited, and in each only the contiguous run of poses
@@ -44,7 +44,7 @@ MIN_INDEXED = 16_384
 #: Poses per cluster on average.
 POSES_PER_CLUSTER = 64
 #: Step 2 gathers this many times k poses from the nearest clusters.
-ESTIMATE_FACTOR = 4
+ESTIMATE_FACTOR = 3
 #: Distance bins per cluster (the runs of step 3 are read from a table, not binary searches, which
 #: touch ~17 cache lines each).
 BINS = 16
@@ -159,14 +159,14 @@ class ClusterIndex:
         return d.sum(axis=-2)
 
     def estimate_clusters(self, k: int) -> int:
-        """How many of the nearest clusters step 2 reads: as many as hold ``ESTIMATE_FACTOR * k``
-        poses on average, and enough that any that many clusters hold more than k poses."""
+        """How many nearest clusters step 2 sorts: twice as many as hold ``ESTIMATE_FACTOR * k``
+        poses on average, and enough that any that many clusters hold more than ``ESTIMATE_FACTOR * k``."""
         g = self._estimate.get(k)
         if g is None:
-            c = self.n_clusters
-            g = int(min(c, np.ceil(ESTIMATE_FACTOR * k * c / self.size)))
+            c, want = self.n_clusters, ESTIMATE_FACTOR * k
+            g = int(min(c, np.ceil(2 * want * c / self.size)))
             smallest = np.cumsum(np.sort(self.counts))
-            g = max(g, min(c, int(np.searchsorted(smallest, k, side="right")) + 1))
+            g = max(g, min(c, int(np.searchsorted(smallest, want, side="right")) + 1))
             self._estimate[k] = g
         return g
 
@@ -189,10 +189,16 @@ class ClusterIndex:
             dqc = self._centre_sums(qv)
         # step 2: exact distances of the poses of the nearest clusters; tau = their k-th smallest
         g = self.estimate_clusters(k)
-        first = dqc.argpartition(g - 1)[:g] if g < c else np.arange(c)
+        if g < c:
+            near = dqc.argpartition(g - 1)[:g]
+            near = near.take(dqc.take(near).argsort())
+            m = int(self.counts.take(near).cumsum().searchsorted(ESTIMATE_FACTOR * k)) + 1
+            first = near[:m]
+        else:
+            first = np.arange(c)
         rows1 = _ranges(self.start.take(first), self.counts.take(first))
         d1 = _arccos_sum(_abs_dots(self.rows.take(rows1, axis=0), qv))
-        if g >= c:  # every pose is in rows1
+        if len(first) == c:  # every pose is in rows1
             rows_all, d_all = rows1, d1
         else:
             kth = d1.copy()
