@@ -8,6 +8,11 @@
   both including eq. 3 weights and the eq. 2 average.
 * MLP (250, 100): one sample in numpy and in onnxruntime, and per sample in a batch of 1024.
 * Storage of each model in bytes, float and quantised.
+
+    python bench/bench_models.py --pruning [--subjects 4] [--minutes 8]
+
+* NNS error against the number of prototypes P (k-means/mean, k-means/medoid, farthest-point
+  sampling/medoid; k = 5 and 20) and their Q14 bytes, with the training time.
 """
 
 from __future__ import annotations
@@ -180,12 +185,87 @@ def storage(n_features: int, n_out: int, hidden: tuple[int, ...], n_db: int) -> 
     return rows
 
 
+def _pose_errors(model, ds, frames: np.ndarray) -> tuple[float, float]:
+    """Mean angle (deg) of the unsensed segments and mean joint position error (cm, FK with each
+    frame's subject offsets) of a model on dataset frames."""
+    from sparsepose.trainer.body import NUM_SEGMENTS
+    from sparsepose.trainer.kinematics import joint_positions
+
+    world = np.asarray(ds.quat[frames], dtype=np.float64)
+    true = qt.canonical(qt.relative(world[:, :1], world))
+    est = model.predict(world)
+    unsensed = [i for i in range(NUM_SEGMENTS) if i not in set(model.config.indices)]
+    ang = float(np.degrees(qt.angle_between(est[:, unsensed], true[:, unsensed])).mean())
+    subj = ds.frame_subject()[frames]
+    off, ends = ds.offsets[subj], ds.ends[subj]
+    pos = np.linalg.norm(joint_positions(est, off, ends) - joint_positions(true, off, ends), axis=-1)[:, 1:23]
+    return ang, float(pos.mean() * 100)
+
+
+PRUNING_METHODS = (("kmeans", "mean"), ("kmeans", "medoid"), ("fps", "medoid"))
+
+
+def bench_pruning(subjects: int, minutes: float, sizes: tuple[int, ...], ks: tuple[int, ...],
+                  full_ks: tuple[int, ...] = (20, 500), methods=PRUNING_METHODS) -> list[dict]:
+    """Error against P and bytes: train NNS on all but the last synthetic subject, test on it."""
+    from sparsepose.trainer.data import synth
+    from sparsepose.trainer.models.samples import select_frames
+    from sparsepose.trainer.models.train import TrainOptions, train
+
+    ds = synth.generate(subjects=subjects, minutes=minutes, rate=24.0, seed=1)
+    config = sensor_configuration("A")
+    test_subject = ds.subjects[-1]
+    test = select_frames(ds, subjects=[test_subject])
+    rows: list[dict] = []
+
+    def run(label: str, p: int | None, method: str, output: str, ks: tuple[int, ...]) -> None:
+        t0 = time.perf_counter()
+        model = train(ds, config, TrainOptions(kind="nns", exclude_subjects=(test_subject,), prototypes=p,
+                                               prototype_method=method, prototype_output=output, k=max(ks)))
+        seconds = time.perf_counter() - t0
+        n_proto = sum(len(h.prototype_inputs) for h in model.halves.values() if h.prototype_inputs is not None)
+        q14 = sum(2 * h.prototype_inputs.size + 2 * h.prototype_outputs.size for h in model.halves.values()
+                  if h.prototype_inputs is not None)
+        for k in ks:
+            for h in model.halves.values():
+                if h.prototype_inputs is not None:
+                    h.k = min(k, len(h.prototype_inputs))
+            ang, cm = _pose_errors(model, ds, test)
+            rows.append({"model": label, "P": p, "k": k, "bytes_q14": q14, "train_s": seconds,
+                         "angle_deg": ang, "position_cm": cm, "prototypes_both_halves": n_proto,
+                         "train_frames": model.meta["training_frames"], "test_frames": int(len(test))})
+
+    run("full database", None, "kmeans", "mean", full_ks)
+    for p in sizes:
+        for method, output in methods:
+            run(f"{method}/{output}", p, method, output, ks)
+    return rows
+
+
+def print_pruning(rows: list[dict]) -> None:
+    first = rows[0]
+    print(f"NNS prototype pruning, configuration A, synthetic data: train {first['train_frames']} frames, "
+          f"test {first['test_frames']} frames (last subject)")
+    print(f"  {'model':<16} {'P':>6} {'bytes Q14':>11} {'train s':>8} {'k':>4} {'angle deg':>10} {'joint cm':>9}")
+    for r in rows:
+        p = "all" if r["P"] is None else str(r["P"])
+        print(f"  {r['model']:<16} {p:>6} {r['bytes_q14']:>11,} {r['train_s']:>8.1f} {r['k']:>4} "
+              f"{r['angle_deg']:>10.2f} {r['position_cm']:>9.2f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=124_000)
     ap.add_argument("--k", type=int, default=500)
     ap.add_argument("--queries", type=int, default=200)
+    ap.add_argument("--pruning", action="store_true",
+                    help="instead: NNS error against the number of prototypes P and bytes")
+    ap.add_argument("--subjects", type=int, default=4, help="--pruning: synthetic subjects (the last one tests)")
+    ap.add_argument("--minutes", type=float, default=8.0, help="--pruning: minutes per subject at 24 Hz")
     args = ap.parse_args()
+    if args.pruning:
+        print_pruning(bench_pruning(args.subjects, args.minutes, (100, 300, 1000, 3000), (5, 20)))
+        return
     rng = np.random.default_rng(0)
     print(f"NNS, one query, N={args.n}, k={args.k}, one core (median); synthetic data, config A upper half,")
     print("S = 2 features (upper arms) or 3 (with the pelvis inclination)")

@@ -13,7 +13,9 @@ HIGH_RATE_HZ = 100.0
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this area's subcommands to the ``sparsepose`` parser."""
-    p = sub.add_parser("train", help="train an MLP or NNS pose model on a movement database")
+    p = sub.add_parser("train", help="train an MLP or NNS pose model on a movement database",
+                       epilog="Progress bars go to stderr when it is a terminal. The MLP trains with one torch "
+                              "thread; set SPARSEPOSE_TORCH_THREADS=N for N.")
     p.add_argument("--data", required=True, help="dataset file (.spd)")
     p.add_argument("--model", required=True, choices=("mlp", "nns"), help="learner: mlp (eager) or nns (lazy)")
     p.add_argument("--config", required=True, help="sensor configuration A..F or a comma-separated segment list")
@@ -55,14 +57,54 @@ def parse_hidden(text: str) -> tuple[int, ...]:
     return sizes
 
 
-def _train(args: argparse.Namespace) -> int:
+def _tqdm_progress_class() -> type:
+    """The tqdm-backed :class:`~.models.progress.Progress` (built on use: keeps tqdm and the models
+    out of ``--help``'s start-up)."""
     from tqdm import tqdm
 
+    from .models.progress import Progress
+
+    class TqdmProgress(Progress):
+        """One tqdm bar per training stage on stderr (hidden when stderr is not a terminal)."""
+
+        def __init__(self) -> None:
+            self.bar = None
+
+        def stage(self, name: str, total: int | None = None, unit: str = "it") -> None:
+            self.close()
+            self.bar = tqdm(desc=name, total=total, unit=unit, file=sys.stderr, disable=None, leave=False,
+                            dynamic_ncols=True)
+
+        def step(self, postfix: str = "", n: int = 1) -> None:
+            if self.bar is not None:
+                if postfix:
+                    self.bar.set_postfix_str(postfix, refresh=False)
+                self.bar.update(n)
+
+        def close(self) -> None:
+            if self.bar is not None:
+                self.bar.close()
+                self.bar = None
+
+        def __enter__(self) -> TqdmProgress:
+            return self
+
+        def __exit__(self, *exc: object) -> None:
+            self.close()
+
+    return TqdmProgress
+
+
+def _train(args: argparse.Namespace) -> int:
     from .body import sensor_configuration
     from .data.dataset import load
     from .fileio import check_writable
     from .models.modelfile import save_model
+    from .models.progress import torch_threads
     from .models.train import TrainOptions, train
+
+    TqdmProgress = _tqdm_progress_class()
+    torch_threads()  # a bad $SPARSEPOSE_TORCH_THREADS fails here, before the data is read
 
     out = Path(args.out)
     check_writable(out, args.force)
@@ -89,11 +131,7 @@ def _train(args: argparse.Namespace) -> int:
         prototype_method=args.prototype_method, prototype_output=args.prototype_output, seed=args.seed,
         extra_meta={"data_file": str(args.data)},
     )
-    with tqdm(desc=f"train {args.model}", unit="epoch", file=sys.stderr, disable=None) as bar:
-        def progress(msg: str) -> None:
-            bar.set_postfix_str(msg, refresh=False)
-            bar.update(1)
-
+    with TqdmProgress() as progress:
         model = train(ds, config, opts, progress)
     save_model(model, out, overwrite=args.force)
     print(f"wrote {out}: {args.model} for configuration {config.name}, "

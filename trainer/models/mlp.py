@@ -27,6 +27,7 @@ from torch import nn
 
 from ..quantisation import INT16_MAX, INT16_MIN, Q_ONE, WEIGHT_MAX
 from .model import DenseLayer
+from .progress import Progress, as_progress, torch_thread_limit
 
 DEFAULT_HIDDEN = (250, 100)
 
@@ -135,8 +136,9 @@ def _evaluate(model: MLP, x: torch.Tensor, y: torch.Tensor) -> float:
 
 def _phase(model: MLP, x_train: Callable[[int], np.ndarray], y: torch.Tensor, xv: torch.Tensor,
            yv: torch.Tensor, cfg: FitConfig, lr: float, max_epochs: int, deadline: float | None,
-           rng: np.random.Generator, progress: Callable[[str], None] | None, name: str) -> dict:
+           rng: np.random.Generator, progress: Progress, name: str) -> dict:
     opt = torch.optim.Adam(model.parameters(), lr=lr)
+    progress.stage(f"{name} epochs", max_epochs, "epoch")
     best = _evaluate(model, xv, yv)
     best_state = {k: v.clone() for k, v in model.state_dict().items()}
     stale, epochs, history = 0, 0, [best]
@@ -160,8 +162,7 @@ def _phase(model: MLP, x_train: Callable[[int], np.ndarray], y: torch.Tensor, xv
             best_state = {k: v.clone() for k, v in model.state_dict().items()}
         else:
             stale += 1
-        if progress is not None:
-            progress(f"{name} epoch {epochs}: val {val:.5f} (best {best:.5f})")
+        progress.step(f"val {val:.5f} (best {best:.5f})")
         if stale >= cfg.patience:
             stopped = "early_stopping"
             break
@@ -173,8 +174,18 @@ def _phase(model: MLP, x_train: Callable[[int], np.ndarray], y: torch.Tensor, xv
 
 
 def fit(x_train: np.ndarray | Callable[[int], np.ndarray], y_train: np.ndarray, x_val: np.ndarray,
-        y_val: np.ndarray, cfg: FitConfig, progress: Callable[[str], None] | None = None) -> FitResult:
-    """Train an MLP; ``x_train`` may be a function of the epoch (fresh noise augmentation per epoch)."""
+        y_val: np.ndarray, cfg: FitConfig, progress: Progress | Callable[[str], None] | None = None) -> FitResult:
+    """Train an MLP; ``x_train`` may be a function of the epoch (fresh noise augmentation per epoch).
+
+    Runs with ``$SPARSEPOSE_TORCH_THREADS`` torch threads (default 1), restored afterwards."""
+    with torch_thread_limit() as threads:
+        result = _fit(x_train, y_train, x_val, y_val, cfg, as_progress(progress))
+    result.info["torch_threads"] = threads
+    return result
+
+
+def _fit(x_train: np.ndarray | Callable[[int], np.ndarray], y_train: np.ndarray, x_val: np.ndarray,
+         y_val: np.ndarray, cfg: FitConfig, progress: Progress) -> FitResult:
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     get_x = x_train if callable(x_train) else (lambda _epoch, _x=x_train: _x)

@@ -101,19 +101,19 @@ def kmeanspp(xf: np.ndarray, c: int, rng: np.random.Generator,
     n = xf.shape[1]
     chosen = np.empty(c, dtype=np.int64)
     chosen[0] = rng.integers(n)
-    mind = _sums_to(xf, xf[:, chosen[0]]).astype(np.float64)
+    mind = sums_to(xf, xf[:, chosen[0]]).astype(np.float64)
     for i in range(1, c):
         cum = np.cumsum(mind * mind)
         total = cum[-1]
         nxt = int(np.searchsorted(cum, rng.random() * total, side="right")) if total > 0 else int(rng.integers(n))
         chosen[i] = min(nxt, n - 1)
-        np.minimum(mind, _sums_to(xf, xf[:, chosen[i]]), out=mind)
+        np.minimum(mind, sums_to(xf, xf[:, chosen[i]]), out=mind)
         if progress is not None and (i % 64 == 0 or i == c - 1):
             progress(i + 1)
     return chosen
 
 
-def _sums_to(xf: np.ndarray, pose: np.ndarray) -> np.ndarray:
+def sums_to(xf: np.ndarray, pose: np.ndarray) -> np.ndarray:
     """Angle sums (N,) float32 of all poses (S, N, 4) to one pose (S, 4)."""
     out = None
     for s in range(xf.shape[0]):
@@ -148,8 +148,8 @@ def centre_neighbours(centres: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarr
     return np.take_along_axis(near, order, axis=1), left_out
 
 
-def reassign(xf: np.ndarray, centres: np.ndarray, labels: np.ndarray, m: int = 32,
-             exact: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def reassign(xf: np.ndarray, centres: np.ndarray, labels: np.ndarray, m: int = 32, exact: bool = True,
+             neighbours: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Nearest centres given each pose's previous label, comparing with the ``m`` centres nearest it.
 
     Each pose is compared with the ``m`` centres nearest its previous centre ``a`` only. That is exact
@@ -157,11 +157,13 @@ def reassign(xf: np.ndarray, centres: np.ndarray, labels: np.ndarray, m: int = 3
     nearest centre not in its list: by the triangle inequality any such centre ``c`` is farther,
     ``d(x, c) >= d(a, c) - u >= R_a - u > u``. With ``exact`` the poses for which it is not are
     assigned in full (with many clusters that is a third of them); without, they keep the best of
-    their list (a Lloyd step all the same: no pose moves to a farther centre).
+    their list (a Lloyd step all the same: no pose moves to a farther centre). ``neighbours``: the
+    :func:`centre_neighbours` of these centres if the caller has them (without ``exact``, those of
+    slightly different centres will do).
     """
     n_feat, n = xf.shape[0], xf.shape[1]
     c = centres.shape[0]
-    near, left_out = centre_neighbours(centres, m)
+    near, left_out = centre_neighbours(centres, m) if neighbours is None else neighbours
     mm = near.shape[1]
     # per cluster one block-diagonal (4 S, S m) operand: all features' products in one matmul
     cand = np.asarray(centres, np.float32)[near]  # (C, m, S, 4)
@@ -232,8 +234,14 @@ def kmeans(x: np.ndarray, c: int, iters: int = 20, tol: float = 1e-3, seed: int 
     labels = np.full(xf.shape[1], -1, dtype=np.int64)
     changed_history: list[float] = []
     it = 0
+    neighbours = None
     for it in range(1, iters + 1):
-        new, sums = assign(xf, centres) if it == 1 else reassign(xf, centres, labels, exact=False)
+        if it == 1:
+            new, sums = assign(xf, centres)
+        else:
+            if it % 4 == 2:  # centres move less and less: refresh their neighbour lists now and then
+                neighbours = centre_neighbours(centres, 32)
+            new, sums = reassign(xf, centres, labels, exact=False, neighbours=neighbours)
         changed = float(np.mean(new != labels))
         labels = new
         changed_history.append(changed)

@@ -16,6 +16,7 @@ from . import mlp, prototypes
 from .features import HalfLayout, input_quaternions, mean_pose, to_reference
 from .model import KINDS, HalfModel, PoseModel
 from .modelfile import content_hash
+from .progress import Progress, as_progress
 from .samples import HalfSamples, half_samples, select_frames, validation_split
 
 DEFAULT_K = 500  # the paper's Table 2, for the full database
@@ -56,7 +57,7 @@ def _features(samples: HalfSamples, inputs: np.ndarray, ref: np.ndarray) -> np.n
 
 
 def _train_mlp_half(samples: HalfSamples, in_ref: np.ndarray, out_ref: np.ndarray, opts: TrainOptions,
-                    progress: Callable[[str], None] | None) -> tuple[HalfModel, dict]:
+                    progress: Progress) -> tuple[HalfModel, dict]:
     n = len(samples)
     y = to_reference(samples.outputs, out_ref).reshape(n, -1)
     tr, va = validation_split(samples.subject, opts.seed)
@@ -81,13 +82,14 @@ def _train_mlp_half(samples: HalfSamples, in_ref: np.ndarray, out_ref: np.ndarra
 
 
 def _train_nns_half(samples: HalfSamples, in_ref: np.ndarray, out_ref: np.ndarray,
-                    opts: TrainOptions) -> tuple[HalfModel, dict]:
+                    opts: TrainOptions, progress: Progress) -> tuple[HalfModel, dict]:
     feats = _features(samples, samples.inputs, in_ref).astype(np.float32)
     outs = to_reference(samples.outputs, out_ref).astype(np.float32)
     info: dict = {"database": int(len(feats))}
     if opts.prototypes is not None:
+        name = "k-means" if opts.prototype_method == "kmeans" else "farthest points"
         feats, outs, pinfo = prototypes.select(feats, outs, opts.prototypes, opts.prototype_method,
-                                               opts.prototype_output, opts.seed)
+                                               opts.prototype_output, opts.seed, progress=progress.counter(name))
         info["pruning"] = pinfo
     k = int(opts.k if opts.k is not None else (DEFAULT_K if opts.prototypes is None else DEFAULT_K_PRUNED))
     if k < 1:
@@ -101,8 +103,11 @@ def _train_nns_half(samples: HalfSamples, in_ref: np.ndarray, out_ref: np.ndarra
 
 
 def train(ds: Dataset, config: SensorConfiguration, opts: TrainOptions,
-          progress: Callable[[str], None] | None = None) -> PoseModel:
-    """Train both halves; returns a model with its content hash set."""
+          progress: Progress | Callable[[str], None] | None = None) -> PoseModel:
+    """Train both halves; returns a model with its content hash set. ``progress``: a
+    :class:`~.progress.Progress` (``sparsepose train`` passes a progress bar), a ``callable(message)``
+    or None (no reports)."""
+    report = as_progress(progress)
     if opts.kind not in KINDS:
         raise SparseposeError(f"unknown model kind {opts.kind!r}; use one of {', '.join(KINDS)}")
     t0 = time.perf_counter()
@@ -117,9 +122,9 @@ def train(ds: Dataset, config: SensorConfiguration, opts: TrainOptions,
         if not layout.outputs:
             hm, info = HalfModel(layout, in_ref, out_ref), {"note": "no unsensed segments"}
         elif opts.kind == "mlp":
-            hm, info = _train_mlp_half(samples, in_ref, out_ref, opts, progress)
+            hm, info = _train_mlp_half(samples, in_ref, out_ref, opts, report.prefixed(half))
         else:
-            hm, info = _train_nns_half(samples, in_ref, out_ref, opts)
+            hm, info = _train_nns_half(samples, in_ref, out_ref, opts, report.prefixed(half))
         info["seconds"] = time.perf_counter() - t_half
         halves[half], half_info[half] = hm, info
     used = sorted({ds.subjects[s] for s in np.unique(ds.frame_subject()[frames])})
