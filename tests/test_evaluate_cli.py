@@ -76,6 +76,7 @@ def test_experiment_quick_writes_results_report_and_plots(name: str, synth_file:
     assert results["experiment"] == name
     report = (out / "report.md").read_text()
     assert f"sparsepose experiment {name}" in report
+    assert "1.5 minutes per subject (the generator's default is 25)" in report
     pngs = sorted(out.glob("*.png"))
     assert pngs and all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
     assert sorted(p.name for p in pngs) == sorted(results["plots"])

@@ -1025,7 +1025,8 @@ def run(
     Lab.counts = {"trained": 0, "loaded_from_cache": 0}
     outcome = EXPERIMENTS[name](ds, s, out)
     info = {"frames": ds.frames, "frame_rate": ds.frame_rate, "subjects": list(ds.subjects),
-            "trials": len(ds.trials), **(dataset_info or {})}  # fmt: skip
+            "trials": len(ds.trials), "description": report.describe_dataset(dict(ds.meta)),
+            **(dataset_info or {})}  # fmt: skip
     results = {"experiment": name, "command": command, "dataset": info, "settings": s.to_json(),
                **outcome.results, "seconds": time.perf_counter() - t0, "models": dict(Lab.counts),
                "plots": outcome.plots}  # fmt: skip

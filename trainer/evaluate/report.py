@@ -75,12 +75,35 @@ def error_row(block: dict) -> list[object]:
 ERROR_HEADERS = ["joint position error (cm)", "joint angle error (deg)", "flex/ext error (deg)", "jitter (m/s³)"]
 
 
+def describe_dataset(meta: dict) -> str:
+    """One sentence on where a dataset came from, from its ``meta`` (synthetic settings, import source)."""
+    if meta.get("source") == "synth":
+        import inspect
+
+        from ..data import synth
+
+        default = inspect.signature(synth.generate).parameters["minutes"].default
+        minutes = meta.get("minutes_per_subject")
+        text = f"Synthetic (`sparsepose data synth`, seed {meta.get('seed', '?')}), {minutes:g} minutes per subject"
+        if isinstance(minutes, int | float) and minutes != default:
+            text += f" (the generator's default is {default:g})"
+        if meta.get("resampled_from_hz"):
+            text += f", generated at {meta['resampled_from_hz']:g} Hz and down-sampled"
+        return text + "."
+    src = meta.get("source")
+    if src:
+        srcs = ", ".join(f"`{x}`" for x in (src if isinstance(src, list) else [src]))
+        rig = f" (rig `{meta['rig']}`)" if meta.get("rig") else ""
+        return f"Imported from {srcs}{rig}."
+    return ""
+
+
 def report_markdown(title: str, command: str, dataset: dict, sections: list[tuple[str, str]], plots: list[str]) -> str:
     parts = [f"# {title}", "", "Reproduce with:", "", "```", command, "```", ""]
     parts += [
         f"Dataset: `{dataset.get('path', '?')}` — {dataset.get('frames', '?')} frames at "
         f"{dataset.get('frame_rate', '?')} Hz, {len(dataset.get('subjects', []))} subjects "
-        f"({', '.join(dataset.get('subjects', []))}).",
+        f"({', '.join(dataset.get('subjects', []))}). {dataset.get('description', '')}".rstrip(),
         "",
     ]
     for heading, body in sections:
