@@ -183,3 +183,20 @@ def test_saved_files_get_ordinary_permissions(tmp_path):
     finally:
         os.umask(umask)
     assert path.stat().st_mode & 0o777 == 0o644
+
+
+def test_closed_output_pipe_is_not_a_traceback(tmp_path):
+    import subprocess
+    import sys
+
+    path = dataset.save(make_dataset(frames_per_trial=5000), tmp_path / "set.spd")
+    code = (
+        "import sys; from sparsepose.cli import main\n"
+        "class Closed:\n"
+        "    def write(self, s): raise BrokenPipeError\n"
+        "    def flush(self): pass\n"
+        "    def fileno(self): return sys.__stdout__.fileno()\n"
+        f"sys.stdout = Closed(); sys.exit(main(['data', 'info', {str(path)!r}]))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 141 and "Traceback" not in proc.stderr
