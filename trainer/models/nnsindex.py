@@ -11,26 +11,28 @@ cluster sorted by the pose's distance to its centre ``d(p, c)``; each cluster ke
 
 Query ``q`` with ``k`` neighbours:
 
-1. distances to all centres ``d(q, c)`` (C products per feature);
+1. distances to all centres ``d(q, c)`` (one (S, 4 S) x (4 S, C) product, float32);
 2. *estimate*: the clusters with the nearest centres until they hold ``3 k`` poses; exact
-   distances of those poses; ``tau`` = their k-th
-   smallest, an upper bound of the true k-th distance;
+   distances of those poses; ``tau`` = their k-th smallest, an upper bound of the true k-th
+   distance (typically within a few percent of it);
 3. *prune*: a pose ``p`` of cluster ``c`` satisfies ``d(q, p) >= |d(q, c) - d(p, c)|``; so only the
    clusters with ``d(q, c) - r_c <= tau`` are visited, and in each only the contiguous run of poses
    with ``d(q, c) - tau <= d(p, c) <= d(q, c) + tau`` (read from a table of 16 distance bins per
-   cluster). A pose within ``tau`` also has every term within ``tau``: the arccos-free test
-   ``|dot_s| >= cos(tau)`` drops most of the run before any arccos;
-4. exact distances of the survivors; the k smallest of steps 2 and 4.
+   cluster): a few percent of the database;
+4. exact distances of the poses in those runs; the k smallest of those within ``tau`` and of
+   step 2's.
 
-Every pose skipped has a distance above ``tau`` (with a slack that covers float32 rounding), and
-``tau`` is already reached by k poses, so the result is the exact k nearest — the same neighbours
-as a full scan, up to ties. Distances are float32 (as the full scan), the member-to-centre
-distances of the bounds float64.
+Every pose skipped has a distance above ``tau`` (with a slack that covers float32 rounding of the
+pose and centre distances), and ``tau`` is already reached by k poses, so the result is the exact k
+nearest — the same neighbours as a full scan, up to ties. Pose and centre distances are float32
+(as the full scan), the member-to-centre distances of the bounds float64.
+
+Single queries cost a few dozen numpy calls (their overhead, not arithmetic, dominates: the
+layouts are chosen so that each step is one call on contiguous data); a batch shares step 1.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -222,12 +224,10 @@ class ClusterIndex:
             bi += cl * (BINS + 1)
             lo, hi = self.bins.take(bi)
             rows2 = _ranges(lo, hi - lo)
-            dots = _abs_dots(self.rows.take(rows2, axis=0), qv)
-            if lim < np.pi / 2:
-                sel = (dots.min(axis=0) >= np.float32(math.cos(lim))).nonzero()[0]
-                rows2, dots = rows2.take(sel), dots.take(sel, axis=1)
-            rows_all = np.concatenate((rows1, rows2))
-            d_all = np.concatenate((d1, _arccos_sum(dots)))
+            d2 = _arccos_sum(_abs_dots(self.rows.take(rows2, axis=0), qv))
+            sel = (d2 <= np.float32(tau)).nonzero()[0]
+            rows_all = np.concatenate((rows1, rows2.take(sel)))
+            d_all = np.concatenate((d1, d2.take(sel)))
         part = d_all.argpartition(k - 1)[:k] if k < len(d_all) else np.arange(len(d_all))
         return rows_all.take(part), d_all.take(part), len(d_all)
 
