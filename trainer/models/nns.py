@@ -230,7 +230,7 @@ class OutputTable:
 
 
 #: Spread sum below which no sign flips are possible (pi/2 with a margin for float32 rounding).
-_SAFE_SPREAD = np.float32(np.pi / 2 - 1e-3)
+_SAFE_SPREAD = float(np.pi / 2 - 1e-3)
 
 
 def weighted_pose(outputs: np.ndarray | OutputTable, idx: np.ndarray, weights: np.ndarray,
@@ -258,7 +258,11 @@ def weighted_pose(outputs: np.ndarray | OutputTable, idx: np.ndarray, weights: n
     w = np.asarray(weights, dtype=neigh.dtype)
     if b == 1:
         avg = np.matmul(w[0], neigh[0]).astype(np.float64).reshape(1, n_out, 4)
-        check = table is None or table.spread.take(idx[0]).max() + table.spread[idx[0, col[0]]] >= _SAFE_SPREAD
+        if table is None:
+            check = True
+        else:
+            spread = table.spread.take(idx[0])
+            check = float(spread.max()) + float(spread[col[0]]) >= _SAFE_SPREAD
     else:
         avg = np.matmul(w[:, None, :], neigh)[:, 0].astype(np.float64).reshape(b, n_out, 4)
         if table is None:
@@ -275,8 +279,8 @@ def weighted_pose(outputs: np.ndarray | OutputTable, idx: np.ndarray, weights: n
             bb, kk, oo = np.nonzero(flip)
             np.add.at(avg, (bb, oo), -2.0 * w[bb, kk, None] * neigh.reshape(b, k, n_out, 4)[bb, kk, oo])
     # A degenerate (zero) average cannot happen with aligned signs unless all weights are zero.
-    norm = np.sqrt(np.square(avg).sum(axis=-1, keepdims=True))
-    return np.divide(avg, norm, out=avg)
+    avg /= np.sqrt(np.square(avg).sum(axis=-1, keepdims=True))
+    return avg
 
 
 def predict(query: np.ndarray, db: Database, outputs: np.ndarray, k: int) -> np.ndarray:

@@ -63,19 +63,27 @@ def _ranges(lo: np.ndarray, n: np.ndarray) -> np.ndarray:
     return out
 
 
-def _abs_dots(x: np.ndarray, qv: np.ndarray) -> np.ndarray:
-    """|dot| (S, M) float32 of the rows x (M, 4 S) with each feature of the query (vectors qv)."""
-    out = np.empty((len(qv), x.shape[0]), dtype=np.float32)
-    for s in range(len(qv)):
-        np.matmul(x, qv[s], out=out[s])
-    return np.abs(out, out=out)
+def _row_sums(x: np.ndarray, qv: np.ndarray) -> np.ndarray:
+    """Angle sums (M,) float32 of stored rows x (M, 4 S) to the query with vectors qv (S, 4 S).
 
-
-def _arccos_sum(dots: np.ndarray) -> np.ndarray:
-    """``sum_s arccos(min(dot_s, 1))`` (M,) float32 of |dot| (S, M); overwrites them."""
-    np.minimum(dots, 1.0, out=dots)
-    np.arccos(dots, out=dots)
-    return dots[0] + dots[1] if dots.shape[0] == 2 else dots.sum(axis=0)
+    Two features: one BLAS matrix-vector product each into a (S, M) block, then the elementwise
+    steps on it. More: one (M, 4 S) x (4 S, S) product and a product with ones for the sum —
+    OpenBLAS's matrix-vector kernel is fast for rows of 8 floats, not for 12.
+    """
+    n_feat = qv.shape[0]
+    if n_feat <= 2:
+        d = np.empty((n_feat, x.shape[0]), dtype=np.float32)
+        for s in range(n_feat):
+            np.matmul(x, qv[s], out=d[s])
+        np.abs(d, out=d)
+        np.minimum(d, 1.0, out=d)
+        np.arccos(d, out=d)
+        return d[0] + d[1] if n_feat == 2 else d[0]
+    d = x @ qv.T
+    np.abs(d, out=d)
+    np.minimum(d, 1.0, out=d)
+    np.arccos(d, out=d)
+    return d @ np.ones(n_feat, dtype=np.float32)
 
 
 @dataclass
@@ -199,7 +207,7 @@ class ClusterIndex:
         else:
             first = np.arange(c)
         rows1 = _ranges(self.start.take(first), self.counts.take(first))
-        d1 = _arccos_sum(_abs_dots(self.rows.take(rows1, axis=0), qv))
+        d1 = _row_sums(self.rows.take(rows1, axis=0), qv)
         if len(first) == c:  # every pose is in rows1
             rows_all, d_all = rows1, d1
         else:
@@ -224,7 +232,7 @@ class ClusterIndex:
             bi += cl * (BINS + 1)
             lo, hi = self.bins.take(bi)
             rows2 = _ranges(lo, hi - lo)
-            d2 = _arccos_sum(_abs_dots(self.rows.take(rows2, axis=0), qv))
+            d2 = _row_sums(self.rows.take(rows2, axis=0), qv)
             sel = (d2 <= np.float32(tau)).nonzero()[0]
             rows_all = np.concatenate((rows1, rows2.take(sel)))
             d_all = np.concatenate((d1, d2.take(sel)))
