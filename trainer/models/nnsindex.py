@@ -4,8 +4,9 @@ Eq. 1 (up to its factor ``2 / S``) is the angle sum ``d(a, b) = sum_s arccos|<a_
 is the angle metric of the quaternion projective space (half the geodesic angle of SO(3)), so the
 sum is a metric on the product space and the triangle inequality holds.
 
-Build (once per database): k-means of the poses under eq. 1 (:mod:`.quatcluster`, on a subsample,
-then every pose assigned to its nearest centre). The poses are stored cluster by cluster, each
+Build (once per database, ~2 s for 124 000 poses): k-means of the poses under eq. 1
+(:mod:`.quatcluster`, on a subsample, then every pose assigned to a near centre; which one only
+affects the speed, the radii below make any assignment exact). The poses are stored cluster by cluster, each
 cluster sorted by the pose's distance to its centre ``d(p, c)``; each cluster keeps its radius
 ``r_c = max d(p, c)``.
 
@@ -124,7 +125,7 @@ class ClusterIndex:
         c = int(clusters if clusters is not None else max(1, n // POSES_PER_CLUSTER))
         c = max(1, min(c, n))
         km = quatcluster.kmeans(feats, c, iters=8, tol=0.01, seed=seed, sample=min(n, 32 * c),
-                                seed_sample=min(n, 4 * c))
+                                seed_sample=min(n, 4 * c), exact=False)
         centres64 = km.centres.astype(np.float64)
         labels = km.labels
         # member distances in float64 (the bounds), from the float32-stored poses

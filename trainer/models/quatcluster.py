@@ -208,7 +208,7 @@ class KMeansResult:
 
 
 def kmeans(x: np.ndarray, c: int, iters: int = 20, tol: float = 1e-3, seed: int = 0, sample: int | None = None,
-           seed_sample: int | None = 10_000,
+           seed_sample: int | None = 10_000, exact: bool = True,
            progress: Callable[[str, int, int], None] | None = None) -> KMeansResult:
     """k-means under eq. 1 of poses (N, S, 4) into ``c`` clusters, with exact eq. 1 assignments.
 
@@ -216,8 +216,10 @@ def kmeans(x: np.ndarray, c: int, iters: int = 20, tol: float = 1e-3, seed: int 
     subsample of ``sample`` poses (None: all) until fewer than ``tol`` of them change cluster, at most
     ``iters``; the assignments after the first compare each pose with the centres near its
     previous one (:func:`reassign`, the cost of 32 centres instead of ``c``); a final exact assignment
-    of all poses. ``progress(stage, done, total)`` reports seeding and
-    iterations. Empty clusters are re-seeded with the poses farthest from their centres.
+    of all poses (``exact=False``: the first and the final assignment maximise ``sum_s |dot_s|``
+    instead, about twice as fast, for uses that need good clusters, not the nearest centres).
+    ``progress(stage, done, total)`` reports seeding and iterations. Empty clusters are re-seeded
+    with the poses farthest from their centres.
     """
     x = np.asarray(x, dtype=np.float32)
     n = x.shape[0]
@@ -237,7 +239,7 @@ def kmeans(x: np.ndarray, c: int, iters: int = 20, tol: float = 1e-3, seed: int 
     neighbours = None
     for it in range(1, iters + 1):
         if it == 1:
-            new, sums = assign(xf, centres)
+            new, sums = assign(xf, centres, exact)
         else:
             if it % 4 == 2:  # centres move less and less: refresh their neighbour lists now and then
                 neighbours = centre_neighbours(centres, 32)
@@ -254,7 +256,7 @@ def kmeans(x: np.ndarray, c: int, iters: int = 20, tol: float = 1e-3, seed: int 
             progress("iterations", it, iters)
         if changed < tol and not len(empty):
             break
-    labels, sums = assign(xf_all, centres)
+    labels, sums = assign(xf_all, centres, exact)
     info = {"clusters": c, "iterations": it, "changed": changed_history, "fit_poses": int(xf.shape[1]),
             "seed_poses": int(xs.shape[1])}
     return KMeansResult(centres.astype(np.float32), labels, sums, info)
