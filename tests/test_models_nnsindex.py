@@ -125,3 +125,25 @@ def test_weighted_pose_sign_flips_with_table() -> None:
         neigh = qt.align_signs(neigh, neigh[nearest[b]])
         want[b] = qt.normalize(np.einsum("k,koc->oc", w[b], neigh))
     np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+def test_half_model_builds_the_index_after_enough_queries(monkeypatch) -> None:
+    from sparsepose.trainer.body import sensor_configuration
+    from sparsepose.trainer.models import model as model_mod
+    from sparsepose.trainer.models.features import HalfLayout
+
+    monkeypatch.setattr(model_mod, "INDEX_AFTER_QUERIES", 30)
+    layout = HalfLayout.of(sensor_configuration("A"), "upper", False)  # 2 features
+    feats = _motion(17_000, 2, 10)
+    outs = _motion(17_000, len(layout.outputs), 11)
+    ident = np.tile(qt.IDENTITY, (2, 1)).astype(np.float32)
+    hm = model_mod.HalfModel(layout, ident, np.tile(qt.IDENTITY, (len(layout.outputs), 1)).astype(np.float32),
+                             prototype_inputs=feats, prototype_outputs=outs, k=40)
+    queries = _motion(40, 2, 12).astype(np.float64)
+    first = hm.predict_reference(queries[:20])  # 20 queries asked: full scan
+    assert hm._db["f"]["index"] is None and hm._db["f"]["scan"] is not None
+    second = hm.predict_reference(queries[:20])  # 40 asked: the index is built and used from now on
+    assert isinstance(hm._db["f"]["index"], ClusterIndex) and hm._db["f"]["scan"] is None
+    assert np.degrees(qt.angle_between(first, second)).max() < 0.05
+    quant = hm.predict_reference(queries[:5], quantized=True)  # its own (Q14) database, still scanned
+    assert hm._db["q"]["index"] is None and quant.shape == (5, len(layout.outputs), 4)

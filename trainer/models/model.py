@@ -20,8 +20,11 @@ from ..errors import SparseposeError
 from ..quantisation import QuantizedLayer, quantize_layer
 from . import fakequant, nns
 from .features import HalfLayout, from_reference, input_quaternions, to_reference
+from .nnsindex import MIN_INDEXED
 
 KINDS = ("mlp", "nns")
+#: Queries to a large NNS database before its cluster index is built (see HalfModel._database).
+INDEX_AFTER_QUERIES = 1000
 
 
 @dataclass
@@ -82,17 +85,30 @@ class HalfModel:
         """
         return to_reference(input_quaternions(self.layout, inputs), self.input_ref)
 
-    def _database(self, quantized: bool) -> tuple[nns.Database, np.ndarray]:
-        """The NNS search structure (built on first use: a cluster index for large databases) and
-        the prototype outputs, float or on the Q14 grid."""
+    def _database(self, quantized: bool, queries: int) -> tuple[nns.Database, np.ndarray]:
+        """The NNS search structure and the prototype outputs (float, or on the Q14 grid).
+
+        A large database (``nnsindex.MIN_INDEXED`` poses or more) gets its cluster index once
+        ``INDEX_AFTER_QUERIES`` queries have been asked in all (building it costs about as much as
+        that many full scans); before that, and for small databases, the full scan.
+        """
         key = "q" if quantized else "f"
-        if key not in self._db:
+        entry = self._db.get(key)
+        if entry is None:
             assert self.prototype_inputs is not None and self.prototype_outputs is not None
             proto, outs = self.prototype_inputs, self.prototype_outputs
             if quantized:
                 proto, outs = fakequant.fake_quant_input(proto), fakequant.fake_quant_input(outs)
-            self._db[key] = (nns.database(proto), np.asarray(outs, dtype=np.float32))
-        return self._db[key]
+            entry = self._db[key] = {"inputs": np.asarray(proto, dtype=np.float32), "outputs":
+                                     np.asarray(outs, dtype=np.float32), "asked": 0, "scan": None, "index": None}
+        entry["asked"] += queries
+        if entry["index"] is None and len(entry["inputs"]) >= MIN_INDEXED and entry["asked"] >= INDEX_AFTER_QUERIES:
+            entry["index"], entry["scan"] = nns.database(entry["inputs"]), None
+        if entry["index"] is not None:
+            return entry["index"], entry["outputs"]
+        if entry["scan"] is None:
+            entry["scan"] = nns.as_database(entry["inputs"])
+        return entry["scan"], entry["outputs"]
 
     def predict_reference(self, feats: np.ndarray, quantized: bool = False) -> np.ndarray:
         """Raw reference-relative outputs (N, n_out, 4) (unnormalised for the MLP)."""
@@ -105,7 +121,7 @@ class HalfModel:
             raise SparseposeError(f"{self.layout.half} half has neither MLP layers nor NNS prototypes")
         if quantized:
             feats = fakequant.fake_quant_input(feats)
-        db, outs = self._database(quantized)
+        db, outs = self._database(quantized, len(feats))
         return nns.predict(feats, db, outs, self.k)
 
     def predict(self, inputs: np.ndarray, quantized: bool = False) -> np.ndarray:
