@@ -75,24 +75,22 @@ def synthetic_features(n: int, queries: int, incl: bool) -> tuple[np.ndarray, np
     return feats[:n], outs[:n], feats[n::20][:queries].astype(np.float64)
 
 
-def _interleaved(fast, slow, items: int, block: int = 10) -> tuple[float, float]:
+def _alternating(fast, slow, items: int, rounds: int = 3) -> tuple[float, float]:
     """Median CPU seconds per call (``time.thread_time``: the time this thread ran, so other
-    processes on a shared machine do not inflate it) of ``fast(i)`` and ``slow(i)``. They alternate
-    in blocks — ``block`` fast calls, then one slow call — so both see the same machine state, while
-    the fast calls run as in a stream of queries (the slow call's 10 MB of temporaries evict the
-    caches; the first fast call after it is counted too)."""
+    processes on a shared machine do not inflate it) of ``fast(i)`` over ``items`` different queries
+    run back to back, as a stream of queries runs, and of ``slow(i)`` over a tenth as many; the two
+    blocks alternate ``rounds`` times so that both see the same machine state."""
     fast(0), slow(0)
     tf, ts = [], []
-    i = 0
-    while len(ts) < max(1, items // block):
-        for _ in range(block):
+    for _ in range(rounds):
+        for i in range(items):
             t0 = time.thread_time()
             fast(i)
             tf.append(time.thread_time() - t0)
-            i += 1
-        t0 = time.thread_time()
-        slow(i)
-        ts.append(time.thread_time() - t0)
+        for i in range(max(1, items // 10)):
+            t0 = time.thread_time()
+            slow(i)
+            ts.append(time.thread_time() - t0)
     return float(np.median(tf)), float(np.median(ts))
 
 
@@ -116,7 +114,7 @@ def bench_nns(n: int, k: int, incl: bool, queries: int) -> dict:
         diff = max(diff, float(np.abs(qt.canonical(fast(i)) - qt.canonical(slow(i))).max()))
         idx, _d = nns.knn(qs[i : i + 1], db, k)
         same += int(len(set(idx[0]) & set(_naive_neighbours(qs[i], feats, k))))
-    t_fast, t_slow = _interleaved(fast, slow, queries)
+    t_fast, t_slow = _alternating(fast, slow, queries)
     t_batch = _time(lambda: nns.predict(qs[:64], db, outs, k), 3) / min(64, queries)
     return {"S": s, "fast_ms": t_fast * 1e3, "naive_ms": t_slow * 1e3, "ratio": t_slow / t_fast,
             "batched_ms": t_batch * 1e3, "max_diff": diff, "same_neighbours": same / (min(queries, 20) * k),

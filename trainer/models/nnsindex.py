@@ -64,37 +64,40 @@ def _ranges(lo: np.ndarray, n: np.ndarray) -> np.ndarray:
     return out
 
 
-def _row_sums(x: np.ndarray, qv: np.ndarray) -> np.ndarray:
-    """Angle sums (M,) float32 of stored rows x (M, 4 S) to the query with vectors qv (S, 4 S).
+def _row_sums(blocks: tuple[np.ndarray, ...], rows: np.ndarray, qv: np.ndarray) -> np.ndarray:
+    """Angle sums (M,) float32 of the stored rows ``rows`` to the query with vectors qv (S, 4 S).
 
-    Two features: one BLAS matrix-vector product each into a (S, M) block, then the elementwise
-    steps on it. More: one (M, 4 S) x (4 S, S) product and a product with ones for the sum —
-    OpenBLAS's matrix-vector kernel is fast for rows of 8 floats, not for 12.
+    The rows are stored in blocks of two features (8 floats) and, for odd S, a last block of one
+    (4 floats): gathers and matrix-vector products are 2-3x faster on rows of 4 or 8 floats than on
+    12 or 16 (numpy's row copy and OpenBLAS's kernels). One product per feature into a (S, M) block,
+    then the elementwise steps on it.
     """
     n_feat = qv.shape[0]
-    if n_feat <= 2:
-        d = np.empty((n_feat, x.shape[0]), dtype=np.float32)
-        for s in range(n_feat):
-            np.matmul(x, qv[s], out=d[s])
-        np.abs(d, out=d)
-        np.minimum(d, 1.0, out=d)
-        np.arccos(d, out=d)
-        return d[0] + d[1] if n_feat == 2 else d[0]
-    d = x @ qv.T
+    d = np.empty((n_feat, len(rows)), dtype=np.float32)
+    s = 0
+    for j, block in enumerate(blocks):
+        x = block.take(rows, axis=0)
+        width = block.shape[1]
+        for _ in range(width // 4):
+            np.matmul(x, qv[s, 8 * j : 8 * j + width], out=d[s])
+            s += 1
     np.abs(d, out=d)
     np.minimum(d, 1.0, out=d)
     np.arccos(d, out=d)
-    return d @ np.ones(n_feat, dtype=np.float32)
+    if n_feat == 2:
+        return d[0] + d[1]
+    return d[0] if n_feat == 1 else d.sum(axis=0)
 
 
 @dataclass
 class ClusterIndex:
     """The database (N poses of S feature quaternions) arranged for exact k-NN under eq. 1."""
 
-    rows: np.ndarray  # (N, 4 S) float32, poses in cluster order (feature-major w,x,y,z per row)
+    rows: tuple[np.ndarray, ...]  # poses in cluster order, float32, in feature blocks: (N, 8) per two
+    #                               features (w,x,y,z each), (N, 4) for the last one of an odd S
     order: np.ndarray  # (N,) int64, database index of each stored row
     centres: np.ndarray  # (4 S, C) float32, centre c's unit quaternions feature-major in column c
-    centre_rows: np.ndarray  # (C, 4 S) float32, the same as rows (single queries: matrix-vector products)
+    centre_rows: np.ndarray  # (C, 4 S) float32, the centres row by row
     start: np.ndarray  # (C + 1,) int64, rows of cluster c are start[c]:start[c + 1]
     counts: np.ndarray  # (C,) int64, start[c + 1] - start[c]
     radius: np.ndarray  # (C,) float64, largest angle sum of a member to its centre
@@ -107,11 +110,11 @@ class ClusterIndex:
 
     @property
     def n_features(self) -> int:
-        return int(self.rows.shape[1] // 4)
+        return int(self.centre_rows.shape[1] // 4)
 
     @property
     def size(self) -> int:
-        return int(self.rows.shape[0])
+        return int(self.rows[0].shape[0])
 
     @property
     def n_clusters(self) -> int:
@@ -140,7 +143,8 @@ class ClusterIndex:
         lab_sorted = labels[order]
         b = np.minimum((dpc[order] / width[lab_sorted]).astype(np.int64), BINS - 1)
         bins = np.searchsorted(lab_sorted * BINS + b, np.arange(c)[:, None] * BINS + np.arange(BINS + 1))
-        rows = np.ascontiguousarray(feats[order].reshape(n, 4 * n_feat))
+        flat = feats[order].reshape(n, 4 * n_feat)
+        rows = tuple(np.ascontiguousarray(flat[:, j : j + 8]) for j in range(0, 4 * n_feat, 8))
         info = {"clusters": c, "kmeans_iterations": km.info["iterations"], "mean_radius": float(radius.mean())}
         crow = np.ascontiguousarray(km.centres.reshape(c, 4 * n_feat), dtype=np.float32)
         return cls(rows, order.astype(np.int64), np.ascontiguousarray(crow.T), crow, start, counts.astype(np.int64),
@@ -192,7 +196,7 @@ class ClusterIndex:
         """As :meth:`query`, with stored-row numbers (``order`` maps them to database indices).
         ``qv`` and ``dqc`` are the query's :meth:`query_vectors` and :meth:`centre_sums` when the
         caller has them."""
-        n, c, n_feat = self.rows.shape[0], self.radius.shape[0], qv.shape[0] if qv is not None else len(q)
+        n, c, n_feat = self.rows[0].shape[0], self.radius.shape[0], self.centre_rows.shape[1] // 4
         k = min(max(int(k), 1), n)
         if qv is None:
             qv = self.query_vectors(q)
@@ -208,7 +212,7 @@ class ClusterIndex:
         else:
             first = np.arange(c)
         rows1 = _ranges(self.start.take(first), self.counts.take(first))
-        d1 = _row_sums(self.rows.take(rows1, axis=0), qv)
+        d1 = _row_sums(self.rows, rows1, qv)
         if len(first) == c:  # every pose is in rows1
             rows_all, d_all = rows1, d1
         else:
@@ -233,7 +237,7 @@ class ClusterIndex:
             bi += cl * (BINS + 1)
             lo, hi = self.bins.take(bi)
             rows2 = _ranges(lo, hi - lo)
-            d2 = _row_sums(self.rows.take(rows2, axis=0), qv)
+            d2 = _row_sums(self.rows, rows2, qv)
             sel = (d2 <= np.float32(tau)).nonzero()[0]
             rows_all = np.concatenate((rows1, rows2.take(sel)))
             d_all = np.concatenate((d1, d2.take(sel)))
