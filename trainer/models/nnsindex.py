@@ -103,7 +103,8 @@ class ClusterIndex:
     radius: np.ndarray  # (C,) float64, largest angle sum of a member to its centre
     bins: np.ndarray  # (C * (BINS + 1),) int64: rows of cluster c whose angle sum to the centre lies
     #                   in [b w_c, (b + 1) w_c) are bins[c (BINS + 1) + b]:bins[c (BINS + 1) + b + 1]
-    inv_width: np.ndarray  # (C,) float64, 1 / w_c with w_c = radius / BINS
+    inv_width: np.ndarray  # (C,) float32, 1 / w_c with w_c = radius / BINS
+    bin_base: np.ndarray  # (C,) int64, c (BINS + 1): cluster c's first entry in bins
     info: dict = field(default_factory=dict)
     _estimate: dict = field(default_factory=dict, repr=False, compare=False)
     _in_order: list = field(default_factory=list, repr=False, compare=False)
@@ -148,7 +149,8 @@ class ClusterIndex:
         info = {"clusters": c, "kmeans_iterations": km.info["iterations"], "mean_radius": float(radius.mean())}
         crow = np.ascontiguousarray(km.centres.reshape(c, 4 * n_feat), dtype=np.float32)
         return cls(rows, order.astype(np.int64), np.ascontiguousarray(crow.T), crow, start, counts.astype(np.int64),
-                   radius, bins.reshape(-1).astype(np.int64), 1.0 / width, info)
+                   radius, bins.reshape(-1).astype(np.int64), (1.0 / width).astype(np.float32),
+                   np.arange(c, dtype=np.int64) * (BINS + 1), info)
 
     def query_vectors(self, queries: np.ndarray) -> np.ndarray:
         """Queries (..., S, 4) to (..., S, 4 S) float32: row s holds feature s in its block, zeros
@@ -227,14 +229,20 @@ class ClusterIndex:
             visit[first] = False
             cl = visit.nonzero()[0]
             # the bins of d(p, c) in [d(q, c) - lim_c, d(q, c) + lim_c]: floor((d(q, c) -+ lim_c) / w_c)
-            # (the lower one is at most BINS, as d(q, c) - r_c <= lim_c)
-            b = np.multiply.outer((-lim_c, lim_c), self.inv_width.take(cl))
-            b += dqc.take(cl) * self.inv_width.take(cl)
+            # (the lower one is at most BINS, as d(q, c) - r_c <= lim_c); float32 is exact enough:
+            # the slack in lim_c is 1e4 times its rounding
+            iw = self.inv_width.take(cl)
+            at = dqc.take(cl)
+            at *= iw
+            iw *= lim_c
+            b = np.empty((2, len(cl)), dtype=np.float32)
+            np.subtract(at, iw, out=b[0])
             np.maximum(b[0], 0.0, out=b[0])
+            np.add(at, iw, out=b[1])
             b[1] += 1.0
             np.minimum(b[1], BINS, out=b[1])
             bi = b.astype(np.int64)
-            bi += cl * (BINS + 1)
+            bi += self.bin_base.take(cl)
             lo, hi = self.bins.take(bi)
             rows2 = _ranges(lo, hi - lo)
             d2 = _row_sums(self.rows, rows2, qv)
