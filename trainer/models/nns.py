@@ -206,6 +206,10 @@ def _eq3_unnormalised(d: np.ndarray) -> np.ndarray:
     return gap
 
 
+#: Spread sum below which no sign flips are possible (pi/2 with a margin for float32 rounding).
+_SAFE_SPREAD = float(np.pi / 2 - 1e-3)
+
+
 @dataclass
 class OutputTable:
     """NNS outputs prepared for eq. 2: rows (N, 4 O) float32 and, per row, the largest angle on the
@@ -216,21 +220,18 @@ class OutputTable:
 
     rows: np.ndarray
     spread: np.ndarray
+    safe: np.ndarray  # spread < pi/4 (with margin): no two such rows can have a sign flip
 
     @classmethod
     def of(cls, outputs: np.ndarray) -> OutputTable:
         out = np.asarray(outputs, dtype=np.float32)
         rows = np.ascontiguousarray(out.reshape(out.shape[0], -1))
         spread = np.arccos(np.clip(out[..., 0], -1.0, 1.0)).max(axis=-1) if out.shape[1] else np.zeros(len(out))
-        return cls(rows, spread.astype(np.float32))
+        return cls(rows, spread.astype(np.float32), spread < _SAFE_SPREAD / 2)
 
     @property
     def n_out(self) -> int:
         return self.rows.shape[1] // 4
-
-
-#: Spread sum below which no sign flips are possible (pi/2 with a margin for float32 rounding).
-_SAFE_SPREAD = float(np.pi / 2 - 1e-3)
 
 
 def weighted_pose(outputs: np.ndarray | OutputTable, idx: np.ndarray, weights: np.ndarray,
@@ -260,6 +261,8 @@ def weighted_pose(outputs: np.ndarray | OutputTable, idx: np.ndarray, weights: n
         avg = np.matmul(w[0], neigh[0]).astype(np.float64).reshape(1, n_out, 4)
         if table is None:
             check = True
+        elif table.safe.take(idx[0]).all():
+            check = False
         else:
             spread = table.spread.take(idx[0])
             check = float(spread.max()) + float(spread[col[0]]) >= _SAFE_SPREAD
