@@ -2,17 +2,19 @@
 
     python bench/bench_models.py [--n 124000] [--k 500] [--queries 200]
 
-* NNS: one query against an N-pose database, k neighbours: the vectorised search of
-  ``trainer/models/nns.py`` (float32 matrix products, argpartition) against a straightforward
-  per-query implementation (float64 distances with a Python loop over features, full ``np.argsort``),
-  both including eq. 3 weights and the eq. 2 average.
+* NNS: one query against an N-pose database, k neighbours: the exact search of
+  ``trainer/models/nns.py`` (the cluster index of ``nnsindex.py``, built once and timed apart)
+  against a straightforward per-query implementation (float64 distances with a Python loop over
+  features, full ``np.argsort``), both including eq. 3 weights and the eq. 2 average; CPU time
+  (``time.thread_time``), medians; the share of neighbours the two agree on; and batches of 64.
 * MLP (250, 100): one sample in numpy and in onnxruntime, and per sample in a batch of 1024.
 * Storage of each model in bytes, float and quantised.
 
     python bench/bench_models.py --pruning [--subjects 4] [--minutes 8]
 
 * NNS error against the number of prototypes P (k-means/mean, k-means/medoid, farthest-point
-  sampling/medoid; k = 5 and 20) and their Q14 bytes, with the training time.
+  sampling/medoid; k = 5 and 20; the full database at k = 20 and 500) and their Q14 bytes, with
+  the training time (both halves).
 """
 
 from __future__ import annotations
