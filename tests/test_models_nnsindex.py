@@ -61,7 +61,8 @@ def _indexed(name: str, s: int) -> tuple[np.ndarray, ClusterIndex]:
     return feats, ClusterIndex.build(feats, clusters=150)
 
 
-@pytest.mark.parametrize("name,s", [("random", 2), ("random", 3), ("motion", 2), ("motion", 3)])
+@pytest.mark.parametrize("name,s", [("random", 2), ("random", 3), ("motion", 1), ("motion", 2), ("motion", 3),
+                                    ("motion", 4)])
 @pytest.mark.parametrize("k", [1, 17, 300])
 def test_index_matches_brute_force(name: str, s: int, k: int) -> None:
     feats, index = _indexed(name, s)

@@ -56,11 +56,12 @@ BINS = 16
 TERM_SLACK = 1e-3
 
 
-def _ranges(lo: np.ndarray, n: np.ndarray) -> np.ndarray:
-    """Concatenation of ``arange(lo[i], lo[i] + n[i])`` for all i, without a Python loop."""
+def _ranges(lo: np.ndarray, n: np.ndarray, iota: np.ndarray | None = None) -> np.ndarray:
+    """Concatenation of ``arange(lo[i], lo[i] + n[i])`` for all i, without a Python loop (``iota``:
+    a long enough ``arange`` to slice instead of making one)."""
     ends = n.cumsum()
     out = (lo - ends + n).repeat(n)
-    out += np.arange(len(out))
+    out += np.arange(len(out)) if iota is None else iota[: len(out)]
     return out
 
 
@@ -89,6 +90,36 @@ def _row_sums(blocks: tuple[np.ndarray, ...], rows: np.ndarray, qv: np.ndarray) 
     return d[0] if n_feat == 1 else d.sum(axis=0)
 
 
+def _rows_within(blocks: tuple[np.ndarray, ...], rows: np.ndarray, qv: np.ndarray,
+                 limit: float) -> tuple[np.ndarray, np.ndarray]:
+    """The stored rows of ``rows`` whose angle sum to the query is at most ``limit``, and those sums.
+
+    Block by block: the sum over the features seen so far only grows, so rows past ``limit`` after a
+    block are dropped before the next block is gathered (with three features, two thirds of the
+    rows never get their third)."""
+    n_feat = qv.shape[0]
+    lim = np.float32(limit)
+    total = None
+    s = 0
+    for j, block in enumerate(blocks):
+        x = block.take(rows, axis=0)
+        width = block.shape[1]
+        d = np.empty((width // 4, len(rows)), dtype=np.float32)
+        for i in range(width // 4):
+            np.matmul(x, qv[s, 8 * j : 8 * j + width], out=d[i])
+            s += 1
+        np.abs(d, out=d)
+        np.minimum(d, 1.0, out=d)
+        np.arccos(d, out=d)
+        part = d[0] + d[1] if width == 8 else d[0]
+        total = part if total is None else total + part
+        keep = (total <= lim).nonzero()[0]
+        if len(keep) < len(rows):
+            rows, total = rows.take(keep), total.take(keep)
+    assert total is not None and s == n_feat
+    return rows, total
+
+
 @dataclass
 class ClusterIndex:
     """The database (N poses of S feature quaternions) arranged for exact k-NN under eq. 1."""
@@ -107,7 +138,12 @@ class ClusterIndex:
     bin_base: np.ndarray  # (C,) int64, c (BINS + 1): cluster c's first entry in bins
     info: dict = field(default_factory=dict)
     _estimate: dict = field(default_factory=dict, repr=False, compare=False)
+    iota: np.ndarray | None = field(default=None, repr=False, compare=False)  # arange(N), for _ranges
     _in_order: list = field(default_factory=list, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.iota is None:
+            self.iota = np.arange(self.size, dtype=np.int64)
 
     @property
     def n_features(self) -> int:
@@ -213,7 +249,7 @@ class ClusterIndex:
             first = near[:m]
         else:
             first = np.arange(c)
-        rows1 = _ranges(self.start.take(first), self.counts.take(first))
+        rows1 = _ranges(self.start.take(first), self.counts.take(first), self.iota)
         d1 = _row_sums(self.rows, rows1, qv)
         if len(first) == c:  # every pose is in rows1
             rows_all, d_all = rows1, d1
@@ -244,11 +280,10 @@ class ClusterIndex:
             bi = b.astype(np.int64)
             bi += self.bin_base.take(cl)
             lo, hi = self.bins.take(bi)
-            rows2 = _ranges(lo, hi - lo)
-            d2 = _row_sums(self.rows, rows2, qv)
-            sel = (d2 <= np.float32(tau)).nonzero()[0]
-            rows_all = np.concatenate((rows1, rows2.take(sel)))
-            d_all = np.concatenate((d1, d2.take(sel)))
+            rows2 = _ranges(lo, hi - lo, self.iota)
+            rows2, d2 = _rows_within(self.rows, rows2, qv, tau)
+            rows_all = np.concatenate((rows1, rows2))
+            d_all = np.concatenate((d1, d2))
         part = d_all.argpartition(k - 1)[:k] if k < len(d_all) else np.arange(len(d_all))
         return rows_all.take(part), d_all.take(part), len(d_all)
 
