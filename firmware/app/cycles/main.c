@@ -15,37 +15,18 @@
 #include "sp_types.h"
 #include "sp_port.h"
 #include "sp_print.h"
+#include "../common/sp_calib.h"
 
-#define CALIB_ITERS 200000u
 
 static sp_workspace ws;
 static int16_t sensors[SP_GV_SENSORS][4];
 static int16_t pose[SP_NUM_SEGMENTS][4];
 
-#if defined(__arm__)
-extern uint32_t sp_port_stack_used(void);
-/* 2 instructions per iteration (SUBS, BNE): exactly 2 * n instructions */
-static void known_loop(uint32_t n) { __asm volatile("1: subs %0, %0, #1\n bne 1b" : "+r"(n) : : "cc"); }
-#else
-static uint32_t sp_port_stack_used(void) { return 0; }
-static void known_loop(uint32_t n) {
-    volatile uint32_t v = n;
-    while (v) v--;
-}
-#endif
 
 int main(void) {
     sp_port_init();
-    uint32_t t0 = sp_port_cycles();
-    const uint32_t empty = sp_port_cycles() - t0;
-    t0 = sp_port_cycles();
-    known_loop(CALIB_ITERS);
-    const uint32_t loop = sp_port_cycles() - t0;
-    sp_print("calib");
-    sp_print_kv("loop_instructions", (int32_t)(2u * CALIB_ITERS));
-    sp_print_kv("ticks", (int32_t)loop);
-    sp_print_kv("empty_ticks", (int32_t)empty);
-    sp_print("\n");
+    sp_calib_print();
+    uint32_t t0;
     for (int i = 0; i < SP_GV_COUNT; i++) {
         memcpy(sensors, &sp_gv_inputs[i * SP_GV_SENSORS * 4], sizeof sensors);
         t0 = sp_port_cycles();

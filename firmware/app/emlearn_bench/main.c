@@ -4,35 +4,17 @@
 #include "emlearn_model.h"
 #include "sp_port.h"
 #include "sp_print.h"
+#include "../common/sp_calib.h"
 
-#define CALIB_ITERS 200000u
 
 static float in_upper[EMB_UPPER_IN], out_upper[EMB_UPPER_OUT];
 static float in_lower[EMB_LOWER_IN], out_lower[EMB_LOWER_OUT];
 
-#if defined(__arm__)
-extern uint32_t sp_port_stack_used(void);
-static void known_loop(uint32_t n) { __asm volatile("1: subs %0, %0, #1\n bne 1b" : "+r"(n) : : "cc"); }
-#else
-static uint32_t sp_port_stack_used(void) { return 0; }
-static void known_loop(uint32_t n) {
-    volatile uint32_t v = n;
-    while (v) v--;
-}
-#endif
 
 int main(void) {
     sp_port_init();
-    uint32_t t0 = sp_port_cycles();
-    const uint32_t empty = sp_port_cycles() - t0;
-    t0 = sp_port_cycles();
-    known_loop(CALIB_ITERS);
-    const uint32_t loop = sp_port_cycles() - t0;
-    sp_print("calib");
-    sp_print_kv("loop_instructions", (int32_t)(2u * CALIB_ITERS));
-    sp_print_kv("ticks", (int32_t)loop);
-    sp_print_kv("empty_ticks", (int32_t)empty);
-    sp_print("\n");
+    sp_calib_print();
+    uint32_t t0;
     for (int i = 0; i < EMB_UPPER_IN; i++) in_upper[i] = 0.01f * (float)(i % 7);
     for (int i = 0; i < EMB_LOWER_IN; i++) in_lower[i] = 0.02f * (float)(i % 5);
     for (int rep = 0; rep < 3; rep++) {
