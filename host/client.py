@@ -9,7 +9,7 @@ from __future__ import annotations
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import TypeVar
 
 import numpy as np
@@ -45,10 +45,7 @@ class LinkCounters:
     device_error_codes: Counter = field(default_factory=Counter)
 
     def to_json(self) -> dict:
-        return {"requests": self.requests, "retries": self.retries, "timeouts": self.timeouts,
-                "crc_errors": self.crc_errors, "decode_errors": self.decode_errors,
-                "stale_replies": self.stale_replies, "device_errors": self.device_errors,
-                "damaged_reports": self.damaged_reports}
+        return {k: v for k, v in asdict(self).items() if k != "device_error_codes"}
 
 
 class DeviceClient:

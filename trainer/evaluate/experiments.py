@@ -211,6 +211,12 @@ def _with_baseline(conditions: dict[str, dict]) -> dict[str, dict]:
     return {**conditions, "mean-pose baseline": base}
 
 
+def _learner_table(blocks: dict[str, dict]) -> str:
+    """The standard error table: one row per learner, then the mean-pose baseline."""
+    rows = _rows(_with_baseline({_label(k): b for k, b in blocks.items()}))
+    return report.table(["learner", *report.ERROR_HEADERS], rows)
+
+
 def _label(kind: str) -> str:
     return {"mlp": "MLP (ANN)", "nns": "NNS"}.get(kind, kind)
 
@@ -468,9 +474,7 @@ def exp_timeline(ds: Dataset, s: Settings, out: Path) -> Outcome:
     sections = [
         (
             "Errors over the trial",
-            report.table(
-                ["learner", *report.ERROR_HEADERS], _rows(_with_baseline({_label(k): b for k, b in blocks.items()}))
-            ),
+            _learner_table(blocks),
         )
     ]
     return Outcome(results, sections, made)
@@ -725,9 +729,7 @@ def exp_cost(ds: Dataset, s: Settings, out: Path) -> Outcome:
         ),
         (
             "Errors on the same fold",
-            report.table(
-                ["learner", *report.ERROR_HEADERS], _rows(_with_baseline({_label(k): b for k, b in blocks.items()}))
-            ),
+            _learner_table(blocks),
         ),
     ]
     return Outcome(results, sections, made)
@@ -790,9 +792,7 @@ def exp_poses(ds: Dataset, s: Settings, out: Path) -> Outcome:
     sections = [
         (
             "Errors on the held-out data",
-            report.table(
-                ["learner", *report.ERROR_HEADERS], _rows(_with_baseline({_label(k): b for k, b in blocks.items()}))
-            ),
+            _learner_table(blocks),
         ),
         (
             f"Frames drawn (held out {fold.held_out})",
@@ -889,9 +889,7 @@ def exp_cv(ds: Dataset, s: Settings, out: Path) -> Outcome:
         ("Table 2: selected settings", report.table(["learning algorithm", "parameter", "value"], t2)),
         (
             f"Held-out test ({outer.held_out}) with the selected settings",
-            report.table(
-                ["learner", *report.ERROR_HEADERS], _rows(_with_baseline({_label(k): b for k, b in blocks.items()}))
-            ),
+            _learner_table(blocks),
         ),
     ]
     return Outcome(results, sections, made)
