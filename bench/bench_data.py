@@ -18,7 +18,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from sparsepose.trainer.data import dataset, synth
+from sparsepose.trainer.data import synth
+
+from sparsepose.core import dataset
 
 
 def timed(fn: Callable[[], int], repeat: int = 1) -> tuple[float, int]:

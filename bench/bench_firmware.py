@@ -24,13 +24,14 @@ from pathlib import Path
 
 import numpy as np
 from sparsepose.codegen import budget, build, golden
-from sparsepose.trainer import kinematics
-from sparsepose.trainer.body import SEGMENT_INDEX, sensor_configuration
+
+from sparsepose.core import kinematics
+from sparsepose.core.body import SEGMENT_INDEX, sensor_configuration
 
 
 def load_data(args):
     if args.data:
-        from sparsepose.trainer.data.dataset import load
+        from sparsepose.core.dataset import load
 
         return load(args.data)
     from sparsepose.trainer.data import synth
@@ -52,7 +53,7 @@ def accuracy(model, ds, frames: np.ndarray, subject: int) -> dict:
     ang = golden.angle_deg(pose[:, est], ref[:, est])
     truth = np.asarray(world, dtype=np.float64)
     truth = truth / np.linalg.norm(truth, axis=-1, keepdims=True)
-    from sparsepose.trainer import quaternion as qt
+    from sparsepose.core import quaternion as qt
 
     truth_rel = qt.relative(truth[:, :1], truth)
     off, ends = ds.offsets[subject], ds.ends[subject]

@@ -23,9 +23,11 @@ from sparsepose.host.transports import open_transport
 
 
 def tiny_model(folder: Path) -> Path:
-    from sparsepose.trainer.body import sensor_configuration
-    from sparsepose.trainer.models import toy, train
-    from sparsepose.trainer.models.modelfile import save_model
+    from sparsepose.trainer.models import train
+
+    from sparsepose.core import toy
+    from sparsepose.core.body import sensor_configuration
+    from sparsepose.core.modelfile import save_model
 
     ds = toy.generate(subjects=2, frames_per_subject=200, seed=3)
     model = train.train(ds, sensor_configuration("D"), train.TrainOptions(hidden=(250, 100), max_epochs=3,

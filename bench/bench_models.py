@@ -3,7 +3,7 @@
     python bench/bench_models.py [--n 124000] [--k 500] [--queries 200]
 
 * NNS: one query against an N-pose database, k neighbours: the exact search of
-  ``trainer/models/nns.py`` (the cluster index of ``nnsindex.py``, built once and timed apart)
+  ``sparsepose/core/nns.py`` (the cluster index of ``nnsindex.py``, built once and timed apart)
   against a straightforward per-query implementation (float64 distances with a Python loop over
   features, full ``np.argsort``), both including eq. 3 weights and the eq. 2 average; CPU time
   (``time.thread_time``), medians; the share of neighbours the two agree on; and batches of 64.
@@ -28,11 +28,12 @@ import argparse  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
-from sparsepose.trainer import quaternion as qt  # noqa: E402
-from sparsepose.trainer.body import sensor_configuration  # noqa: E402
 from sparsepose.trainer.models import nns  # noqa: E402
-from sparsepose.trainer.models.features import HalfLayout  # noqa: E402
-from sparsepose.trainer.models.model import DenseLayer, HalfModel, mlp_forward  # noqa: E402
+
+from sparsepose.core import quaternion as qt  # noqa: E402
+from sparsepose.core.body import sensor_configuration  # noqa: E402
+from sparsepose.core.features import HalfLayout  # noqa: E402
+from sparsepose.core.model import DenseLayer, HalfModel, mlp_forward  # noqa: E402
 
 
 def naive_query(query: np.ndarray, feats: np.ndarray, outputs: np.ndarray, k: int) -> np.ndarray:
@@ -64,7 +65,8 @@ def synthetic_features(n: int, queries: int, incl: bool) -> tuple[np.ndarray, np
     """Config A upper-half features and outputs of the synthetic default database (6 subjects at
     24 Hz); the database is the first ``n`` frames, the queries come from the frames after it."""
     from sparsepose.trainer.data import synth
-    from sparsepose.trainer.models.features import input_quaternions, mean_pose, output_quaternions, to_reference
+
+    from sparsepose.core.features import input_quaternions, mean_pose, output_quaternions, to_reference
 
     minutes = (n + 20 * queries) / 6 / 60 / 24 * 1.02
     ds = synth.generate(subjects=6, minutes=minutes, rate=24.0, seed=0)
@@ -188,8 +190,8 @@ def storage(n_features: int, n_out: int, hidden: tuple[int, ...], n_db: int) -> 
 def _pose_errors(model, ds, frames: np.ndarray) -> tuple[float, float]:
     """Mean angle (deg) of the unsensed segments and mean joint position error (cm, FK with each
     frame's subject offsets) of a model on dataset frames."""
-    from sparsepose.trainer.body import NUM_SEGMENTS
-    from sparsepose.trainer.kinematics import joint_positions
+    from sparsepose.core.body import NUM_SEGMENTS
+    from sparsepose.core.kinematics import joint_positions
 
     world = np.asarray(ds.quat[frames], dtype=np.float64)
     true = qt.canonical(qt.relative(world[:, :1], world))

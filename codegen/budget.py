@@ -25,7 +25,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from sparsepose.trainer.errors import SparseposeError
+
+from sparsepose.core.errors import SparseposeError
 
 from . import build, codegen, golden, synthetic
 
@@ -134,7 +135,7 @@ def stack_usage(obj_dir: Path) -> dict[str, int]:
 
 
 def _vectors(im: golden.IntegerModel, frames: int, seed: int) -> np.ndarray:
-    from sparsepose.trainer.body import SEGMENTS
+    from sparsepose.core.body import SEGMENTS
 
     config = ",".join(SEGMENTS[i] for i in im.sensor_segments)
     return golden.sensors_from_world(im, synthetic.random_world(config, frames, seed=seed))

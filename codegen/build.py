@@ -6,7 +6,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from sparsepose.trainer.errors import SparseposeError
+from sparsepose.core.errors import SparseposeError
 
 FIRMWARE_DIR = Path(__file__).resolve().parents[1] / "firmware"
 QEMU = "qemu-system-arm"

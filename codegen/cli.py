@@ -7,13 +7,13 @@ import json
 import sys
 from pathlib import Path
 
-from sparsepose.trainer.errors import SparseposeError
+from sparsepose.core.errors import SparseposeError
 
 from . import golden
 
 
 def _load(path: str):
-    from sparsepose.trainer.models.modelfile import load_model
+    from sparsepose.core.modelfile import load_model
 
     if not Path(path).exists():
         raise SparseposeError(f"model file {path} does not exist")

@@ -21,10 +21,11 @@ from pathlib import Path
 
 import jinja2
 import numpy as np
-from sparsepose.trainer.body import SEGMENTS
-from sparsepose.trainer.errors import SparseposeError
-from sparsepose.trainer.fileio import atomic_path
-from sparsepose.trainer.quantisation import QuantizedLayer
+
+from sparsepose.core.body import SEGMENTS
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.fileio import atomic_path
+from sparsepose.core.quantisation import QuantizedLayer
 
 from . import golden
 from .golden import IntegerHalf, IntegerModel

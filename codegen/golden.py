@@ -12,7 +12,7 @@ Pipeline for one frame (``docs/quantisation.md`` has the formats and rounding):
 2. per half: pelvis-relative ``r_s = q_p* ⊗ q_s`` (:func:`qmul`, Q28 sums, round half up, int16
    saturation), optionally the pelvis inclination (:func:`inclination`), then the reference
    transform ``x = canonical(ref* ⊗ r)``;
-3. MLP (``trainer.quantisation.run_layer`` per layer) or NNS (:func:`nns_half`);
+3. MLP (``sparsepose.core.quantisation.run_layer`` per layer) or NNS (:func:`nns_half`);
 4. per output quaternion: integer normalisation (:func:`normalize`), ``canonical(ref ⊗ y)``;
 5. the 23-segment pose: pelvis = identity, sensed segments = their pelvis-relative inputs.
 """
@@ -22,9 +22,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from sparsepose.trainer.body import SEGMENT_INDEX, SEGMENTS
-from sparsepose.trainer.errors import SparseposeError
-from sparsepose.trainer.quantisation import (
+
+from sparsepose.core.body import SEGMENT_INDEX, SEGMENTS
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.quantisation import (
     INT16_MAX,
     INT16_MIN,
     Q_FRAC_BITS,

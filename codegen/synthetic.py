@@ -1,6 +1,6 @@
 """Pose models with random parameters, for exercising the integer path (codegen, firmware, budget).
 
-They are real :class:`~sparsepose.trainer.models.model.PoseModel` objects — only the parameters are
+They are real :class:`~sparsepose.core.model.PoseModel` objects — only the parameters are
 drawn instead of trained — so everything downstream (golden model, headers, firmware) runs exactly
 as for a trained model. Accuracy figures always come from trained models (``bench/``).
 """
@@ -8,11 +8,12 @@ as for a trained model. Accuracy figures always come from trained models (``benc
 from __future__ import annotations
 
 import numpy as np
-from sparsepose.trainer import quaternion as qt
-from sparsepose.trainer.body import HALVES, sensor_configuration
-from sparsepose.trainer.models.features import HalfLayout
-from sparsepose.trainer.models.model import DenseLayer, HalfModel, PoseModel
-from sparsepose.trainer.models.modelfile import content_hash
+
+from sparsepose.core import quaternion as qt
+from sparsepose.core.body import HALVES, sensor_configuration
+from sparsepose.core.features import HalfLayout
+from sparsepose.core.model import DenseLayer, HalfModel, PoseModel
+from sparsepose.core.modelfile import content_hash
 
 
 def _unit(rng: np.random.Generator, shape: tuple[int, ...], spread: float) -> np.ndarray:

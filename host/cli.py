@@ -9,7 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from sparsepose.trainer.errors import SparseposeError
+from sparsepose.core.errors import SparseposeError
 
 
 def _int_id(text: str) -> int:
@@ -107,8 +107,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------------ verify
 def _cmd_verify(args: argparse.Namespace) -> int:
-    from sparsepose.trainer.fileio import check_writable
-    from sparsepose.trainer.models.modelfile import load_model
+    from sparsepose.core.fileio import check_writable
+    from sparsepose.core.modelfile import load_model
 
     from . import verify as V
 
@@ -135,9 +135,10 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 def _cmd_stream(args: argparse.Namespace) -> int:
     import numpy as np
     from sparsepose.codegen import golden
-    from sparsepose.trainer.data.dataset import load
-    from sparsepose.trainer.fileio import atomic_path, check_writable
-    from sparsepose.trainer.quaternion import relative
+
+    from sparsepose.core.dataset import load
+    from sparsepose.core.fileio import atomic_path, check_writable
+    from sparsepose.core.quaternion import relative
 
     from .stream import run_stream
 
@@ -153,7 +154,7 @@ def _cmd_stream(args: argparse.Namespace) -> int:
     try:
         info = client.hello()
         idx = [ds_seg for ds_seg in info.sensor_segments]
-        from sparsepose.trainer.body import SEGMENT_INDEX
+        from sparsepose.core.body import SEGMENT_INDEX
 
         sensors = world[:, [SEGMENT_INDEX[s] for s in idx]]
         sensors = golden.quantize_q14(sensors / np.linalg.norm(sensors, axis=-1, keepdims=True)).astype(np.int16)

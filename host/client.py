@@ -13,7 +13,8 @@ from dataclasses import asdict, dataclass, field
 from typing import TypeVar
 
 import numpy as np
-from sparsepose.trainer.errors import SparseposeError
+
+from sparsepose.core.errors import SparseposeError
 
 from . import protocol as P
 from .transports.base import LinkClosed, Transport

@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from sparsepose.trainer.errors import SparseposeError
+from sparsepose.core.errors import SparseposeError
 
 FIRMWARE_DIR = Path(__file__).resolve().parents[1] / "firmware"
 TARGETS = ("host", "mps2-an386")
@@ -44,7 +44,7 @@ def check_toolchain(target: str) -> None:
 def build_device(model_path: str | Path, target: str, build_root: str | Path | None = None,
                  extra_make: tuple[str, ...] = ()) -> Path:
     """Codegen the model (once per model hash) and make the device app; returns the binary/image."""
-    from sparsepose.trainer.models.modelfile import load_model
+    from sparsepose.core.modelfile import load_model
 
     check_toolchain(target)
     model = load_model(model_path)
@@ -67,7 +67,7 @@ def build_device(model_path: str | Path, target: str, build_root: str | Path | N
 
 def codegen_model(model_path: str | Path, model_dir: str | Path) -> Path:
     """``sparsepose codegen MODEL --out MODEL_DIR``, rewriting only files that changed."""
-    from sparsepose.trainer.models.modelfile import load_model
+    from sparsepose.core.modelfile import load_model
 
     _codegen_into(load_model(model_path), model_path, Path(model_dir))
     return Path(model_dir)

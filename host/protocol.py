@@ -15,7 +15,8 @@ import struct
 from dataclasses import dataclass, field
 
 import numpy as np
-from sparsepose.trainer.body import NUM_SEGMENTS, SEGMENTS
+
+from sparsepose.core.body import NUM_SEGMENTS, SEGMENTS
 
 PROTOCOL_VERSION = 1
 HEADER_SIZE = 6

@@ -13,7 +13,8 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from sparsepose.trainer.errors import SparseposeError
+
+from sparsepose.core.errors import SparseposeError
 
 from . import protocol as P
 from .client import DeviceClient
@@ -41,7 +42,7 @@ class StreamResult:
 def run_stream(client: DeviceClient, sensors_q14: np.ndarray, rate_hz: float, reference: np.ndarray | None = None,
                display: bool = False, reply_timeout: float = 1.0) -> StreamResult:
     """Stream (N, n_sensors, 4) Q14 frames; ``reference`` (N, 23, 4) pelvis-relative poses for the error display."""
-    from sparsepose.trainer.quaternion import angle_between
+    from sparsepose.core.quaternion import angle_between
 
     n = len(sensors_q14)
     info = client.info or client.hello()

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from sparsepose.trainer.errors import SparseposeError
+
+from sparsepose.core.errors import SparseposeError
 
 from . import protocol as P
 from .client import DeviceClient, DeviceRejected
@@ -51,7 +52,7 @@ def load_check_frames(model, data: str | None, frames: int, seed: int = 0) -> Ch
     synthetic movement generated for the check."""
 
     if data:
-        from sparsepose.trainer.data.dataset import load
+        from sparsepose.core.dataset import load
 
         ds = load(data)
         trained = set(model.meta.get("training_subjects", []))
@@ -64,7 +65,7 @@ def load_check_frames(model, data: str | None, frames: int, seed: int = 0) -> Ch
         pick = idx[np.linspace(0, len(idx) - 1, min(frames, len(idx))).round().astype(int)]
         return CheckFrames(np.asarray(ds.quat[pick], dtype=np.float64), np.asarray(ds.offsets[subj[pick]]),
                           f"{data} ({what}, {len(pick)} frames)")
-    from sparsepose.trainer.models import toy
+    from sparsepose.core import toy
 
     ds = toy.generate(subjects=1, frames_per_subject=max(frames, 2), seed=1000 + seed)
     pick = np.arange(min(frames, ds.frames))
@@ -79,8 +80,9 @@ def _pct(x: list[float], q: float) -> float:
 def verify(client: DeviceClient, model, frames: CheckFrames, tolerance_deg: float = DEFAULT_TOLERANCE_DEG,
            pings: int = 20, progress: bool = False) -> dict:
     from sparsepose.codegen import golden
-    from sparsepose.trainer.kinematics import joint_positions
-    from sparsepose.trainer.quaternion import angle_between
+
+    from sparsepose.core.kinematics import joint_positions
+    from sparsepose.core.quaternion import angle_between
 
     info = client.hello()
     diffs = signature_mismatch(model, info)
@@ -173,7 +175,7 @@ def verify(client: DeviceClient, model, frames: CheckFrames, tolerance_deg: floa
 
 
 def write_junit(result: dict, path: str | Path, overwrite: bool = True) -> Path:
-    from sparsepose.trainer.fileio import atomic_path
+    from sparsepose.core.fileio import atomic_path
 
     cases = [
         ("model_signature", None),

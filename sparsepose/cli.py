@@ -12,7 +12,7 @@ import os
 import sys
 
 from sparsepose import __version__
-from sparsepose.trainer.errors import SparseposeError
+from sparsepose.core.errors import SparseposeError
 
 DESCRIPTION = "Full-body pose from five body-worn IMUs: data, training, codegen, firmware and device link."
 

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from sparsepose.trainer import kinematics
-from sparsepose.trainer import quaternion as qt
-from sparsepose.trainer.body import SEGMENT_INDEX
 from sparsepose.trainer.data import bvh, rigs
-from sparsepose.trainer.errors import SparseposeError
 
 from sparsepose.cli import main
+from sparsepose.core import kinematics
+from sparsepose.core import quaternion as qt
+from sparsepose.core.body import SEGMENT_INDEX
+from sparsepose.core.errors import SparseposeError
 
 CHAIN = """HIERARCHY
 ROOT Hips

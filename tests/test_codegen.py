@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from sparsepose.codegen import codegen, golden, synthetic
-from sparsepose.trainer import quaternion as qt
-from sparsepose.trainer.errors import SparseposeError
-from sparsepose.trainer.models.modelfile import save_model
 
 from sparsepose.cli import main
+from sparsepose.core import quaternion as qt
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.modelfile import save_model
 
 
 @pytest.fixture(scope="module")
@@ -25,9 +25,10 @@ def small_nns():
 @pytest.fixture(scope="module")
 def trained():
     """Tiny trained models (toy data, few epochs) for the float-tolerance checks."""
-    from sparsepose.trainer.body import sensor_configuration
-    from sparsepose.trainer.models import toy
     from sparsepose.trainer.models import train as tr
+
+    from sparsepose.core import toy
+    from sparsepose.core.body import sensor_configuration
 
     ds = toy.generate(subjects=2, frames_per_subject=400, seed=1)
     cfg = sensor_configuration("D")

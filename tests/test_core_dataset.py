@@ -6,12 +6,12 @@ import zipfile
 
 import numpy as np
 import pytest
-from sparsepose.trainer import body
-from sparsepose.trainer import quaternion as qt
-from sparsepose.trainer.data import dataset, preprocess, sensors
-from sparsepose.trainer.errors import SparseposeError
+from sparsepose.trainer.data import preprocess, sensors
 
 from sparsepose.cli import main
+from sparsepose.core import body, dataset
+from sparsepose.core import quaternion as qt
+from sparsepose.core.errors import SparseposeError
 
 
 def make_dataset(frames_per_trial: int = 50, rate: float = 240.0, seed: int = 0) -> dataset.Dataset:

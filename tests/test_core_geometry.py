@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sparsepose.trainer import body, kinematics
-from sparsepose.trainer import quaternion as qt
-from sparsepose.trainer.errors import SparseposeError
+
+from sparsepose.core import body, kinematics
+from sparsepose.core import quaternion as qt
+from sparsepose.core.errors import SparseposeError
 
 RNG = np.random.default_rng(1)
 

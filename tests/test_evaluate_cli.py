@@ -6,12 +6,13 @@ import json
 from pathlib import Path
 
 import pytest
-from sparsepose.trainer.body import sensor_configuration
-from sparsepose.trainer.data import dataset, synth
-from sparsepose.trainer.models.modelfile import save_model
+from sparsepose.trainer.data import synth
 from sparsepose.trainer.models.train import TrainOptions, train
 
 from sparsepose.cli import main
+from sparsepose.core import dataset
+from sparsepose.core.body import sensor_configuration
+from sparsepose.core.modelfile import save_model
 
 HEADLINE = ("joint_position_error_cm", "joint_angle_error_deg", "jitter", "frames", "baseline")
 
@@ -154,10 +155,11 @@ def test_model_cache_key_depends_on_data_settings_and_learner_code(synth_file: P
                model_key(ds, "nns", cfg, learn.with_(k=21), "src"), model_key(ds, "nns", cfg, learn, "src2")]
     assert key not in changed and len(set(changed)) == len(changed)
     # The learner code in the key: the modules training imports, followed through their imports.
-    from sparsepose.trainer.evaluate.cache import _TRAINER, learner_sources
+    from sparsepose.trainer.evaluate.cache import learner_sources
 
-    names = {p.relative_to(_TRAINER).as_posix() for p in learner_sources()}
-    assert {"models/train.py", "models/mlp.py", "models/model.py", "quantisation.py", "quaternion.py"} <= names
-    assert not any(n.startswith("evaluate/") for n in names)
-    mlp_names = {p.relative_to(_TRAINER).as_posix() for p in learner_sources("mlp")}
-    assert "models/mlp.py" in mlp_names and "models/prototypes.py" not in mlp_names
+    names = set(learner_sources())
+    assert {"sparsepose.trainer.models.train", "sparsepose.trainer.models.mlp", "sparsepose.core.model",
+            "sparsepose.core.quantisation", "sparsepose.core.quaternion"} <= names  # fmt: skip
+    assert not any(n.startswith("sparsepose.trainer.evaluate") for n in names)
+    mlp_names = set(learner_sources("mlp"))
+    assert "sparsepose.trainer.models.mlp" in mlp_names and "sparsepose.trainer.models.prototypes" not in mlp_names

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sparsepose.trainer import quaternion as qt
-from sparsepose.trainer.body import JOINTS, REFERENCE_ENDS, REFERENCE_OFFSETS, SEGMENT_INDEX
 from sparsepose.trainer.evaluate import metrics
+
+from sparsepose.core import quaternion as qt
+from sparsepose.core.body import JOINTS, REFERENCE_ENDS, REFERENCE_OFFSETS, SEGMENT_INDEX
 
 ELBOW = JOINTS.index("jRightElbow")
 WRIST = JOINTS.index("jRightWrist")
@@ -118,7 +119,7 @@ def test_error_histogram_uses_3cm_bins() -> None:
 
 
 def test_shape_errors_are_user_errors() -> None:
-    from sparsepose.trainer.errors import SparseposeError
+    from sparsepose.core.errors import SparseposeError
 
     with pytest.raises(SparseposeError, match="expected"):
         metrics.joint_angle_errors(np.zeros((3, 22, 4)), np.zeros((3, 22, 4)))

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sparsepose.trainer import quaternion as qt
-from sparsepose.trainer.errors import SparseposeError
 from sparsepose.trainer.evaluate import metrics
 from sparsepose.trainer.evaluate.smoothing import OneEuroQuaternion, smooth_sequence
+
+from sparsepose.core import quaternion as qt
+from sparsepose.core.errors import SparseposeError
 
 Z = np.array([0.0, 0.0, 1.0])
 

@@ -9,17 +9,17 @@ import shutil
 import numpy as np
 import pytest
 from sparsepose.codegen import budget, build, codegen, golden, synthetic
-from sparsepose.trainer.errors import SparseposeError
-from sparsepose.trainer.models.modelfile import save_model
 
 from sparsepose.cli import main
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.modelfile import save_model
 
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None, reason="no gcc/make")
 needs_arm = pytest.mark.skipif(not build.have_arm_toolchain(), reason="arm-none-eabi-gcc / qemu-system-arm missing")
 
 
 def _vectors(im: golden.IntegerModel, n: int = 40, seed: int = 0) -> np.ndarray:
-    from sparsepose.trainer.body import SEGMENTS
+    from sparsepose.core.body import SEGMENTS
 
     cfg = ",".join(SEGMENTS[i] for i in im.sensor_segments)
     s = golden.sensors_from_world(im, synthetic.random_world(cfg, n, seed=seed)).astype(np.int64)

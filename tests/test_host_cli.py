@@ -32,7 +32,7 @@ def shared(tmp_path_factory: pytest.TempPathFactory) -> dict:
     """The session's tiny NNS, toy dataset and host build (shared with test_link_integration)."""
     if shutil.which("make") is None or shutil.which("gcc") is None:
         pytest.skip("make/gcc not installed")
-    from sparsepose.host import testing
+    import link_fixtures as testing
 
     root = testing.shared_folder(tmp_path_factory)
     model = testing.tiny_model(root, "nns")
@@ -47,9 +47,10 @@ def run_cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
 # ------------------------------------------------------------------------------------------ stream
 def test_stream_to_file_end_to_end_and_no_overwrite(shared: dict, tmp_path: Path) -> None:
     from sparsepose.codegen import golden
-    from sparsepose.trainer.data.dataset import load
-    from sparsepose.trainer.models.modelfile import load_model
-    from sparsepose.trainer.quaternion import relative
+
+    from sparsepose.core.dataset import load
+    from sparsepose.core.modelfile import load_model
+    from sparsepose.core.quaternion import relative
 
     out = tmp_path / "poses.npz"
     frames, trial = 30, 1
@@ -135,7 +136,7 @@ def _read_line(proc: subprocess.Popen, timeout: float) -> str:
 
 @pytest.mark.parametrize("how", ["ctrl-c", "sigterm", "sigkill"])
 def test_device_start_prints_url_and_stops_cleanly(shared: dict, how: str) -> None:
-    from sparsepose.trainer.models.modelfile import load_model
+    from sparsepose.core.modelfile import load_model
 
     # its own session, like a shell job: Ctrl-C in a terminal signals the foreground process group
     proc = subprocess.Popen([*CLI, "device", "start", "--model", str(shared["model"]), "--build-dir",
@@ -174,7 +175,7 @@ def test_device_start_needs_a_model_first(tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------------------------------ device info
 def test_device_info_json_and_text(shared: dict) -> None:
-    from sparsepose.trainer.models.modelfile import load_model
+    from sparsepose.core.modelfile import load_model
 
     model = load_model(shared["model"])
     with emulator.start_device(shared["binary"], "host", "serial") as dev:

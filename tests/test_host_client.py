@@ -28,7 +28,8 @@ from sparsepose.host import protocol as P
 from sparsepose.host.client import DeviceClient, DeviceRejected
 from sparsepose.host.transports import open_transport
 from sparsepose.host.transports.serial import SerialTransport
-from sparsepose.trainer.errors import SparseposeError
+
+from sparsepose.core.errors import SparseposeError
 
 Fault = Callable[[bytes], bytes]  # encoded frame (no delimiter) -> bytes to forward (b"" = drop)
 
@@ -145,7 +146,7 @@ def binary(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The host build of the session's tiny NNS (shared with test_link_integration)."""
     if shutil.which("make") is None or shutil.which("gcc") is None:
         pytest.skip("make/gcc not installed")
-    from sparsepose.host import testing
+    import link_fixtures as testing
 
     root = testing.shared_folder(tmp_path_factory)
     return testing.built_device(testing.tiny_model(root, "nns"), "host", root)

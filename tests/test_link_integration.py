@@ -16,7 +16,8 @@ from sparsepose.host import emulator
 from sparsepose.host import protocol as P
 from sparsepose.host.client import DeviceClient, DeviceRejected
 from sparsepose.host.transports import open_transport
-from sparsepose.trainer.errors import SparseposeError
+
+from sparsepose.core.errors import SparseposeError
 
 
 def _need(*tools: str) -> None:
@@ -28,7 +29,7 @@ def _need(*tools: str) -> None:
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory: pytest.TempPathFactory) -> dict:
     """The session's tiny MLP (16-8, configuration D) and toy dataset (shared with test_host_*)."""
-    from sparsepose.host import testing
+    import link_fixtures as testing
 
     root = testing.shared_folder(tmp_path_factory)
     return {"root": root, "model": testing.tiny_model(root, "mlp"), "data": testing.tiny_dataset(root)}
@@ -37,7 +38,7 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> dict:
 @pytest.fixture(scope="module")
 def host_binary(tiny: dict) -> Path:
     _need("make", "gcc")
-    from sparsepose.host import testing
+    import link_fixtures as testing
 
     return testing.built_device(tiny["model"], "host", tiny["root"])
 
@@ -81,7 +82,7 @@ def test_verify_host_over_slcan_isotp(tiny: dict, host_binary: Path, tmp_path: P
 
 def test_verify_cortex_m4_under_qemu(tiny: dict, tmp_path: Path) -> None:
     _need("make", "arm-none-eabi-gcc", "qemu-system-arm")
-    from sparsepose.host import testing
+    import link_fixtures as testing
 
     elf = testing.built_device(tiny["model"], "mps2-an386", tiny["root"])
     with emulator.start_device(elf, "mps2-an386", "serial") as dev:
@@ -94,7 +95,7 @@ def test_verify_cortex_m4_under_qemu(tiny: dict, tmp_path: Path) -> None:
 def nns(tiny: dict) -> dict:
     """A small NNS (64 prototypes per half, k = 8) and its host build (shared with test_host_*)."""
     _need("make", "gcc")
-    from sparsepose.host import testing
+    import link_fixtures as testing
 
     model = testing.tiny_model(tiny["root"], "nns")
     return {"model": model, "binary": testing.built_device(model, "host", tiny["root"])}
@@ -139,11 +140,11 @@ def test_device_refuses_bad_can_ids(host_binary: Path) -> None:
 
 
 def test_verify_refuses_another_model(tiny: dict, host_binary: Path, tmp_path: Path) -> None:
-    from sparsepose.trainer.models.modelfile import load_model, save_model
+    from sparsepose.core.modelfile import load_model, save_model
 
     other = load_model(tiny["model"])
     other.halves["upper"].layers[0].bias[0] += 0.5
-    from sparsepose.trainer.models.modelfile import content_hash
+    from sparsepose.core.modelfile import content_hash
 
     other.content_hash = content_hash(other)
     path = save_model(other, tmp_path / "other.spz")

@@ -5,11 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from sparsepose.trainer.data.dataset import save
-from sparsepose.trainer.models import toy
-from sparsepose.trainer.models.modelfile import load_model
 
 from sparsepose.cli import main
+from sparsepose.core import toy
+from sparsepose.core.dataset import save
+from sparsepose.core.modelfile import load_model
 
 
 @pytest.fixture(scope="module")

@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sparsepose.trainer import quaternion as qt
-from sparsepose.trainer.body import SEGMENT_INDEX, sensor_configuration
 from sparsepose.trainer.data.preprocess import relative_to_pelvis
-from sparsepose.trainer.models import toy
-from sparsepose.trainer.models.features import input_quaternions, mean_pose, to_reference
-from sparsepose.trainer.models.model import mlp_forward_fake_quant
 from sparsepose.trainer.models.samples import validation_split
 from sparsepose.trainer.models.train import TrainOptions, train
-from sparsepose.trainer.quantisation import Q_ONE, check_accumulator, quantize_q14, run_layer
+
+from sparsepose.core import quaternion as qt
+from sparsepose.core import toy
+from sparsepose.core.body import SEGMENT_INDEX, sensor_configuration
+from sparsepose.core.features import input_quaternions, mean_pose, to_reference
+from sparsepose.core.model import mlp_forward_fake_quant
+from sparsepose.core.quantisation import Q_ONE, check_accumulator, quantize_q14, run_layer
 
 CONFIG = sensor_configuration("B")
 OPTS = dict(kind="mlp", exclude_subjects=("toy3",), hidden=(32, 16), max_epochs=60, qat_epochs=15)

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sparsepose.trainer import quaternion as qt
-from sparsepose.trainer.models import nns, prototypes
+from sparsepose.trainer.models import prototypes
+
+from sparsepose.core import nns
+from sparsepose.core import quaternion as qt
 
 X90 = qt.from_axis_angle(np.array([1.0, 0, 0]), np.array(np.pi / 2))
 Z60 = qt.from_axis_angle(np.array([0, 0, 1.0]), np.array(np.pi / 3))
@@ -102,7 +104,7 @@ def test_prototypes_count_and_bounded_error(method: str, output: str) -> None:
 
 
 def test_prototypes_bad_arguments() -> None:
-    from sparsepose.trainer.errors import SparseposeError
+    from sparsepose.core.errors import SparseposeError
 
     feats, outs = _clustered(100, 0)
     with pytest.raises(SparseposeError, match="prototype method"):

@@ -6,9 +6,10 @@ import functools
 
 import numpy as np
 import pytest
-from sparsepose.trainer import quaternion as qt
-from sparsepose.trainer.models import nns
-from sparsepose.trainer.models.nnsindex import ClusterIndex
+
+from sparsepose.core import nns
+from sparsepose.core import quaternion as qt
+from sparsepose.core.nnsindex import ClusterIndex
 
 # float32 distances (as the index and the full scan compute them) against float64: a sum of S terms,
 # each off by at most ~8e-4 rad where |dot| is within 1e-6 of 1
@@ -129,9 +130,9 @@ def test_weighted_pose_sign_flips_with_table() -> None:
 
 
 def test_half_model_builds_the_index_after_enough_queries(monkeypatch) -> None:
-    from sparsepose.trainer.body import sensor_configuration
-    from sparsepose.trainer.models import model as model_mod
-    from sparsepose.trainer.models.features import HalfLayout
+    from sparsepose.core import model as model_mod
+    from sparsepose.core.body import sensor_configuration
+    from sparsepose.core.features import HalfLayout
 
     monkeypatch.setattr(model_mod, "INDEX_AFTER_QUERIES", 30)
     layout = HalfLayout.of(sensor_configuration("A"), "upper", False)  # 2 features

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import pytest
 import torch
-from sparsepose.trainer.body import sensor_configuration
-from sparsepose.trainer.errors import SparseposeError
-from sparsepose.trainer.models import toy
 from sparsepose.trainer.models.progress import THREADS_ENV, Progress, torch_threads
 from sparsepose.trainer.models.train import TrainOptions, train
+
+from sparsepose.core import toy
+from sparsepose.core.body import sensor_configuration
+from sparsepose.core.errors import SparseposeError
 
 
 class Recorder(Progress):

@@ -89,7 +89,7 @@ def test_receiver_errors_named() -> None:
 @settings(max_examples=50)
 @given(st.lists(st.integers(0, 22), min_size=1, max_size=23, unique=True), st.binary(min_size=32, max_size=32))
 def test_info_roundtrip(segs: list[int], digest: bytes) -> None:
-    from sparsepose.trainer.body import SEGMENTS
+    from sparsepose.core.body import SEGMENTS
 
     info = P.DeviceInfo(
         protocol_version=1, max_payload=512, firmware_version="0.1.0", build_target="host",

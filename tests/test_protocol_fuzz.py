@@ -19,7 +19,8 @@ def test_fuzz_protocol_and_device_short_run(tmp_path: Path, tmp_path_factory: py
     for tool in ("clang", "make"):
         if shutil.which(tool) is None:
             pytest.skip(f"{tool} not installed")
-    from sparsepose.host import emulator, testing
+    import link_fixtures as testing
+    from sparsepose.host import emulator
 
     root = testing.shared_folder(tmp_path_factory)
     model_dir = emulator.codegen_model(testing.tiny_model(root, "nns"), tmp_path / "model")

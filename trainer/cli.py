@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .errors import SparseposeError
+from sparsepose.core.errors import SparseposeError
 
 HIGH_RATE_HZ = 100.0
 
@@ -96,10 +96,11 @@ def _tqdm_progress_class() -> type:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from .body import sensor_configuration
-    from .data.dataset import load
-    from .fileio import check_writable
-    from .models.modelfile import save_model
+    from sparsepose.core.body import sensor_configuration
+    from sparsepose.core.dataset import load
+    from sparsepose.core.fileio import check_writable
+    from sparsepose.core.modelfile import save_model
+
     from .models.progress import torch_threads
     from .models.train import TrainOptions, train
 
@@ -141,7 +142,8 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _export_onnx(args: argparse.Namespace) -> int:
-    from .models.modelfile import load_model
+    from sparsepose.core.modelfile import load_model
+
     from .models.onnx_export import export_model
 
     model = load_model(args.model)

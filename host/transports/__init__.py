@@ -15,7 +15,7 @@ def open_transport(url: str | None = None, *, can_interface: str | None = None, 
                    can_bitrate: int = 500000, can_tx_id: int | None = None, can_rx_id: int | None = None,
                    baudrate: int = 115200, open_timeout: float = 5.0) -> Transport:
     """Open the transport a URL (or the CAN flags) names."""
-    from sparsepose.trainer.errors import SparseposeError
+    from sparsepose.core.errors import SparseposeError
 
     if url and url.startswith("can://"):
         rest = url[len("can://"):]

@@ -12,7 +12,8 @@ import time
 
 import can
 import isotp
-from sparsepose.trainer.errors import SparseposeError
+
+from sparsepose.core.errors import SparseposeError
 
 from ..protocol import MAX_RAW_FRAME, Frame, FrameError, parse_raw
 from .base import LinkClosed, Transport

@@ -13,7 +13,8 @@ import socket
 import time
 
 import serial as pyserial
-from sparsepose.trainer.errors import SparseposeError
+
+from sparsepose.core.errors import SparseposeError
 
 from ..protocol import Deframer, Frame, FrameError, cobs_encode
 from .base import LinkClosed, Transport

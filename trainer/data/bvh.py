@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import quaternion as qt
-from ..errors import SparseposeError
+from sparsepose.core import quaternion as qt
+from sparsepose.core.errors import SparseposeError
 
 _CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 _CHANNEL_LOOKUP = {c.lower(): c for c in _CHANNEL_NAMES}

@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from . import dataset
+from sparsepose.core import dataset
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -24,12 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..body import NUM_SEGMENTS
-from ..errors import SparseposeError
+from sparsepose.core.body import NUM_SEGMENTS
+from sparsepose.core.dataset import Dataset, Trial, concatenate
+from sparsepose.core.errors import SparseposeError
+
 from . import bvh as bvhmod
 from . import mvnx as mvnxmod
 from . import rigs
-from .dataset import Dataset, Trial, concatenate
 from .preprocess import resample
 
 SUFFIXES = (".bvh", ".mvnx")

@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import quaternion as qt
-from ..body import JOINTS, NUM_SEGMENTS, PARENTS, REFERENCE_ENDS, REFERENCE_OFFSETS, SEGMENTS
-from ..errors import SparseposeError
+from sparsepose.core import quaternion as qt
+from sparsepose.core.body import JOINTS, NUM_SEGMENTS, PARENTS, REFERENCE_ENDS, REFERENCE_OFFSETS, SEGMENTS
+from sparsepose.core.errors import SparseposeError
 
 _END_POINTS = {"Head": "pTopOfHead", "RightHand": "pRightTopOfHand", "LeftHand": "pLeftTopOfHand",
                "RightToe": "pRightToe", "LeftToe": "pLeftToe"}  # fmt: skip

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import quaternion as qt
-from ..body import SEGMENT_INDEX
-from ..errors import SparseposeError
-from .dataset import Dataset, Trial
+from sparsepose.core import quaternion as qt
+from sparsepose.core.body import SEGMENT_INDEX
+from sparsepose.core.dataset import Dataset, Trial
+from sparsepose.core.errors import SparseposeError
 
 PELVIS = SEGMENT_INDEX["Pelvis"]
 

@@ -49,9 +49,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import quaternion as qt
-from ..body import NUM_SEGMENTS, PARENTS, REFERENCE_ENDS, SEGMENT_INDEX, SEGMENTS
-from ..errors import SparseposeError
+from sparsepose.core import quaternion as qt
+from sparsepose.core.body import NUM_SEGMENTS, PARENTS, REFERENCE_ENDS, SEGMENT_INDEX, SEGMENTS
+from sparsepose.core.errors import SparseposeError
+
 from . import bvh as bvhmod
 
 RIGS = ("auto", "cc", "bandai", "cmu-asf", "names")
@@ -550,7 +551,7 @@ def convert(b: bvhmod.Bvh, m: Mapping, align: dict[str, np.ndarray], frames: sli
 
 
 def _height_scale(offsets: np.ndarray) -> float:
-    from ..body import REFERENCE_OFFSETS
+    from sparsepose.core.body import REFERENCE_OFFSETS
 
     legs = [SEGMENT_INDEX[s] for s in ("RightLowerLeg", "RightFoot", "LeftLowerLeg", "LeftFoot")]
     ref = np.linalg.norm(REFERENCE_OFFSETS[legs], axis=-1).sum()

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import quaternion as qt
-from ..errors import SparseposeError
+from sparsepose.core import quaternion as qt
+from sparsepose.core.errors import SparseposeError
 
 Z_AXIS = np.array([0.0, 0.0, 1.0])
 

@@ -19,11 +19,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import quaternion as qt
-from ..body import NUM_SEGMENTS, PARENTS, SEGMENT_INDEX, SEGMENTS, scaled_ends, scaled_offsets
-from ..errors import SparseposeError
+from sparsepose.core import quaternion as qt
+from sparsepose.core.body import NUM_SEGMENTS, PARENTS, SEGMENT_INDEX, SEGMENTS, scaled_ends, scaled_offsets
+from sparsepose.core.dataset import Dataset, Trial
+from sparsepose.core.errors import SparseposeError
+
 from . import synth_model as sm
-from .dataset import Dataset, Trial
 from .synth_activities import GENERATORS, LOCOMOTION, STAND, Ctx
 
 GENERATOR_VERSION = 1

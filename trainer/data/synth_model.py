@@ -20,7 +20,7 @@ import zlib
 import numpy as np
 from scipy.interpolate import CubicSpline, PchipInterpolator
 
-from ..body import JOINTS, NUM_JOINTS
+from sparsepose.core.body import JOINTS, NUM_JOINTS
 
 # -- joints, degrees of freedom and signs ------------------------------------------------------------
 #: Joint type of each Xsens joint name (side stripped).

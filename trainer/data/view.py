@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import quaternion as qt
-from ..body import LEAVES, NUM_SEGMENTS, PARENTS, SEGMENTS
-from ..errors import SparseposeError
-from ..fileio import atomic_path, check_writable
-from ..kinematics import joint_positions
+from sparsepose.core import quaternion as qt
+from sparsepose.core.body import LEAVES, NUM_SEGMENTS, PARENTS, SEGMENTS
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.fileio import atomic_path, check_writable
+from sparsepose.core.kinematics import joint_positions
 
 LEFT_COLOUR = "#d62728"
 RIGHT_COLOUR = "#1f5fbf"

@@ -11,11 +11,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import quaternion as qt
-from ..body import NUM_SEGMENTS, SEGMENT_INDEX, SensorConfiguration
+from sparsepose.core import quaternion as qt
+from sparsepose.core.body import NUM_SEGMENTS, SEGMENT_INDEX, SensorConfiguration
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.features import mean_pose
+
 from ..data.preprocess import relative_to_pelvis
-from ..errors import SparseposeError
-from ..models.features import mean_pose
 
 
 @dataclass

@@ -8,9 +8,9 @@ load it instead of training again.
 The key is a sha256 over everything the trained model depends on: the fold's training data (every
 orientation, the subjects' offsets, the frame rate and the trial ranges), the learner kind, the
 sensor configuration, every :class:`LearnSettings` field, and the source code of the training: every
-module of ``sparsepose.trainer`` (outside ``evaluate``) that ``models/train.py`` imports, followed
-transitively (top-level imports and those inside functions), plus the model container
-(``models/model.py``) and file format (``models/modelfile.py``). So a changed trainer never returns a
+module of ``sparsepose.trainer`` (outside ``evaluate``) and ``sparsepose.core`` that ``models/train.py``
+imports, followed transitively (top-level imports and those inside functions), plus the model container
+(``core/model.py``) and file format (``core/modelfile.py``). So a changed trainer never returns a
 stale model, while a file nothing imports (someone's work in progress) or a change in prediction
 code only (the NNS search: the file holds the parameters, prediction runs the current code) does
 not invalidate the cache. The MLP's key leaves out the NNS prototype pruning (and the NNS code it
@@ -27,80 +27,98 @@ from pathlib import Path
 
 import numpy as np
 
-from ..body import SensorConfiguration
-from ..data.dataset import Dataset
-from ..errors import SparseposeError
+from sparsepose.core.body import SensorConfiguration
+from sparsepose.core.dataset import Dataset
+from sparsepose.core.errors import SparseposeError
 
-_TRAINER = Path(__file__).resolve().parents[1]
-
+#: Where the packages whose code a trained model depends on live (the trainer and the shared core).
+_PACKAGES = {
+    "sparsepose.trainer": Path(__file__).resolve().parents[1],
+    "sparsepose.core": Path(__file__).resolve().parents[2] / "sparsepose" / "core",
+}
 
 #: The module that trains; its imports are followed (see :func:`learner_sources`).
-ROOTS = ("models/train.py",)
+ROOTS = ("sparsepose.trainer.models.train",)
 #: Hashed, but their imports are not followed: the model container and its file format. A cached file
-#: holds the trained *parameters*; prediction always runs the current code (e.g. ``models/nns.py``'s
+#: holds the trained *parameters*; prediction always runs the current code (e.g. ``core/nns.py``'s
 #: search), so a change in prediction code alone does not make a cached model stale.
-NO_FOLLOW = ("models/model.py", "models/modelfile.py")
+NO_FOLLOW = ("sparsepose.core.model", "sparsepose.core.modelfile")
 #: Per learner: modules its training never runs (the MLP never prunes an NNS database).
-NOT_USED_BY = {"mlp": ("models/prototypes.py",)}
+NOT_USED_BY = {"mlp": ("sparsepose.trainer.models.prototypes",)}
+#: Never followed: the evaluation itself.
+_EXCLUDED = "sparsepose.trainer.evaluate"
 
 
 def _module_file(dotted: str) -> Path | None:
-    """``a.b`` relative to trainer/ -> its file (module or package ``__init__``), if it exists."""
-    base = _TRAINER.joinpath(*dotted.split(".")) if dotted else _TRAINER
-    for cand in (base.with_suffix(".py"), base / "__init__.py"):
-        if cand.is_file():
-            return cand
+    """An absolute module name in one of :data:`_PACKAGES` -> its file (module or package ``__init__``)."""
+    for pkg, root in _PACKAGES.items():
+        if dotted == pkg or dotted.startswith(pkg + "."):
+            rest = dotted[len(pkg) :].lstrip(".")
+            base = root.joinpath(*rest.split(".")) if rest else root
+            for cand in (base.with_suffix(".py"), base / "__init__.py"):
+                if cand.is_file():
+                    return cand
     return None
 
 
-def _imports(path: Path) -> set[Path]:
-    """trainer/ modules imported anywhere in ``path`` (top level or inside functions)."""
-    pkg = path.parent.relative_to(_TRAINER).parts
-    found: set[Path] = set()
+def _module_name(path: Path) -> str:
+    for pkg, root in _PACKAGES.items():
+        if path.is_relative_to(root):
+            parts = list(path.relative_to(root).with_suffix("").parts)
+            if parts and parts[-1] == "__init__":
+                parts.pop()
+            return ".".join([pkg, *parts])
+    raise ValueError(path)
+
+
+def _imports(path: Path) -> set[str]:
+    """Modules of :data:`_PACKAGES` imported anywhere in ``path`` (top level or inside functions)."""
+    own = _module_name(path)
+    pkg = own if path.name == "__init__.py" else own.rsplit(".", 1)[0]
+    found: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
         names: list[str] = []
         if isinstance(node, ast.ImportFrom):
             if node.level:
-                parts = list(pkg[: len(pkg) - (node.level - 1)]) if node.level > 1 else list(pkg)
-                mod = ".".join(parts + ([node.module] if node.module else []))
-            elif node.module and node.module.startswith("sparsepose.trainer"):
-                mod = node.module[len("sparsepose.trainer") :].lstrip(".")
+                base = pkg.split(".")
+                base = base[: len(base) - (node.level - 1)]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            elif node.module:
+                mod = node.module
             else:
                 continue
-            names = [mod] + [f"{mod}.{a.name}" if mod else a.name for a in node.names]
+            names = [mod] + [f"{mod}.{a.name}" for a in node.names]
         elif isinstance(node, ast.Import):
-            names = [a.name[len("sparsepose.trainer") :].lstrip(".") for a in node.names
-                     if a.name.startswith("sparsepose.trainer.")]  # fmt: skip
-        for n in names:
-            f = _module_file(n)
-            if f is not None:
-                found.add(f)
+            names = [a.name for a in node.names]
+        found.update(n for n in names if _module_file(n) is not None)
     return found
 
 
-def learner_sources(kind: str = "nns") -> list[Path]:
-    """The training module and every trainer/ module it imports, transitively (``evaluate`` excluded;
-    :data:`NO_FOLLOW` modules are included but their imports are not followed)."""
-    todo = [_TRAINER / r for r in (*ROOTS, *NO_FOLLOW)]
-    stop = {_TRAINER / r for r in NO_FOLLOW}
-    skip = {_TRAINER / r for r in NOT_USED_BY.get(kind, ())}
-    seen: set[Path] = set(skip)
+def learner_sources(kind: str = "nns") -> list[str]:
+    """The training module and every trainer/core module it imports, transitively (``evaluate``
+    excluded; :data:`NO_FOLLOW` modules are included but their imports are not followed)."""
+    todo = [*ROOTS, *NO_FOLLOW]
+    skip = set(NOT_USED_BY.get(kind, ()))
+    seen: set[str] = set(skip)
     while todo:
-        p = todo.pop()
-        if p in seen or "evaluate" in p.relative_to(_TRAINER).parts:
+        m = todo.pop()
+        if m in seen or m == _EXCLUDED or m.startswith(_EXCLUDED + "."):
             continue
-        seen.add(p)
-        if p not in stop:
-            todo.extend(_imports(p) - seen)
+        seen.add(m)
+        f = _module_file(m)
+        if f is not None and m not in NO_FOLLOW:
+            todo.extend(_imports(f) - seen)
     return sorted(seen - skip)
 
 
 def source_hash(kind: str = "nns") -> str:
     """sha256 over the source of :func:`learner_sources` (a file nothing imports does not count)."""
     h = hashlib.sha256()
-    for p in learner_sources(kind):
-        h.update(p.relative_to(_TRAINER).as_posix().encode())
-        h.update(p.read_bytes())
+    for m in learner_sources(kind):
+        f = _module_file(m)
+        assert f is not None
+        h.update(m.encode())
+        h.update(f.read_bytes())
     return h.hexdigest()
 
 
@@ -142,7 +160,7 @@ class ModelCache:
         return self.folder / f"{key}.spz"
 
     def load(self, key: str):  # noqa: ANN201 -> PoseModel | None
-        from ..models.modelfile import load_model
+        from sparsepose.core.modelfile import load_model
 
         p = self.path(key)
         if not p.is_file():
@@ -153,7 +171,7 @@ class ModelCache:
             return None  # unreadable (e.g. another model-file version): train again and replace it
 
     def store(self, key: str, model: object) -> None:
-        from ..models.modelfile import save_model
+        from sparsepose.core.modelfile import save_model
 
         p = self.path(key)
         try:

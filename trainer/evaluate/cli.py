@@ -8,7 +8,7 @@ import math
 import shlex
 import sys
 
-from ..errors import SparseposeError
+from sparsepose.core.errors import SparseposeError
 
 # The names of experiments.EXPERIMENTS, listed here so that `sparsepose --help` does not import
 # torch and matplotlib (a test keeps the two in step).
@@ -64,7 +64,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _load_data(path: str, max_rate: float | None = None):  # noqa: ANN202
-    from ..data import dataset
+    from sparsepose.core import dataset
+
     from ..data.preprocess import downsample
 
     ds = dataset.load(path)
@@ -84,9 +85,10 @@ def _untracked_segments(ds, segments: tuple[str, ...]) -> list[str]:  # noqa: AN
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from ..body import sensor_configuration
+    from sparsepose.core.body import sensor_configuration
+    from sparsepose.core.modelfile import load_model
+
     from ..data.sensors import NoiseModel
-    from ..models.modelfile import load_model
     from .learners import train_baseline
     from .runner import evaluate, gather, report_block
     from .smoothing import ALPHA_MIN_BOUND

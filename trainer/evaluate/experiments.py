@@ -18,12 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..body import CONFIGURATION_SITES, SensorConfiguration, sensor_configuration
-from ..data.dataset import Dataset
+from sparsepose.core.body import CONFIGURATION_SITES, SensorConfiguration, sensor_configuration
+from sparsepose.core.dataset import Dataset
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.kinematics import joint_positions
+
 from ..data.preprocess import relative_to_pelvis
 from ..data.sensors import PAPER_MEASURED_NOISE, NoiseModel
-from ..errors import SparseposeError
-from ..kinematics import joint_positions
 from . import plots, report, splits
 from .cache import ModelCache
 from .learners import LearnSettings, Trained, train_baseline, train_kind, training_data
@@ -622,7 +623,7 @@ def storage_bytes(model: object) -> dict:
 
 
 def _model_file_bytes(model: object) -> int:
-    from ..models.modelfile import save_model
+    from sparsepose.core.modelfile import save_model
 
     with tempfile.TemporaryDirectory() as tmp:
         p = save_model(model, Path(tmp) / "m.spz")  # type: ignore[arg-type]

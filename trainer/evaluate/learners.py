@@ -11,10 +11,11 @@ import math
 import time
 from dataclasses import dataclass, replace
 
-from ..body import SensorConfiguration
-from ..data.dataset import Dataset
-from ..errors import SparseposeError
-from ..models.model import PoseModel
+from sparsepose.core.body import SensorConfiguration
+from sparsepose.core.dataset import Dataset
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.model import PoseModel
+
 from ..models.train import TrainOptions, train
 from .baseline import MeanPoseModel
 

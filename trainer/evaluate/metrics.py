@@ -21,10 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import quaternion as qt
-from ..body import JOINTS, LEAVES, NUM_SEGMENTS, SEGMENTS
-from ..errors import SparseposeError
-from ..kinematics import ANGLE_AXES, joint_angles, joint_positions
+from sparsepose.core import quaternion as qt
+from sparsepose.core.body import JOINTS, LEAVES, NUM_SEGMENTS, SEGMENTS
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.kinematics import ANGLE_AXES, joint_angles, joint_positions
 
 #: Names of the leaf end points FK appends after the 23 joint positions.
 END_POINTS: tuple[str, ...] = tuple(f"{SEGMENTS[i]}End" for i in LEAVES)

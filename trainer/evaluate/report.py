@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import SparseposeError
-from ..fileio import atomic_path
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.fileio import atomic_path
 
 
 def prepare_out_dir(out: str | Path, force: bool) -> Path:

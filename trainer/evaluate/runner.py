@@ -13,11 +13,12 @@ from typing import Protocol
 
 import numpy as np
 
-from ..body import SEGMENT_INDEX, SensorConfiguration
-from ..data.dataset import Dataset
+from sparsepose.core.body import SEGMENT_INDEX, SensorConfiguration
+from sparsepose.core.dataset import Dataset
+from sparsepose.core.errors import SparseposeError
+
 from ..data.preprocess import relative_to_pelvis
 from ..data.sensors import NoiseModel, apply_noise
-from ..errors import SparseposeError
 from . import metrics
 from .smoothing import smooth_sequence
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import quaternion as qt
-from ..errors import SparseposeError
+from sparsepose.core import quaternion as qt
+from sparsepose.core.errors import SparseposeError
 
 ALPHA_MIN_BOUND = 0.5  # the one-frame-latency guarantee
 

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..data.dataset import Dataset, Trial
-from ..errors import SparseposeError
+from sparsepose.core.dataset import Dataset, Trial
+from sparsepose.core.errors import SparseposeError
 
 GROUP_ATTRIBUTES = ("subject", "activity", "name", "source", "style")
 

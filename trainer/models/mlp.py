@@ -9,7 +9,7 @@ norm, which keeps the int16 output layer well inside its range.
 
 Training: Adam, mini-batches, early stopping after ``patience`` (6) epochs without improvement of the
 validation loss (the best weights are kept), at most ``max_epochs``. With QAT, the float model is
-fine-tuned with the integer scheme of :mod:`sparsepose.trainer.quantisation` faked in the forward
+fine-tuned with the integer scheme of :mod:`sparsepose.core.quantisation` faked in the forward
 pass — per-output-channel int8 weights, int32-grid biases, Q14 inputs, requantisation to Q14 with
 round half up and hardtanh/int16 saturation — with straight-through gradients, again with early
 stopping on the fake-quantised validation loss.
@@ -25,8 +25,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..quantisation import INT16_MAX, INT16_MIN, Q_ONE, WEIGHT_MAX
-from .model import DenseLayer
+from sparsepose.core.model import DenseLayer
+from sparsepose.core.quantisation import INT16_MAX, INT16_MIN, Q_ONE, WEIGHT_MAX
+
 from .progress import Progress, as_progress, torch_thread_limit
 
 DEFAULT_HIDDEN = (250, 100)

@@ -15,11 +15,11 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
-from .. import quaternion as qt
-from ..body import HALVES
-from ..errors import SparseposeError
-from ..fileio import atomic_path, check_writable
-from .model import HalfModel, PoseModel, mlp_forward
+from sparsepose.core import quaternion as qt
+from sparsepose.core.body import HALVES
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.fileio import atomic_path, check_writable
+from sparsepose.core.model import HalfModel, PoseModel, mlp_forward
 
 OPSET = 17
 TOLERANCE = 1e-5

@@ -13,7 +13,7 @@ import os
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-from ..errors import SparseposeError
+from sparsepose.core.errors import SparseposeError
 
 #: Environment variable: threads for torch while training the MLP (default 1; on small machines
 #: several training processes each with a thread per core thrash).

@@ -20,9 +20,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .. import quaternion as qt
-from ..errors import SparseposeError
-from . import quatcluster
+from sparsepose.core import quatcluster
+from sparsepose.core import quaternion as qt
+from sparsepose.core.errors import SparseposeError
 
 METHODS = ("kmeans", "fps")
 OUTPUTS = ("mean", "medoid")

@@ -13,11 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..body import SEGMENT_INDEX
-from ..data.dataset import Dataset
+from sparsepose.core.body import SEGMENT_INDEX
+from sparsepose.core.dataset import Dataset
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.features import HalfLayout, output_quaternions
+
 from ..data.sensors import NoiseModel, apply_noise
-from ..errors import SparseposeError
-from .features import HalfLayout, output_quaternions
 
 
 @dataclass

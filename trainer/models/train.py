@@ -8,14 +8,15 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ..body import HALVES, SensorConfiguration
-from ..data.dataset import Dataset
+from sparsepose.core.body import HALVES, SensorConfiguration
+from sparsepose.core.dataset import Dataset
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.features import HalfLayout, input_quaternions, mean_pose, to_reference
+from sparsepose.core.model import KINDS, HalfModel, PoseModel
+from sparsepose.core.modelfile import content_hash
+
 from ..data.sensors import NoiseModel
-from ..errors import SparseposeError
 from . import mlp, prototypes
-from .features import HalfLayout, input_quaternions, mean_pose, to_reference
-from .model import KINDS, HalfModel, PoseModel
-from .modelfile import content_hash
 from .progress import Progress, as_progress
 from .samples import HalfSamples, half_samples, select_frames, validation_split
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .nnsindex import MIN_INDEXED, ClusterIndex
+from sparsepose.core.nnsindex import MIN_INDEXED, ClusterIndex
 
 #: Upper bound on the bytes of one (queries x database) float32 block of distances.
 CHUNK_BYTES = 64 << 20

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from . import quatcluster
+from sparsepose.core import quatcluster
 
 #: Databases smaller than this are searched by a full scan (the index would not pay off).
 MIN_INDEXED = 16_384

@@ -14,13 +14,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import quaternion as qt
-from ..body import HALVES, NUM_SEGMENTS, SEGMENT_INDEX, SensorConfiguration
-from ..errors import SparseposeError
-from ..quantisation import QuantizedLayer, quantize_layer
-from . import fakequant, nns
-from .features import HalfLayout, from_reference, input_quaternions, to_reference
-from .nnsindex import MIN_INDEXED
+from sparsepose.core import fakequant, nns
+from sparsepose.core import quaternion as qt
+from sparsepose.core.body import HALVES, NUM_SEGMENTS, SEGMENT_INDEX, SensorConfiguration
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.features import HalfLayout, from_reference, input_quaternions, to_reference
+from sparsepose.core.nnsindex import MIN_INDEXED
+from sparsepose.core.quantisation import QuantizedLayer, quantize_layer
 
 KINDS = ("mlp", "nns")
 #: Queries to a large NNS database before its cluster index is built (see HalfModel._database).

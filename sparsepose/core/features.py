@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import quaternion as qt
-from ..body import SEGMENT_INDEX, SensorConfiguration
+from sparsepose.core import quaternion as qt
+from sparsepose.core.body import SEGMENT_INDEX, SensorConfiguration
 
 
 @dataclass(frozen=True)

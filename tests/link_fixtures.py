@@ -25,8 +25,8 @@ def shared_folder(tmp_path_factory: object) -> Path:
 
 def tiny_dataset(folder: str | Path) -> Path:
     """The toy dataset (3 subjects x 160 frames, 24 Hz) as ``folder/toy.spd``."""
-    from sparsepose.trainer.data.dataset import save
-    from sparsepose.trainer.models import toy
+    from sparsepose.core import toy
+    from sparsepose.core.dataset import save
 
     path = Path(folder) / "toy.spd"
     if not path.exists():
@@ -40,10 +40,11 @@ def tiny_model(folder: str | Path, kind: str = "mlp", config: str = "D") -> Path
     ``mlp``: hidden layers 16-8, 3 epochs + 1 QAT epoch; ``nns``: 64 k-means prototypes, k = 8.
     Saved as ``folder/tiny-<kind>-<config>.spz``.
     """
-    from sparsepose.trainer.body import sensor_configuration
-    from sparsepose.trainer.data.dataset import load
     from sparsepose.trainer.models import train
-    from sparsepose.trainer.models.modelfile import save_model
+
+    from sparsepose.core.body import sensor_configuration
+    from sparsepose.core.dataset import load
+    from sparsepose.core.modelfile import save_model
 
     path = Path(folder) / f"tiny-{kind}-{config}.spz"
     if path.exists():
@@ -61,6 +62,6 @@ def tiny_model(folder: str | Path, kind: str = "mlp", config: str = "D") -> Path
 
 def built_device(model: str | Path, target: str, folder: str | Path) -> Path:
     """The device app for ``model`` built for ``target`` under ``folder/build`` (make is incremental)."""
-    from . import emulator
+    from sparsepose.host import emulator
 
     return emulator.build_device(model, target, Path(folder) / "build")

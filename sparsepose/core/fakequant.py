@@ -1,4 +1,4 @@
-"""Float emulation of the integer scheme of :mod:`sparsepose.trainer.quantisation` (numpy side).
+"""Float emulation of the integer scheme of :mod:`sparsepose.core.quantisation` (numpy side).
 
 The torch trainer (:mod:`.mlp`) fake-quantises with the same constants and the same rounding rules;
 this module is what :meth:`PoseModel.predict_fake_quant` and the tests use.
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..quantisation import (
+from sparsepose.core.quantisation import (
     ACT_MAX,
     ACT_MIN,
     INT16_MAX,

@@ -16,18 +16,18 @@ from pathlib import Path
 
 import numpy as np
 
-from ..body import HALVES, SEGMENTS, SensorConfiguration, sensor_configuration
-from ..errors import SparseposeError
-from ..fileio import atomic_path
-from ..quantisation import (
+from sparsepose.core.body import HALVES, SEGMENTS, SensorConfiguration, sensor_configuration
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.features import HalfLayout
+from sparsepose.core.fileio import atomic_path
+from sparsepose.core.model import KINDS, DenseLayer, HalfModel, PoseModel
+from sparsepose.core.quantisation import (
     ACT_MAX,
     ACT_MIN,
     Q_FRAC_BITS,
     WEIGHT_BITS,
     quantize_q14,
 )
-from .features import HalfLayout
-from .model import KINDS, DenseLayer, HalfModel, PoseModel
 
 FORMAT_NAME = "sparsepose-model"
 FORMAT_VERSION = 1

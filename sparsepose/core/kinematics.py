@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import quaternion as qt
-from .body import JOINTS, LEAVES, NUM_SEGMENTS, PARENTS
+from sparsepose.core import quaternion as qt
+from sparsepose.core.body import JOINTS, LEAVES, NUM_SEGMENTS, PARENTS
 
 ANGLE_AXES: tuple[str, str, str] = ("flexion_extension", "abduction_adduction", "internal_external_rotation")
 JOINT_ANGLE_SEQUENCE = "yxz"

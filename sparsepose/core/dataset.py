@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..body import NUM_SEGMENTS, SEGMENTS
-from ..errors import SparseposeError
-from ..fileio import atomic_path
+from sparsepose.core.body import NUM_SEGMENTS, SEGMENTS
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.fileio import atomic_path
 
 FORMAT_NAME = "sparsepose-dataset"
 FORMAT_VERSION = 1

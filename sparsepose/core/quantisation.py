@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import SparseposeError
+from sparsepose.core.errors import SparseposeError
 
 Q_FRAC_BITS = 14  # Q14: 1.0 == 16384
 Q_ONE = 1 << Q_FRAC_BITS

@@ -8,7 +8,7 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-from .errors import SparseposeError
+from sparsepose.core.errors import SparseposeError
 
 
 def check_writable(path: Path, overwrite: bool) -> None:

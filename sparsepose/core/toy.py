@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import quaternion as qt
-from ..body import NUM_SEGMENTS, PARENTS, SEGMENT_INDEX, scaled_ends, scaled_offsets
-from ..data.dataset import Dataset, Trial
+from sparsepose.core import quaternion as qt
+from sparsepose.core.body import NUM_SEGMENTS, PARENTS, SEGMENT_INDEX, scaled_ends, scaled_offsets
+from sparsepose.core.dataset import Dataset, Trial
 
 _J = SEGMENT_INDEX
 
@@ -75,5 +75,5 @@ def generate(subjects: int = 3, frames_per_subject: int = 600, rate: float = 24.
         trials=trials,
         offsets=np.asarray(offsets, dtype=np.float32),
         ends=np.asarray(ends, dtype=np.float32),
-        meta={"source": "sparsepose.trainer.models.toy"},
+        meta={"source": "sparsepose.core.toy"},
     )
