@@ -52,7 +52,7 @@ MODEL_INC :=
 endif
 
 WARN := -Wall -Wextra -Werror -Wshadow -Wdouble-promotion -Wundef
-COMMON_CFLAGS := -std=c99 $(OPT) -g $(WARN) -I$(FW)/include $(MODEL_INC) -MMD -MP
+COMMON_CFLAGS := -std=c99 $(OPT) -g $(WARN) -I$(FW)/include -I$(FW)/src $(MODEL_INC) -MMD -MP
 
 ifeq ($(TARGET),host)
 HOST_CC ?= gcc
