@@ -8,12 +8,13 @@ docs/dataset_format.md for the schema; ``FORMAT_VERSION`` is bumped on any incom
 from __future__ import annotations
 
 import json
-import zipfile
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from sparsepose.core import npzcheck
 from sparsepose.core.body import NUM_SEGMENTS, SEGMENTS
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.fileio import atomic_path
@@ -230,69 +231,129 @@ def save(ds: Dataset, path: str | Path, overwrite: bool = False) -> Path:
     return path
 
 
+#: Largest header JSON (subjects, trials, meta); a real one is a few kB per thousand trials.
+MAX_HEADER_BYTES = 64 << 20
+#: Bounds that only a damaged or crafted file exceeds: pelvis positions within 100 km, segment
+#: offsets and end points within 10 m.
+MAX_POSITION_M = 1e5
+MAX_OFFSET_M = 10.0
+_MEMBERS = ("header.npy", "quat.npy", "position.npy", "offsets.npy", "ends.npy", "npose.npy")
+
+
+def file_schema(validate: bool = True) -> npzcheck.Schema:
+    """The ``.spd`` archive schema (docs/dataset_format.md); ``validate`` adds the value checks."""
+    f4 = ("<f4",)
+    return npzcheck.Schema(
+        what="sparsepose dataset",
+        stored=True,
+        members={
+            "header.npy": npzcheck.Member(("|u1",), ("H",), max_bytes=MAX_HEADER_BYTES),
+            # quaternion norms (which also catch NaN) are checked by Dataset.validate
+            "quat.npy": npzcheck.Member(f4, ("F", NUM_SEGMENTS, 4), finite=False),
+            "position.npy": npzcheck.Member(f4, ("F", 3), finite=validate,
+                                            lo=-MAX_POSITION_M if validate else None,
+                                            hi=MAX_POSITION_M if validate else None),
+            "offsets.npy": npzcheck.Member(f4, ("S", NUM_SEGMENTS, 3), lo=-MAX_OFFSET_M, hi=MAX_OFFSET_M),
+            "ends.npy": npzcheck.Member(f4, ("S", NUM_SEGMENTS, 3), lo=-MAX_OFFSET_M, hi=MAX_OFFSET_M),
+            "npose.npy": npzcheck.Member(f4, ("S", NUM_SEGMENTS, 4), lo=-1.0 - UNIT_NORM_TOLERANCE,
+                                         hi=1.0 + UNIT_NORM_TOLERANCE),
+        },
+    )
+
+
 def load(path: str | Path, mmap: bool = True, validate: bool = True) -> Dataset:
-    """Read a dataset; with ``mmap`` the big arrays are memory-mapped read-only, not copied."""
+    """Read a dataset; with ``mmap`` the big arrays are memory-mapped read-only, not copied.
+
+    Every member's dtype, shape and size is checked against :func:`file_schema` before anything is
+    mapped or read (:mod:`.npzcheck`), the header JSON is type-checked field by field, and with
+    ``validate`` the contents are checked too (finite, in range, unit quaternions).
+    """
     path = Path(path)
     if not path.is_file():
         raise SparseposeError(f"{path}: no such dataset file")
+    schema = file_schema(validate)
+    head = npzcheck.read_archive(path, schema, only=("header.npy",))
+    header = parse_header(path, head.arrays["header.npy"])
+    archive = npzcheck.read_archive(path, schema, mmap=mmap, dims={"S": len(header["subjects"])})
+    frames = archive.dims["F"]
+    trials = [_trial(path, i, t, frames, len(header["subjects"])) for i, t in enumerate(header["trials"])]
+    a = {n[:-4]: v for n, v in archive.arrays.items()}
+    ds = Dataset(
+        quat=a["quat"],
+        frame_rate=header["frame_rate"],
+        subjects=header["subjects"],
+        trials=trials,
+        offsets=np.asarray(a["offsets"]),
+        ends=np.asarray(a["ends"]),
+        position=a["position"],
+        npose=np.asarray(a["npose"]),
+        meta=header["meta"],
+    )
+    if validate:
+        ds.validate(str(path))
+        _check_unit_norms(ds.npose, f"{path}: npose")  # type: ignore[arg-type]
+    return ds
+
+
+def _refuse_constant(name: str) -> object:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def parse_header(path: Path, raw: np.ndarray) -> dict:
+    """The header JSON, with every field the reader uses type-checked (errors name the field)."""
     try:
-        with zipfile.ZipFile(path) as zf:
-            names = set(zf.namelist())
-            need = {"header.npy", "quat.npy", "position.npy", "offsets.npy", "ends.npy", "npose.npy"}
-            if missing := need - names:
-                raise SparseposeError(f"{path}: not a sparsepose dataset (missing {', '.join(sorted(missing))})")
-            header = json.loads(np.load(zf.open("header.npy")).tobytes().decode())
-            arrays = {n[:-4]: _member(path, zf, n, mmap) for n in need - {"header.npy"}}
-    except (zipfile.BadZipFile, OSError, ValueError, json.JSONDecodeError, EOFError) as exc:
-        raise SparseposeError(f"{path}: not a readable sparsepose dataset ({exc})") from None
-    if header.get("format") != FORMAT_NAME:
-        raise SparseposeError(f"{path}: not a sparsepose dataset (format {header.get('format')!r})")
-    if header.get("version") != FORMAT_VERSION:
+        header = json.loads(raw.tobytes().decode("utf-8"), parse_constant=_refuse_constant)
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise SparseposeError(f"{path}: the dataset header is not valid JSON ({str(exc)[:200]})") from None
+    if not isinstance(header, dict) or header.get("format") != FORMAT_NAME:
+        fmt = header.get("format") if isinstance(header, dict) else None
+        raise SparseposeError(f"{path}: not a sparsepose dataset (format {str(fmt)[:80]!r})")
+    if header.get("version") != FORMAT_VERSION or isinstance(header.get("version"), bool):
         raise SparseposeError(
-            f"{path}: dataset format version {header.get('version')} is not supported "
+            f"{path}: dataset format version {str(header.get('version'))[:40]} is not supported "
             f"(this sparsepose reads version {FORMAT_VERSION}); re-create it with `sparsepose data`"
         )
     if header.get("segments") != list(SEGMENTS):
         raise SparseposeError(f"{path}: segment list differs from the 23-segment model")
-    try:
-        trials = [Trial(**t) for t in header["trials"]]
-        ds = Dataset(
-            quat=arrays["quat"],
-            frame_rate=float(header["frame_rate"]),
-            subjects=list(header["subjects"]),
-            trials=trials,
-            offsets=np.asarray(arrays["offsets"]),
-            ends=np.asarray(arrays["ends"]),
-            position=arrays["position"],
-            npose=np.asarray(arrays["npose"]),
-            meta=dict(header.get("meta", {})),
-        )
-    except (KeyError, TypeError) as exc:
-        raise SparseposeError(f"{path}: malformed dataset header ({exc})") from None
-    if validate:
-        ds.validate(str(path))
-    return ds
+    rate = header.get("frame_rate")
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate) or rate <= 0:
+        raise SparseposeError(f"{path}: header field frame_rate must be a positive number, not {str(rate)[:40]}")
+    subjects = header.get("subjects")
+    if not isinstance(subjects, list) or not all(isinstance(s, str) for s in subjects):
+        raise SparseposeError(f"{path}: header field subjects must be a list of names")
+    if len(set(subjects)) != len(subjects):
+        raise SparseposeError(f"{path}: header field subjects names a subject twice")
+    if not isinstance(header.get("trials"), list):
+        raise SparseposeError(f"{path}: header field trials must be a list")
+    meta = header.get("meta", {})
+    if not isinstance(meta, dict):
+        raise SparseposeError(f"{path}: header field meta must be an object")
+    return {"frame_rate": float(rate), "subjects": list(subjects), "trials": header["trials"], "meta": meta}
 
 
-def _member(path: Path, zf: zipfile.ZipFile, name: str, mmap: bool) -> np.ndarray:
-    info = zf.getinfo(name)
-    if not mmap or info.compress_type != zipfile.ZIP_STORED:
-        return np.load(zf.open(name))
-    # A stored member is a plain .npy byte range inside the archive: map it in place.
-    with zf.open(name) as fh:
-        version = np.lib.format.read_magic(fh)
-        read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-        shape, fortran, dtype = read_header(fh)
-        header_len = fh.tell()
-    with open(path, "rb") as raw:
-        raw.seek(info.header_offset)
-        local = raw.read(30)
-        name_len = int.from_bytes(local[26:28], "little")
-        extra_len = int.from_bytes(local[28:30], "little")
-    data_offset = info.header_offset + 30 + name_len + extra_len + header_len
-    if int(np.prod(shape)) == 0:
-        return np.zeros(shape, dtype=dtype)
-    return np.memmap(path, dtype=dtype, mode="r", offset=data_offset, shape=shape, order="F" if fortran else "C")
+_TRIAL_FIELDS = {"subject": int, "name": str, "activity": str, "start": int, "stop": int, "source": str}
+
+
+def _trial(path: Path, i: int, entry: object, frames: int, subjects: int) -> Trial:
+    """One header trial: known fields of the right types, ``0 <= start <= stop <= F``, a valid subject."""
+    if not isinstance(entry, dict):
+        raise SparseposeError(f"{path}: trial {i} is not an object")
+    for key, typ in _TRIAL_FIELDS.items():
+        value = entry.get(key, "" if key == "source" else None)
+        if isinstance(value, bool) or not isinstance(value, typ):
+            kind = "an integer" if typ is int else "a string"
+            raise SparseposeError(f"{path}: trial {i}: field {key!r} must be {kind}")
+    if extra := set(entry) - set(_TRIAL_FIELDS):
+        raise SparseposeError(f"{path}: trial {i}: unknown field(s) {', '.join(sorted(map(str, extra)))[:200]}")
+    t = Trial(entry["subject"], entry["name"], entry["activity"], entry["start"], entry["stop"],
+              entry.get("source", ""))
+    if not 0 <= t.start <= t.stop <= frames:
+        raise SparseposeError(f"{path}: trial {i} ({t.name[:80]!r}) spans frames [{t.start}, {t.stop}) "
+                              f"outside the file's {frames} frames")
+    if not 0 <= t.subject < subjects:
+        raise SparseposeError(f"{path}: trial {i} ({t.name[:80]!r}) names subject {t.subject}, "
+                              f"but the file has {subjects} subjects")
+    return t
 
 
 def summary(ds: Dataset) -> dict:
