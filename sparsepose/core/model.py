@@ -18,7 +18,7 @@ from sparsepose.core import fakequant, nns
 from sparsepose.core import quaternion as qt
 from sparsepose.core.body import HALVES, NUM_SEGMENTS, SEGMENT_INDEX, SensorConfiguration
 from sparsepose.core.errors import SparseposeError
-from sparsepose.core.features import HalfLayout, from_reference, input_quaternions, to_reference
+from sparsepose.core.features import HalfLayout, from_reference, input_quaternions, mean_pose, to_reference
 from sparsepose.core.nnsindex import MIN_INDEXED
 from sparsepose.core.quantisation import QuantizedLayer, quantize_layer
 
@@ -130,6 +130,38 @@ class HalfModel:
         return from_reference(y, self.output_ref)
 
 
+#: The mean-pose baseline is fitted on at most this many (evenly strided) training frames.
+MEAN_POSE_MAX_FRAMES = 200_000
+
+
+@dataclass
+class MeanPose:
+    """The mean pelvis-relative pose of a model's own training data: the floor a learner must beat.
+
+    ``rel[i] = mean_pose(q_pelvis⁻¹ ⊗ q_i)`` over the training frames (:func:`.features.mean_pose`:
+    sign-aligned arithmetic mean, normalised), the pelvis the identity. It is stored in the model
+    file so that an evaluation compares the learner with the average pose of the *same* data it was
+    trained on — never with one fitted on the test frames, which would have seen the answers.
+    """
+
+    rel: np.ndarray  # (23, 4) float32, w >= 0, rel[0] = identity
+    fitted_on: tuple[str, ...]  # the training subjects
+    frames: int  # training frames it was fitted on
+
+    @classmethod
+    def fit(cls, world: np.ndarray, fitted_on: tuple[str, ...] | list[str],
+            max_frames: int = MEAN_POSE_MAX_FRAMES) -> MeanPose:
+        """Mean pose of (N, 23, 4) world orientations (strided evenly to at most ``max_frames``)."""
+        world = np.asarray(world)
+        if world.ndim != 3 or world.shape[1:] != (NUM_SEGMENTS, 4) or world.shape[0] == 0:
+            raise SparseposeError(f"the mean pose needs (frames>0, 23, 4) orientations, got shape {world.shape}")
+        step = max(1, -(-world.shape[0] // max_frames))
+        w = np.asarray(world[::step], dtype=np.float64)
+        rel = mean_pose(qt.relative(w[:, :1], w))
+        rel[0] = qt.IDENTITY
+        return cls(rel.astype(np.float32), tuple(fitted_on), int(world.shape[0]))
+
+
 @dataclass
 class PoseModel:
     kind: str
@@ -138,6 +170,7 @@ class PoseModel:
     halves: dict[str, HalfModel]
     meta: dict = field(default_factory=dict)
     content_hash: str = ""
+    baseline: MeanPose | None = None  # None: a model file from before format version 2
 
     def _sensed(self, world: np.ndarray) -> np.ndarray:
         """World orientations of the sensed segments, (N, len(config.segments), 4) in config order."""

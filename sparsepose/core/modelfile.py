@@ -20,7 +20,7 @@ from sparsepose.core.body import HALVES, SEGMENTS, SensorConfiguration, sensor_c
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.features import HalfLayout
 from sparsepose.core.fileio import atomic_path
-from sparsepose.core.model import KINDS, DenseLayer, HalfModel, PoseModel
+from sparsepose.core.model import KINDS, DenseLayer, HalfModel, MeanPose, PoseModel
 from sparsepose.core.quantisation import (
     ACT_MAX,
     ACT_MIN,
@@ -30,7 +30,11 @@ from sparsepose.core.quantisation import (
 )
 
 FORMAT_NAME = "sparsepose-model"
-FORMAT_VERSION = 1
+#: Version 2 added the ``baseline`` entry (the mean pose of the training data); version 1 files
+#: still load, without it.
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+BASELINE_MEMBER = "baseline/mean_pose.npy"
 MANIFEST = "model.json"
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
@@ -102,9 +106,18 @@ def to_manifest(model: PoseModel) -> tuple[dict, dict[str, np.ndarray]]:
             "output": "int16 Q14 (unnormalised quaternion components)",
         },
         "halves": {h: _half_manifest(h, model.halves[h], arrays) for h in HALVES},
+        "baseline": _baseline_manifest(model.baseline, arrays),
         "meta": _jsonable(model.meta),
     }
     return manifest, arrays
+
+
+def _baseline_manifest(base: MeanPose | None, arrays: dict[str, np.ndarray]) -> dict | None:
+    if base is None:
+        return None
+    arrays[BASELINE_MEMBER] = np.ascontiguousarray(base.rel, dtype=np.float32)
+    return {"kind": "mean-pose", "mean_pose": BASELINE_MEMBER, "fitted_on": list(base.fitted_on),
+            "frames": int(base.frames)}
 
 
 def _jsonable(obj: object) -> object:
@@ -169,10 +182,11 @@ def _read(path: Path, arrays: bool = True) -> tuple[dict, dict[str, np.ndarray]]
             manifest = json.loads(zf.read(MANIFEST).decode())
             if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
                 raise SparseposeError(f"{path}: not a sparsepose model (format {_get(manifest, 'format')!r})")
-            if manifest.get("version") != FORMAT_VERSION:
+            if manifest.get("version") not in READABLE_VERSIONS:
                 raise SparseposeError(
                     f"{path}: model format version {manifest.get('version')!r} is not supported (this "
-                    f"sparsepose reads version {FORMAT_VERSION}); retrain it with `sparsepose train`"
+                    f"sparsepose reads versions {', '.join(map(str, READABLE_VERSIONS))}); retrain it with "
+                    "`sparsepose train`"
                 )
             if arrays:
                 for name in sorted(n for n in names if n.endswith(".npy")):
@@ -223,6 +237,18 @@ def _half(path: Path, name: str, entry: dict, config: SensorConfiguration, incl:
     return hm
 
 
+def _baseline(path: Path, entry: object, arrays: dict[str, np.ndarray]) -> MeanPose | None:
+    """The stored mean pose (version 2), or None (version 1, or a model built without one)."""
+    if entry is None:
+        return None
+    if not isinstance(entry, dict):
+        raise SparseposeError(f"{path}: corrupt model manifest (baseline is {type(entry).__name__}, not an object)")
+    rel = _array(path, arrays, entry.get("mean_pose"), "the baseline mean pose")
+    if rel.shape != (len(SEGMENTS), 4):
+        raise SparseposeError(f"{path}: corrupt model file (baseline mean pose has shape {rel.shape}, not (23, 4))")
+    return MeanPose(rel, tuple(str(s) for s in entry.get("fitted_on", [])), int(entry.get("frames", 0)))
+
+
 def load_model(path: str | Path, expect_config: str | None = None) -> PoseModel:
     """Read and verify a model file; ``expect_config`` ("A".."F" or a segment list) must match."""
     path = Path(path)
@@ -240,6 +266,7 @@ def load_model(path: str | Path, expect_config: str | None = None) -> PoseModel:
         if manifest.get("segments") != list(SEGMENTS):
             raise SparseposeError(f"{path}: the model's segment list differs from the 23-segment model")
         halves = {h: _half(path, h, manifest["halves"][h], config, incl, arrays) for h in HALVES}
+        baseline = _baseline(path, manifest.get("baseline"), arrays)
     except (KeyError, TypeError, AttributeError) as exc:
         raise SparseposeError(f"{path}: corrupt model manifest (missing or bad field {exc})") from None
     if expect_config is not None:
@@ -249,4 +276,4 @@ def load_model(path: str | Path, expect_config: str | None = None) -> PoseModel:
                 f"{path}: the model was trained for sensor configuration {config.name} "
                 f"({', '.join(config.segments)}), not {want.name} ({', '.join(want.segments)})"
             )
-    return PoseModel(kind, config, incl, halves, dict(manifest.get("meta", {})), str(stored))
+    return PoseModel(kind, config, incl, halves, dict(manifest.get("meta", {})), str(stored), baseline)

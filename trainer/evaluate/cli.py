@@ -89,7 +89,7 @@ def _eval(args: argparse.Namespace) -> int:
     from sparsepose.core.modelfile import load_model
 
     from ..data.sensors import NoiseModel
-    from .learners import train_baseline
+    from .baseline import for_model
     from .runner import evaluate, gather, report_block
     from .smoothing import ALPHA_MIN_BOUND
 
@@ -115,9 +115,11 @@ def _eval(args: argparse.Namespace) -> int:
     noise = NoiseModel(heading_deg=args.noise_heading) if args.noise_heading > 0 else None
     smooth = {"alpha_min": ALPHA_MIN_BOUND} if args.smooth else None
     err, _ = evaluate(model, data, noise=noise, smooth=smooth, fake_quant=args.fake_quant)
-    # The mean-pose baseline: from the frames of the subjects not under test (all frames if none are left).
-    train = [i for i, t in enumerate(ds.trials) if i not in set(test)] or test
-    base_err, _ = evaluate(train_baseline(ds.select_trials(train), model.config), data)
+    # The mean-pose baseline: the model's own training mean (older files: fitted on --data, with a warning).
+    base = for_model(model, ds, test, args.model)
+    for warning in base.warnings:
+        print(warning, file=sys.stderr)
+    base_err, _ = evaluate(base.model, data)
     out = {
         "model": args.model,
         "content_hash": model.content_hash,
@@ -128,7 +130,8 @@ def _eval(args: argparse.Namespace) -> int:
         "subjects": sorted(tested),
         "trials": len(data.trials),
         **report_block(err, base_err),
-        "baseline_trained_on": sorted({ds.subjects[ds.trials[i].subject] for i in train}),
+        "baseline_trained_on": base.fitted_on,
+        "baseline_source": base.source,
         "subjects_seen_in_training": sorted(tested & trained_on),
         "noise_heading_deg": args.noise_heading,
         "smoothed": bool(args.smooth),
@@ -144,8 +147,10 @@ def _eval(args: argparse.Namespace) -> int:
           f"(flexion/extension {ang['flexion_extension_mean']:.2f} deg), jitter {out['jitter']['estimate_m_s3']:.1f} "
           f"m/s³ (truth {out['jitter']['truth_m_s3']:.1f})")  # fmt: skip
     b = out["baseline"]
+    source = "the model's training data" if base.source == "model" else f"{args.data}"
     print(f"  mean-pose baseline: {b['joint_position_error_cm']['mean']:.2f} cm, "
-          f"{b['joint_angle_error_deg']['mean']:.2f} deg")  # fmt: skip
+          f"{b['joint_angle_error_deg']['mean']:.2f} deg (fitted on {source}: "
+          f"{', '.join(base.fitted_on)})")  # fmt: skip
     if out["subjects_seen_in_training"]:
         print(f"  note: {', '.join(out['subjects_seen_in_training'])} were in the training data", file=sys.stderr)
     return 0

@@ -69,11 +69,20 @@ def half_samples(ds: Dataset, layout: HalfLayout, frames: np.ndarray | None = No
         frames = select_frames(ds)
     frames = np.asarray(frames, dtype=np.int64)
     world = np.asarray(ds.quat[frames], dtype=np.float64)
-    inputs = world[:, [SEGMENT_INDEX[s] for s in layout.inputs]]
-    samples = HalfSamples(layout, inputs, output_quaternions(layout, world), ds.frame_subject()[frames], frames)
+    samples = samples_from_world(layout, world, ds.frame_subject()[frames], frames)
     if noise is not None and not noise.is_zero:
         samples.inputs = samples.noisy_inputs(noise, rng if rng is not None else np.random.default_rng(0))
     return samples
+
+
+def samples_from_world(layout: HalfLayout, world: np.ndarray, subject: np.ndarray,
+                       frames: np.ndarray) -> HalfSamples:
+    """Samples of one half from (N, 23, 4) world orientations (e.g. augmented frames, see
+    :mod:`.augment`) with their subject and source frame index per row."""
+    world = np.asarray(world, dtype=np.float64)
+    inputs = world[:, [SEGMENT_INDEX[s] for s in layout.inputs]]
+    return HalfSamples(layout, inputs, output_quaternions(layout, world), np.asarray(subject),
+                       np.asarray(frames, dtype=np.int64))
 
 
 def validation_split(subject: np.ndarray, seed: int, fraction: float = 0.2) -> tuple[np.ndarray, np.ndarray]:

@@ -1,4 +1,10 @@
-"""Train a :class:`PoseModel` (MLP or NNS, one learner per body half) from a movement database."""
+"""Train a :class:`PoseModel` (MLP or NNS, one learner per body half) from a movement database.
+
+``TrainOptions.kind`` names a learner of :mod:`.recipes` (``mlp``, ``nns``, ``mlp-aug`` or the alias
+``best``): a firmware kind plus a training recipe. The training frames are expanded by the recipe
+(:func:`expand_frames`), then each half is trained on them. The model also stores the mean pose of
+its (clean, unexpanded) training frames, the honest baseline ``sparsepose eval`` compares it with.
+"""
 
 from __future__ import annotations
 
@@ -12,13 +18,14 @@ from sparsepose.core.body import HALVES, SensorConfiguration
 from sparsepose.core.dataset import Dataset
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.features import HalfLayout, input_quaternions, mean_pose, to_reference
-from sparsepose.core.model import KINDS, HalfModel, PoseModel
+from sparsepose.core.model import KINDS, HalfModel, MeanPose, PoseModel
 from sparsepose.core.modelfile import content_hash
 
 from ..data.sensors import NoiseModel
-from . import mlp, prototypes
+from . import augment, mlp, prototypes, recipes
 from .progress import Progress, as_progress
-from .samples import HalfSamples, half_samples, select_frames, validation_split
+from .recipes import Recipe
+from .samples import HalfSamples, samples_from_world, select_frames, validation_split
 
 DEFAULT_K = 500  # the paper's Table 2, for the full database
 DEFAULT_K_PRUNED = 20  # measured best on prototype-pruned databases (docs/learners.md)
@@ -26,7 +33,7 @@ DEFAULT_K_PRUNED = 20  # measured best on prototype-pruned databases (docs/learn
 
 @dataclass
 class TrainOptions:
-    kind: str = "mlp"
+    kind: str = "mlp"  # a learner name or alias of recipes.LEARNERS / recipes.ALIASES
     pelvis_inclination: bool = False
     exclude_subjects: tuple[str, ...] = ()
     hidden: tuple[int, ...] = mlp.DEFAULT_HIDDEN
@@ -44,6 +51,7 @@ class TrainOptions:
     prototype_output: str = "mean"
     seed: int = 0
     frame_stride: int = 1
+    recipe: Recipe | None = None  # None: the learner's own recipe
     extra_meta: dict = field(default_factory=dict)
 
 
@@ -58,24 +66,27 @@ def _features(samples: HalfSamples, inputs: np.ndarray, ref: np.ndarray) -> np.n
 
 
 def _train_mlp_half(samples: HalfSamples, in_ref: np.ndarray, out_ref: np.ndarray, opts: TrainOptions,
-                    progress: Progress) -> tuple[HalfModel, dict]:
+                    recipe: Recipe, progress: Progress) -> tuple[HalfModel, dict]:
     n = len(samples)
     y = to_reference(samples.outputs, out_ref).reshape(n, -1)
     tr, va = validation_split(samples.subject, opts.seed)
     x_clean = _features(samples, samples.inputs, in_ref).reshape(n, -1)
-    noise = NoiseModel(heading_deg=opts.augment_heading_deg) if opts.augment_heading_deg > 0 else None
+    heading = max(opts.augment_heading_deg, recipe.heading_deg)
+    noise = NoiseModel(heading_deg=heading) if heading > 0 else None
+    perturbed = noise is not None or recipe.mount_deg > 0
     train_part = samples.subset(tr)
     rng = np.random.default_rng(opts.seed + 1)
 
     def x_train(_epoch: int) -> np.ndarray:
-        if noise is None:
+        if not perturbed:
             return x_clean[tr]
-        return _features(train_part, train_part.noisy_inputs(noise, rng), in_ref).reshape(len(tr), -1)
+        inputs = augment.perturb_sensors(train_part.noisy_inputs(noise, rng), recipe.mount_deg, rng)
+        return _features(train_part, inputs, in_ref).reshape(len(tr), -1)
 
     cfg = mlp.FitConfig(hidden=tuple(opts.hidden), max_epochs=opts.max_epochs, patience=opts.patience,
                         qat=opts.qat, qat_epochs=opts.qat_epochs, lr=opts.lr, batch_size=opts.batch_size,
                         max_seconds=opts.max_seconds, seed=opts.seed)
-    result = mlp.fit(x_train if noise is not None else x_clean[tr], y[tr], x_clean[va], y[va], cfg, progress)
+    result = mlp.fit(x_train if perturbed else x_clean[tr], y[tr], x_clean[va], y[va], cfg, progress)
     info = dict(result.info)
     info["train_samples"], info["val_samples"] = int(len(tr)), int(len(va))
     info["val_subjects"] = sorted({int(s) for s in samples.subject[va]})
@@ -103,44 +114,69 @@ def _train_nns_half(samples: HalfSamples, in_ref: np.ndarray, out_ref: np.ndarra
     return hm, info
 
 
+def expand_frames(world: np.ndarray, subject: np.ndarray, frames: np.ndarray, recipe: Recipe,
+                  seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The recipe's training set: (N, 23, 4) frames, then their mirror images (``mirror``), then
+    ``tilt_copies`` pelvis-tilted copies of all of those; subject and source frame per row follow."""
+    rng = np.random.default_rng(seed + 7)
+    w, sub, fr = [np.asarray(world, dtype=np.float64)], [subject], [frames]
+    if recipe.mirror:
+        w, sub, fr = w + [augment.mirror(w[0])], sub * 2, fr * 2
+    base_w, base_s, base_f = np.concatenate(w), np.concatenate(sub), np.concatenate(fr)
+    w, sub, fr = [base_w], [base_s], [base_f]
+    for _ in range(recipe.tilt_copies):
+        w.append(augment.tilt_pelvis(base_w, recipe.tilt_pitch_deg, recipe.tilt_roll_deg, rng))
+        sub.append(base_s)
+        fr.append(base_f)
+    return np.concatenate(w), np.concatenate(sub), np.concatenate(fr)
+
+
 def train(ds: Dataset, config: SensorConfiguration, opts: TrainOptions,
           progress: Progress | Callable[[str], None] | None = None) -> PoseModel:
     """Train both halves; returns a model with its content hash set. ``progress``: a
     :class:`~.progress.Progress` (``sparsepose train`` passes a progress bar), a ``callable(message)``
     or None (no reports)."""
     report = as_progress(progress)
-    if opts.kind not in KINDS:
-        raise SparseposeError(f"unknown model kind {opts.kind!r}; use one of {', '.join(KINDS)}")
+    learner = recipes.resolve(opts.kind)
+    assert learner.kind in KINDS
+    recipe = opts.recipe if opts.recipe is not None else learner.recipe
     t0 = time.perf_counter()
     frames = select_frames(ds, exclude_subjects=opts.exclude_subjects, stride=opts.frame_stride)
+    used = sorted({ds.subjects[s] for s in np.unique(ds.frame_subject()[frames])})
+    clean = np.asarray(ds.quat[frames], dtype=np.float64)
+    baseline = MeanPose.fit(clean, used)
+    world, subject, source = expand_frames(clean, ds.frame_subject()[frames], frames, recipe, opts.seed)
+    del clean
     halves: dict[str, HalfModel] = {}
     half_info: dict[str, dict] = {}
     for half in HALVES:
         t_half = time.perf_counter()
         layout = HalfLayout.of(config, half, opts.pelvis_inclination)
-        samples = half_samples(ds, layout, frames)
+        samples = samples_from_world(layout, world, subject, source)
         in_ref, out_ref = _references(samples)
         if not layout.outputs:
             hm, info = HalfModel(layout, in_ref, out_ref), {"note": "no unsensed segments"}
-        elif opts.kind == "mlp":
-            hm, info = _train_mlp_half(samples, in_ref, out_ref, opts, report.prefixed(half))
+        elif learner.kind == "mlp":
+            hm, info = _train_mlp_half(samples, in_ref, out_ref, opts, recipe, report.prefixed(half))
         else:
             hm, info = _train_nns_half(samples, in_ref, out_ref, opts, report.prefixed(half))
         info["seconds"] = time.perf_counter() - t_half
         halves[half], half_info[half] = hm, info
-    used = sorted({ds.subjects[s] for s in np.unique(ds.frame_subject()[frames])})
-    opt_meta = {k: v for k, v in asdict(opts).items() if k != "extra_meta"}
+    opt_meta = {k: v for k, v in asdict(opts).items() if k not in ("extra_meta", "recipe")}
     meta = {
         "dataset": dict(ds.meta),
         "frame_rate": float(ds.frame_rate),
+        "learner": learner.name,
+        "recipe": asdict(recipe),
         "training_subjects": used,
         "training_frames": int(len(frames)),
+        "training_samples": int(len(world)),
         "options": opt_meta,
         "halves": half_info,
         "training_seconds": time.perf_counter() - t0,
         **opts.extra_meta,
     }
-    model = PoseModel(opts.kind, config, opts.pelvis_inclination, halves, meta)
+    model = PoseModel(learner.kind, config, opts.pelvis_inclination, halves, meta, baseline=baseline)
     model.content_hash = content_hash(model)
     return model
 

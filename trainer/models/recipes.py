@@ -1,0 +1,87 @@
+"""The learner table: each learner is a firmware kind (``mlp`` or ``nns``) plus a training recipe.
+
+A recipe only changes what the learner is trained on (:mod:`.augment`), never the model it yields:
+every learner's model file is a standard ``mlp`` or ``nns`` model, so codegen, the golden model and
+the firmware run it unchanged. ``sparsepose train``'s learner choices are :func:`learner_names`.
+
+* ``mlp``, ``nns`` — the paper's learners (Wouda et al. 2016), trained on the recording as it is.
+* ``mlp-aug`` — the paper's MLP (250-100, hardtanh, QAT) trained on the recording plus its left/right
+  mirror image and pelvis-tilted copies, with fresh sensor calibration/mounting error every epoch.
+  Its settings were chosen by cross-validation inside the training subjects
+  (docs/results/beyond-paper.md).
+* ``best`` — an alias of the most accurate deployable learner measured there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from sparsepose.core.errors import SparseposeError
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """How the training frames are expanded and perturbed (all off: the paper's training).
+
+    ``mirror``: add the left/right mirror image of every frame. ``tilt_copies``: add that many copies
+    with the pelvis tilted by pitch ~ N(0, ``tilt_pitch_deg``), roll ~ N(0, ``tilt_roll_deg``).
+    ``mount_deg``: σ of the fresh per-epoch sensor rotation (MLP). ``heading_deg``: σ of the
+    per-epoch heading noise (MLP; the larger of this and ``TrainOptions.augment_heading_deg``).
+    """
+
+    mirror: bool = False
+    tilt_copies: int = 0
+    tilt_pitch_deg: float = 0.0
+    tilt_roll_deg: float = 0.0
+    mount_deg: float = 0.0
+    heading_deg: float = 0.0
+
+    @property
+    def is_plain(self) -> bool:
+        return self == Recipe()
+
+    @property
+    def copies(self) -> int:
+        """How many times the training frames appear after expansion."""
+        return (2 if self.mirror else 1) * (1 + self.tilt_copies)
+
+
+@dataclass(frozen=True)
+class Learner:
+    name: str
+    kind: str  # the model file's (and the firmware's) kind
+    help: str
+    recipe: Recipe = field(default_factory=Recipe)
+
+
+#: The augmented MLP recipe (docs/results/beyond-paper.md has the measurements behind each value).
+AUGMENTED = Recipe(mirror=True, tilt_copies=1, tilt_pitch_deg=10.0, tilt_roll_deg=3.0, mount_deg=3.0)
+
+LEARNERS: dict[str, Learner] = {
+    "mlp": Learner("mlp", "mlp", "the paper's eager learner (MLP 250-100, QAT)"),
+    "nns": Learner("nns", "nns", "the paper's lazy learner (k-nearest-neighbour search)"),
+    "mlp-aug": Learner("mlp-aug", "mlp", "MLP trained with mirroring, pelvis-tilt and sensor-mounting "
+                       "augmentation (a standard mlp model file)", AUGMENTED),
+}
+#: ``best``: the most accurate deployable learner (docs/results/beyond-paper.md).
+ALIASES: dict[str, str] = {"best": "mlp-aug"}
+
+
+def learner_names() -> tuple[str, ...]:
+    """Every name ``sparsepose train`` accepts: the learners, then the aliases."""
+    return tuple(LEARNERS) + tuple(ALIASES)
+
+
+def resolve(name: str) -> Learner:
+    """The learner of a name or alias; a clear error lists the known names."""
+    learner = LEARNERS.get(ALIASES.get(name, name))
+    if learner is None:
+        raise SparseposeError(f"unknown learner {name!r}; learners are {', '.join(learner_names())}")
+    return learner
+
+
+def describe() -> str:
+    """One line per learner and alias (for ``--help``)."""
+    lines = [f"{n}: {lr.help}" for n, lr in LEARNERS.items()]
+    lines += [f"{a}: alias of {t}" for a, t in ALIASES.items()]
+    return "; ".join(lines)
