@@ -26,36 +26,43 @@ import numpy as np
 from sparsepose.core.body import SEGMENT_INDEX, SEGMENTS
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.quantisation import (
+    ANGLE_DIRECT,
+    ANGLE_FRAC_BITS,
+    ANGLE_INTERP_BITS,
+    ANGLE_KNOTS,
+    ANGLE_MAX_EXP,
+    ANGLE_MIN_EXP,
+    ANGLE_SEG_BITS,
+    ANGLE_TABLE_LEN,
+    INCL_BITS,
+    INCL_HALF_SHIFT,
+    INCL_SIN_FRAC_BITS,
+    INPUT_SENTINEL,
     INT16_MAX,
     INT16_MIN,
+    MAX_NNS_FEATURES,
+    NNS_WEIGHT_BITS,
+    PRODUCT_ONE,
     Q_FRAC_BITS,
     Q_ONE,
+    RANGE_MAX_Q14,
+    SP_ERR_INPUT_NAN_LIKE,
+    SP_ERR_INPUT_NOT_UNIT,
+    SP_ERR_INPUT_RANGE,
+    SP_OK,
+    UNIT_TOL_Q28,
     QuantizedLayer,
     check_accumulator,
     quantize_q14,
+    round_shift,
     run_layer,
 )
 
 NUM_SEGMENTS = len(SEGMENTS)
 K_MAX_DEFAULT = 1024  # the workspace holds exactly the model's k; this only bounds it
-MAX_NNS_FEATURES = 10  # distances must stay below 2**18 (the firmware's radix select)
-
-# Input validation (firmware sp_infer.h error codes).
-SP_OK = 0
-SP_ERR_INPUT_NAN_LIKE = -1  # a component equals INT16_MIN (the "no value" sentinel) or all are zero
-SP_ERR_INPUT_NOT_UNIT = -2  # |q|^2 differs from 1 by more than UNIT_TOL_Q28 / 2**28
-SP_ERR_INPUT_RANGE = -3  # a component's magnitude exceeds RANGE_MAX_Q14
-RANGE_MAX_Q14 = Q_ONE + Q_ONE // 100  # 1.01 (a unit quaternion's components are within [-1, 1])
-UNIT_TOL_Q28 = (1 << 28) // 25  # |q|^2 within 1 ± 0.04 (|q| within about ± 2 %)
-
-# Fixed-point angle (eq. 1): 2*arccos(|dot|) in Q13 radians (pi = 25736), from a piecewise-linear
-# table over T = 2**28 - |dot|_Q28 with 16 segments per octave of T.
-ANGLE_FRAC_BITS = 13
-ANGLE_SEG_BITS = 4  # 16 segments per octave
-ANGLE_MIN_EXP = ANGLE_SEG_BITS  # T < 2**4 is looked up directly
-ANGLE_MAX_EXP = 28
-ANGLE_INTERP_BITS = 12  # fraction bits kept for the interpolation
-NNS_WEIGHT_BITS = 15  # eq. 3 weights in Q15, summing to about 2**15
+# The scheme's constants (Q formats, input checks and sp_infer codes, the angle table's parameters,
+# the NNS weight format) are defined in sparsepose.core.quantisation; they are imported above and
+# re-exported for the callers of this module.
 
 
 # --------------------------------------------------------------------------- integer helpers
@@ -67,11 +74,6 @@ def _i64(x: np.ndarray) -> np.ndarray:
 
 def sat16(x: np.ndarray) -> np.ndarray:
     return np.clip(_i64(x), INT16_MIN, INT16_MAX)
-
-
-def round_shift(x: np.ndarray, n: int) -> np.ndarray:
-    """``(x + 2**(n-1)) >> n``: round half up, arithmetic shift (as the requantisation)."""
-    return (_i64(x) + (np.int64(1) << np.int64(n - 1))) >> np.int64(n)
 
 
 def div_round_away(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -139,9 +141,6 @@ def normalize(y: np.ndarray) -> np.ndarray:
     return np.where(r == 0, ident, out)
 
 
-INCL_BITS = 14  # the forward components are scaled to 14 significant bits before the 32-bit maths
-
-
 def bit_length(x: np.ndarray) -> np.ndarray:
     """Number of significant bits of non-negative integers (0 for 0), exact."""
     x = _i64(x)
@@ -166,18 +165,18 @@ def inclination(p: np.ndarray) -> np.ndarray:
     """
     p = _i64(p)
     w, x, y, z = (p[..., i] for i in range(4))
-    fx = (np.int64(1) << np.int64(28)) - 2 * (y * y + z * z)  # exact Q28
+    fx = np.int64(PRODUCT_ONE) - 2 * (y * y + z * z)  # exact Q28
     fy = 2 * (x * y + w * z)
     k = np.maximum(bit_length(np.maximum(np.abs(fx), np.abs(fy))) - INCL_BITS, 0)
     fx = fx >> k
     fy = fy >> k
     h = isqrt(fx * fx + fy * fy)
     safe = np.where(h == 0, 1, h)
-    t = div_round_away(fy << np.int64(16), safe)  # sin(yaw), Q16
+    t = div_round_away(fy << np.int64(INCL_SIN_FRAC_BITS), safe)  # sin(yaw), Q16
     # the larger half-angle component from its square root, the other from sin(yaw) = 2 c s
-    big = isqrt((((h + np.abs(fx)) << np.int64(16)) // safe) << np.int64(11))
+    big = isqrt((((h + np.abs(fx)) << np.int64(INCL_SIN_FRAC_BITS)) // safe) << np.int64(INCL_HALF_SHIFT))
     big_safe = np.where(big == 0, 1, big)
-    small = div_round_away(np.abs(t) << np.int64(11), big_safe)
+    small = div_round_away(np.abs(t) << np.int64(INCL_HALF_SHIFT), big_safe)
     c = np.where(fx >= 0, big, small)
     s = np.where(fx >= 0, small, big)
     s = np.where(fy < 0, -s, s)
@@ -190,10 +189,10 @@ def inclination(p: np.ndarray) -> np.ndarray:
 def validate(sensors: np.ndarray) -> np.ndarray:
     """Firmware input checks per frame (N, n_sensors, 4) → (N,) error codes, first failure wins."""
     s = _i64(sensors)
-    nan_like = np.any(s == INT16_MIN, axis=-1) | np.all(s == 0, axis=-1)
+    nan_like = np.any(s == INPUT_SENTINEL, axis=-1) | np.all(s == 0, axis=-1)
     rng = np.any(np.abs(s) > RANGE_MAX_Q14, axis=-1)
     n2 = np.sum(s * s, axis=-1)
-    not_unit = np.abs(n2 - (1 << 28)) > UNIT_TOL_Q28
+    not_unit = np.abs(n2 - PRODUCT_ONE) > UNIT_TOL_Q28
     code = np.zeros(s.shape[0], dtype=np.int64)
     # Per frame the sensors are checked in order; per sensor nan-like, then range, then unit.
     per_sensor = np.where(nan_like, SP_ERR_INPUT_NAN_LIKE, np.where(rng, SP_ERR_INPUT_RANGE,
@@ -208,54 +207,54 @@ def validate(sensors: np.ndarray) -> np.ndarray:
 
 def _angle_of_t(t_q28: np.ndarray) -> np.ndarray:
     """Exact 2*arccos(1 - T/2**28) = 4*asin(sqrt(T / 2**29)) in radians (float, table building)."""
-    t = np.clip(np.asarray(t_q28, dtype=np.float64) / float(1 << 29), 0.0, 1.0)
+    t = np.clip(np.asarray(t_q28, dtype=np.float64) / float(2 * PRODUCT_ONE), 0.0, 1.0)
     return 4.0 * np.arcsin(np.sqrt(t))
 
 
 def angle_table() -> np.ndarray:
     """The uint16 Q13 table: 16 direct entries for T < 16, then 17 knots per octave 2**4 .. 2**28."""
-    direct = np.arange(1 << ANGLE_SEG_BITS)
+    direct = np.arange(ANGLE_DIRECT)
     knots = []
     for e in range(ANGLE_MIN_EXP, ANGLE_MAX_EXP + 1):
-        j = np.arange((1 << ANGLE_SEG_BITS) + 1)
-        knots.append(((1 << ANGLE_SEG_BITS) + j) << (e - ANGLE_SEG_BITS))
+        j = np.arange(ANGLE_KNOTS)
+        knots.append((ANGLE_DIRECT + j) << (e - ANGLE_SEG_BITS))
     t = np.concatenate([direct] + knots)
     tab = np.floor(_angle_of_t(t) * (1 << ANGLE_FRAC_BITS) + 0.5).astype(np.int64)
+    assert tab.size == ANGLE_TABLE_LEN
     return tab.astype(np.uint16)
 
 
 ANGLE_TABLE = angle_table()
-ANGLE_KNOTS = (1 << ANGLE_SEG_BITS) + 1
 
 
 def angle_q13(abs_dot_q28: np.ndarray, table: np.ndarray = ANGLE_TABLE) -> np.ndarray:
     """2*arccos(|dot|) in Q13 radians from |dot| in Q28 (clamped to [0, 2**28])."""
     tab = table.astype(np.int64)
-    t = (np.int64(1) << np.int64(28)) - np.clip(_i64(abs_dot_q28), 0, 1 << 28)
-    small = t < (1 << ANGLE_SEG_BITS)
-    tt = np.where(small, 1 << ANGLE_SEG_BITS, t)  # keep log2 defined; masked below
+    t = np.int64(PRODUCT_ONE) - np.clip(_i64(abs_dot_q28), 0, PRODUCT_ONE)
+    small = t < ANGLE_DIRECT
+    tt = np.where(small, ANGLE_DIRECT, t)  # keep log2 defined; masked below
     e = np.floor(np.log2(tt.astype(np.float64))).astype(np.int64)
     # exact floor(log2) for integers < 2**29 (float log2 can round up just below a power of two)
     e = np.where((np.int64(1) << e) > tt, e - 1, e)
     e = np.where((np.int64(1) << (e + 1)) <= tt, e + 1, e)
     fb = e - ANGLE_SEG_BITS
-    m = (tt >> fb) - (1 << ANGLE_SEG_BITS)
+    m = (tt >> fb) - ANGLE_DIRECT
     frac = tt & ((np.int64(1) << fb) - 1)
     drop = np.maximum(fb - ANGLE_INTERP_BITS, 0)
     frac = frac >> drop
     bits = fb - drop
-    base = (1 << ANGLE_SEG_BITS) + (e - ANGLE_MIN_EXP) * ANGLE_KNOTS + m
+    base = ANGLE_DIRECT + (e - ANGLE_MIN_EXP) * ANGLE_KNOTS + m
     a = tab[base]
     b = tab[np.minimum(base + 1, len(tab) - 1)]
     interp = a + (((b - a) * frac + ((np.int64(1) << bits) >> 1)) >> bits)
-    return np.where(small, tab[np.clip(t, 0, (1 << ANGLE_SEG_BITS) - 1)], interp)
+    return np.where(small, tab[np.clip(t, 0, ANGLE_DIRECT - 1)], interp)
 
 
 def angle_error_bound() -> float:
     """Measured max |angle_q13 - exact| in radians over a dense sweep of |dot| (documented)."""
-    t = np.unique(np.concatenate([np.arange(0, 1 << 16), np.geomspace(1, 1 << 28, 200_000).astype(np.int64),
-                                  np.linspace(0, 1 << 28, 200_000).astype(np.int64)]))
-    approx = angle_q13((1 << 28) - t).astype(np.float64) / (1 << ANGLE_FRAC_BITS)
+    t = np.unique(np.concatenate([np.arange(0, 1 << 16), np.geomspace(1, PRODUCT_ONE, 200_000).astype(np.int64),
+                                  np.linspace(0, PRODUCT_ONE, 200_000).astype(np.int64)]))
+    approx = angle_q13(PRODUCT_ONE - t).astype(np.float64) / (1 << ANGLE_FRAC_BITS)
     return float(np.max(np.abs(approx - _angle_of_t(t))))
 
 

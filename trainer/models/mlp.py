@@ -26,15 +26,32 @@ import torch
 from torch import nn
 
 from sparsepose.core.model import DenseLayer
-from sparsepose.core.quantisation import INT16_MAX, INT16_MIN, Q_ONE, WEIGHT_MAX
+from sparsepose.core.quantisation import (
+    Q_ONE,
+    ArrayOps,
+    act_limits,
+    bias_grid,
+    input_grid,
+    round_half_up,
+    weight_grid,
+    weight_scales,
+)
 
 from .progress import Progress, as_progress, torch_thread_limit
 
 DEFAULT_HIDDEN = (250, 100)
 
 
-def _round_half_away(x: torch.Tensor) -> torch.Tensor:
-    return torch.sign(x) * torch.floor(torch.abs(x) + 0.5)
+#: The scheme's rules (sparsepose.core.quantisation) evaluated with torch operations (float32).
+TORCH_OPS = ArrayOps(
+    real=lambda x: x,
+    floor=torch.floor,
+    sign=torch.sign,
+    abs=torch.abs,
+    clip=torch.clamp,
+    where=torch.where,
+    row_max=lambda x: torch.amax(x, dim=1),
+)
 
 
 def _ste(x: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
@@ -44,23 +61,24 @@ def _ste(x: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
 
 def fake_quant_weight(w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-output-channel symmetric int8 grid (scale from the current weights); returns (w_fq, scale)."""
-    amax = w.detach().abs().amax(dim=1)
-    s = torch.where(amax > 0, amax / WEIGHT_MAX, torch.full_like(amax, 1.0 / WEIGHT_MAX))
-    wq = torch.clamp(_round_half_away(w / s[:, None]), -WEIGHT_MAX, WEIGHT_MAX) * s[:, None]
-    return _ste(w, wq), s
+    s = weight_scales(w.detach(), TORCH_OPS)
+    return _ste(w, weight_grid(w, s, TORCH_OPS) * s[:, None]), s
 
 
 def fake_quant_bias(b: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
-    return _ste(b, _round_half_away(b * Q_ONE / s) * s / Q_ONE)
+    """The int32 accumulator-scale grid ``round_half_away(b * 2**14 / s) * s / 2**14``."""
+    return _ste(b, bias_grid(b, s, TORCH_OPS) * s / Q_ONE)
 
 
-def fake_quant_q14(x: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
-    """Requantisation to Q14 (round half up) and saturation to [lo, hi] (real units)."""
-    return torch.clamp(_ste(x, torch.floor(x * Q_ONE + 0.5) / Q_ONE), lo, hi)
+def fake_quant_q14(x: torch.Tensor, hidden: bool) -> torch.Tensor:
+    """Requantisation to Q14 (round half up), then the layer's saturation (hardtanh or int16), in real units."""
+    lo, hi = act_limits(hidden)
+    return torch.clamp(_ste(x, round_half_up(x * Q_ONE, TORCH_OPS) / Q_ONE), lo / Q_ONE, hi / Q_ONE)
 
 
 def quantize_input(x: torch.Tensor) -> torch.Tensor:
-    return torch.clamp(_round_half_away(x * Q_ONE), INT16_MIN, INT16_MAX) / Q_ONE
+    """Inputs on the Q14 grid with int16 saturation (no gradient is needed through them)."""
+    return input_grid(x, TORCH_OPS) / Q_ONE
 
 
 class MLP(nn.Module):
@@ -79,8 +97,7 @@ class MLP(nn.Module):
             if self.qat:
                 w, s = fake_quant_weight(lin.weight)
                 x = x @ w.T + fake_quant_bias(lin.bias, s)
-                lo, hi = (-1.0, 1.0) if hidden else (INT16_MIN / Q_ONE, INT16_MAX / Q_ONE)
-                x = fake_quant_q14(x, lo, hi)
+                x = fake_quant_q14(x, hidden)
             else:
                 x = lin(x)
                 if hidden:
