@@ -35,18 +35,51 @@ class DeviceRejected(SparseposeError):
 
 @dataclass
 class LinkCounters:
+    """What happened on one link, for request/reply (DeviceClient) and streaming (run_stream) alike.
+
+    A request is a frame the host expects one reply to: ``answered`` + ``timeouts`` (given up on;
+    for a stream: lost) count how each ended, ``late`` the replies that came after their deadline
+    (a stream's frame period), ``retries`` the resends. Received garbage is ``crc_errors`` or
+    ``decode_errors``; ``stale_replies`` answer something no longer asked; ``device_errors`` are
+    ERROR replies by code, ``damaged_reports`` the unsolicited ERRORs that said a request arrived
+    damaged; ``restarts`` the streams started again after the device forgot them.
+    """
+
     requests: int = 0
+    answered: int = 0
     retries: int = 0
     timeouts: int = 0
+    late: int = 0
     crc_errors: int = 0
     decode_errors: int = 0
     stale_replies: int = 0
     device_errors: int = 0
     damaged_reports: int = 0
+    restarts: int = 0
     device_error_codes: Counter = field(default_factory=Counter)
 
+    def note_rx_error(self, item: P.FrameError) -> None:
+        """Count one undecodable received frame (CRC or other)."""
+        if item.code == P.ErrorCode.BAD_CRC:
+            self.crc_errors += 1
+        else:
+            self.decode_errors += 1
+
+    def note_device_error(self, code: int) -> None:
+        self.device_errors += 1
+        self.device_error_codes[code] += 1
+
     def to_json(self) -> dict:
-        return {k: v for k, v in asdict(self).items() if k != "device_error_codes"}
+        out = {k: v for k, v in asdict(self).items() if k != "device_error_codes"}
+        out["device_error_codes"] = {_code_name(c): n for c, n in sorted(self.device_error_codes.items())}
+        return out
+
+
+def _code_name(code: int) -> str:
+    try:
+        return P.ErrorCode(code).name
+    except ValueError:
+        return str(code)
 
 
 class DeviceClient:
@@ -67,13 +100,6 @@ class DeviceClient:
         return self._seq
 
     # -- core ------------------------------------------------------------------------------
-    def _note(self, item: P.Frame | P.FrameError) -> None:
-        if isinstance(item, P.FrameError):
-            if item.code == P.ErrorCode.BAD_CRC:
-                self.counters.crc_errors += 1
-            else:
-                self.counters.decode_errors += 1
-
     def request(self, msg_type: P.MsgType, payload: bytes = b"", timeout: float | None = None,
                 retries: int | None = None) -> P.Frame:
         """Send a request and return its reply frame (raises DeviceRejected on an ERROR reply)."""
@@ -103,8 +129,8 @@ class DeviceClient:
                         f"link to the device at {self.url} closed ({exc}) while waiting for {want.name}"
                     ) from exc
                 for item in items:
-                    self._note(item)
                     if isinstance(item, P.FrameError):
+                        self.counters.note_rx_error(item)
                         continue
                     if item.version != P.PROTOCOL_VERSION:
                         if item.seq != seq:
@@ -117,8 +143,7 @@ class DeviceClient:
                     if item.type == P.MsgType.ERROR:
                         err = self._error_of(item, msg_type)
                         if item.seq == seq:
-                            self.counters.device_errors += 1
-                            self.counters.device_error_codes[err.code] += 1
+                            self.counters.note_device_error(err.code)
                             if err.code in _DAMAGED:
                                 retry_now = True
                                 break
@@ -138,6 +163,7 @@ class DeviceClient:
                             f"expected {want.name}: is this a sparsepose device of protocol version "
                             f"{P.PROTOCOL_VERSION}?"
                         )
+                    self.counters.answered += 1
                     return item
             if not retry_now:
                 self.counters.timeouts += 1

@@ -17,26 +17,51 @@ import numpy as np
 from sparsepose.core.errors import SparseposeError
 
 from . import protocol as P
-from .client import DeviceClient
+from .client import DeviceClient, LinkCounters
 from .transports.base import LinkClosed
 
 
 @dataclass
 class StreamResult:
+    """A stream's poses, its link counters (one frame = one request) and the latency figures."""
+
     poses: np.ndarray  # (N, 23, 4) float, NaN where no pose arrived
-    sent: int = 0
-    answered: int = 0
-    late: int = 0
-    lost: int = 0
-    restarts: int = 0
-    device_errors: int = 0
+    counters: LinkCounters = field(default_factory=LinkCounters)
     device_stats: dict = field(default_factory=dict)
     mean_angle_deg: float = float("nan")
     latency_ms_p50: float = float("nan")
     latency_ms_p99: float = float("nan")
 
+    # the report's names for the counters: a frame sent is a request, a lost one timed out
+    @property
+    def sent(self) -> int:
+        return self.counters.requests
+
+    @property
+    def answered(self) -> int:
+        return self.counters.answered
+
+    @property
+    def late(self) -> int:
+        return self.counters.late
+
+    @property
+    def lost(self) -> int:
+        return self.counters.timeouts
+
+    @property
+    def restarts(self) -> int:
+        return self.counters.restarts
+
+    @property
+    def device_errors(self) -> int:
+        return self.counters.device_errors
+
     def to_json(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k != "poses"}
+        return {"sent": self.sent, "answered": self.answered, "late": self.late, "lost": self.lost,
+                "restarts": self.restarts, "device_errors": self.device_errors, "device_stats": self.device_stats,
+                "mean_angle_deg": self.mean_angle_deg, "latency_ms_p50": self.latency_ms_p50,
+                "latency_ms_p99": self.latency_ms_p99, "link": self.counters.to_json()}
 
 
 def run_stream(client: DeviceClient, sensors_q14: np.ndarray, rate_hz: float, reference: np.ndarray | None = None,
@@ -52,6 +77,7 @@ def run_stream(client: DeviceClient, sensors_q14: np.ndarray, rate_hz: float, re
     if not 1 <= rate <= 1000:
         raise SparseposeError(f"--rate {rate_hz} must be 1..1000 Hz")
     res = StreamResult(poses=np.full((n, 23, 4), np.nan))
+    cnt = res.counters
     client.stream_start(rate)
     period = 1.0 / rate
     pending: dict[int, tuple[int, float]] = {}  # seq -> (frame index, send time)
@@ -70,7 +96,7 @@ def run_stream(client: DeviceClient, sensors_q14: np.ndarray, rate_hz: float, re
             except LinkClosed as exc:
                 raise SparseposeError(f"link to {client.url} closed during the stream at frame {i}: {exc}") from exc
             pending[seq] = (i, now)
-            res.sent += 1
+            cnt.requests += 1
             i += 1
             continue
         wait = (t0 + i * period - now) if i < n else 0.02
@@ -81,26 +107,27 @@ def run_stream(client: DeviceClient, sensors_q14: np.ndarray, rate_hz: float, re
         now = time.perf_counter()
         for item in items:
             if isinstance(item, P.FrameError):
-                client.counters.crc_errors += item.code == P.ErrorCode.BAD_CRC
+                cnt.note_rx_error(item)
                 continue
             if item.seq not in pending:
+                cnt.stale_replies += 1
                 continue
             idx, sent_at = pending.pop(item.seq)
             if item.type == P.MsgType.ERROR:
                 err = P.unpack_error(item.payload)
-                res.device_errors += 1
+                cnt.note_device_error(err.code)
                 if err.code == P.ErrorCode.NOT_STREAMING:  # the device was reset: start again
-                    res.restarts += 1
+                    cnt.restarts += 1
                     print(f"device stopped streaming at frame {idx} (reset?); restarting the stream",
                           file=sys.stderr)
                     client.stream_start(rate)
                 continue
             pose = P.unpack_stream_pose(item.payload)
-            res.answered += 1
+            cnt.answered += 1
             rtt = now - sent_at
             rtts.append(rtt)
             if rtt > period:
-                res.late += 1
+                cnt.late += 1
             q = pose.pose.astype(np.float64) / 16384.0
             res.poses[idx] = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
             if reference is not None:
@@ -108,11 +135,11 @@ def run_stream(client: DeviceClient, sensors_q14: np.ndarray, rate_hz: float, re
         for seq, (_idx, sent_at) in list(pending.items()):
             if now - sent_at > reply_timeout:
                 del pending[seq]
-                res.lost += 1
+                cnt.timeouts += 1
         if display and now - last_print > 0.25:
             last_print = now
             e = f", error {np.mean(errs[-50:]):6.2f} deg" if errs else ""
-            print(f"\rframe {i}/{n}: answered {res.answered}, late {res.late}, lost {res.lost}{e}   ",
+            print(f"\rframe {i}/{n}: answered {cnt.answered}, late {cnt.late}, lost {cnt.timeouts}{e}   ",
                   end="", file=sys.stderr, flush=True)
     if display:
         print(file=sys.stderr)

@@ -65,3 +65,10 @@ def built_device(model: str | Path, target: str, folder: str | Path) -> Path:
     from sparsepose.host import emulator
 
     return emulator.build_device(model, target, Path(folder) / "build")
+
+
+def inproc_library(model: str | Path, folder: str | Path) -> Path:
+    """The in-process device (firmware/app/inproc, a shared library) for ``model`` under ``folder/build``."""
+    from sparsepose.host.transports.inproc import library_for
+
+    return library_for(model, Path(folder) / "build")

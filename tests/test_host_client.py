@@ -1,17 +1,19 @@
-"""Unit tests of the host client's logic (host/client.py) against the real firmware host binary.
+"""Unit tests of the host client's logic (host/client.py) against the real device code.
 
-Faults the real device never makes on its own (a damaged reply, a wrong sequence number, a reply of
-another type or protocol version, a malformed payload, garbage on the line) are injected by a TCP
-man-in-the-middle (``FaultProxy``) between the real client transport and the real device: it splits
-both byte streams into frames at the 0x00 delimiter and rewrites the next frame(s) of a direction.
-Only the "device" that echoes every byte (pyserial's ``loop://``) and a talker of another protocol are
-not the firmware. Every wait is bounded; the timing assertions leave room for a loaded 2-core machine.
+Most run on the in-process device (``inproc://``: firmware/src/protocol_device.c, sp_infer and a
+codegen'd model built as a shared library), so no firmware process or port is involved. Faults the
+real device never makes on its own (a damaged reply, a wrong sequence number, a reply of another
+type or protocol version, a malformed payload, garbage on the line) are injected by ``FaultLink``,
+which sits on the in-process transport's byte seams: it splits both byte streams into frames at the
+0x00 delimiter and rewrites the next frame(s) of a direction, as a man-in-the-middle on a serial
+line would. What needs a process or a port (a stopped or dying device, TCP options, a talker of
+another protocol, pyserial's echoing ``loop://``) runs against the real host binary or a socket.
+Every wait is bounded; the timing assertions leave room for a loaded 2-core machine.
 """
 
 from __future__ import annotations
 
 import os
-import select
 import shutil
 import signal
 import socket
@@ -27,6 +29,7 @@ from sparsepose.host import emulator
 from sparsepose.host import protocol as P
 from sparsepose.host.client import DeviceClient, DeviceRejected
 from sparsepose.host.transports import open_transport
+from sparsepose.host.transports.inproc import InprocDevice, InprocTransport
 from sparsepose.host.transports.serial import SerialTransport
 
 from sparsepose.core.errors import SparseposeError
@@ -67,20 +70,15 @@ def prefix(garbage: bytes) -> Fault:
     return lambda seg: garbage + seg + b"\x00"
 
 
-class FaultProxy:
-    """127.0.0.1 TCP proxy client <-> device that applies queued faults frame by frame."""
+class FaultLink(InprocTransport):
+    """The in-process transport with queued faults applied frame by frame, in both directions."""
 
-    def __init__(self, device_url: str) -> None:
-        assert device_url.startswith("socket://127.0.0.1:")
-        self.device_port = int(device_url.rsplit(":", 1)[1])
-        self.server = socket.create_server(("127.0.0.1", 0))
-        self.url = f"socket://127.0.0.1:{self.server.getsockname()[1]}"
+    def __init__(self, device: InprocDevice, url: str) -> None:
+        super().__init__(device, url)
         self.faults: dict[str, deque[Fault]] = {"to_device": deque(), "to_host": deque()}
         self.drop_all_to_device = False
         self.log: list[tuple[str, P.Frame]] = []  # frames as each side sent them (before faults)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
+        self._partial = {"to_device": bytearray(), "to_host": bytearray()}
 
     def sent(self, direction: str) -> list[P.Frame]:
         return [f for d, f in self.log if d == direction]
@@ -97,59 +95,60 @@ class FaultProxy:
             return b""
         return seg + b"\x00"
 
-    def _run(self) -> None:
-        self.server.settimeout(0.05)
-        conn = None
-        while not self._stop.is_set() and conn is None:
-            try:
-                conn, _ = self.server.accept()
-            except TimeoutError:
-                continue
-        if conn is None:
-            return
-        dev = socket.create_connection(("127.0.0.1", self.device_port), timeout=5)
-        for s in (conn, dev):
-            s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        bufs = {conn: bytearray(), dev: bytearray()}
-        try:
-            while not self._stop.is_set():
-                ready, _, _ = select.select([conn, dev], [], [], 0.05)
-                for s in ready:
-                    data = s.recv(4096)
-                    if not data:
-                        return
-                    other, direction = (dev, "to_device") if s is conn else (conn, "to_host")
-                    buf = bufs[s]
-                    buf += data
-                    while 0 in buf:
-                        i = buf.index(0)
-                        seg = bytes(buf[:i])
-                        del buf[: i + 1]
-                        out = self._apply(direction, seg)
-                        if out:
-                            other.sendall(out)
-        except OSError:
-            return
-        finally:
-            conn.close()
-            dev.close()
+    def _split(self, direction: str, data: bytes) -> bytes:
+        buf, out = self._partial[direction], bytearray()
+        buf += data
+        while 0 in buf:
+            i = buf.index(0)
+            seg = bytes(buf[:i])
+            del buf[: i + 1]
+            out += self._apply(direction, seg)
+        return bytes(out)
 
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5)
-        self.server.close()
+    def to_device(self, data: bytes) -> None:
+        out = self._split("to_device", data)
+        if out:
+            super().to_device(out)
+
+    def from_device(self) -> bytes:
+        return self._split("to_host", super().from_device())
 
 
 # ------------------------------------------------------------------------------------------ fixtures
 @pytest.fixture(scope="module")
-def binary(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The host build of the session's tiny NNS (shared with test_link_integration)."""
+def shared(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """The session's tiny NNS (shared with test_link_integration) and its pytest folder."""
     if shutil.which("make") is None or shutil.which("gcc") is None:
         pytest.skip("make/gcc not installed")
     import link_fixtures as testing
 
     root = testing.shared_folder(tmp_path_factory)
-    return testing.built_device(testing.tiny_model(root, "nns"), "host", root)
+    return {"root": root, "model": testing.tiny_model(root, "nns")}
+
+
+@pytest.fixture(scope="module")
+def binary(shared: dict) -> Path:
+    """The host build of the tiny NNS (a firmware process: for the tests of processes and ports)."""
+    import link_fixtures as testing
+
+    return testing.built_device(shared["model"], "host", shared["root"])
+
+
+@pytest.fixture(scope="module")
+def library(shared: dict) -> Path:
+    """The in-process build of the tiny NNS (firmware/app/inproc)."""
+    import link_fixtures as testing
+
+    return testing.inproc_library(shared["model"], shared["root"])
+
+
+@pytest.fixture()
+def device(library: Path, shared: dict) -> Iterator[DeviceClient]:
+    """A client on a fresh in-process device."""
+    c = DeviceClient(InprocTransport(InprocDevice(library), url=f"inproc://{shared['model']}"), timeout=1.0,
+                     retries=2)
+    yield c
+    c.close()
 
 
 @pytest.fixture()
@@ -159,14 +158,13 @@ def tcp_device(binary: Path) -> Iterator[emulator.EmulatedDevice]:
 
 
 @pytest.fixture()
-def proxied(tcp_device: emulator.EmulatedDevice) -> Iterator[tuple[FaultProxy, DeviceClient]]:
-    proxy = FaultProxy(tcp_device.url)
-    client = DeviceClient(open_transport(proxy.url), timeout=0.3, retries=2)
+def proxied(library: Path, shared: dict) -> Iterator[tuple[FaultLink, DeviceClient]]:
+    link = FaultLink(InprocDevice(library), url=f"inproc://{shared['model']}")
+    client = DeviceClient(link, timeout=0.3, retries=2)
     try:
-        yield proxy, client
+        yield link, client
     finally:
         client.close()
-        proxy.close()
 
 
 def identity(n: int) -> np.ndarray:
@@ -177,71 +175,68 @@ def identity(n: int) -> np.ndarray:
 
 # ------------------------------------------------------------------------------------------ sequence numbers
 def test_sequence_numbers_increment_wrap_and_are_echoed(proxied) -> None:
-    proxy, c = proxied
+    link, c = proxied
     for payload in (b"a", b"bb", b"ccc"):
         c.ping(payload)
     c._seq = 0xFFFD  # the next ones are 0xFFFE, then 0 and 1: 0xFFFF is the device's "unsolicited" mark
     for _ in range(3):
         c.ping(b"w")
-    requests = [f.seq for f in proxy.sent("to_device")]
-    replies = [f.seq for f in proxy.sent("to_host")]
+    requests = [f.seq for f in link.sent("to_device")]
+    replies = [f.seq for f in link.sent("to_host")]
     assert requests == [1, 2, 3, 0xFFFE, 0, 1]
     assert replies == requests  # the real device copies each request's seq into its reply
-    assert [f.type for f in proxy.sent("to_host")] == [P.MsgType.PONG] * 6
+    assert [f.type for f in link.sent("to_host")] == [P.MsgType.PONG] * 6
     assert c.counters.requests == 6 and c.counters.retries == 0 and c.counters.stale_replies == 0
 
 
 def test_lost_request_is_retried_with_the_same_seq(proxied) -> None:
-    proxy, c = proxied
-    proxy.faults["to_device"].append(drop)
+    link, c = proxied
+    link.faults["to_device"].append(drop)
     t0 = time.monotonic()
     assert c.ping(b"again") > 0
     elapsed = time.monotonic() - t0
-    seqs = [f.seq for f in proxy.sent("to_device")]
+    seqs = [f.seq for f in link.sent("to_device")]
     assert len(seqs) == 2 and seqs[0] == seqs[1]  # one request, sent twice
     assert c.counters.timeouts == 1 and c.counters.retries == 1
     assert 0.3 <= elapsed < 1.3  # one timeout, then the answer
 
 
 def test_retries_are_limited_and_bounded_in_time(proxied) -> None:
-    proxy, c = proxied
+    link, c = proxied
     c.hello()
-    proxy.drop_all_to_device = True
+    link.drop_all_to_device = True
     t0 = time.monotonic()
     with pytest.raises(SparseposeError, match=r"no valid PONG reply .* after 3 tries of 0\.3 s") as exc:
         c.ping(b"x")
     elapsed = time.monotonic() - t0
     assert 0.9 <= elapsed < 2.0
-    assert "is the device running" in str(exc.value) and proxy.url in str(exc.value)
-    pings = [f for f in proxy.sent("to_device") if f.type == P.MsgType.PING]
+    assert "is the device running" in str(exc.value) and link.url in str(exc.value)
+    pings = [f for f in link.sent("to_device") if f.type == P.MsgType.PING]
     assert len(pings) == 3 and len({f.seq for f in pings}) == 1
     assert c.counters.timeouts == 3 and c.counters.retries == 2
 
 
-def test_stale_reply_is_skipped(tcp_device: emulator.EmulatedDevice) -> None:
-    c = DeviceClient(open_transport(tcp_device.url), timeout=1.0, retries=0)
-    try:
-        c.transport.send_bytes(P.encode_frame(P.MsgType.PING, 0x1234, b"old"))  # its PONG arrives first
-        time.sleep(0.05)
-        assert c.ping(b"mine") > 0  # the echo is checked: the stale PONG "old" was not taken
-        assert c.counters.stale_replies == 1 and c.counters.timeouts == 0
-    finally:
-        c.close()
+def test_stale_reply_is_skipped(device: DeviceClient) -> None:
+    c = device
+    c.retries = 0
+    c.transport.send_bytes(P.encode_frame(P.MsgType.PING, 0x1234, b"old"))  # its PONG arrives first
+    assert c.ping(b"mine") > 0  # the echo is checked: the stale PONG "old" was not taken
+    assert c.counters.stale_replies == 1 and c.counters.timeouts == 0
 
 
 def test_reply_with_a_wrong_seq_is_never_accepted(proxied) -> None:
-    proxy, c = proxied
-    proxy.faults["to_host"].append(rewrite(seq=lambda s: (s + 1) & 0xFFFF))
+    link, c = proxied
+    link.faults["to_host"].append(rewrite(seq=lambda s: (s + 1) & 0xFFFF))
     c.ping(b"p")
     assert c.counters.stale_replies == 1 and c.counters.timeouts == 1 and c.counters.retries == 1
 
 
 # ------------------------------------------------------------------------------------------ damaged frames
 def test_crc_error_in_a_reply_is_counted_and_retried(proxied) -> None:
-    proxy, c = proxied
+    link, c = proxied
     info = c.hello()
     expected = c.infer(identity(info.n_sensors)).pose
-    proxy.faults["to_host"].append(flip_bit(8 * 20 + 3))  # inside the POSE payload
+    link.faults["to_host"].append(flip_bit(8 * 20 + 3))  # inside the POSE payload
     pose = c.infer(identity(info.n_sensors)).pose
     assert np.array_equal(pose, expected)
     assert c.counters.crc_errors == 1 and c.transport.rx_errors["BAD_CRC"] == 1
@@ -249,13 +244,13 @@ def test_crc_error_in_a_reply_is_counted_and_retried(proxied) -> None:
 
 
 def test_damaged_request_is_retried_at_once(proxied) -> None:
-    proxy, c = proxied
+    link, c = proxied
     c.timeout = 3.0
-    proxy.faults["to_device"].append(flip_bit(8 * 7))  # the device answers ERROR BAD_CRC, seq 0xFFFF
+    link.faults["to_device"].append(flip_bit(8 * 7))  # the device answers ERROR BAD_CRC, seq 0xFFFF
     t0 = time.monotonic()
     assert c.ping(b"hello") > 0
     assert time.monotonic() - t0 < 1.5  # no timeout was waited for
-    errors = [f for f in proxy.sent("to_host") if f.type == P.MsgType.ERROR]
+    errors = [f for f in link.sent("to_host") if f.type == P.MsgType.ERROR]
     assert len(errors) == 1 and errors[0].seq == P.SEQ_UNSOLICITED
     assert P.unpack_error(errors[0].payload).code == P.ErrorCode.BAD_CRC
     assert c.counters.damaged_reports == 1 and c.counters.retries == 1 and c.counters.timeouts == 0
@@ -263,46 +258,43 @@ def test_damaged_request_is_retried_at_once(proxied) -> None:
 
 
 def test_resync_after_garbage_before_a_reply(proxied) -> None:
-    proxy, c = proxied
+    link, c = proxied
     info = c.hello()
     # garbage ended by a delimiter: one undecodable frame, the reply after it is received normally
-    proxy.faults["to_host"].append(prefix(b"\x17garbage\xff\xfe\x00"))
+    link.faults["to_host"].append(prefix(b"\x17garbage\xff\xfe\x00"))
     c.infer(identity(info.n_sensors))
     assert c.counters.decode_errors + c.counters.crc_errors == 1 and c.counters.retries == 0
     # garbage glued to the reply (no delimiter): that reply is lost; the retry brings the next one
-    proxy.faults["to_host"].append(prefix(b"\x03\x99"))
+    link.faults["to_host"].append(prefix(b"\x03\x99"))
     c.infer(identity(info.n_sensors))
     assert c.counters.decode_errors + c.counters.crc_errors == 2
     assert c.counters.retries == 1 and c.counters.timeouts == 1
 
 
-def test_garbage_towards_the_device_never_breaks_the_link(tcp_device: emulator.EmulatedDevice) -> None:
+def test_garbage_towards_the_device_never_breaks_the_link(device: DeviceClient) -> None:
     rng = np.random.default_rng(7)
-    c = DeviceClient(open_transport(tcp_device.url), timeout=1.0, retries=2)
-    try:
-        info = c.hello()
-        expected = c.infer(identity(info.n_sensors)).pose
-        for size in (1, 7, 100, 523, 524, 2000):
-            c.transport.send_bytes(rng.integers(0, 256, size, dtype=np.uint8).tobytes())
-            t0 = time.monotonic()
-            assert np.array_equal(c.infer(identity(info.n_sensors)).pose, expected)
-            assert time.monotonic() - t0 < 1.5
-        assert c.counters.timeouts == 0
-    finally:
-        c.close()
+    c = device
+    info = c.hello()
+    expected = c.infer(identity(info.n_sensors)).pose
+    for size in (1, 7, 100, 523, 524, 2000):
+        c.transport.send_bytes(rng.integers(0, 256, size, dtype=np.uint8).tobytes())
+        t0 = time.monotonic()
+        assert np.array_equal(c.infer(identity(info.n_sensors)).pose, expected)
+        assert time.monotonic() - t0 < 1.5
+    assert c.counters.timeouts == 0
 
 
 # ------------------------------------------------------------------------------------------ wrong devices
 def test_reply_of_another_type_is_a_clear_error(proxied) -> None:
-    proxy, c = proxied
-    proxy.faults["to_host"].append(rewrite(msg_type=P.MsgType.POSE))
+    link, c = proxied
+    link.faults["to_host"].append(rewrite(msg_type=P.MsgType.POSE))
     with pytest.raises(SparseposeError, match="answered PING with message type 0x83, expected PONG"):
         c.ping(b"t")
 
 
 def test_reply_in_another_protocol_version_is_a_clear_error(proxied) -> None:
-    proxy, c = proxied
-    proxy.faults["to_host"].append(rewrite(version=2))
+    link, c = proxied
+    link.faults["to_host"].append(rewrite(version=2))
     with pytest.raises(SparseposeError, match="answered HELLO in protocol version 2, this host speaks version 1"):
         c.hello()
 
@@ -316,13 +308,13 @@ def test_reply_in_another_protocol_version_is_a_clear_error(proxied) -> None:
 ])
 def test_malformed_reply_payloads_are_clear_errors(proxied, request_name: str, reply_fix: Fault,
                                                    message: str) -> None:
-    proxy, c = proxied
+    link, c = proxied
     n = c.hello().n_sensors
     bad = identity(n)
     bad[0, 1] = -32768
     call = {"hello": c.hello, "infer": lambda: c.infer(identity(n)), "stats": c.stats, "reset": c.reset,
             "bad_infer": lambda: c.infer(bad)}[request_name]
-    proxy.faults["to_host"].append(reply_fix)
+    link.faults["to_host"].append(reply_fix)
     with pytest.raises(SparseposeError, match=message):
         call()
 
@@ -367,7 +359,7 @@ def test_talker_of_another_protocol_times_out_bounded() -> None:
 
 # ------------------------------------------------------------------------------------------ ERROR replies
 def test_error_replies_map_to_clear_errors(proxied) -> None:
-    proxy, c = proxied
+    link, c = proxied
     n = c.hello().n_sensors
     bad = identity(n)
     bad[2, 3] = -32768
@@ -375,7 +367,7 @@ def test_error_replies_map_to_clear_errors(proxied) -> None:
         c.infer(bad)
     assert isinstance(exc.value, SparseposeError) and exc.value.error.detail == -1
     text = str(exc.value)
-    assert proxy.url in text and "ERROR BAD_INPUT" in text and "for INFER" in text and "NaN-like" in text
+    assert link.url in text and "ERROR BAD_INPUT" in text and "for INFER" in text and "NaN-like" in text
     half = identity(n)
     half[0, 0] = 8192  # |q| = 0.5
     with pytest.raises(DeviceRejected, match="norm is not 1") as exc:
@@ -389,7 +381,7 @@ def test_error_replies_map_to_clear_errors(proxied) -> None:
     with pytest.raises(DeviceRejected, match="BUSY.*for INFER"):
         c.infer(identity(n))
     assert c.stream_stop()["received"] == 0
-    proxy.faults["to_device"].append(rewrite(version=3))  # the real device answers WRONG_VERSION
+    link.faults["to_device"].append(rewrite(version=3))  # the real device answers WRONG_VERSION
     with pytest.raises(DeviceRejected, match="WRONG_VERSION.*speaks protocol version 1"):
         c.ping(b"v3")
     assert c.counters.device_errors == 6 and c.counters.retries == 0  # rejections are not retried

@@ -1,14 +1,16 @@
 """The one transport interface: send a raw frame, receive decoded frames, close.
 
 A transport carries *raw frames* (docs/protocol.md section 1). The serial transport adds COBS
-framing; the CAN transport sends each raw frame as one ISO-TP message. Backends register a URL
-scheme in :mod:`sparsepose.host.transports`.
+framing; the CAN transport sends each raw frame as one ISO-TP message; the in-process transport
+feeds COBS bytes straight to the C device loaded as a library. Each backend is one subclass with a
+``from_url`` constructor, registered by URL scheme in :mod:`sparsepose.host.transports.registry`.
 """
 
 from __future__ import annotations
 
 import abc
 from collections import Counter
+from dataclasses import dataclass
 
 from ..protocol import Frame, FrameError
 
@@ -17,10 +19,26 @@ class LinkClosed(Exception):
     """The link went away (device exited, socket closed, pty hung up)."""
 
 
+@dataclass(frozen=True)
+class LinkOptions:
+    """Settings a URL does not carry (command-line flags); each backend takes the ones it needs."""
+
+    baudrate: int = 115200  # serial lines
+    open_timeout: float = 5.0  # seconds to retry opening (a qemu socket or a pty may need a moment)
+    can_bitrate: int = 500000
+    can_tx_id: int | None = None  # ISO-TP id host -> device (None: the protocol default 0x6A0)
+    can_rx_id: int | None = None  # ISO-TP id device -> host (None: 0x6A8)
+
+
 class Transport(abc.ABC):
     """A link to one device (like python-can's BusABC, for whole protocol frames)."""
 
     url: str = ""
+
+    @classmethod
+    @abc.abstractmethod
+    def from_url(cls, url: str, options: LinkOptions) -> Transport:
+        """Open the link ``url`` names (its scheme is one this class is registered for)."""
 
     def __init__(self) -> None:
         #: decode problems seen on received data, by ErrorCode name (crc, COBS, length, ...)

@@ -16,7 +16,7 @@ import isotp
 from sparsepose.core.errors import SparseposeError
 
 from ..protocol import MAX_RAW_FRAME, Frame, FrameError, parse_raw
-from .base import LinkClosed, Transport
+from .base import LinkClosed, LinkOptions, Transport
 from .serial import set_nodelay
 
 DEFAULT_TX_ID = 0x6A0  # host -> device
@@ -64,6 +64,18 @@ class CanTransport(Transport):
         self.stack = isotp.NotifierBasedCanStack(self.bus, self.notifier, address=address, params=params,
                                                  error_handler=self._on_isotp_error)
         self.stack.start()
+
+    @classmethod
+    def from_url(cls, url: str, options: LinkOptions) -> CanTransport:
+        """``can://INTERFACE/CHANNEL``: any python-can interface; the channel may itself be a URL."""
+        rest = url[len("can://"):]
+        interface, _, channel = rest.partition("/")
+        if not interface or not channel:
+            raise SparseposeError(f"CAN URL {url!r} must be can://INTERFACE/CHANNEL (e.g. can://slcan//dev/pts/3)")
+        return cls(interface, channel, bitrate=options.can_bitrate,
+                   tx_id=DEFAULT_TX_ID if options.can_tx_id is None else options.can_tx_id,
+                   rx_id=DEFAULT_RX_ID if options.can_rx_id is None else options.can_rx_id,
+                   open_timeout=options.open_timeout)
 
     def _on_message(self, msg: can.Message) -> None:
         if RAW_OUT_BASE <= msg.arbitration_id <= RAW_ERROR_ID and not msg.is_extended_id:

@@ -17,7 +17,7 @@ import serial as pyserial
 from sparsepose.core.errors import SparseposeError
 
 from ..protocol import Deframer, Frame, FrameError, cobs_encode
-from .base import LinkClosed, Transport
+from .base import LinkClosed, LinkOptions, Transport
 
 _CHUNK = 4096  # bytes asked for per read: more than any frame (523 + delimiter)
 
@@ -57,6 +57,13 @@ class SerialTransport(Transport):
             self._fd: int | None = int(self._port.fileno())
         except (AttributeError, OSError, ValueError, pyserial.SerialException):
             self._fd = None  # e.g. loop:// or a Windows COM port: wait by the port's own timeout
+
+    @classmethod
+    def from_url(cls, url: str, options: LinkOptions) -> SerialTransport:
+        """``serial://PATH`` or a bare path / port name; ``socket://``, ``rfc2217://``, ``loop://`` as pyserial."""
+        if url.lower().startswith("serial://"):
+            url = url[len("serial://"):]
+        return cls(url, baudrate=options.baudrate, open_timeout=options.open_timeout)
 
     def send(self, raw: bytes) -> None:
         # A leading delimiter flushes any partial garbage the device holds (docs/protocol.md 2).
