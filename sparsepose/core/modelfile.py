@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sparsepose.core import modelcheck
 from sparsepose.core.body import HALVES, SEGMENTS, SensorConfiguration, sensor_configuration
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.features import HalfLayout
@@ -174,27 +175,21 @@ def _read(path: Path, arrays: bool = True) -> tuple[dict, dict[str, np.ndarray]]
     if not path.is_file():
         raise SparseposeError(f"{path}: no such model file")
     out: dict[str, np.ndarray] = {}
+    # npzcheck (via modelcheck) checks the archive's members, sizes and npy headers before reading.
     try:
-        with zipfile.ZipFile(path) as zf:
-            names = set(zf.namelist())
-            if MANIFEST not in names:
-                raise SparseposeError(f"{path}: not a sparsepose model (no {MANIFEST} inside)")
-            manifest = json.loads(zf.read(MANIFEST).decode())
-            if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
-                raise SparseposeError(f"{path}: not a sparsepose model (format {_get(manifest, 'format')!r})")
-            if manifest.get("version") not in READABLE_VERSIONS:
-                raise SparseposeError(
-                    f"{path}: model format version {manifest.get('version')!r} is not supported (this "
-                    f"sparsepose reads versions {', '.join(map(str, READABLE_VERSIONS))}); retrain it with "
-                    "`sparsepose train`"
-                )
-            if arrays:
-                for name in sorted(n for n in names if n.endswith(".npy")):
-                    out[name] = np.load(io.BytesIO(zf.read(name)), allow_pickle=False)
-    except zipfile.BadZipFile as exc:
-        raise SparseposeError(f"{path}: not a sparsepose model file (not a zip archive: {exc})") from None
-    except (OSError, ValueError, UnicodeDecodeError, EOFError) as exc:
-        raise SparseposeError(f"{path}: corrupt model file ({exc})") from None
+        manifest = json.loads(modelcheck.read_manifest_bytes(path).decode())
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise SparseposeError(f"{path}: corrupt model file (the manifest is not JSON: {str(exc)[:200]})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
+        raise SparseposeError(f"{path}: not a sparsepose model (format {_get(manifest, 'format')!r})")
+    if manifest.get("version") not in READABLE_VERSIONS:
+        raise SparseposeError(
+            f"{path}: model format version {manifest.get('version')!r} is not supported (this "
+            f"sparsepose reads versions {', '.join(map(str, READABLE_VERSIONS))}); retrain it with "
+            "`sparsepose train`"
+        )
+    if arrays:
+        out = modelcheck.read_arrays(path)
     return manifest, out
 
 
@@ -267,7 +262,7 @@ def load_model(path: str | Path, expect_config: str | None = None) -> PoseModel:
             raise SparseposeError(f"{path}: the model's segment list differs from the 23-segment model")
         halves = {h: _half(path, h, manifest["halves"][h], config, incl, arrays) for h in HALVES}
         baseline = _baseline(path, manifest.get("baseline"), arrays)
-    except (KeyError, TypeError, AttributeError) as exc:
+    except (KeyError, TypeError, AttributeError, ValueError, OverflowError) as exc:
         raise SparseposeError(f"{path}: corrupt model manifest (missing or bad field {exc})") from None
     if expect_config is not None:
         want = sensor_configuration(expect_config)
@@ -276,4 +271,5 @@ def load_model(path: str | Path, expect_config: str | None = None) -> PoseModel:
                 f"{path}: the model was trained for sensor configuration {config.name} "
                 f"({', '.join(config.segments)}), not {want.name} ({', '.join(want.segments)})"
             )
-    return PoseModel(kind, config, incl, halves, dict(manifest.get("meta", {})), str(stored), baseline)
+    model = PoseModel(kind, config, incl, halves, dict(manifest.get("meta", {})), str(stored), baseline)
+    return modelcheck.check_model(model, path, manifest, arrays)
