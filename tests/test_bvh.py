@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from sparsepose.trainer.data import bvh, rigs
+from sparsepose.trainer.data import bvh, retarget, rigs
 
 from sparsepose.cli import main
 from sparsepose.core import kinematics
 from sparsepose.core import quaternion as qt
-from sparsepose.core.body import SEGMENT_INDEX
+from sparsepose.core.body import PARENTS, SEGMENT_INDEX
 from sparsepose.core.errors import SparseposeError
 
 CHAIN = """HIERARCHY
@@ -156,9 +156,9 @@ def test_human_rig_tpose_alignment_and_fk(tmp_path):
     assert b.names[m.joint["LeftUpperArm"]] == "LeftArm" and b.names[m.joint["RightLowerLeg"]] == "RightLeg"
     assert b.names[m.joint["L5"]] == "Spine" and b.names[m.joint["T8"]] == "Spine1"
     assert set(m.interp) == {"L3", "T12"}
-    ref = rigs.find_reference([(b, m, 0)])
+    ref = retarget.find_reference([(b, m, 0)])
     assert ref.kind == "tpose-frame" and ref.frame == 0
-    c = rigs.convert(b, m, ref.align)
+    c = retarget.convert(b, m, ref.align)
     assert c.up == "+Y" and c.unit == "cm"
     q0 = c.quat[0]
     for s in ("Pelvis", "L5", "T8", "Neck", "Head", "LeftUpperLeg", "RightLowerLeg", "LeftFoot", "RightToe"):
@@ -183,7 +183,7 @@ def test_human_rig_tpose_alignment_and_fk(tmp_path):
     legs = [SEGMENT_INDEX[s] for s in ("RightUpperLeg", "LeftLowerLeg", "RightFoot", "LeftToe")]
     assert err[:, legs].max() < 1e-6
     for s in ("LeftForeArm", "RightHand", "LeftToe", "RightLowerLeg"):
-        i, p = SEGMENT_INDEX[s], rigs.PARENTS[SEGMENT_INDEX[s]]
+        i, p = SEGMENT_INDEX[s], PARENTS[SEGMENT_INDEX[s]]
         np.testing.assert_allclose(fk[:, i] - fk[:, p], true[:, i] - true[:, p], atol=1e-6)
 
 
@@ -196,7 +196,7 @@ def test_zup_and_inch_units(tmp_path):
     text = human_bvh(fr, skel, ends=ends)
     b = bvh.read(_write(tmp_path, text))
     m = rigs.resolve(b)
-    c = rigs.convert(b, m, rigs.find_reference([(b, m, 0)]).align)
+    c = retarget.convert(b, m, retarget.find_reference([(b, m, 0)]).align)
     assert c.up == "+Z" and c.unit == "inch"
     assert np.degrees(qt.angle(c.quat[0, SEGMENT_INDEX["LeftLowerLeg"]])) < 1.0
     np.testing.assert_allclose(c.offsets[SEGMENT_INDEX["LeftLowerLeg"]], [0, 0, -0.45], atol=1e-4)

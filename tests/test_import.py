@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from sparsepose.trainer.data import bvh, importer, rigs
+from sparsepose.trainer.data import bvh, importer, retarget, rigs
 from test_bvh import human_bvh, human_frames
 
 from sparsepose.cli import main
@@ -70,9 +70,9 @@ def test_find_files_errors(tmp_path):
 def _fk_error_cm(path, ref=None):
     b = bvh.read(path)
     m = rigs.resolve(b)
-    drop, _ = rigs.tpose_first_frame(b, m)
-    ref = ref or rigs.find_reference([(b, m, int(drop))])
-    c = rigs.convert(b, m, ref.align, frames=slice(int(drop), None))
+    drop, _ = retarget.tpose_first_frame(b, m)
+    ref = ref or retarget.find_reference([(b, m, int(drop))])
+    c = retarget.convert(b, m, ref.align, frames=slice(int(drop), None))
     fk = kinematics.joint_positions(c.quat, c.offsets)
     err = np.linalg.norm(fk - (c.joints - c.joints[:, :1]), axis=-1) * 100
     return err, c, drop
@@ -84,8 +84,8 @@ def test_shared_cmu_fk_reproduces_joint_positions(shared_data):
     # 007_03: a prepended T-pose frame; 002_01: the RL_BoneRoot (Z-up offsets + root rotation) variant
     b7 = bvh.read(cmu / "007" / "007_03.bvh")
     m7 = rigs.resolve(b7)
-    assert m7.rig == "cc" and rigs.tpose_first_frame(b7, m7)[0]
-    ref = rigs.find_reference([(b7, m7, 1)])
+    assert m7.rig == "cc" and retarget.tpose_first_frame(b7, m7)[0]
+    ref = retarget.find_reference([(b7, m7, 1)])
     assert ref.kind == "tpose-frame"
     for f in ("007/007_03.bvh", "002/002_01.bvh", "005/005_04.bvh"):
         err, c, _ = _fk_error_cm(cmu / f, ref)

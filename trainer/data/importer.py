@@ -30,7 +30,7 @@ from sparsepose.core.errors import SparseposeError
 
 from . import bvh as bvhmod
 from . import mvnx as mvnxmod
-from . import rigs
+from . import retarget, rigs
 from .preprocess import resample
 
 SUFFIXES = (".bvh", ".mvnx")
@@ -175,7 +175,7 @@ def import_paths(paths: list[Path], subject_rule: str = "folder", rig: str = "au
             if b.frames == 0:
                 raise SparseposeError(f"{f}: BVH file has no motion frames")
             m = rigs.resolve(b, rig)
-            drop, _ = rigs.tpose_first_frame(b, m)
+            drop, _ = retarget.tpose_first_frame(b, m)
             order.append(("bvh", len(bvhs)))
             bvhs.append((f, b, m, 1 if drop else 0))
         else:
@@ -188,9 +188,9 @@ def import_paths(paths: list[Path], subject_rule: str = "folder", rig: str = "au
     groups: dict[tuple, list[int]] = {}
     for i, (_f, b, m, _s) in enumerate(bvhs):
         groups.setdefault(m.key(b), []).append(i)
-    refs: dict[tuple, rigs.Reference] = {}
+    refs: dict[tuple, retarget.Reference] = {}
     for key, idx in groups.items():
-        refs[key] = rigs.find_reference([(bvhs[i][1], bvhs[i][2], bvhs[i][3]) for i in idx])
+        refs[key] = retarget.find_reference([(bvhs[i][1], bvhs[i][2], bvhs[i][3]) for i in idx])
     # pass 2: convert
     parts: list[_Part] = []
     notes: set[str] = set()
@@ -199,7 +199,7 @@ def import_paths(paths: list[Path], subject_rule: str = "folder", rig: str = "au
         if kind == "bvh":
             f, b, m, start = bvhs[i]
             ref = refs[m.key(b)]
-            c = rigs.convert(b, m, ref.align, frames=slice(start, None))
+            c = retarget.convert(b, m, ref.align, frames=slice(start, None))
             dropped += start
             notes.update(m.notes)
             parts.append(_Part(f, c.quat, c.position, c.offsets, c.ends, nice_rate(b.frame_rate),
