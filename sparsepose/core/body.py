@@ -116,11 +116,6 @@ def children(index: int) -> list[int]:
     return [i for i, p in enumerate(PARENTS) if p == index]
 
 
-def topological_order() -> list[int]:
-    """Segments in an order where every parent precedes its children (SEGMENTS already is)."""
-    return list(range(NUM_SEGMENTS))
-
-
 @dataclass(frozen=True)
 class SensorConfiguration:
     """A set of sensed segments; the pelvis is always one of them.

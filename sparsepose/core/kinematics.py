@@ -60,6 +60,3 @@ def joint_angles(quat: np.ndarray) -> np.ndarray:
     left = np.array([name.startswith("jLeft") for name in JOINTS])
     return np.where(left[:, None], ang * _LEFT_SIGN, ang)
 
-
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi

@@ -12,7 +12,11 @@ Forward kinematics: ``G_j = G_parent · R_j`` and ``p_j = p_parent + G_parent ·
 (offset or keyed) local translation. Global rotations are returned as (w, x, y, z) quaternions that
 map joint-local coordinates to the BVH world frame.
 
-Every problem with the file raises :class:`SparseposeError` naming the file and the line.
+Every problem with the file raises :class:`SparseposeError` naming the file and the line. Bounds
+only a damaged or crafted file exceeds: at most ``MAX_JOINTS`` joints, a frame time of at least
+``1 / MAX_RATE_HZ`` seconds, finite offsets and motion values; and before the text is parsed, its
+in-memory size (about ``PARSE_BYTES_PER_BYTE`` × the file size: one Python string per number)
+is checked against the memory limit of :mod:`sparsepose.core.resources`.
 """
 
 from __future__ import annotations
@@ -23,10 +27,14 @@ from pathlib import Path
 import numpy as np
 
 from sparsepose.core import quaternion as qt
+from sparsepose.core import resources
 from sparsepose.core.errors import SparseposeError
 
 _CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 _CHANNEL_LOOKUP = {c.lower(): c for c in _CHANNEL_NAMES}
+MAX_JOINTS = 1024
+MAX_RATE_HZ = 10_000.0
+PARSE_BYTES_PER_BYTE = 12
 
 
 @dataclass
@@ -121,15 +129,19 @@ def _floats(path: str, line: int, toks: list[str], n: int, what: str) -> np.ndar
     if len(toks) != n:
         raise _err(path, line, f"{what} needs {n} numbers, found {len(toks)}")
     try:
-        return np.array([float(t) for t in toks], dtype=np.float64)
+        v = np.array([float(t) for t in toks], dtype=np.float64)
     except ValueError:
         raise _err(path, line, f"{what}: non-numeric value in {' '.join(toks)!r}") from None
+    if not np.isfinite(v).all():
+        raise _err(path, line, f"{what}: non-finite value (nan/inf) in {' '.join(toks)!r}")
+    return v
 
 
 def read(path: str | Path) -> Bvh:
     """Parse a BVH file. Raises :class:`SparseposeError` (file and line) on any malformed input."""
     path = Path(path)
     try:
+        resources.check_memory(PARSE_BYTES_PER_BYTE * path.stat().st_size, f"{path}: parsing this BVH file")
         text = path.read_text(encoding="utf-8", errors="replace")
     except OSError as exc:
         raise SparseposeError(f"{path}: cannot read ({exc.strerror or exc})") from None
@@ -177,6 +189,8 @@ def parse(text: str, path: str = "<bvh>") -> Bvh:
                 chans.append(_CHANNEL_LOOKUP[c.lower()])
             if len(set(chans)) != len(chans):
                 raise _err(path, ln, f"repeated channel in {' '.join(names)!r}")
+            if len(joints) >= MAX_JOINTS:
+                raise _err(path, jline, f"more than {MAX_JOINTS} joints in the hierarchy")
             joints.append(Joint(name, parent, offset, chans, channel_count, jline))
             channel_count += n
             stack.append(len(joints) - 1)
@@ -234,8 +248,9 @@ def parse(text: str, path: str = "<bvh>") -> Bvh:
         frame_time = float(toks[2])
     except ValueError:
         frame_time = float("nan")
-    if not np.isfinite(frame_time) or frame_time <= 0:
-        raise _err(path, ln, f"frame time {toks[2]!r} is not a positive number of seconds")
+    if not np.isfinite(frame_time) or frame_time < 1.0 / MAX_RATE_HZ:
+        raise _err(path, ln, f"frame time {toks[2]!r} is not a number of seconds >= {1.0 / MAX_RATE_HZ:g} "
+                   f"(at most {MAX_RATE_HZ:g} frames per second)")
     first = src.i  # 0-based index of the first motion line
     motion = _parse_motion(path, lines, first, n_frames, channel_count)
     return Bvh(path, joints, frame_time, motion, first_motion_line=first + 1)
@@ -285,31 +300,6 @@ def _parse_motion(path: str, lines: list[str], first: int, n_frames: int, n_chan
 
 
 # -- forward kinematics ----------------------------------------------------------------------------
-def local_rotations(bvh: Bvh, index: int, frames: slice | None = None) -> np.ndarray:
-    """(F, 4) local rotation of one joint from its rotation channels (identity without any)."""
-    j = bvh.joints[index]
-    motion = bvh.motion if frames is None else bvh.motion[frames]
-    rot = [(k, c[0].lower()) for k, c in enumerate(j.channels) if c.endswith("rotation")]
-    if not rot:
-        q = np.zeros((motion.shape[0], 4))
-        q[:, 0] = 1.0
-        return q
-    cols = [j.channel_start + k for k, _ in rot]
-    seq = "".join(a for _, a in rot)
-    return qt.from_euler(seq, np.radians(motion[:, cols]))
-
-
-def local_translations(bvh: Bvh, index: int, frames: slice | None = None) -> np.ndarray:
-    """(F, 3) local translation: the OFFSET with keyed position channels substituted."""
-    j = bvh.joints[index]
-    motion = bvh.motion if frames is None else bvh.motion[frames]
-    t = np.broadcast_to(j.offset, (motion.shape[0], 3)).copy()
-    for k, c in enumerate(j.channels):
-        if c.endswith("position"):
-            t[:, "XYZ".index(c[0])] = motion[:, j.channel_start + k]
-    return t
-
-
 def _axis_matrices(axis: str, rad: np.ndarray) -> np.ndarray:
     c, s = np.cos(rad), np.sin(rad)
     m = np.zeros(rad.shape + (3, 3))

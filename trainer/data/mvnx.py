@@ -1,7 +1,10 @@
 """Xsens MVN XML export (MVNX) reader, versions 4.x (``pos_s`` points) and 2018+ (``pos_b``).
 
-The file is streamed with :func:`xml.etree.ElementTree.iterparse`; each ``<frame>`` is read and
-then cleared, so large recordings do not build a whole tree in memory. MVN frames are already the
+The file is streamed with ``defusedxml``'s :func:`iterparse` with DTDs forbidden (so no entity
+is ever expanded: no "billion laughs", no external references); each ``<frame>`` is read and
+then cleared, so large recordings do not build a whole tree in memory. Before parsing, the
+memory the frames may need (at most about the file size as float64) is checked against the
+limit of :mod:`sparsepose.core.resources`; numbers must be finite, counts bounded. MVN frames are already the
 sparsepose convention (x forward, y left, z up; every segment frame coincides with the world frame
 in the N-pose), so segment orientations (w, x, y, z quaternions) are used as they are.
 
@@ -14,13 +17,17 @@ parent segment's point list (segment frame = N-pose world frame); leaf ends: ``p
 
 from __future__ import annotations
 
+import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import defusedxml
+import defusedxml.ElementTree as SafeET
 import numpy as np
 
 from sparsepose.core import quaternion as qt
+from sparsepose.core import resources
 from sparsepose.core.body import JOINTS, NUM_SEGMENTS, PARENTS, REFERENCE_ENDS, REFERENCE_OFFSETS, SEGMENTS
 from sparsepose.core.errors import SparseposeError
 
@@ -120,8 +127,9 @@ class Mvnx:
         return off, ends, notes
 
 
-def _origin(segment: str, pts: dict[str, np.ndarray]) -> str:
-    return "pHipOrigin" if segment == "Pelvis" and "pHipOrigin" in pts else ""
+#: Bounds only a damaged or crafted file exceeds (MVN records 23 segments at 60..240 Hz).
+MAX_SEGMENTS = 256
+MAX_RATE_HZ = 10_000.0
 
 
 def _local(tag: str) -> str:
@@ -129,11 +137,14 @@ def _local(tag: str) -> str:
 
 
 def _vec(path: str, elem: ET.Element, what: str, line: int | None) -> np.ndarray:
+    where = f"line {line}: " if line else ""
     try:
-        return np.array((elem.text or "").split(), dtype=np.float64)
+        v = np.array((elem.text or "").split(), dtype=np.float64)
     except ValueError:
-        where = f"line {line}: " if line else ""
         raise SparseposeError(f"{path}: {where}non-numeric value in <{what}>") from None
+    if not np.isfinite(v).all():
+        raise SparseposeError(f"{path}: {where}non-finite value (NaN or infinity) in <{what}>")
+    return v
 
 
 class _LineTracker:
@@ -157,6 +168,7 @@ def read(path: str | Path) -> Mvnx:
     except OSError as exc:
         raise SparseposeError(f"{path}: cannot read ({exc.strerror or exc})") from None
     with fh:
+        resources.check_memory(2 * os.fstat(fh.fileno()).st_size, f"{p}: reading this MVNX file")
         tracker = _LineTracker(fh)
         try:
             return _parse(p, tracker)
@@ -164,6 +176,10 @@ def read(path: str | Path) -> Mvnx:
             line = exc.position[0] if exc.position else tracker.line
             msg = getattr(exc, "msg", str(exc))
             raise SparseposeError(f"{p}: line {line}: malformed MVNX XML ({msg})") from None
+        except defusedxml.DefusedXmlException as exc:
+            raise SparseposeError(
+                f"{p}: line {tracker.line}: MVNX files must not contain DTDs or entity declarations ({exc})"
+            ) from None
 
 
 def _parse(p: str, tracker: _LineTracker) -> Mvnx:
@@ -181,7 +197,7 @@ def _parse(p: str, tracker: _LineTracker) -> Mvnx:
     cur_point: str | None = None
     saw_root = False
     n_frames_seen = 0
-    for event, elem in ET.iterparse(tracker, events=("start", "end")):
+    for event, elem in SafeET.iterparse(tracker, events=("start", "end"), forbid_dtd=True):
         tag = _local(elem.tag)
         if event == "start":
             if tag == "mvnx":
@@ -191,6 +207,8 @@ def _parse(p: str, tracker: _LineTracker) -> Mvnx:
                 if cur_segment is None:
                     raise SparseposeError(f"{p}: line {tracker.line}: <segment> without a label")
                 segments.append(cur_segment)
+                if len(segments) > MAX_SEGMENTS:
+                    raise SparseposeError(f"{p}: line {tracker.line}: more than {MAX_SEGMENTS} segments")
                 points[cur_segment] = {}
             elif tag == "point":
                 cur_point = elem.get("label")
@@ -254,8 +272,8 @@ def _parse(p: str, tracker: _LineTracker) -> Mvnx:
         raise SparseposeError(f"{p}: not an MVNX file (no <mvnx> root element)")
     if not segments:
         raise SparseposeError(f"{p}: MVNX file has no <segments>")
-    if rate is None or not np.isfinite(rate) or rate <= 0:
-        raise SparseposeError(f"{p}: MVNX file has no valid frameRate on <subject>")
+    if rate is None or not np.isfinite(rate) or not 0 < rate <= MAX_RATE_HZ:
+        raise SparseposeError(f"{p}: MVNX file has no valid frameRate (0 < rate <= {MAX_RATE_HZ:g} Hz) on <subject>")
     ns = len(segments)
     o = np.stack(orient) if orient else np.zeros((0, ns, 4))
     norms = np.linalg.norm(o, axis=-1)

@@ -145,12 +145,6 @@ def concat(ctx: Ctx, n: int, parts: list[tuple[float, Callable[[int], np.ndarray
     return np.concatenate([o for o in out if len(o)], axis=0) if n > 0 else np.zeros((0, C))
 
 
-def side_pose(spec: dict, side: str) -> np.ndarray:
-    """A pose written for the right side, mirrored for ``side == 'L'``."""
-    v = pose(STAND, spec)
-    return mirror(v) if side == "L" else v
-
-
 # -- gait patterns ------------------------------------------------------------------------------------------
 WALK = Pattern("walk", {
     "hip.flex": [(0, 28), (0.12, 24), (0.3, 8), (0.5, -10), (0.6, -2), (0.75, 22), (0.88, 32)],

@@ -47,11 +47,6 @@ def farthest_point(features: np.ndarray, p: int, seed: int = 0, progress: Progre
     return chosen
 
 
-def kmeanspp_seeds(features: np.ndarray, p: int, seed: int = 0) -> np.ndarray:
-    """k-means++ seeding under eq. 1 (probability proportional to the squared distance)."""
-    return quatcluster.kmeanspp(quatcluster.feature_major(features), p, np.random.default_rng(seed))
-
-
 def kmeans(features: np.ndarray, p: int, iters: int = 20, seed: int = 0, tol: float = 1e-3,
            progress: Progress | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Centres (p, S, 4) and labels (N,) of eq. 1 k-means on features (N, S, 4); see
