@@ -6,7 +6,10 @@ Outputs, in the ``--out`` folder:
   K_MAX, sensor count), the family header's name;
 * ``sp_mlp.h`` or ``sp_nns.h`` — the flash constants (weights, biases, multipliers, shifts or
   prototypes, reference quaternions, segment and sensor tables, arccos table) and the descriptors
-  and signature that ``firmware/src/sp_model.c`` exposes.
+  and the binary signature (hash bytes, per-half layer widths) that ``firmware/src/sp_model.c``
+  exposes;
+* ``sp_scheme.h`` — the integer scheme's constants (:mod:`.scheme`), the same header the firmware
+  build generates for itself, so that the folder is complete.
 
 The text depends only on the model (and the command line named in the banner), so the same model
 gives byte-identical headers.
@@ -25,9 +28,9 @@ import numpy as np
 from sparsepose.core.body import SEGMENTS
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.fileio import atomic_path
-from sparsepose.core.quantisation import QuantizedLayer
+from sparsepose.core.quantisation import MODEL_KIND_IDS, NNS_HIST_BINS, SHIFT_MAX, SHIFT_MIN, QuantizedLayer
 
-from . import golden
+from . import golden, scheme
 from .golden import IntegerHalf, IntegerModel
 
 TEMPLATE_DIR = Path(__file__).resolve().parent / "templates"
@@ -37,11 +40,6 @@ PAD_SHIFT = 40
 
 
 # --------------------------------------------------------------------------- C text helpers
-
-
-def c_ident(name: str) -> str:
-    out = "".join(ch if ch.isalnum() else "_" for ch in name)
-    return out if out and not out[0].isdigit() else "_" + out
 
 
 def c_string(s: str) -> str:
@@ -109,8 +107,8 @@ def _layer_c(prefix: str, layer: QuantizedLayer) -> LayerC:
     mult[:n_out] = layer.multiplier
     shift = np.full(op, PAD_SHIFT, dtype=np.int64)
     shift[:n_out] = layer.shift
-    if np.any(shift < 1) or np.any(shift > 62):
-        raise SparseposeError(f"{prefix}: a requantisation shift is outside 1..62")
+    if np.any(shift < SHIFT_MIN) or np.any(shift > SHIFT_MAX):
+        raise SparseposeError(f"{prefix}: a requantisation shift is outside {SHIFT_MIN}..{SHIFT_MAX}")
     return LayerC(
         prefix=prefix,
         n_in=n_in,
@@ -152,20 +150,26 @@ def workspace_sizes(im: IntegerModel) -> dict[str, int]:
         "max_outputs": max(max(h.n_outputs for h in im.halves), 1),
         "k_max": max(h.k for h in im.halves) if im.kind == "nns" else 1,
         "max_protos": max((h.proto_in.shape[0] for h in im.halves if h.proto_in is not None), default=1),
-        "hist_len": 512 if im.kind == "nns" else 1,
+        "hist_len": NNS_HIST_BINS if im.kind == "nns" else 1,
     }
 
 
-def shapes_text(im: IntegerModel) -> str:
-    parts = []
-    for h in im.halves:
-        if h.layers:
-            dims = [h.layers[0].shape[1]] + [layer.shape[0] for layer in h.layers]
-            parts.append(f"{h.half} " + "-".join(str(d) for d in dims))
-        else:
-            assert h.proto_in is not None
-            parts.append(f"{h.half} {h.proto_in.shape[0]}x({h.n_features}->{h.n_outputs}) k={h.k}")
-    return "; ".join(parts)
+def layer_dims(h: IntegerHalf) -> list[int]:
+    """MLP layer widths from input to output (e.g. [16, 250, 100, 48]); empty for NNS."""
+    if not h.layers:
+        return []
+    return [h.layers[0].shape[1]] + [layer.shape[0] for layer in h.layers]
+
+
+def hash_bytes(content_hash: str) -> bytes:
+    """The model's sha256 content hash (64 hex digits) as its 32 bytes, refusing anything else."""
+    try:
+        raw = bytes.fromhex(content_hash)
+    except ValueError:
+        raw = b""
+    if len(raw) != 32:
+        raise SparseposeError(f"model content hash {content_hash!r} is not 64 hexadecimal digits")
+    return raw
 
 
 def _half_context(h: IntegerHalf) -> dict:
@@ -185,6 +189,7 @@ def _half_context(h: IntegerHalf) -> dict:
         "input_ref": c_quats(h.input_ref),
         "output_ref": c_quats(h.output_ref),
         "layers": [_layer_c(f"{p}_l{i}", layer) for i, layer in enumerate(h.layers)],
+        "dims": layer_dims(h),
         "n_protos": 0,
         "k": h.k,
     }
@@ -205,7 +210,8 @@ def render(im: IntegerModel, command: str) -> dict[str, str]:
         "command": command,
         "hash": im.content_hash,
         "kind": im.kind,
-        "kind_id": 0 if im.kind == "mlp" else 1,
+        "kind_id": MODEL_KIND_IDS[im.kind],
+        "hash_bytes": c_values(hash_bytes(im.content_hash)),
         "config": c_string(im.config),
         "config_text": im.config,
         "sensor_segments": c_values(im.sensor_segments),
@@ -215,7 +221,6 @@ def render(im: IntegerModel, command: str) -> dict[str, str]:
         "family": family,
         "ws": ws,
         "macs": im.macs,
-        "shapes": c_string(shapes_text(im)),
         "halves": [_half_context(h) for h in im.halves],
         "k": max(h.k for h in im.halves) if im.kind == "nns" else 0,
         "n_prototypes": int(im.halves[0].proto_in.shape[0]) if im.halves[0].proto_in is not None else 0,
@@ -227,6 +232,7 @@ def render(im: IntegerModel, command: str) -> dict[str, str]:
     return {
         "sp_model.h": env.get_template("sp_model.h.j2").render(**ctx),
         family: env.get_template(f"{family}.j2").render(**ctx),
+        scheme.HEADER_NAME: scheme.render(),
     }
 
 
@@ -267,6 +273,7 @@ def render_vectors(im: IntegerModel, sensors: np.ndarray) -> str:
     return env.get_template("sp_golden_vectors.h.j2").render(
         generator=GENERATOR,
         hash=im.content_hash,
+        hash_bytes=c_values(hash_bytes(im.content_hash)),
         n=s.shape[0],
         n_sensors=s.shape[1],
         inputs=c_values(s.reshape(-1), per_line=12),

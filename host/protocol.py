@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sparsepose.core.body import NUM_SEGMENTS, SEGMENTS
+from sparsepose.core.quantisation import INFER_ERRORS, MODEL_KIND_IDS, SP_OK
 
 PROTOCOL_VERSION = 1
 HEADER_SIZE = 6
@@ -90,14 +91,9 @@ ERROR_TEXT = {
     ErrorCode.INTERNAL: "internal device error",
 }
 
-# Detail values of ERROR BAD_INPUT: the sp_infer error codes (firmware/include/sp_infer.h).
-INFER_ERROR_TEXT = {
-    -1: "a NaN-like quaternion (a component is -32768, or all four are 0)",
-    -2: "a quaternion whose norm is not 1 (within the firmware's tolerance)",
-    -3: "a quaternion component out of range",
-    -4: "a NULL pointer inside the firmware",
-}
-KIND_NAMES = {0: "mlp", 1: "nns"}
+# Detail values of ERROR BAD_INPUT: the sp_infer error codes (sparsepose.core.quantisation, C sp_scheme.h).
+INFER_ERROR_TEXT = {e.value: e.text for e in INFER_ERRORS if e.value != SP_OK}
+KIND_NAMES = {v: k for k, v in MODEL_KIND_IDS.items()}
 CYCLE_UNITS = {0: "cycles", 1: "us", 2: "instructions"}
 
 
@@ -286,9 +282,67 @@ class HalfShape:
                 "n_prototypes": self.n_prototypes, "dims": list(self.dims)}
 
 
-_INFO_FIXED = struct.Struct("<BBHI16s16s32sBBBBBB")  # 76 bytes
-_HALF = struct.Struct("<BBBBH8H")  # 22 bytes
-INFO_SIZE = _INFO_FIXED.size + 24 + 16 + 2 * _HALF.size  # 160
+@dataclass(frozen=True)
+class Field:
+    """One field of a binary payload: its name, ``struct`` code, byte offset and size."""
+
+    name: str
+    code: str
+    offset: int
+    size: int
+
+
+def layout(fields: tuple[tuple[str, str], ...]) -> tuple[struct.Struct, dict[str, Field]]:
+    """The little-endian ``struct`` and the per-field offsets and sizes of a (name, code) field list.
+
+    ``offset[i] = calcsize("<" + code[0] + ... + code[i-1])`` (``<``: no padding), so the table is
+    the only definition of the layout; ``python3 -m sparsepose.codegen.scheme`` writes the same
+    offsets into the firmware's ``sp_scheme.h`` (``SP_INFO_OFF_<NAME>``, ``SP_INFO_LEN_<NAME>``)."""
+    out: dict[str, Field] = {}
+    offset = 0
+    for name, code in fields:
+        size = struct.calcsize("<" + code)
+        out[name] = Field(name, code, offset, size)
+        offset += size
+    return struct.Struct("<" + "".join(code for _, code in fields)), out
+
+
+INFO_MAX_DIMS = 8  # layer widths per half, input first (MLP)
+INFO_SEGMENT_SLOTS = 24  # sensor segment indices, unused ones 0xFF
+
+#: The shape of one half inside INFO (docs/protocol.md 3.1).
+INFO_HALF_FIELDS: tuple[tuple[str, str], ...] = (
+    ("n_features", "B"),
+    ("n_outputs", "B"),
+    ("n_dims", "B"),
+    ("k", "B"),
+    ("n_prototypes", "H"),
+    ("dims", f"{INFO_MAX_DIMS}H"),
+)
+_HALF, INFO_HALF_LAYOUT = layout(INFO_HALF_FIELDS)
+
+#: The INFO payload, in wire order (docs/protocol.md 3.1).
+INFO_FIELDS: tuple[tuple[str, str], ...] = (
+    ("protocol_version", "B"),
+    ("flags", "B"),
+    ("max_payload", "H"),
+    ("cpu_hz", "I"),
+    ("firmware_version", "16s"),
+    ("build_target", "16s"),
+    ("model_hash", "32s"),
+    ("kind", "B"),
+    ("q_frac_bits", "B"),
+    ("n_sensors", "B"),
+    ("pelvis_inclination", "B"),
+    ("cycle_unit", "B"),
+    ("reserved", "B"),
+    ("sensor_segments", f"{INFO_SEGMENT_SLOTS}s"),
+    ("config_name", "16s"),
+    ("upper", f"{_HALF.size}s"),
+    ("lower", f"{_HALF.size}s"),
+)
+_INFO, INFO_LAYOUT = layout(INFO_FIELDS)
+INFO_SIZE = _INFO.size  # 162
 
 
 @dataclass(frozen=True)
@@ -329,42 +383,43 @@ def pack_info(info: DeviceInfo) -> bytes:
     kinds = {v: k for k, v in KIND_NAMES.items()}
     units = {v: k for k, v in CYCLE_UNITS.items()}
     idx = [SEGMENTS.index(s) for s in info.sensor_segments]
-    seg = bytes(idx + [0xFF] * (24 - len(idx)))
-    out = _INFO_FIXED.pack(
-        info.protocol_version, info.flags, info.max_payload, info.cpu_hz,
-        info.firmware_version.encode()[:16], info.build_target.encode()[:16], bytes.fromhex(info.model_hash),
-        kinds[info.kind], info.q_frac_bits, len(idx), int(info.pelvis_inclination), units[info.cycle_unit], 0,
-    ) + seg + info.config_name.encode()[:16].ljust(16, b"\x00")
+    halves = {}
     for half in ("upper", "lower"):
         h = info.halves[half]
-        dims = list(h.dims) + [0] * (8 - len(h.dims))
-        out += _HALF.pack(h.n_features, h.n_outputs, len(h.dims), h.k, h.n_prototypes, *dims)
-    return out
+        dims = list(h.dims) + [0] * (INFO_MAX_DIMS - len(h.dims))
+        halves[half] = _HALF.pack(h.n_features, h.n_outputs, len(h.dims), h.k, h.n_prototypes, *dims)
+    values = {
+        "protocol_version": info.protocol_version, "flags": info.flags, "max_payload": info.max_payload,
+        "cpu_hz": info.cpu_hz, "firmware_version": info.firmware_version.encode()[:16],
+        "build_target": info.build_target.encode()[:16], "model_hash": bytes.fromhex(info.model_hash),
+        "kind": kinds[info.kind], "q_frac_bits": info.q_frac_bits, "n_sensors": len(idx),
+        "pelvis_inclination": int(info.pelvis_inclination), "cycle_unit": units[info.cycle_unit], "reserved": 0,
+        "sensor_segments": bytes(idx + [0xFF] * (INFO_SEGMENT_SLOTS - len(idx))),
+        "config_name": info.config_name.encode()[:16], **halves,
+    }
+    return _INFO.pack(*(values[name] for name, _ in INFO_FIELDS))
 
 
 def unpack_info(payload: bytes) -> DeviceInfo:
     if len(payload) != INFO_SIZE:
         raise FrameError(ErrorCode.BAD_LENGTH, f"INFO payload of {len(payload)} bytes, expected {INFO_SIZE}")
-    (pv, flags, max_payload, cpu_hz, fw, target, digest, kind, qbits, n_sensors, pelvis_incl, unit,
-     _res) = _INFO_FIXED.unpack_from(payload, 0)
-    off = _INFO_FIXED.size
-    seg_idx = payload[off : off + 24]
-    off += 24
-    name = _cstr(payload[off : off + 16])
-    off += 16
+    v = dict(zip((name for name, _ in INFO_FIELDS), _INFO.unpack(payload), strict=True))
+    n_sensors, seg_idx = v["n_sensors"], v["sensor_segments"]
     if n_sensors > MAX_SENSORS or any(i >= NUM_SEGMENTS for i in seg_idx[:n_sensors]):
         raise FrameError(ErrorCode.BAD_LENGTH, "INFO names sensor segments that do not exist")
     halves = {}
     for half in ("upper", "lower"):
-        nf, no, nd, k, npro, *dims = _HALF.unpack_from(payload, off)
-        off += _HALF.size
-        halves[half] = HalfShape(nf, no, k, npro, tuple(dims[: min(nd, 8)]))
+        nf, no, nd, k, npro, *dims = _HALF.unpack(v[half])
+        halves[half] = HalfShape(nf, no, k, npro, tuple(dims[: min(nd, INFO_MAX_DIMS)]))
+    kind, unit = v["kind"], v["cycle_unit"]
     return DeviceInfo(
-        protocol_version=pv, max_payload=max_payload, firmware_version=_cstr(fw), build_target=_cstr(target),
-        model_hash=digest.hex(), kind=KIND_NAMES.get(kind, f"unknown({kind})"), q_frac_bits=qbits,
-        pelvis_inclination=bool(pelvis_incl), cycle_unit=CYCLE_UNITS.get(unit, f"unknown({unit})"),
-        cpu_hz=cpu_hz, sensor_segments=tuple(SEGMENTS[i] for i in seg_idx[:n_sensors]), config_name=name,
-        halves=halves, flags=flags,
+        protocol_version=v["protocol_version"], max_payload=v["max_payload"],
+        firmware_version=_cstr(v["firmware_version"]), build_target=_cstr(v["build_target"]),
+        model_hash=v["model_hash"].hex(), kind=KIND_NAMES.get(kind, f"unknown({kind})"),
+        q_frac_bits=v["q_frac_bits"], pelvis_inclination=bool(v["pelvis_inclination"]),
+        cycle_unit=CYCLE_UNITS.get(unit, f"unknown({unit})"), cpu_hz=v["cpu_hz"],
+        sensor_segments=tuple(SEGMENTS[i] for i in seg_idx[:n_sensors]), config_name=_cstr(v["config_name"]),
+        halves=halves, flags=v["flags"],
     )
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sparsepose.codegen import codegen, golden, synthetic
+from sparsepose.codegen import codegen, golden, scheme, synthetic
 
 from sparsepose.cli import main
 from sparsepose.core import quaternion as qt
@@ -50,9 +50,12 @@ def test_output_is_deterministic_and_guarded(tmp_path, small_mlp, small_nns):
             assert pa.read_bytes() == pb.read_bytes()
             guard = pa.name.upper().replace(".", "_")
             assert f"#ifndef {guard}\n#define {guard}" in text and text.rstrip().endswith(f"#endif /* {guard} */")
-            assert model.content_hash in text and "Command: cmd" in text
+            if pa.name == "sp_scheme.h":  # the model-independent scheme, as the firmware build writes it
+                assert text == scheme.render() and "sparsepose/core/quantisation.py" in text
+            else:
+                assert model.content_hash in text and "Command: cmd" in text
         family = "sp_mlp.h" if model.kind == "mlp" else "sp_nns.h"
-        assert {p.name for p in a} == {"sp_model.h", family}
+        assert {p.name for p in a} == {"sp_model.h", family, "sp_scheme.h"}
 
 
 def test_refuses_existing_files_without_force(tmp_path, small_mlp):

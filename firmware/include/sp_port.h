@@ -1,4 +1,5 @@
-/* The board port: byte I/O, a cycle/tick counter and exit. One implementation per port. */
+/* The board port: byte I/O, a cycle/tick counter, exit, the board's facts and its device link. One
+ * implementation per port (firmware/ports/<board>/, described by its board.mk). */
 #ifndef SP_PORT_H
 #define SP_PORT_H
 
@@ -11,5 +12,35 @@ void sp_port_write(const uint8_t *buf, int n);
  * see docs/budget.md), a monotonic counter (microseconds) on host. */
 uint32_t sp_port_cycles(void);
 void sp_port_exit(int code);
+
+/* Board facts, from ports/<board>/board.mk through the Makefile's -D flags (no app tests which
+ * board it runs on):
+ *   SP_BOARD_NAME        the board's name ("host", "mps2-an386", ...), INFO's build target
+ *   SP_BOARD_CPU_HZ      the clock sp_port_cycles counts (0 on host)
+ *   SP_BOARD_CYCLES_US   1 when sp_port_cycles counts microseconds (host), 0 for processor cycles */
+#define SP_PORT_CYCLES_PER_MS (SP_BOARD_CYCLES_US ? 1000u : SP_BOARD_CPU_HZ / 1000u)
+
+/* Stack high-water mark in bytes since reset (the board paints its stack); 0 where not measured. */
+uint32_t sp_port_stack_used(void);
+/* A loop of exactly 2 * n instructions on a board (SUBS/BNE), a plain count-down on host: the
+ * calibration of sp_port_cycles against instructions (app/common/sp_calib.h). */
+void sp_port_known_loop(uint32_t n);
+
+/* The device link (library part LINK: the board's BOARD_LINK_SRCS). A board has its UART; the host
+ * takes --pty/--tcp/--stdio, --link and --can-*-id from the program's arguments. */
+enum sp_port_link_kind { SP_PORT_LINK_AUTO = 0, SP_PORT_LINK_SERIAL = 1, SP_PORT_LINK_CAN = 2 };
+typedef struct {
+    uint8_t kind;       /* enum sp_port_link_kind (the values of enum sp_link_mode) */
+    uint16_t can_rx_id; /* ISO-TP identifiers the device receives / sends on */
+    uint16_t can_tx_id;
+} sp_port_link;
+#define SP_PORT_RUN (-1)      /* go on */
+#define SP_PORT_LINK_NEW (-2) /* a new client replaced the old one: drop any partial input */
+/* Open the link (link holds the defaults and gets the choice) and announce it. Returns SP_PORT_RUN,
+ * or the status the program should exit with. */
+int sp_port_link_open(int argc, char **argv, sp_port_link *link);
+/* Nothing was read: wait for input (at most 1 ms when `busy`, else up to 20 ms). Returns
+ * SP_PORT_RUN, SP_PORT_LINK_NEW, or the status the program should exit with. */
+int sp_port_link_idle(int busy);
 
 #endif /* SP_PORT_H */

@@ -66,13 +66,8 @@ static void count_error(sp_device *dev, int code)
 
 /* ---------------------------------------------------------------------------------- INFO */
 
-static int hexdigit(char c)
-{
-    if (c >= '0' && c <= '9') return c - '0';
-    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
-    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
-    return -1;
-}
+/* The INFO payload (docs/protocol.md 3.1). Every offset and size is SP_INFO_OFF_* / SP_INFO_LEN_*
+ * of the generated sp_scheme.h, derived from host/protocol.py's INFO_FIELDS table. */
 
 static void put_str(uint8_t *dst, size_t cap, const char *s)
 {
@@ -85,40 +80,17 @@ static void put_str(uint8_t *dst, size_t cap, const char *s)
     }
 }
 
-/* Layer widths of one half from the signature's shapes text ("upper 12-250-100-48; lower 12-..."):
- * the numbers after "<half> " joined by '-'. Bounded scan; n_dims = 0 if absent. */
-static uint8_t parse_dims(const char *shapes, const char *half, uint16_t dims[8])
+static void put_half(uint8_t *q, const sp_half_signature *h)
 {
-    if (shapes == NULL) {
-        return 0;
+    const uint8_t nd = h->n_dims > SP_INFO_MAX_DIMS ? (uint8_t)SP_INFO_MAX_DIMS : h->n_dims;
+    q[SP_INFO_HALF_OFF_N_FEATURES] = (uint8_t)h->n_features;
+    q[SP_INFO_HALF_OFF_N_OUTPUTS] = (uint8_t)h->n_outputs;
+    q[SP_INFO_HALF_OFF_N_DIMS] = nd;
+    q[SP_INFO_HALF_OFF_K] = (uint8_t)h->k;
+    sp_put_u16(q + SP_INFO_HALF_OFF_N_PROTOTYPES, h->n_prototypes);
+    for (uint8_t i = 0; i < nd; i++) {
+        sp_put_u16(q + SP_INFO_HALF_OFF_DIMS + 2 * i, h->dims[i]);
     }
-    size_t hl = strlen(half);
-    for (size_t i = 0; i < 256 && shapes[i] != '\0'; i++) {
-        if (strncmp(shapes + i, half, hl) != 0 || shapes[i + hl] != ' ') {
-            continue;
-        }
-        const char *p = shapes + i + hl + 1;
-        uint8_t n = 0;
-        for (size_t guard = 0; guard < 8; guard++) {
-            uint32_t v = 0;
-            int digits = 0;
-            while (*p >= '0' && *p <= '9' && digits < 6) {
-                v = v * 10u + (uint32_t)(*p - '0');
-                p++;
-                digits++;
-            }
-            if (digits == 0 || v > 0xFFFFu) {
-                break;
-            }
-            dims[n++] = (uint16_t)v;
-            if (*p != '-') {
-                break;
-            }
-            p++;
-        }
-        return n;
-    }
-    return 0;
 }
 
 static size_t build_info(sp_device *dev)
@@ -126,51 +98,30 @@ static size_t build_info(sp_device *dev)
     const sp_model_signature *sig = sp_model_signature_get();
     uint8_t *p = dev->payload;
     memset(p, 0, SP_PROTO_INFO_SIZE);
-    p[0] = (uint8_t)SP_PROTO_VERSION;
-    p[1] = 0;
-    sp_put_u16(p + 2, (uint16_t)SP_PROTO_MAX_PAYLOAD);
-    sp_put_u32(p + 4, dev->cfg.cycle_unit == SP_CYCLES_CPU ? dev->cfg.cpu_hz : 0u);
-    put_str(p + 8, 16, SP_FIRMWARE_VERSION);
-    put_str(p + 24, 16, dev->cfg.build_target);
-    for (size_t i = 0; i < 32 && sig->hash != NULL; i++) {
-        int hi = hexdigit(sig->hash[2 * i]);
-        int lo = hi < 0 ? -1 : hexdigit(sig->hash[2 * i + 1]);
-        if (hi < 0 || lo < 0) {
-            break;
-        }
-        p[40 + i] = (uint8_t)((hi << 4) | lo);
-    }
-    p[72] = (sig->kind != NULL && strcmp(sig->kind, "nns") == 0) ? SP_KIND_NNS : SP_KIND_MLP;
-    p[73] = sig->q_frac_bits;
+    p[SP_INFO_OFF_PROTOCOL_VERSION] = (uint8_t)SP_PROTO_VERSION;
+    p[SP_INFO_OFF_FLAGS] = 0;
+    sp_put_u16(p + SP_INFO_OFF_MAX_PAYLOAD, (uint16_t)SP_PROTO_MAX_PAYLOAD);
+    sp_put_u32(p + SP_INFO_OFF_CPU_HZ, dev->cfg.cycle_unit == SP_CYCLES_CPU ? dev->cfg.cpu_hz : 0u);
+    put_str(p + SP_INFO_OFF_FIRMWARE_VERSION, SP_INFO_LEN_FIRMWARE_VERSION, SP_FIRMWARE_VERSION);
+    put_str(p + SP_INFO_OFF_BUILD_TARGET, SP_INFO_LEN_BUILD_TARGET, dev->cfg.build_target);
+    memcpy(p + SP_INFO_OFF_MODEL_HASH, sig->hash, SP_INFO_LEN_MODEL_HASH);
+    p[SP_INFO_OFF_KIND] = sig->kind_id;
+    p[SP_INFO_OFF_Q_FRAC_BITS] = sig->q_frac_bits;
     uint8_t ns = sig->n_sensors > SP_PROTO_MAX_SENSORS ? SP_PROTO_MAX_SENSORS : sig->n_sensors;
-    p[74] = ns;
-    p[75] = sig->pelvis_inclination;
-    p[76] = dev->cfg.cycle_unit;
-    memset(p + 78, 0xFF, 24);
+    p[SP_INFO_OFF_N_SENSORS] = ns;
+    p[SP_INFO_OFF_PELVIS_INCLINATION] = sig->pelvis_inclination;
+    p[SP_INFO_OFF_CYCLE_UNIT] = dev->cfg.cycle_unit;
+    memset(p + SP_INFO_OFF_SENSOR_SEGMENTS, 0xFF, SP_INFO_LEN_SENSOR_SEGMENTS);
     for (uint8_t i = 0; i < ns; i++) {
-        p[78 + i] = sig->sensor_segments[i];
+        p[SP_INFO_OFF_SENSOR_SEGMENTS + i] = sig->sensor_segments[i];
     }
-    if (sig->config != NULL && strlen(sig->config) < 16) {
-        put_str(p + 102, 16, sig->config);
+    if (sig->config != NULL && strlen(sig->config) < SP_INFO_LEN_CONFIG_NAME) {
+        put_str(p + SP_INFO_OFF_CONFIG_NAME, SP_INFO_LEN_CONFIG_NAME, sig->config);
     } else {
-        put_str(p + 102, 16, "custom");
+        put_str(p + SP_INFO_OFF_CONFIG_NAME, SP_INFO_LEN_CONFIG_NAME, "custom");
     }
-    const char *halves[2] = {"upper", "lower"};
-    const uint16_t feats[2] = {sig->n_upper_features, sig->n_lower_features};
-    const uint16_t outs[2] = {sig->n_upper_out, sig->n_lower_out};
-    for (int h = 0; h < 2; h++) {
-        uint8_t *q = p + 118 + 22 * h;
-        uint16_t dims[8] = {0};
-        uint8_t nd = p[72] == SP_KIND_MLP ? parse_dims(sig->shapes, halves[h], dims) : 0;
-        q[0] = (uint8_t)feats[h];
-        q[1] = (uint8_t)outs[h];
-        q[2] = nd;
-        q[3] = (uint8_t)sig->k;
-        sp_put_u16(q + 4, sig->n_prototypes);
-        for (int i = 0; i < 8; i++) {
-            sp_put_u16(q + 6 + 2 * i, dims[i]);
-        }
-    }
+    put_half(p + SP_INFO_OFF_UPPER, &sig->halves[0]);
+    put_half(p + SP_INFO_OFF_LOWER, &sig->halves[1]);
     return SP_PROTO_INFO_SIZE;
 }
 

@@ -14,7 +14,7 @@ typedef char sp_hist_size_check[(SP_WS_HIST_LEN == SP_NNS_HIST_BINS) ? 1 : -1];
 int sp_check_quaternion(const int16_t q[4]) {
     int zero = 1;
     for (int i = 0; i < 4; i++) {
-        if (q[i] == INT16_MIN) return SP_ERR_INPUT_NAN_LIKE;
+        if (q[i] == SP_INPUT_SENTINEL) return SP_ERR_INPUT_NAN_LIKE;
         if (q[i] != 0) zero = 0;
     }
     if (zero) return SP_ERR_INPUT_NAN_LIKE;
@@ -22,9 +22,9 @@ int sp_check_quaternion(const int16_t q[4]) {
     for (int i = 0; i < 4; i++) {
         const int32_t c = q[i];
         if (c > SP_RANGE_MAX_Q14 || c < -SP_RANGE_MAX_Q14) return SP_ERR_INPUT_RANGE;
-        n2 += c * c; /* |c| <= 16547: fits */
+        n2 += c * c; /* |c| <= SP_RANGE_MAX_Q14: 4 c^2 fits */
     }
-    const int32_t dev = n2 - ((int32_t)1 << 28);
+    const int32_t dev = n2 - (int32_t)SP_PRODUCT_ONE;
     if (dev > SP_UNIT_TOL_Q28 || dev < -SP_UNIT_TOL_Q28) return SP_ERR_INPUT_NOT_UNIT;
     return SP_OK;
 }

@@ -17,8 +17,8 @@ static inline int16_t requant(int32_t acc, int32_t mult, uint8_t shift, uint8_t 
         y = r > INT32_MAX ? INT32_MAX : (r < INT32_MIN ? INT32_MIN : (int32_t)r);
     }
     if (hidden) {
-        if (y > 16384) y = 16384;
-        if (y < -16384) y = -16384;
+        if (y > SP_ACT_MAX) y = SP_ACT_MAX;
+        if (y < SP_ACT_MIN) y = SP_ACT_MIN;
         return (int16_t)y;
     }
     if (y > INT16_MAX) y = INT16_MAX;
@@ -39,7 +39,7 @@ static void requant_all(const sp_dense_layer *L, const int32_t *acc, int16_t *y)
         /* every shift >= 33 (typical: weight scales below 2^-2): the rounding bit lies in the high
          * word of the 64-bit product, so one SMULL and two shifts give the exact result;
          * out_pad is a multiple of 4, so 4 outputs per iteration */
-        const int32_t lo = L->hidden ? -16384 : INT16_MIN, hi_lim = L->hidden ? 16384 : INT16_MAX;
+        const int32_t lo = L->hidden ? SP_ACT_MIN : INT16_MIN, hi_lim = L->hidden ? SP_ACT_MAX : INT16_MAX;
         for (int o = 0; o < n; o += 4) {
             for (int r = 0; r < 4; r++) {
                 const int32_t hi = (int32_t)(((int64_t)acc[o + r] * mult[o + r]) >> 32);

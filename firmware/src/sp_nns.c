@@ -79,11 +79,11 @@ void sp_nns_weights(const int32_t *dist, const uint16_t *sel, uint16_t k, int32_
     uint64_t total = 0;
     for (int l = 0; l < k; l++) total += (uint64_t)(dmax - dist[sel[l]]);
     if (total == 0) {
-        for (int l = 0; l < k; l++) w[l] = (uint16_t)((1u << 15) / k);
+        for (int l = 0; l < k; l++) w[l] = (uint16_t)(SP_NNS_WEIGHT_ONE / k);
         return;
     }
     for (int l = 0; l < k; l++) {
-        const uint64_t num = ((uint64_t)(dmax - dist[sel[l]]) << 15) + total / 2;
+        const uint64_t num = ((uint64_t)(dmax - dist[sel[l]]) << SP_NNS_WEIGHT_BITS) + total / 2;
         /* the same quotient with the hardware 32-bit divider whenever it fits (the usual case) */
         if ((num >> 32) == 0 && (total >> 32) == 0) {
             w[l] = (uint16_t)((uint32_t)num / (uint32_t)total);
@@ -111,5 +111,5 @@ void sp_nns_blend(const int16_t *proto_out, uint8_t n_outputs, const uint16_t *s
             acc[4 * o + 3] += s * q[3];
         }
     }
-    for (uint32_t i = 0; i < stride; i++) y[i] = sp_sat16(((int64_t)acc[i] + (1 << 14)) >> 15);
+    for (uint32_t i = 0; i < stride; i++) y[i] = sp_sat16(((int64_t)acc[i] + SP_NNS_WEIGHT_ROUND) >> SP_NNS_WEIGHT_BITS);
 }

@@ -34,7 +34,7 @@ static void test_isqrt(void) {
 }
 
 static void test_qmul(void) {
-    const int16_t id[4] = {16384, 0, 0, 0};
+    const int16_t id[4] = {SP_Q_ONE, 0, 0, 0};
     int16_t q[4] = {11585, 11585, 0, 0}, out[4];
     sp_qmul(id, q, out);
     CHECK(memcmp(out, q, sizeof out) == 0);
@@ -54,7 +54,7 @@ static void test_normalize(void) {
     const int16_t zero[4] = {0, 0, 0, 0};
     int16_t out[4];
     sp_normalize(zero, out);
-    CHECK(out[0] == 16384 && out[1] == 0 && out[2] == 0 && out[3] == 0);
+    CHECK(out[0] == SP_Q_ONE && out[1] == 0 && out[2] == 0 && out[3] == 0);
     for (int i = 0; i < 2000; i++) {
         int16_t y[4];
         for (int c = 0; c < 4; c++) y[c] = (int16_t)rnd_range(-32768, 32767);
@@ -62,16 +62,16 @@ static void test_normalize(void) {
         int64_t n2 = 0;
         for (int c = 0; c < 4; c++) n2 += (int64_t)out[c] * out[c];
         /* unit within the Q14 rounding (4 components, each within 1 + relative norm error) */
-        CHECK(n2 > (1 << 28) - (1 << 18) && n2 < (1 << 28) + (1 << 18));
+        CHECK(n2 > SP_PRODUCT_ONE - (1 << 18) && n2 < SP_PRODUCT_ONE + (1 << 18));
         for (int c = 0; c < 4; c++) CHECK((out[c] >= 0) == (y[c] >= 0) || out[c] == 0);
     }
 }
 
 static void test_inclination(void) {
-    const int16_t id[4] = {16384, 0, 0, 0};
+    const int16_t id[4] = {SP_Q_ONE, 0, 0, 0};
     int16_t out[4];
     sp_inclination(id, out);
-    CHECK(out[0] == 16384 && out[1] == 0 && out[2] == 0 && out[3] == 0);
+    CHECK(out[0] == SP_Q_ONE && out[1] == 0 && out[2] == 0 && out[3] == 0);
     const int16_t yaw90[4] = {11585, 0, 0, 11585}; /* pure heading: inclination = identity */
     sp_inclination(yaw90, out);
     CHECK(out[0] >= 16380 && out[3] >= -4 && out[3] <= 4);
@@ -108,7 +108,7 @@ static void make_layer(sp_dense_layer *L, int hidden, int small_shifts) {
                 if (perm[k] == j) b = k;
             w_inter[((g * (IN_PAD / 4) + c) * 4 + r) * 4 + b] = w_plain[o][i];
         }
-    for (int i = 0; i < IN_PAD; i++) x_in[i] = i < N_IN ? (int16_t)rnd_range(-16384, 16384) : 0;
+    for (int i = 0; i < IN_PAD; i++) x_in[i] = i < N_IN ? (int16_t)rnd_range(SP_ACT_MIN, SP_ACT_MAX) : 0;
     uint8_t mn = 255;
     for (int o = 0; o < OUT_PAD; o++) mn = shift[o] < mn ? shift[o] : mn;
     const sp_dense_layer l = {N_IN, N_OUT, IN_PAD, OUT_PAD, w_inter, bias, mult, shift, (uint8_t)hidden, mn};
@@ -119,7 +119,7 @@ static int16_t reference_output(int o, int hidden) {
     int64_t acc = bias[o];
     for (int i = 0; i < N_IN; i++) acc += (int64_t)x_in[i] * w_plain[o][i];
     const int64_t y = ((int64_t)acc * mult[o] + ((int64_t)1 << (shift[o] - 1))) >> shift[o];
-    const int64_t lo = hidden ? -16384 : INT16_MIN, hi = hidden ? 16384 : INT16_MAX;
+    const int64_t lo = hidden ? SP_ACT_MIN : INT16_MIN, hi = hidden ? SP_ACT_MAX : INT16_MAX;
     return (int16_t)(y < lo ? lo : (y > hi ? hi : y));
 }
 
@@ -163,7 +163,7 @@ static void test_nns_select(void) {
     /* a monotone stand-in table (not the real arccos): selection only needs an order */
     for (int i = 0; i < SP_ANGLE_TABLE_LEN; i++) table[i] = (uint16_t)(i * 50);
     int16_t x[NF * 4] __attribute__((aligned(4)));
-    for (int i = 0; i < NF * 4; i++) x[i] = (int16_t)rnd_range(-16384, 16384);
+    for (int i = 0; i < NF * 4; i++) x[i] = (int16_t)rnd_range(-SP_Q_ONE, SP_Q_ONE);
     for (int i = 0; i < NP * NF * 4; i++) protos[i] = (int16_t)((rnd() & 7) * 2048 - 8192); /* many ties */
     for (int k = 1; k <= NP; k += 37) {
         int32_t dmax;
@@ -194,10 +194,10 @@ static void test_nns_select(void) {
 static void test_angle_lookup(void) {
     /* the angle lookup is monotone and exact at the knots */
     for (int i = 0; i < SP_ANGLE_TABLE_LEN; i++) table[i] = (uint16_t)i;
-    CHECK(sp_angle_q13(1u << 28, table) == 0);
-    CHECK(sp_angle_q13((1u << 28) - 5u, table) == 5);
+    CHECK(sp_angle_q13((uint32_t)SP_PRODUCT_ONE, table) == 0);
+    CHECK(sp_angle_q13((uint32_t)SP_PRODUCT_ONE - 5u, table) == 5);
     int32_t prev = 1 << 30;
-    for (uint32_t d = 0; d <= (1u << 28); d += (1u << 14) + 7u) {
+    for (uint32_t d = 0; d <= (uint32_t)SP_PRODUCT_ONE; d += (uint32_t)SP_Q_ONE + 7u) {
         const int32_t a = sp_angle_q13(d, table);
         CHECK(a <= prev);
         prev = a;

@@ -17,7 +17,7 @@ int main(void) {
     sp_port_init();
     const sp_model_signature *sig = sp_model_signature_get();
     int bad = 0;
-    if (strcmp(sig->hash, SP_GV_HASH) != 0 || sig->n_sensors != SP_GV_SENSORS) {
+    if (memcmp(sig->hash, sp_gv_hash, sizeof sp_gv_hash) != 0 || sig->n_sensors != SP_GV_SENSORS) {
         sp_print("golden: vectors are for another model\n");
         sp_port_exit(100);
     }

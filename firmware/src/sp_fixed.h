@@ -5,12 +5,7 @@
 
 #include <stdint.h>
 
-#define SP_ANGLE_SEG_BITS 4
-#define SP_ANGLE_MIN_EXP 4
-#define SP_ANGLE_MAX_EXP 28
-#define SP_ANGLE_INTERP_BITS 12
-#define SP_ANGLE_KNOTS 17
-#define SP_ANGLE_TABLE_LEN (16 + (SP_ANGLE_MAX_EXP - SP_ANGLE_MIN_EXP + 1) * SP_ANGLE_KNOTS)
+#include "sp_scheme.h" /* SP_Q_*, SP_PRODUCT_*, SP_INCL_*, SP_ANGLE_* (generated) */
 
 int16_t sp_sat16(int64_t v);
 /* out = a (x) b: exact Q28 sums, round half up to Q14, int16 saturation. out may alias a or b. */

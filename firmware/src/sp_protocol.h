@@ -53,7 +53,7 @@ enum sp_proto_error {
     SP_PERR_INTERNAL = 10
 };
 
-#define SP_PROTO_INFO_SIZE 162u
+/* SP_PROTO_INFO_SIZE and the INFO field offsets are in the generated sp_scheme.h (host/protocol.py). */
 #define SP_PROTO_POSE_SIZE (4u + SP_PROTO_POSE_SEGMENTS * 8u)   /* 188 */
 #define SP_PROTO_STREAM_POSE_SIZE (4u + SP_PROTO_POSE_SIZE)    /* 192 */
 #define SP_PROTO_STREAM_STATS_SIZE 24u

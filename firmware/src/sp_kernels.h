@@ -4,6 +4,7 @@
 
 #include <stdint.h>
 
+#include "sp_scheme.h" /* SP_ACT_*, SP_NNS_* (generated) */
 #include "sp_simd.h"
 #include "sp_types.h"
 
@@ -25,8 +26,6 @@ int sp_dense_is_simd(void);
  * hist: SP_NNS_HIST_BINS scratch, sel: k indices (ascending index order). Writes the k-th smallest
  * distance to *dmax and the nearest prototype (lowest index among equals) to *nearest.
  * Distances must stay below 2^18 (codegen allows at most 10 feature quaternions). Returns k used. */
-#define SP_NNS_HIST_BITS 9
-#define SP_NNS_HIST_BINS (1 << SP_NNS_HIST_BITS)
 int sp_nns_select(const int16_t *x, uint8_t n_features, const int16_t *protos, uint16_t n_protos, uint16_t k,
                   const uint16_t *angle_table, int32_t *dist, uint16_t *hist, uint16_t *sel, int32_t *dmax,
                   uint16_t *nearest);
