@@ -66,10 +66,13 @@ def _features(samples: HalfSamples, inputs: np.ndarray, ref: np.ndarray) -> np.n
 
 
 def _train_mlp_half(samples: HalfSamples, in_ref: np.ndarray, out_ref: np.ndarray, opts: TrainOptions,
-                    recipe: Recipe, progress: Progress) -> tuple[HalfModel, dict]:
+                    recipe: Recipe, n_clean: int, progress: Progress) -> tuple[HalfModel, dict]:
+    """``n_clean``: the first rows are the recording itself, the rest augmented copies; early stopping
+    validates on the recording's rows of the validation subjects only."""
     n = len(samples)
     y = to_reference(samples.outputs, out_ref).reshape(n, -1)
     tr, va = validation_split(samples.subject, opts.seed)
+    va = va[va < n_clean]
     x_clean = _features(samples, samples.inputs, in_ref).reshape(n, -1)
     heading = max(opts.augment_heading_deg, recipe.heading_deg)
     noise = NoiseModel(heading_deg=heading) if heading > 0 else None
@@ -157,7 +160,7 @@ def train(ds: Dataset, config: SensorConfiguration, opts: TrainOptions,
         if not layout.outputs:
             hm, info = HalfModel(layout, in_ref, out_ref), {"note": "no unsensed segments"}
         elif learner.kind == "mlp":
-            hm, info = _train_mlp_half(samples, in_ref, out_ref, opts, recipe, report.prefixed(half))
+            hm, info = _train_mlp_half(samples, in_ref, out_ref, opts, recipe, len(frames), report.prefixed(half))
         else:
             hm, info = _train_nns_half(samples, in_ref, out_ref, opts, report.prefixed(half))
         info["seconds"] = time.perf_counter() - t_half
