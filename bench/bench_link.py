@@ -2,9 +2,12 @@
 
     python bench/bench_link.py [--model M.spz] [--n 300] [--json]
 
-Builds the device app (host and, if the toolchain is there, mps2-an386 under qemu), then per link
-measures PING (16-byte payload) and INFER round trips in one process. Without --model a tiny MLP
-is trained on the toy generator (a few seconds). The figures go in docs/protocol.md section 7.
+Builds the device app (host and, if the toolchain is there, mps2-an386 under qemu) and the
+in-process device (inproc://), then per link measures PING (16-byte payload) and INFER round trips
+in one process. The host SLCAN link runs twice, with python-can's stock ``slcanBus`` (one byte per
+read) and with ``FastSlcanBus`` (what is waiting per read), so their ratio comes from one run.
+Without --model a tiny MLP is trained on the toy generator (a few seconds). The figures go in
+docs/protocol.md section 7.
 """
 
 from __future__ import annotations
@@ -20,6 +23,8 @@ import numpy as np
 from sparsepose.host import emulator
 from sparsepose.host.client import DeviceClient
 from sparsepose.host.transports import open_transport
+from sparsepose.host.transports.can import CanTransport
+from sparsepose.host.transports.inproc import InprocDevice, InprocTransport, library_for
 
 
 def tiny_model(folder: Path) -> Path:
@@ -65,20 +70,32 @@ def main() -> None:
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="sparsepose-bench-"))
     model = Path(args.model) if args.model else tiny_model(work)
-    runs = [("host", "serial", False), ("host", "serial", True), ("host", "can", True)]
+    # (target, link, tcp, variant): variant "stock" = python-can's own slcanBus
+    runs = [("host", "serial", False, ""), ("host", "serial", True, ""), ("host", "can", True, "stock"),
+            ("host", "can", True, "")]
     if shutil.which("qemu-system-arm") and shutil.which("arm-none-eabi-gcc"):
-        runs += [("mps2-an386", "serial", True), ("mps2-an386", "can", True)]
+        runs += [("mps2-an386", "serial", True, ""), ("mps2-an386", "can", True, "")]
     results = []
-    for target, link, tcp in runs:
+    lib = library_for(model, work / "build")
+    client = DeviceClient(InprocTransport(InprocDevice(lib), url=f"inproc://{model}"), timeout=3.0)
+    results.append({"link": "in-process (inproc://, ctypes)", **measure(client, args.n)})
+    client.close()
+    for target, link, tcp, variant in runs:
         binary = emulator.build_device(model, target, work / "build")
         with emulator.start_device(binary, target, link, tcp=tcp) as dev:
-            client = DeviceClient(open_transport(dev.url), timeout=3.0)
+            if link == "can":
+                transport = CanTransport("slcan", dev.serial_url, fast_slcan=variant != "stock")
+            else:
+                transport = open_transport(dev.url)
+            client = DeviceClient(transport, timeout=3.0)
             try:
                 r = measure(client, args.n if link == "serial" else max(50, args.n // 4))
             finally:
                 client.close()
-        name = f"{target} {link} ({'qemu tcp' if target != 'host' else ('tcp' if tcp else 'pty')})"
-        results.append({"link": name, **r})
+        where = "qemu tcp" if target != "host" else ("tcp" if tcp else "pty")
+        if link == "can":
+            where += ", stock python-can slcanBus" if variant == "stock" else ", FastSlcanBus"
+        results.append({"link": f"{target} {link} ({where})", **r})
     if args.json:
         print(json.dumps(results, indent=1))
         return

@@ -1,6 +1,8 @@
 """End to end over the real firmware binaries: verify over a pty, over SLCAN + ISO-TP, and the
-Cortex-M4 build under qemu over TCP; plus fault injection. Each test is bounded in time; the
-toolchains are skipped cleanly when missing (CI installs them)."""
+Cortex-M4 build under qemu over TCP; plus the device's handling of faults and streams, on the
+in-process device (the same device code as a library, inproc://) where no process or port is
+needed. Each test is bounded in time; the toolchains are skipped cleanly when missing (CI installs
+them)."""
 
 from __future__ import annotations
 
@@ -160,7 +162,21 @@ def test_verify_refuses_another_model(tiny: dict, host_binary: Path, tmp_path: P
 # ------------------------------------------------------------------------------------------ faults
 
 @pytest.fixture()
-def device(host_binary: Path):
+def device(tiny: dict):
+    """A client on a fresh in-process device (the real device code, no process; inproc://)."""
+    _need("make", "gcc")
+    import link_fixtures as testing
+    from sparsepose.host.transports.inproc import InprocDevice, InprocTransport
+
+    lib = testing.inproc_library(tiny["model"], tiny["root"])
+    client = DeviceClient(InprocTransport(InprocDevice(lib), url=f"inproc://{tiny['model']}"), timeout=1.0,
+                          retries=2)
+    yield None, client
+    client.close()
+
+
+@pytest.fixture()
+def tcp_device(host_binary: Path):
     with emulator.start_device(host_binary, "host", "serial", tcp=True) as dev:
         client = DeviceClient(open_transport(dev.url), timeout=1.0, retries=2)
         yield dev, client
@@ -251,10 +267,9 @@ def test_silent_device_times_out_bounded(host_binary: Path) -> None:
 def test_reset_mid_stream_is_noticed_and_recovered(device) -> None:
     from sparsepose.host.stream import run_stream
 
-    dev, c = device
+    _, c = device
     info = c.hello()
     sensors = np.repeat(_identity(info.n_sensors)[None], 30, axis=0)
-    # a second connection is not possible on the TCP link; reset through the same client first
     c.stream_start(100)
     c.reset()  # the device forgets the stream
     with pytest.raises(DeviceRejected, match="NOT_STREAMING"):
@@ -277,8 +292,8 @@ def test_stream_counts_dropped_frames(device) -> None:
     assert st == {"received": 5, "answered": 5, "dropped": 3, "out_of_order": 1, "bad_input": 0, "last_index": 6}
 
 
-def test_link_closing_is_reported_and_device_keeps_serving(device) -> None:
-    dev, c = device
+def test_link_closing_is_reported_and_device_keeps_serving(tcp_device) -> None:
+    dev, c = tcp_device
     c.hello()
     c.transport.send_bytes(P.encode_frame(P.MsgType.PING, 5, b"x")[:4])  # half a frame, then hang up
     c.close()

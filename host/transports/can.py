@@ -29,7 +29,8 @@ RAW_ERROR_ID = 0x141
 
 class CanTransport(Transport):
     def __init__(self, interface: str, channel: str, bitrate: int = 500000, tx_id: int = DEFAULT_TX_ID,
-                 rx_id: int = DEFAULT_RX_ID, open_timeout: float = 5.0) -> None:
+                 rx_id: int = DEFAULT_RX_ID, open_timeout: float = 5.0, fast_slcan: bool = True) -> None:
+        """``fast_slcan``: for ``slcan``, read what is waiting (slcan.FastSlcanBus), not byte by byte."""
         super().__init__()
         for name, value in (("--can-tx-id", tx_id), ("--can-rx-id", rx_id)):
             if not 0 <= value <= 0x7FF:
@@ -43,7 +44,12 @@ class CanTransport(Transport):
         deadline = time.monotonic() + open_timeout
         while True:
             try:
-                self.bus = can.Bus(interface=interface, channel=channel, **kwargs)
+                if interface == "slcan" and fast_slcan:
+                    from .slcan import FastSlcanBus
+
+                    self.bus = FastSlcanBus(channel=channel, **kwargs)
+                else:
+                    self.bus = can.Bus(interface=interface, channel=channel, **kwargs)
                 break
             except (can.CanError, OSError, ValueError, ImportError) as exc:
                 if time.monotonic() > deadline or isinstance(exc, ImportError):
