@@ -21,6 +21,8 @@ from collections.abc import Callable
 from dataclasses import asdict, replace
 from pathlib import Path
 
+import numpy as np
+
 from sparsepose.core import dataset
 from sparsepose.core.body import sensor_configuration
 from sparsepose.core.dataset import Dataset
@@ -37,6 +39,7 @@ from .train import TrainOptions, train
 STEPS: dict[str, Callable[[Recipe], Recipe]] = {
     "mirror": lambda r: replace(r, mirror=True),
     "tilt": lambda r: replace(r, tilt_copies=1, tilt_pitch_deg=10.0, tilt_roll_deg=3.0),
+    "tilt-wide": lambda r: replace(r, tilt_copies=2, tilt_pitch_deg=20.0, tilt_roll_deg=5.0),
     "mount": lambda r: replace(r, mount_deg=3.0),
     "heading": lambda r: replace(r, heading_deg=5.0),
 }
@@ -51,6 +54,17 @@ def load_at_rate(path: str, max_rate: float = 30.0) -> Dataset:
 
 def trials_of(ds: Dataset, subjects: set[str]) -> list[int]:
     return [i for i, t in enumerate(ds.trials) if ds.subjects[t.subject] in subjects]
+
+
+def thin_trials(ds: Dataset, max_frames: int, seed: int = 0) -> Dataset:
+    """Whole trials of ``ds`` in a seeded random order until ``max_frames`` are reached."""
+    keep, n = [], 0
+    for i in np.random.default_rng(seed).permutation(len(ds.trials)):
+        if n >= max_frames:
+            break
+        keep.append(int(i))
+        n += ds.trials[i].frames
+    return ds.select_trials(sorted(keep))
 
 
 def _stride(frames: int, cap: int | None) -> int:
@@ -90,6 +104,13 @@ def outer_fold(ds: Dataset, test: str, args: argparse.Namespace, extra: Dataset 
                log: Callable[[str], None]) -> dict:
     rest = [s for s in ds.subjects if s != test]
     recipe, steps = Recipe(), []
+    if args.fixed:
+        outer = {k: fit_and_score(ds, set(rest), {test}, recipes.resolve(k).recipe, args.config,
+                                  args.max_train_frames, None, args.seed) for k in ("mlp", "best")}
+        outer = {"paper": outer["mlp"], "best": outer["best"]}
+        log(f"[{test}] outer paper {outer['paper']['cm']:.2f}, best {outer['best']['cm']:.2f}, "
+            f"baseline {outer['paper']['baseline_cm']:.2f} cm")
+        return {"test": test, "outer": outer}
     best = inner_score(ds, rest, recipe, args, None)
     tried = [{"recipe": "paper", "inner_cm": best, "kept": True}]
     log(f"[{test}] inner paper {best:.2f} cm")
@@ -127,13 +148,17 @@ def pooled(folds: list[dict], key: str, field: str = "cm") -> float:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python3 -m sparsepose.trainer.models.recipe_cv", description=__doc__)
     p.add_argument("--data", required=True)
-    p.add_argument("--extra", default=None, help="a dataset added to every training set (never tested)")
+    p.add_argument("--extra", action="append", default=[],
+                   help="a dataset for the 'extra' step, added to the training sets (never tested; repeatable)")
+    p.add_argument("--extra-max-frames", type=int, default=8_000, help="whole trials of each --extra up to this")
     p.add_argument("--config", default="D")
     p.add_argument("--steps", default="mirror,tilt,mount,heading", help="candidate steps, in order (and 'extra')")
     p.add_argument("--inner-folds", type=int, default=3)
     p.add_argument("--max-folds", type=int, default=None, help="only the first N outer folds")
     p.add_argument("--max-train-frames", type=int, default=20_000)
     p.add_argument("--inner-max-train-frames", type=int, default=8_000)
+    p.add_argument("--fixed", action="store_true",
+                   help="no selection: only the paper's MLP and the `best` learner on the outer folds")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="results JSON")
     args = p.parse_args(argv)
@@ -143,9 +168,11 @@ def main(argv: list[str] | None = None) -> int:
         if unknown:
             raise SparseposeError(f"unknown step(s) {', '.join(unknown)}; steps are {', '.join(STEPS)}, extra")
         ds = load_at_rate(args.data)
-        extra = load_at_rate(args.extra) if args.extra else None
-        if extra is not None and abs(extra.frame_rate - ds.frame_rate) > 1e-6:
-            raise SparseposeError(f"--extra is at {extra.frame_rate:g} Hz, --data at {ds.frame_rate:g} Hz")
+        extras = [thin_trials(load_at_rate(e), args.extra_max_frames, args.seed) for e in args.extra]
+        for e, x in zip(args.extra, extras, strict=True):
+            if abs(x.frame_rate - ds.frame_rate) > 1e-6:
+                raise SparseposeError(f"--extra {e} is at {x.frame_rate:g} Hz, --data at {ds.frame_rate:g} Hz")
+        extra = dataset.concatenate(extras) if extras else None
         t0 = time.perf_counter()
         folds = []
         for test in ds.subjects[: args.max_folds]:
@@ -155,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     result = {"command": "python3 -m sparsepose.trainer.models.recipe_cv " + " ".join(sys.argv[1:]),
               "data": args.data, "extra": args.extra, "config": args.config, "folds": folds,
-              "pooled_cm": {k: pooled(folds, k) for k in ("paper", "chosen", "best")},
+              "pooled_cm": {k: pooled(folds, k) for k in folds[0]["outer"]},
               "pooled_baseline_cm": pooled(folds, "paper", "baseline_cm"),
               "seconds": time.perf_counter() - t0}
     Path(args.out).write_text(json.dumps(result, indent=1))
