@@ -57,7 +57,7 @@ static void test_normalize(void) {
     CHECK(out[0] == SP_Q_ONE && out[1] == 0 && out[2] == 0 && out[3] == 0);
     for (int i = 0; i < 2000; i++) {
         int16_t y[4];
-        for (int c = 0; c < 4; c++) y[c] = (int16_t)rnd_range(-32768, 32767);
+        for (int c = 0; c < 4; c++) y[c] = (int16_t)rnd_range(INT16_MIN, INT16_MAX);
         sp_normalize(y, out);
         int64_t n2 = 0;
         for (int c = 0; c < 4; c++) n2 += (int64_t)out[c] * out[c];
@@ -164,7 +164,7 @@ static void test_nns_select(void) {
     for (int i = 0; i < SP_ANGLE_TABLE_LEN; i++) table[i] = (uint16_t)(i * 50);
     int16_t x[NF * 4] __attribute__((aligned(4)));
     for (int i = 0; i < NF * 4; i++) x[i] = (int16_t)rnd_range(-SP_Q_ONE, SP_Q_ONE);
-    for (int i = 0; i < NP * NF * 4; i++) protos[i] = (int16_t)((rnd() & 7) * 2048 - 8192); /* many ties */
+    for (int i = 0; i < NP * NF * 4; i++) protos[i] = (int16_t)((rnd() & 7) * (SP_Q_ONE / 8) - SP_Q_ONE / 2); /* many ties */
     for (int k = 1; k <= NP; k += 37) {
         int32_t dmax;
         uint16_t nearest;
