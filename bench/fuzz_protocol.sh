@@ -6,9 +6,9 @@
 # 1. fuzz_frame: the input side alone (frame receiver/parser, SLCAN, ISO-TP), SECONDS.
 # 2. with MODEL_DIR (a folder written by `sparsepose codegen MODEL --out DIR`): fuzz_device, the
 #    whole device side with that real model linked in (dispatcher, sp_infer, serial and CAN links,
-#    raw CAN streaming; invariants in firmware/fuzz/device/fuzz_device.c), DEVICE_SECONDS. It is
-#    built through the firmware Makefile (HOST_CC=clang SANITIZE=1), so it compiles exactly the
-#    sources the device app does.
+#    raw CAN streaming; invariants in firmware/fuzz/device/fuzz_device.c), DEVICE_SECONDS.
+# Both are built through the firmware Makefile (APP=fuzz/frame, APP=fuzz/device; HOST_CC=clang
+# SANITIZE=1), so they compile exactly the library parts (firmware/sources.mk) the device app does.
 # Exit 0 when no crash was found; a crash leaves its input in WORKDIR (crash-*), non-zero exit.
 set -euo pipefail
 SECONDS_TO_RUN="${1:-60}"
@@ -30,15 +30,18 @@ run_fuzzer() { # name seconds corpus
 }
 
 # ---------------------------------------------------------------- build (both at once)
+fw_make() { # app build-dir [make args...]
+  local app="$1" build="$2"
+  shift 2
+  make -s -C "$FW" TARGET=host HOST_CC="$CLANG" SANITIZE=1 OPT=-O1 APP="$app" BUILD="$build" "$@"
+}
 if [ -n "$MODEL_DIR" ]; then
   [ -f "$MODEL_DIR/sp_model.h" ] || { echo "fuzz_protocol: $MODEL_DIR has no sp_model.h" >&2; exit 3; }
-  make -s -j2 -C "$FW" TARGET=host HOST_CC="$CLANG" SANITIZE=1 OPT=-O1 APP=fuzz_device \
-    APP_DIR="$FW/fuzz/device" MODEL_DIR="$(cd "$MODEL_DIR" && pwd)" BUILD="$WORK/device-build" &
+  fw_make fuzz/device "$WORK/device-build" MODEL_DIR="$(cd "$MODEL_DIR" && pwd)" &
   MAKE_PID=$!
 fi
-"$CLANG" -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all \
-  -Wall -Wextra -Werror -I"$FW/include" "$FW/fuzz/fuzz_frame.c" "$FW/src/crc16.c" "$FW/src/cobs.c" \
-  "$FW/src/protocol.c" "$FW/src/isotp.c" "$FW/src/slcan.c" -o "$WORK/fuzz_frame"
+fw_make fuzz/frame "$WORK/frame-build" || { echo "fuzz_protocol: building fuzz_frame failed" >&2; exit 3; }
+cp "$WORK/frame-build/frame" "$WORK/fuzz_frame"
 if [ -n "$MODEL_DIR" ]; then
   wait "$MAKE_PID" || { echo "fuzz_protocol: building fuzz_device failed" >&2; exit 3; }
 fi
@@ -53,7 +56,7 @@ echo "fuzz_protocol: fuzz_frame: no crash in ${SECONDS_TO_RUN}s"
 
 # ---------------------------------------------------------------- 2. the device with a model
 [ -n "$MODEL_DIR" ] || { echo "fuzz_protocol: no crash (work dir $WORK)"; exit 0; }
-cp "$WORK/device-build/fuzz_device" "$WORK/fuzz_device"
+cp "$WORK/device-build/device" "$WORK/fuzz_device"
 # Seeds in the harness's record format (fuzz_device.c, build_request/raw_can_frame): identity
 # quaternions, one per sensor (as many as the model has; the fuzzer adapts the rest).
 N="$(sed -n 's/^#define SP_N_SENSORS \([0-9]*\).*/\1/p' "$MODEL_DIR/sp_model.h")"

@@ -17,8 +17,6 @@ stack, and the per-function ``-fstack-usage`` numbers are reported beside it.
 from __future__ import annotations
 
 import json
-import re
-import shutil
 import subprocess
 import tempfile
 from dataclasses import asdict, dataclass
@@ -299,11 +297,3 @@ def format_report(r: dict) -> str:
                      f"{'yes' if e['fits'] else 'NO'}")
     return "\n".join(lines)
 
-
-def parse_ticks_line(line: str) -> int:
-    m = re.search(r"ticks=(\d+)", line)
-    return int(m.group(1)) if m else 0
-
-
-def toolchain_available() -> bool:
-    return build.have_arm_toolchain() and shutil.which("arm-none-eabi-size") is not None

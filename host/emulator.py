@@ -1,8 +1,12 @@
 """Emulated devices: build the device app for a model (codegen + the firmware Makefile) and run it.
 
 * ``host``: the native binary, on a pseudo-terminal (serial link) or a TCP port on 127.0.0.1;
-* ``mps2-an386``: the Cortex-M4 image under ``qemu-system-arm -M mps2-an386`` with the UART on
-  ``-serial tcp:127.0.0.1:PORT,server=on,wait=on,nodelay=on`` (Nagle off, as on the host links).
+* every emulated board (``firmware/ports/<board>/board.mk`` with a qemu machine, e.g. ``mps2-an386``):
+  its image under qemu (the command line of :func:`sparsepose.codegen.build.qemu_command`) with
+  the UART on ``-serial tcp:127.0.0.1:PORT,server=on,wait=on,nodelay=on`` (Nagle off, as on the
+  host links).
+
+Building goes through the one make wrapper, :func:`sparsepose.codegen.build.make`.
 
 ``--link can`` makes the device speak SLCAN + ISO-TP on the same line (docs/protocol.md 5.2).
 """
@@ -11,7 +15,6 @@ from __future__ import annotations
 
 import os
 import selectors
-import shutil
 import socket
 import subprocess
 import tempfile
@@ -19,12 +22,12 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from sparsepose.codegen import build
+
 from sparsepose.core.errors import SparseposeError
 
-FIRMWARE_DIR = Path(__file__).resolve().parents[1] / "firmware"
-TARGETS = ("host", "mps2-an386")
+TARGETS = build.boards()  # --target choices; start_device checks that a board is emulated
 LINKS = ("serial", "can")
-QEMU = "qemu-system-arm"
 
 
 def default_build_root() -> Path:
@@ -32,13 +35,20 @@ def default_build_root() -> Path:
 
 
 def check_toolchain(target: str) -> None:
-    """Raise SparseposeError naming what is missing for ``target``."""
-    if target not in TARGETS:
-        raise SparseposeError(f"unknown --target {target!r}; use one of {', '.join(TARGETS)}")
-    need = ["make", "gcc"] if target == "host" else ["make", "arm-none-eabi-gcc", QEMU]
-    missing = [t for t in need if shutil.which(t) is None]
-    if missing:
-        raise SparseposeError(f"target {target} needs {', '.join(missing)} on PATH (see .ci/setup)")
+    """Raise SparseposeError naming what is missing to build and run ``target``."""
+    if target not in build.boards():
+        raise SparseposeError(f"unknown --target {target!r}; use one of {', '.join(build.emulated_boards())}")
+    build.check_tools(build.board_info(target), run=True)
+
+
+def _make_options(extra_make: tuple[str, ...]) -> dict[str, str]:
+    opts = {}
+    for item in extra_make:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise SparseposeError(f"make option {item!r} is not KEY=VALUE")
+        opts[key] = value
+    return opts
 
 
 def build_device(model_path: str | Path, target: str, build_root: str | Path | None = None,
@@ -53,16 +63,8 @@ def build_device(model_path: str | Path, target: str, build_root: str | Path | N
     model_dir = root / key / "model"
     _codegen_into(model, model_path, model_dir)
     suffix = "-".join(a.replace("=", "") for a in extra_make)
-    build = root / key / (f"{target}-device" + (f"-{suffix}" if suffix else ""))
-    cmd = ["make", "-s", "-C", str(FIRMWARE_DIR), f"TARGET={target}", f"MODEL_DIR={model_dir}", "APP=device",
-           f"BUILD={build}", *extra_make]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    if res.returncode != 0:
-        raise SparseposeError(f"building the device app failed ({' '.join(cmd)}):\n{res.stderr[-3000:]}")
-    out = build / ("device" if target == "host" else "device.elf")
-    if not out.exists():
-        raise SparseposeError(f"the firmware build did not produce {out}")
-    return out
+    out_dir = root / key / (f"{target}-device" + (f"-{suffix}" if suffix else ""))
+    return build.make(target, "device", out_dir, model_dir, _make_options(extra_make))
 
 
 def codegen_model(model_path: str | Path, model_dir: str | Path) -> Path:
@@ -153,7 +155,7 @@ def _read_url(proc: subprocess.Popen, timeout: float) -> str:
 def start_device(binary: str | Path, target: str, link: str = "serial", tcp: bool = False,
                  port: int | None = None, timeout: float = 10.0, can_rx_id: int | None = None,
                  can_tx_id: int | None = None) -> EmulatedDevice:
-    """Start a built device. Host: pty (default) or TCP; mps2-an386: qemu with the UART on TCP.
+    """Start a built device. Host: pty (default) or TCP; an emulated board: qemu with the UART on TCP.
 
     ``can_rx_id``/``can_tx_id`` are the ISO-TP identifiers the *device* receives and sends on
     (defaults 0x6A0/0x6A8; host build only). The device runs in its own process group, so a Ctrl-C
@@ -170,12 +172,13 @@ def start_device(binary: str | Path, target: str, link: str = "serial", tcp: boo
         if not 0 <= value <= 0x7FF:
             raise SparseposeError(f"{flag} 0x{value:x} is not an 11-bit CAN identifier")
         ids += [flag, f"0x{value:03X}"]
-    if ids and target != "host":
+    board = build.board_info(target)
+    if ids and board.kind != "host":
         raise SparseposeError(f"target {target} uses the fixed ISO-TP ids 0x6A0/0x6A8; --can-rx-id/--can-tx-id "
                               "are for --target host")
     if (0x6A0 if can_rx_id is None else can_rx_id) == (0x6A8 if can_tx_id is None else can_tx_id):
         raise SparseposeError("the device's --can-rx-id and --can-tx-id must differ")
-    if target == "host":
+    if board.kind == "host":
         args = [str(binary), "--link", link, *ids, "--exit-with-parent"] + (
             ["--tcp", str(port or 0)] if tcp else ["--pty"])
         proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
@@ -188,9 +191,7 @@ def start_device(binary: str | Path, target: str, link: str = "serial", tcp: boo
             raise
     else:
         port = port or free_port()
-        args = [QEMU, "-M", "mps2-an386", "-display", "none", "-monitor", "none", "-nodefaults",
-                "-serial", f"tcp:127.0.0.1:{port},server=on,wait=on,nodelay=on",
-                "-semihosting-config", "enable=on,target=native", "-icount", "shift=0", "-kernel", str(binary)]
+        args = build.qemu_command(board, binary, serial=f"tcp:127.0.0.1:{port},server=on,wait=on,nodelay=on")
         proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                 process_group=0)
         serial_url = f"socket://127.0.0.1:{port}"

@@ -4,7 +4,9 @@ SIMD) and on the Cortex-M4 under qemu; the kernels' C unit tests; bad inputs; th
 from __future__ import annotations
 
 import json
+import re
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +18,16 @@ from sparsepose.core.modelfile import save_model
 
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None, reason="no gcc/make")
 needs_arm = pytest.mark.skipif(not build.have_arm_toolchain(), reason="arm-none-eabi-gcc / qemu-system-arm missing")
+
+
+KERNEL_TESTS = Path(__file__).resolve().parents[1] / "firmware" / "tests" / "test_kernels.c"
+
+
+def _kernel_test_count() -> int:
+    """How many tests firmware/tests/test_kernels.c registers (its RUN(test_...) lines)."""
+    n = len(re.findall(r"^\s*RUN\(\w+\);", KERNEL_TESTS.read_text(), re.M))
+    assert n > 0
+    return n
 
 
 def _vectors(im: golden.IntegerModel, n: int = 40, seed: int = 0) -> np.ndarray:
@@ -79,7 +91,7 @@ def test_host_firmware_with_clang(tmp_path, models):
 def test_kernel_unit_tests_host(tmp_path, options):
     binary = build.make("host", "tests", tmp_path / "build", None, options)
     rc, out = build.run("host", binary)
-    assert rc == 0 and "kernels: 8 passed, 0 failed" in out, out
+    assert rc == 0 and f"kernels: {_kernel_test_count()} passed, 0 failed" in out, out
 
 
 @needs_arm
@@ -88,7 +100,7 @@ def test_kernel_unit_tests_cortex_m4(tmp_path, options):
     elf = build.make("mps2-an386", "tests", tmp_path / "build", None, options)
     assert (tmp_path / "build" / "tests.bin").exists() and (tmp_path / "build" / "tests.hex").exists()
     rc, out = build.run("mps2-an386", elf)
-    assert rc == 0 and "kernels: 8 passed, 0 failed" in out, out
+    assert rc == 0 and f"kernels: {_kernel_test_count()} passed, 0 failed" in out, out
     assert ("simd kernel: on" in out) == ("PORTABLE" not in options)
 
 

@@ -1,7 +1,8 @@
 """The C codec (firmware/src) against the Python codec (host/protocol.py), property by property.
 
-The C files are compiled with gcc into a small shared library (firmware/fuzz/codec_shim.c exposes
-them) and driven through ctypes with the same inputs as the Python side.
+The C files are built by the firmware Makefile into a small shared library (APP=fuzz/codec_shim:
+firmware/fuzz/codec_shim/codec_shim.c over the PROTOCOL part of firmware/sources.mk) and driven
+through ctypes with the same inputs as the Python side.
 """
 
 from __future__ import annotations
@@ -9,26 +10,20 @@ from __future__ import annotations
 import ctypes
 import shutil
 import struct
-import subprocess
-from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from sparsepose.codegen import build
 from sparsepose.host import protocol as P
-
-FW = Path(__file__).resolve().parents[1] / "firmware"
-SOURCES = ["fuzz/codec_shim.c", "src/crc16.c", "src/cobs.c", "src/protocol.c", "src/isotp.c", "src/slcan.c"]
 
 
 @pytest.fixture(scope="module")
 def lib(tmp_path_factory: pytest.TempPathFactory) -> ctypes.CDLL:
-    if shutil.which("gcc") is None:
-        pytest.skip("gcc not installed")
-    out = tmp_path_factory.mktemp("shim") / "libspshim.so"
-    cmd = ["gcc", "-std=c99", "-O1", "-g", "-Wall", "-Wextra", "-Werror", "-Wshadow", "-shared", "-fPIC",
-           f"-I{FW / 'include'}", *[str(FW / s) for s in SOURCES], "-o", str(out)]
-    subprocess.run(cmd, check=True, timeout=120)
+    if shutil.which("gcc") is None or shutil.which("make") is None:
+        pytest.skip("gcc/make not installed")
+    out = build.make("host", "fuzz/codec_shim", tmp_path_factory.mktemp("shim"), options={"OPT": "-O1"})
+    assert out.name == "libcodec_shim.so"
     so = ctypes.CDLL(str(out))
     so.shim_crc16.restype = ctypes.c_uint16
     so.shim_cobs_encode.restype = ctypes.c_size_t

@@ -13,24 +13,12 @@
 
 #define SP_CALIB_ITERS 200000u
 
-#if defined(__arm__)
-extern uint32_t sp_port_stack_used(void);
-/* 2 instructions per iteration (SUBS, BNE): exactly 2 * n instructions */
-static inline void sp_calib_known_loop(uint32_t n) { __asm volatile("1: subs %0, %0, #1\n bne 1b" : "+r"(n) : : "cc"); }
-#else
-static inline uint32_t sp_port_stack_used(void) { return 0; }
-static inline void sp_calib_known_loop(uint32_t n) {
-    volatile uint32_t v = n;
-    while (v) v--;
-}
-#endif
-
 /* Time the known loop and an empty measurement, print the calib line. */
 static inline void sp_calib_print(void) {
     uint32_t t0 = sp_port_cycles();
     const uint32_t empty = sp_port_cycles() - t0;
     t0 = sp_port_cycles();
-    sp_calib_known_loop(SP_CALIB_ITERS);
+    sp_port_known_loop(SP_CALIB_ITERS);
     const uint32_t loop = sp_port_cycles() - t0;
     sp_print("calib");
     sp_print_kv("loop_instructions", (int32_t)(2u * SP_CALIB_ITERS));

@@ -1,8 +1,4 @@
-# The device application: the protocol loop (docs/protocol.md) on any port. On the host target it
-# adds the pty/TCP links (command-line flags of the binary, see main.c).
+# The device application: the protocol loop (docs/protocol.md) on any board, over the board's link
+# (LINK: a UART on boards; pty/TCP/stdio on host, see ports/host/port_link.c).
 APP_SRCS := main.c
-APP_PORT_SRCS := src/crc16.c src/cobs.c src/protocol.c src/protocol_device.c src/isotp.c src/slcan.c
-ifeq ($(TARGET),host)
-APP_PORT_SRCS += ports/host/link_pty.c ports/host/link_tcp.c
-endif
-APP_NEEDS_MODEL := 1
+APP_PARTS := KERNEL MODEL PROTOCOL DEVICE LINK

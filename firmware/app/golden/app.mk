@@ -1,3 +1,3 @@
 # Golden-vector check: runs sp_infer on MODEL_DIR/sp_golden_vectors.h and compares bit for bit.
 APP_SRCS := main.c
-APP_NEEDS_MODEL := 1
+APP_PARTS := KERNEL MODEL

@@ -1,7 +1,7 @@
 /* libFuzzer harness for the device side with a real generated model linked in: the message
  * dispatcher (sp_device_feed / sp_device_handle_raw), sp_infer on adversarial inputs, and the serial
  * and CAN links (SLCAN lines, ISO-TP both ways, raw CAN streaming). Built through the firmware
- * Makefile (APP_DIR=firmware/fuzz/device, HOST_CC=clang, SANITIZE=1) for a codegen'd model by
+ * Makefile (APP=fuzz/device, HOST_CC=clang, SANITIZE=1) for a codegen'd model by
  * bench/fuzz_protocol.sh.
  *
  * Input: byte 0 picks the mode, the rest drives it.
@@ -10,7 +10,7 @@
  *   4        structured CAN session: records become ISO-TP messages (segmented by a host-side sp_isotp
  *            channel, which also reassembles the device's replies and sends flow control) or raw
  *            CAN frames, all as SLCAN lines
- * Invariants (trap on violation):
+ * Invariants (trap on violation; the link checks are the host peer's, host_peer.c):
  *   - serial link: every byte the device writes belongs to a well-formed frame (COBS, good CRC,
  *     version 1, a device->host type, that type's payload size);
  *   - CAN link: every line the device writes is a valid SLCAN reply or frame; its ISO-TP messages
@@ -24,14 +24,9 @@
 #include <stdint.h>
 #include <string.h>
 
+#include "host_peer.h"
+#include "sp_fixed.h"
 #include "sp_protocol_device.h"
-
-#define CHECK(c)                                                                                    \
-    do {                                                                                            \
-        if (!(c)) {                                                                                 \
-            __builtin_trap();                                                                       \
-        }                                                                                           \
-    } while (0)
 
 static sp_device dev;
 static sp_workspace ref_ws;
@@ -62,186 +57,24 @@ static int16_t take16(cursor *c)
     return (int16_t)(uint16_t)(lo | (uint16_t)(hi << 8));
 }
 
-/* ------------------------------------------------------------------------- replies seen */
-static int16_t raw_in[SP_PROTO_MAX_SENSORS][4]; /* raw CAN streaming: the harness's mirror */
+/* ------------------------------------------------------------------------- the harness's mirror */
+static int16_t raw_in[SP_PROTO_MAX_SENSORS][4]; /* raw CAN streaming: the sensors sent so far */
 static uint32_t raw_in_mask;
 static int raw_streaming;
-static unsigned n_replies;
-static sp_frame reply;
-static uint8_t reply_payload[SP_PROTO_MAX_PAYLOAD];
-
-static int is_reply_type(uint8_t t, size_t len)
-{
-    switch (t) {
-    case SP_MSG_INFO: return len == SP_PROTO_INFO_SIZE;
-    case SP_MSG_PONG: return len <= SP_PROTO_MAX_PAYLOAD;
-    case SP_MSG_POSE: return len == SP_PROTO_POSE_SIZE;
-    case SP_MSG_STREAM_STARTED: return len == 4;
-    case SP_MSG_STREAM_POSE: return len == SP_PROTO_STREAM_POSE_SIZE;
-    case SP_MSG_STREAM_STATS: return len == SP_PROTO_STREAM_STATS_SIZE;
-    case SP_MSG_RESET_ACK: return len == 4;
-    case SP_MSG_LINK_STATS: return len == SP_PROTO_LINK_STATS_SIZE;
-    case SP_MSG_ERROR: return len == SP_PROTO_ERROR_SIZE;
-    default: return 0;
-    }
-}
-
-static void on_device_frame(const uint8_t *raw, size_t n)
-{
-    sp_frame f;
-    CHECK(sp_frame_parse(raw, n, &f) == SP_PERR_NONE);
-    CHECK(f.version == SP_PROTO_VERSION);
-    CHECK(is_reply_type(f.type, f.length));
-    n_replies++;
-    reply = f;
-    memcpy(reply_payload, f.payload, f.length);
-    reply.payload = reply_payload;
-}
-
-/* ------------------------------------------------------------------------- serial host side */
-static sp_frame_rx host_rx;
-
-static void host_serial_bytes(const uint8_t *data, size_t n)
-{
-    for (size_t i = 0; i < n; i++) {
-        size_t raw_len = 0;
-        int err = 0;
-        int r = sp_frame_rx_byte(&host_rx, data[i], &raw_len, &err);
-        CHECK(r != SP_RX_ERROR);
-        if (r == SP_RX_FRAME) {
-            on_device_frame(host_rx.buf, raw_len);
-        }
-    }
-}
-
-/* ------------------------------------------------------------------------- CAN host side */
-#define PENDING_MAX 160
-static sp_can_frame pending[PENDING_MAX]; /* host -> device frames not yet on the line */
-static size_t n_pending;
-static sp_isotp host_tp;                  /* rx: device -> host (0x6A8), tx: host -> device (0x6A0) */
-static char line[64];
-static size_t line_len;
-static int16_t raw_out[SP_NUM_SEGMENTS][4];
-static uint32_t raw_out_mask;
-static unsigned raw_status, raw_rejects;
-static int16_t raw_reject_code;
-
-static void host_can_send(void *ctx, const sp_can_frame *f)
-{
-    (void)ctx;
-    CHECK(n_pending < PENDING_MAX);
-    pending[n_pending++] = *f;
-}
-
-static int hexval(char ch)
-{
-    if (ch >= '0' && ch <= '9') return ch - '0';
-    if (ch >= 'A' && ch <= 'F') return ch - 'A' + 10;
-    return -1; /* the device writes upper-case hex only */
-}
-
-static void on_device_can_frame(const sp_can_frame *f)
-{
-    if (f->id == SP_CAN_DEFAULT_TX_ID) {
-        if (f->dlc > 0 && (f->data[0] >> 4) == 3u && host_tp.tx_state != 1u) {
-            return; /* flow control answering a first frame the fuzzer wrote, not host_tp */
-        }
-        int r = sp_isotp_on_frame(&host_tp, f, now_ms);
-        CHECK(r != SP_ISOTP_OVERSIZE && r != SP_ISOTP_ERROR);
-        if (r == SP_ISOTP_MESSAGE) {
-            on_device_frame(host_tp.rx_buf, host_tp.rx_len);
-        }
-    } else if (f->id >= SP_CAN_RAW_OUT_BASE && f->id < SP_CAN_RAW_OUT_BASE + SP_NUM_SEGMENTS) {
-        CHECK(f->dlc == 8);
-        unsigned s = f->id - SP_CAN_RAW_OUT_BASE;
-        for (int c = 0; c < 4; c++) {
-            raw_out[s][c] = sp_get_i16(f->data + 2 * c);
-        }
-        raw_out_mask |= 1u << s;
-    } else if (f->id == SP_CAN_RAW_STATUS_ID) {
-        CHECK(f->dlc == 8);
-        raw_status++;
-    } else if (f->id == SP_CAN_RAW_ERROR_ID) {
-        CHECK(f->dlc == 4);
-        raw_rejects++;
-        raw_reject_code = sp_get_i16(f->data);
-    } else {
-        CHECK(0); /* the device sends on no other identifier */
-    }
-}
-
-static void on_device_line(void)
-{
-    if (line_len == 0 || (line_len == 1 && (line[0] == 'z' || line[0] == 'Z'))) {
-        return; /* command acknowledged */
-    }
-    if (line[0] == 't') {
-        CHECK(line_len >= 5);
-        int id = 0;
-        for (int i = 1; i <= 3; i++) {
-            CHECK(hexval(line[i]) >= 0);
-            id = id * 16 + hexval(line[i]);
-        }
-        sp_can_frame f;
-        f.id = (uint16_t)id;
-        CHECK(line[4] >= '0' && line[4] <= '8');
-        f.dlc = (uint8_t)(line[4] - '0');
-        CHECK(line_len == 5u + 2u * f.dlc);
-        for (int i = 0; i < f.dlc; i++) {
-            int hi = hexval(line[5 + 2 * i]), lo = hexval(line[6 + 2 * i]);
-            CHECK(hi >= 0 && lo >= 0);
-            f.data[i] = (uint8_t)(hi * 16 + lo);
-        }
-        on_device_can_frame(&f);
-        return;
-    }
-    line[line_len] = '\0';
-    CHECK(strcmp(line, "V0101") == 0 || strcmp(line, "v0101") == 0 || strcmp(line, "NSP01") == 0 ||
-          strcmp(line, "F00") == 0);
-}
-
-static void host_can_bytes(const uint8_t *data, size_t n)
-{
-    for (size_t i = 0; i < n; i++) {
-        char ch = (char)data[i];
-        if (ch == '\a') { /* BEL: an error reply, a token of its own */
-            CHECK(line_len == 0);
-            continue;
-        }
-        if (ch == '\r') {
-            on_device_line();
-            line_len = 0;
-            continue;
-        }
-        CHECK(line_len + 1 < sizeof line);
-        line[line_len++] = ch;
-    }
-}
 
 /* ------------------------------------------------------------------------- the device */
 static void device_write(void *ctx, const uint8_t *data, size_t n)
 {
     (void)ctx;
     CHECK(n > 0 && n <= SP_PROTO_MAX_ENCODED + 1);
-    if (dev.cfg.link == SP_LINK_SERIAL) {
-        host_serial_bytes(data, n);
-    } else if (dev.cfg.link == SP_LINK_CAN) {
-        host_can_bytes(data, n);
-    }
-    /* automatic link: a mix of both; only memory safety and the sizes above are checked */
+    peer_device_wrote(dev.cfg.link, data, n, now_ms);
 }
 
 static void device_reset(uint8_t link)
 {
     sp_device_config cfg = {"fuzz", SP_CYCLES_CPU, 1000000u, link, SP_CAN_DEFAULT_RX_ID, SP_CAN_DEFAULT_TX_ID};
     sp_device_init(&dev, &cfg, device_write, NULL, fake_cycles);
-    sp_frame_rx_init(&host_rx);
-    sp_isotp_init(&host_tp, SP_CAN_DEFAULT_TX_ID, SP_CAN_DEFAULT_RX_ID, host_can_send, NULL);
-    n_pending = 0;
-    line_len = 0;
-    n_replies = 0;
-    raw_out_mask = 0;
-    raw_status = raw_rejects = 0;
+    peer_reset();
     now_ms = 0;
 }
 
@@ -249,20 +82,20 @@ static void device_reset(uint8_t link)
 static void pump(void)
 {
     for (int it = 0; it < 3000; it++) {
-        size_t n = n_pending;
-        sp_can_frame local[PENDING_MAX];
-        memcpy(local, pending, n * sizeof local[0]);
-        n_pending = 0;
+        size_t n = peer.n_pending;
+        sp_can_frame local[PEER_PENDING_MAX];
+        memcpy(local, peer.pending, n * sizeof local[0]);
+        peer.n_pending = 0;
         for (size_t i = 0; i < n; i++) {
             char text[SP_SLCAN_FRAME_TEXT_MAX];
             size_t len = sp_slcan_encode(&local[i], text, sizeof text);
             CHECK(len > 0);
             sp_device_feed(&dev, (const uint8_t *)text, len);
         }
-        sp_isotp_poll(&host_tp, now_ms);
+        sp_isotp_poll(&peer.tp, now_ms);
         sp_device_poll(&dev, now_ms);
-        if (n == 0 && n_pending == 0 && !sp_isotp_tx_busy(&host_tp) && !sp_isotp_tx_busy(&dev.isotp) &&
-            !host_tp.rx_active) {
+        if (n == 0 && peer.n_pending == 0 && !sp_isotp_tx_busy(&peer.tp) && !sp_isotp_tx_busy(&dev.isotp) &&
+            !peer.tp.rx_active) {
             return;
         }
         now_ms++;
@@ -274,24 +107,6 @@ static const uint8_t type_table[16] = {
     SP_MSG_HELLO, SP_MSG_PING, SP_MSG_INFER, SP_MSG_INFER, SP_MSG_INFER, SP_MSG_STREAM_START,
     SP_MSG_STREAM_FRAME, SP_MSG_STREAM_FRAME, SP_MSG_STREAM_STOP, SP_MSG_RESET, SP_MSG_STATS,
     0x42, SP_MSG_POSE, SP_MSG_INFER, SP_MSG_STREAM_FRAME, SP_MSG_PING};
-
-static uint32_t isqrt64(uint64_t v)
-{
-    uint64_t r = 0, bit = (uint64_t)1 << 62;
-    while (bit > v) {
-        bit >>= 2;
-    }
-    while (bit != 0) {
-        if (v >= r + bit) {
-            v -= r + bit;
-            r = (r >> 1) + bit;
-        } else {
-            r >>= 1;
-        }
-        bit >>= 2;
-    }
-    return (uint32_t)r;
-}
 
 /* One sensor quaternion from the input; with `unit`, scaled to |q| = 1 in Q14 and then nudged by a
  * signed step on one component (to probe the tolerance of sp_check_quaternion). */
@@ -306,7 +121,7 @@ static void make_quat(cursor *c, int unit, uint8_t *out)
         for (int i = 0; i < 4; i++) {
             s += (uint64_t)((int64_t)v[i] * v[i]);
         }
-        uint32_t r = isqrt64(s);
+        uint32_t r = sp_isqrt64(s);
         if (r == 0) {
             v[0] = SP_Q_ONE;
             r = SP_Q_ONE;
@@ -406,30 +221,30 @@ static void check_pose_bytes(const uint8_t *bytes, const int16_t pose[SP_NUM_SEG
  * carry what sp_infer computes. */
 static void check_reply(const request *rq)
 {
-    CHECK(n_replies == 1);
-    CHECK(reply.seq == rq->seq);
+    CHECK(peer.n_replies == 1);
+    CHECK(peer.reply.seq == rq->seq);
     int known = rq->type >= SP_MSG_HELLO && rq->type <= SP_MSG_STATS;
     if (!known) { /* (during raw CAN streaming every such request is BUSY first) */
-        CHECK(reply.type == SP_MSG_ERROR &&
-              (reply_payload[0] == SP_PERR_UNKNOWN_TYPE || (raw_streaming && reply_payload[0] == SP_PERR_BUSY)));
+        CHECK(peer.reply.type == SP_MSG_ERROR &&
+              (peer.reply_payload[0] == SP_PERR_UNKNOWN_TYPE || (raw_streaming && peer.reply_payload[0] == SP_PERR_BUSY)));
         return;
     }
-    CHECK(reply.type == (rq->type | 0x80u) || reply.type == SP_MSG_ERROR);
-    if (reply.type == SP_MSG_ERROR) {
-        CHECK(reply_payload[1] == rq->type);
+    CHECK(peer.reply.type == (rq->type | 0x80u) || peer.reply.type == SP_MSG_ERROR);
+    if (peer.reply.type == SP_MSG_ERROR) {
+        CHECK(peer.reply_payload[1] == rq->type);
         if (!rq->exact) {
             return;
         }
-        CHECK(reply_payload[0] != SP_PERR_BAD_LENGTH);
-        if (reply_payload[0] == SP_PERR_BAD_INPUT &&
+        CHECK(peer.reply_payload[0] != SP_PERR_BAD_LENGTH);
+        if (peer.reply_payload[0] == SP_PERR_BAD_INPUT &&
             (rq->type == SP_MSG_INFER || rq->type == SP_MSG_STREAM_FRAME)) {
             int16_t s[SP_PROTO_MAX_SENSORS][4], pose[SP_NUM_SEGMENTS][4];
             load_sensors(rq->payload + (rq->type == SP_MSG_STREAM_FRAME ? 4 : 0), s);
             int rc = reference_infer(s, pose);
-            CHECK(rc != SP_OK && sp_get_i16(reply_payload + 2) == rc);
+            CHECK(rc != SP_OK && sp_get_i16(peer.reply_payload + 2) == rc);
         }
         if (rq->type == SP_MSG_INFER) {
-            CHECK(reply_payload[0] == SP_PERR_BAD_INPUT || reply_payload[0] == SP_PERR_BUSY);
+            CHECK(peer.reply_payload[0] == SP_PERR_BAD_INPUT || peer.reply_payload[0] == SP_PERR_BUSY);
         }
         return;
     }
@@ -438,14 +253,14 @@ static void check_reply(const request *rq)
         int frame = rq->type == SP_MSG_STREAM_FRAME;
         load_sensors(rq->payload + (frame ? 4 : 0), s);
         CHECK(reference_infer(s, pose) == SP_OK);
-        check_pose_bytes(reply_payload + (frame ? 8 : 4), pose);
+        check_pose_bytes(peer.reply_payload + (frame ? 8 : 4), pose);
         if (frame) {
-            CHECK(sp_get_u32(reply_payload) == sp_get_u32(rq->payload));
+            CHECK(sp_get_u32(peer.reply_payload) == sp_get_u32(rq->payload));
         }
     } else if (rq->type == SP_MSG_PING) {
-        CHECK(reply.length == rq->len && memcmp(reply_payload, rq->payload, rq->len) == 0);
+        CHECK(peer.reply.length == rq->len && memcmp(peer.reply_payload, rq->payload, rq->len) == 0);
     } else if (rq->type == SP_MSG_STREAM_START) {
-        CHECK(memcmp(reply_payload, rq->payload, 4) == 0);
+        CHECK(memcmp(peer.reply_payload, rq->payload, 4) == 0);
     }
 }
 
@@ -458,7 +273,7 @@ static void send_serial_request(const request *rq)
     enc[0] = 0; /* the host's leading delimiter */
     size_t e = sp_frame_encode_serial(raw, n, enc + 1, sizeof enc - 1);
     CHECK(e > 0);
-    n_replies = 0;
+    peer.n_replies = 0;
     sp_device_feed(&dev, enc, e + 1);
     check_reply(rq);
 }
@@ -480,10 +295,10 @@ static void structured_serial(cursor *c)
             for (size_t i = 0; i < n; i++) {
                 junk[i] = take(c);
             }
-            n_replies = 0;
+            peer.n_replies = 0;
             sp_device_feed(&dev, junk, n);
             sp_device_feed(&dev, (const uint8_t *)"", 1);
-            CHECK(n_replies <= 1 + n);
+            CHECK(peer.n_replies <= 1 + n);
         }
     }
 }
@@ -511,14 +326,14 @@ static void raw_can_frame(cursor *c, uint8_t op)
         raw_in_mask |= 1u << i;
         completes = i + 1u == ns;
     }
-    raw_out_mask = 0;
-    raw_status = raw_rejects = 0;
-    n_replies = 0;
-    host_can_send(NULL, &f);
+    peer.raw_out_mask = 0;
+    peer.raw_status = peer.raw_rejects = 0;
+    peer.n_replies = 0;
+    peer_can_send(NULL, &f);
     pump();
-    CHECK(n_replies == 0);
+    CHECK(peer.n_replies == 0);
     if (!completes) {
-        CHECK(raw_status == 0 && raw_rejects == 0 && raw_out_mask == 0);
+        CHECK(peer.raw_status == 0 && peer.raw_rejects == 0 && peer.raw_out_mask == 0);
         return;
     }
     uint32_t all = (1u << ns) - 1u;
@@ -527,13 +342,13 @@ static void raw_can_frame(cursor *c, uint8_t op)
     int16_t pose[SP_NUM_SEGMENTS][4];
     int rc = complete ? reference_infer(raw_in, pose) : -100;
     if (rc != SP_OK) {
-        CHECK(raw_rejects == 1 && raw_status == 0 && raw_reject_code == rc);
+        CHECK(peer.raw_rejects == 1 && peer.raw_status == 0 && peer.raw_reject_code == rc);
         return;
     }
-    CHECK(raw_status == 1 && raw_rejects == 0 && raw_out_mask == (1u << SP_NUM_SEGMENTS) - 1u);
+    CHECK(peer.raw_status == 1 && peer.raw_rejects == 0 && peer.raw_out_mask == (1u << SP_NUM_SEGMENTS) - 1u);
     for (int s = 0; s < SP_NUM_SEGMENTS; s++) {
         for (int k = 0; k < 4; k++) {
-            CHECK(raw_out[s][k] == pose[s][k]);
+            CHECK(peer.raw_out[s][k] == pose[s][k]);
         }
     }
 }
@@ -557,20 +372,20 @@ static void structured_can(cursor *c)
             uint8_t raw[SP_PROTO_MAX_RAW];
             size_t n = sp_frame_build(raw, sizeof raw, rq.type, rq.seq, rq.payload, rq.len);
             CHECK(n > 0);
-            n_replies = 0;
+            peer.n_replies = 0;
             int was_raw = raw_streaming;
-            CHECK(sp_isotp_send(&host_tp, raw, n, now_ms) == 0);
+            CHECK(sp_isotp_send(&peer.tp, raw, n, now_ms) == 0);
             pump();
             check_reply(&rq);
-            if (reply.type == SP_MSG_STREAM_STARTED) {
+            if (peer.reply.type == SP_MSG_STREAM_STARTED) {
                 raw_streaming = (rq.payload[2] & 1u) != 0;
                 raw_in_mask = 0;
-            } else if (reply.type == SP_MSG_STREAM_STATS || reply.type == SP_MSG_RESET_ACK) {
+            } else if (peer.reply.type == SP_MSG_STREAM_STATS || peer.reply.type == SP_MSG_RESET_ACK) {
                 raw_streaming = 0;
             }
             if (was_raw && rq.type != SP_MSG_STREAM_STOP && rq.type != SP_MSG_PING && rq.type != SP_MSG_HELLO &&
                 rq.type != SP_MSG_STATS && rq.type != SP_MSG_RESET) {
-                CHECK(reply.type == SP_MSG_ERROR && reply_payload[0] == SP_PERR_BUSY);
+                CHECK(peer.reply.type == SP_MSG_ERROR && peer.reply_payload[0] == SP_PERR_BUSY);
             }
         } else if (kind == 5u) {
             raw_can_frame(c, op);
@@ -589,8 +404,8 @@ static void structured_can(cursor *c)
             sp_device_feed(&dev, (const uint8_t *)"\rC\rS8\rO\r", 8);
             now_ms += SP_ISOTP_TIMEOUT_MS + 10u;
             pump();
-            sp_isotp_init(&host_tp, SP_CAN_DEFAULT_TX_ID, SP_CAN_DEFAULT_RX_ID, host_can_send, NULL);
-            n_pending = 0;
+            sp_isotp_init(&peer.tp, SP_CAN_DEFAULT_TX_ID, SP_CAN_DEFAULT_RX_ID, peer_can_send, NULL);
+            peer.n_pending = 0;
             /* the junk may have been a valid STREAM_START/STOP or raw sensor frames: read (never
              * write) the device's stream state to resynchronise the mirror */
             raw_streaming = dev.stream.running && dev.stream.raw_can;
@@ -617,7 +432,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             size_t chunk = 1u + take(&c) % 64u;
             chunk = chunk > c.n ? c.n : chunk;
             sp_device_feed(&dev, c.p, chunk);
-            n_pending = 0; /* flow control host_tp would send: this "host" is the fuzzer */
+            peer.n_pending = 0; /* flow control the peer would send: this "host" is the fuzzer */
             c.p += chunk;
             c.n -= chunk;
             now_ms += 7u;

@@ -32,3 +32,10 @@ uint32_t sp_port_cycles(void) {
 }
 
 void sp_port_exit(int code) { exit(code); }
+
+uint32_t sp_port_stack_used(void) { return 0; /* not measured on host */ }
+
+void sp_port_known_loop(uint32_t n) {
+    volatile uint32_t v = n;
+    while (v) v--;
+}

@@ -1,15 +1,11 @@
-/* MPS2 AN386 port: CMSDK APB UART0, SysTick tick counter, semihosting exit. */
+/* Cortex-M port core shared by the boards: sp_port_init (the board's UART, then SysTick), the
+ * SysTick tick counter, the calibration loop and a semihosting exit. SysTick runs on the processor
+ * clock (SP_BOARD_CPU_HZ); under qemu -icount that clock advances by a fixed time per instruction,
+ * so ticks are proportional to instructions (docs/budget.md). */
 #include <stdint.h>
 
+#include "cortex_m.h"
 #include "sp_port.h"
-
-#define UART0_BASE 0x40004000u
-#define UART_DATA (*(volatile uint32_t *)(UART0_BASE + 0x00u))
-#define UART_STATE (*(volatile uint32_t *)(UART0_BASE + 0x04u))
-#define UART_CTRL (*(volatile uint32_t *)(UART0_BASE + 0x08u))
-#define UART_BAUDDIV (*(volatile uint32_t *)(UART0_BASE + 0x10u))
-#define UART_STATE_TXFULL 1u
-#define UART_STATE_RXFULL 2u
 
 #define SYST_CSR (*(volatile uint32_t *)0xE000E010u)
 #define SYST_RVR (*(volatile uint32_t *)0xE000E014u)
@@ -21,25 +17,10 @@ static volatile uint32_t systick_wraps;
 void SysTick_Handler(void) { systick_wraps++; }
 
 void sp_port_init(void) {
-    UART_BAUDDIV = 16;
-    UART_CTRL = 3u; /* TX and RX enable */
+    sp_board_uart_init();
     SYST_RVR = SYST_RELOAD;
     SYST_CVR = 0;
     SYST_CSR = 7u; /* processor clock, interrupt, enable */
-}
-
-int sp_port_read(uint8_t *buf, int max) {
-    int n = 0;
-    while (n < max && (UART_STATE & UART_STATE_RXFULL)) buf[n++] = (uint8_t)UART_DATA;
-    return n;
-}
-
-void sp_port_write(const uint8_t *buf, int n) {
-    for (int i = 0; i < n; i++) {
-        while (UART_STATE & UART_STATE_TXFULL) {
-        }
-        UART_DATA = buf[i];
-    }
 }
 
 uint32_t sp_port_cycles(void) {
@@ -51,6 +32,9 @@ uint32_t sp_port_cycles(void) {
     /* lo counts RELOAD..1, 0 (the wrap interrupt fires on reaching 0): ticks within the period */
     return hi * (SYST_RELOAD + 1u) + ((SYST_RELOAD - lo + 1u) & SYST_RELOAD);
 }
+
+/* 2 instructions per iteration (SUBS, BNE; both Thumb-1, so on every Cortex-M): exactly 2 * n. */
+void sp_port_known_loop(uint32_t n) { __asm volatile("1: subs %0, %0, #1\n bne 1b" : "+l"(n) : : "cc"); }
 
 static int semihost(int op, void *arg) {
     register int r0 __asm("r0") = op;

@@ -1,9 +1,11 @@
-/* MPS2 AN386 (qemu): code in ZBT SSRAM1 at 0x0, data in SSRAM2/3 at 0x20000000. The sizes are
- * the board's; the budget tool compares the image against each target's own flash/RAM. */
+/* The linker script of every Cortex-M board. The memory map is the board's: the Makefile passes
+ * BOARD_FLASH_ORIGIN/SIZE and BOARD_RAM_ORIGIN/SIZE of ports/<board>/board.mk as --defsym, so the
+ * map is written once, in board.mk. Vector table first in flash, .data loaded from flash, then
+ * .bss and the stack (STACK_SIZE, default 16 KB) in RAM; the link fails when either overflows. */
 MEMORY
 {
-    FLASH (rx) : ORIGIN = 0x00000000, LENGTH = 4M
-    RAM (rwx)  : ORIGIN = 0x20000000, LENGTH = 4M
+    FLASH (rx) : ORIGIN = __sp_flash_origin, LENGTH = __sp_flash_size
+    RAM (rwx)  : ORIGIN = __sp_ram_origin, LENGTH = __sp_ram_size
 }
 STACK_SIZE = DEFINED(STACK_SIZE) ? STACK_SIZE : 0x4000;
 ENTRY(Reset_Handler)

@@ -1,10 +1,14 @@
-/* Cortex-M4 startup for the Arm MPS2 AN386 image (qemu-system-arm -M mps2-an386):
- * vector table, reset handler (copy .data, zero .bss, paint the stack), SysTick overflow count. */
+/* Cortex-M startup shared by the emulated and real boards (ARMv6-M and ARMv7-M/ARMv8-M mainline):
+ * vector table, reset handler (copy .data, zero .bss, paint the stack), and the stack high-water
+ * mark. The linker script of the board (BOARD_LDSCRIPT, ports/cortex-m/sections.ld) provides the
+ * symbols and places .vectors first in flash. */
 #include <stdint.h>
+
+#include "sp_port.h"
 
 extern uint32_t __etext_data, __data_start__, __data_end__, __bss_start__, __bss_end__;
 extern uint32_t __stack_limit__, __stack_top__;
-extern int main(void);
+extern int main(int argc, char **argv); /* called as crt0 does: main(0, NULL) */
 void Reset_Handler(void);
 void Default_Handler(void);
 void SysTick_Handler(void);
@@ -18,9 +22,11 @@ __attribute__((section(".vectors"), used)) static void (*const vectors[16 + 32])
 };
 
 void Reset_Handler(void) {
+#if SP_BOARD_FPU
     /* grant CP10/CP11 (the FPU): the library never uses it, third-party benchmark code may */
     *(volatile uint32_t *)0xE000ED88u |= 0xFu << 20;
     __asm volatile("dsb\n isb" ::: "memory");
+#endif
     uint32_t *src = &__etext_data, *dst = &__data_start__;
     while (dst < &__data_end__) *dst++ = *src++;
     for (dst = &__bss_start__; dst < &__bss_end__; dst++) *dst = 0;
@@ -28,7 +34,7 @@ void Reset_Handler(void) {
     uint32_t *sp;
     __asm volatile("mov %0, sp" : "=r"(sp));
     for (dst = &__stack_limit__; dst < sp - 16; dst++) *dst = SP_STACK_PAINT;
-    main();
+    main(0, (char **)0);
     for (;;) {
     }
 }
@@ -38,7 +44,6 @@ void Default_Handler(void) {
     }
 }
 
-/* high-water mark of the stack in bytes (used bytes between the limit and the top) */
 uint32_t sp_port_stack_used(void) {
     const uint32_t *p = &__stack_limit__;
     while (p < &__stack_top__ && *p == SP_STACK_PAINT) p++;

@@ -1,8 +1,6 @@
 /* libFuzzer harness for the protocol's input side: the COBS frame receiver + frame parser, the
- * SLCAN line parser and the ISO-TP receiver, all fed the same arbitrary bytes. Build:
- *   clang -fsanitize=fuzzer,address,undefined -Ifirmware/include firmware/fuzz/fuzz_frame.c \
- *         firmware/src/{crc16,cobs,protocol,isotp,slcan}.c
- * (bench/fuzz_protocol.sh does this and runs it for a bounded time). */
+ * SLCAN line parser and the ISO-TP receiver, all fed the same arbitrary bytes. Built through the
+ * firmware Makefile (fuzz/frame/app.mk) and run for a bounded time by bench/fuzz_protocol.sh. */
 #include <stddef.h>
 #include <stdint.h>
 #include <string.h>

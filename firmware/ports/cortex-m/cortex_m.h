@@ -1,0 +1,8 @@
+/* What the shared Cortex-M code (ports/cortex-m/) needs from a board's own driver files. */
+#ifndef SP_CORTEX_M_H
+#define SP_CORTEX_M_H
+
+/* Bring the board's UART up (called by sp_port_init before the cycle counter starts). */
+void sp_board_uart_init(void);
+
+#endif /* SP_CORTEX_M_H */

@@ -1,0 +1,25 @@
+# Arm MPS2+ FPGA image AN386: Cortex-M4 (no FPU used), CMSDK APB UART0, 25 MHz SysTick.
+# Emulated by qemu-system-arm -M mps2-an386 (-icount shift=0: one instruction per virtual ns).
+BOARD_DESCRIPTION := Arm MPS2+ AN386 (Cortex-M4), emulated by qemu mps2-an386
+BOARD_KIND := cross
+BOARD_CORE := cortex-m4
+BOARD_ISA := armv7em
+BOARD_CPU_FLAGS := -mcpu=cortex-m4 -mthumb
+BOARD_FLOAT_ABI := soft
+BOARD_FPU := fpv4-sp-d16
+BOARD_CYCLE_UNIT := cpu
+BOARD_CPU_HZ := 25000000
+# code in ZBT SSRAM1 at 0x0, data in SSRAM2/3 at 0x20000000 (the budget tool compares the image
+# against each target's own flash/RAM)
+BOARD_FLASH_ORIGIN := 0x00000000
+BOARD_FLASH_SIZE := 4194304
+BOARD_RAM_ORIGIN := 0x20000000
+BOARD_RAM_SIZE := 4194304
+BOARD_LDSCRIPT := ports/cortex-m/cortex_m.ld
+BOARD_LINKS := uart
+BOARD_CFLAGS := -DSP_UART_CMSDK_BASE=0x40004000u
+BOARD_SRCS := ports/cortex-m/startup.c ports/cortex-m/cortex_m.c ports/cortex-m/uart_cmsdk.c
+BOARD_LINK_SRCS := ports/cortex-m/link_uart.c
+BOARD_QEMU_MACHINE := mps2-an386
+BOARD_QEMU_ARGS := -semihosting-config enable=on,target=native -icount shift=0
+BOARD_PROBE_TARGET :=

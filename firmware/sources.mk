@@ -1,0 +1,21 @@
+# The firmware library, part by part: the ONE list of its C sources (paths relative to firmware/).
+# Every app, test, fuzzer and shared library names the parts it links in its app.mk
+#   APP_PARTS := KERNEL MODEL PROTOCOL DEVICE LINK
+# and the Makefile links $(SP_<part>_SRCS) for each. A new library file is added here and nowhere else.
+#
+#   KERNEL    fixed-point kernels (Q formats, dense layers, NNS distances, arccos) and the printer
+#   MODEL     sp_infer and the generated model description (needs MODEL_DIR: `sparsepose codegen`)
+#   PROTOCOL  the wire codecs: CRC-16, COBS, frames, ISO-TP, SLCAN (docs/protocol.md)
+#   DEVICE    the device-side dispatcher on top of PROTOCOL and MODEL
+#   LINK      the board's device link: BOARD_LINK_SRCS of ports/<board>/board.mk
+SP_KERNEL_SRCS := src/sp_fixed.c src/sp_mlp.c src/sp_nns.c src/sp_print.c
+SP_MODEL_SRCS := src/sp_infer.c src/sp_model.c
+SP_PROTOCOL_SRCS := src/crc16.c src/cobs.c src/protocol.c src/isotp.c src/slcan.c
+SP_DEVICE_SRCS := src/protocol_device.c
+SP_LINK_SRCS = $(BOARD_LINK_SRCS)
+
+# Hand-written inner loops per instruction set (BOARD_ISA of board.mk), linked with KERNEL unless
+# PORTABLE=1 or NO_ASM=1.
+SP_KERNEL_ASM_armv7em := src/sp_mac4_armv7em.S
+
+SP_PARTS := KERNEL MODEL PROTOCOL DEVICE LINK
