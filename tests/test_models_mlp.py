@@ -118,3 +118,26 @@ def test_validation_split_is_subject_wise() -> None:
     assert set(subject[tr]).isdisjoint(subject[va]) and len(set(subject[va])) == 1
     tr, va = validation_split(np.zeros(100, int), seed=0)  # one subject: random 10 %
     assert len(va) == 10 and len(set(tr) | set(va)) == 100
+
+
+def test_torch_and_numpy_fake_quantisation_are_one_implementation() -> None:
+    """The trainer's torch QAT and the numpy fake quantisation evaluate the same rules
+    (sparsepose.core.quantisation): in float64 they agree exactly, ties included."""
+    import torch
+    from sparsepose.trainer.models import mlp
+
+    from sparsepose.core import fakequant
+
+    rng = np.random.default_rng(5)
+    w = rng.normal(scale=0.3, size=(9, 7))
+    w[3] = 0.0  # a zero row: scale 1/127
+    w[4, 2] = w[4].max() / 127 * 63.5  # a tie on the int8 grid
+    b = rng.normal(scale=0.2, size=9)
+    z = np.concatenate([rng.normal(scale=0.8, size=60), [0.5 / Q_ONE, -0.5 / Q_ONE, 1.0 + 3 / Q_ONE, -2.5]])
+    wt, bt, zt = (torch.tensor(a, dtype=torch.float64) for a in (w, b, z))
+    w_fq, s = mlp.fake_quant_weight(wt)
+    assert np.array_equal(w_fq.numpy(), fakequant.fake_quant_weight(w))
+    assert np.array_equal(mlp.fake_quant_bias(bt, s).numpy(), fakequant.fake_quant_bias(b, w))
+    for hidden in (True, False):
+        assert np.array_equal(mlp.fake_quant_q14(zt, hidden).numpy(), fakequant.requantize_real(z, hidden))
+    assert np.array_equal(mlp.quantize_input(zt).numpy(), fakequant.fake_quant_input(z))

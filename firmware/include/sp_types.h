@@ -4,6 +4,8 @@
 
 #include <stdint.h>
 
+#include "sp_scheme.h" /* SP_NUM_SEGMENTS, SP_KIND_* (generated) */
+
 /* One dense layer. Weights are int8, interleaved for the kernel: for each group of 4 output rows,
  * for each chunk of 4 inputs, the 4 rows' 4 weights, each as bytes (w0, w2, w1, w3) so that
  * SXTB16 / SXTB16 ROR 8 yield the halfword pairs (w0, w1) and (w2, w3). Rows and inputs are
@@ -14,7 +16,7 @@ typedef struct {
     const int32_t *bias;     /* out_pad, accumulator scale */
     const int32_t *mult;     /* out_pad, requantisation multiplier M in [2^30, 2^31) */
     const uint8_t *shift;    /* out_pad, requantisation shift n */
-    uint8_t hidden;          /* 1: hardtanh clamp [-16384, 16384]; 0: int16 saturation */
+    uint8_t hidden;          /* 1: hardtanh clamp [SP_ACT_MIN, SP_ACT_MAX]; 0: int16 saturation */
     uint8_t min_shift;       /* smallest shift[] of the layer (>= 33 enables the high-word path) */
 } sp_dense_layer;
 
@@ -42,13 +44,14 @@ typedef struct {
     uint8_t kind;                    /* SP_KIND_MLP / SP_KIND_NNS */
     uint8_t n_sensors;
     const sp_half_desc *halves[2];   /* upper, lower */
-    const uint16_t *angle_table;     /* NNS: 2*arccos table (see sp_fixed.h), else NULL */
+    const uint16_t *angle_table;     /* NNS: 2*arccos table (SP_ANGLE_TABLE_LEN entries), else NULL */
 } sp_model_desc;
 
 const sp_model_desc *sp_model_desc_get(void);
 
 /* One half only (0 upper, 1 lower), without the input checks: for per-learner measurements. */
 struct sp_workspace;
-int sp_infer_half(int half, const int16_t sensors_q14[][4], int16_t pose_q14[23][4], struct sp_workspace *ws);
+int sp_infer_half(int half, const int16_t sensors_q14[][4], int16_t pose_q14[SP_NUM_SEGMENTS][4],
+                  struct sp_workspace *ws);
 
 #endif /* SP_TYPES_H */
