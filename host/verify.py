@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from sparsepose.core.errors import SparseposeError
+from sparsepose.core.quantisation import Q_ONE
 
 from . import protocol as P
 from .client import DeviceClient, DeviceRejected
@@ -129,7 +130,7 @@ def verify(client: DeviceClient, model, frames: CheckFrames, tolerance_deg: floa
 
     mismatch = np.any(device != expected, axis=(1, 2))
     bit_exact = not bool(np.any(mismatch))
-    dq = device.astype(np.float64) / 16384.0
+    dq = device.astype(np.float64) / Q_ONE
     dq /= np.maximum(np.linalg.norm(dq, axis=-1, keepdims=True), 1e-12)
     ang = np.rad2deg(angle_between(dq, floats))
     pos_dev = joint_positions(dq, offsets)
