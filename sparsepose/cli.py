@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "sparsepose.trainer.evaluate.cli",
     "sparsepose.codegen.cli",
     "sparsepose.host.cli",
+    "sparsepose.host.view.cli",
 )
 
 

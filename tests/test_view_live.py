@@ -1,0 +1,237 @@
+"""``sparsepose view`` in a real browser: headless Debian chromium driven by selenium.
+
+Each test starts the real command (a subprocess) on the tiny toy recording of tests/link_fixtures.py
+— alone, with host models, or streaming through the emulated host device — opens the page and
+checks from the browser's side: no console errors, a 3-D canvas that is not blank and changes
+while playing, the error plot and link figures, and that pausing stops the changes. Bad input (no
+device at the URL, a device running another model, a port in use) must give a clear message in the
+terminal and in the page, exit status 2 and no traceback. Skipped when chromium is not installed.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import link_fixtures as L
+import numpy as np
+import pytest
+
+CHROMIUM, DRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
+FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync",
+         "--enable-unsafe-swiftshader", "--window-size=1280,800")
+
+pytestmark = pytest.mark.skipif(not (os.path.exists(CHROMIUM) and os.path.exists(DRIVER)),
+                                reason="needs Debian's chromium and chromium-driver (see .ci/setup)")
+
+
+@pytest.fixture(scope="module")
+def shared(tmp_path_factory) -> Path:
+    return L.shared_folder(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    webdriver = pytest.importorskip("selenium.webdriver")
+    from selenium.webdriver.chrome.service import Service
+
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = CHROMIUM
+    for flag in FLAGS:
+        opts.add_argument(flag)
+    profile = tempfile.mkdtemp(prefix="sparsepose-chromium-")
+    opts.add_argument(f"--user-data-dir={profile}")
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    driver = webdriver.Chrome(options=opts, service=Service(DRIVER))
+    yield driver
+    driver.quit()
+    shutil.rmtree(profile, ignore_errors=True)
+
+
+class View:
+    """A running ``sparsepose view`` subprocess and its URL (first line of its stdout)."""
+
+    def __init__(self, *args: str, timeout: float = 30.0) -> None:
+        self.proc = subprocess.Popen([sys.executable, "-m", "sparsepose.cli", "view", *args, "--port", "0"],
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline().strip()
+        if not line.startswith("http://"):
+            self.proc.kill()
+            raise AssertionError(f"no URL from sparsepose view: {line!r} {self.proc.stderr.read()}")
+        self.url = line
+
+    def stop(self) -> tuple[int, str]:
+        self.proc.send_signal(signal.SIGTERM)
+        _, err = self.proc.communicate(timeout=20)
+        return self.proc.returncode, err
+
+
+def _open(browser, url: str) -> None:
+    browser.get_log("browser")  # drop messages of earlier pages
+    browser.get(url)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        if browser.execute_script("return document.body.innerText").find("sparsepose view —") >= 0:
+            return
+        time.sleep(0.2)
+    raise AssertionError("the page never showed the view's title")
+
+
+def _wait_text(browser, text: str, timeout: float = 20.0) -> str:
+    deadline = time.monotonic() + timeout
+    body = ""
+    while time.monotonic() < deadline:
+        body = browser.execute_script("return document.body.innerText")
+        if text in body:
+            return body
+        time.sleep(0.2)
+    raise AssertionError(f"{text!r} never appeared in the page; it shows:\n{body[-1500:]}")
+
+
+def _scene(browser) -> np.ndarray:
+    """The left 60 % of the 3-D canvas as an RGB array (the control panel floats on the right)."""
+    import matplotlib.image as mpimg
+
+    png = browser.get_screenshot_as_png()
+    img = mpimg.imread(io.BytesIO(png), format="png")[..., :3]
+    r = browser.execute_script(
+        "const c=[...document.querySelectorAll('canvas')].sort((a,b)=>b.width*b.height-a.width*a.height)[0];"
+        "const r=c.getBoundingClientRect(); return [r.left, r.top, r.width, r.height, window.devicePixelRatio];")
+    x, y, w, h, dpr = r
+    x0, y0 = int(x * dpr), int((y + 0.2 * h) * dpr)  # below the toast in the top-left corner
+    return img[y0:int((y + h) * dpr), x0:x0 + int(0.6 * w * dpr)]
+
+
+def _changed(a: np.ndarray, b: np.ndarray) -> int:
+    return int(np.count_nonzero(np.abs(a - b).max(axis=-1) > 0.02))
+
+
+def _console_errors(browser) -> list[str]:
+    return [e["message"] for e in browser.get_log("browser") if e["level"] == "SEVERE"]
+
+
+def _click(browser, label: str) -> None:
+    from selenium.webdriver.common.by import By
+
+    browser.find_element(By.XPATH, f"//button[normalize-space()='{label}']").click()
+
+
+def _check_playing_then_paused(browser) -> None:
+    a = _scene(browser)
+    background = a[0, 0]
+    not_background = int(np.count_nonzero(np.abs(a - background).max(axis=-1) > 0.1))
+    assert not_background > 2000, f"the 3-D view looks blank ({not_background} pixels differ from the background)"
+    time.sleep(0.8)
+    b = _scene(browser)
+    assert _changed(a, b) > 200, "the skeletons did not move between two screenshots while playing"
+    _click(browser, "Pause")
+    _wait_text(browser, "paused")
+    time.sleep(0.5)
+    c = _scene(browser)
+    time.sleep(0.8)
+    d = _scene(browser)
+    assert _changed(c, d) == 0, f"{_changed(c, d)} pixels changed while paused"
+
+
+def test_recording_with_host_models(browser, shared):
+    data, model = L.tiny_dataset(shared), L.tiny_model(shared, "mlp")
+    view = View("--data", str(data), "--model", str(model))
+    try:
+        _open(browser, view.url)
+        body = _wait_text(browser, "mean joint position error")
+        assert "float (cm)" in body and "fake-quant (cm)" in body
+        assert browser.execute_script("return document.querySelectorAll('.uplot canvas').length") >= 1
+        _wait_text(browser, "dropped for view")
+        _check_playing_then_paused(browser)
+        errors = _console_errors(browser)
+    finally:
+        browser.get("about:blank")  # leave the page before its server goes (no reconnect errors later)
+        rc, err = view.stop()
+    assert errors == [], errors
+    assert rc == 0 and "Traceback" not in err, err
+
+
+@pytest.fixture(scope="module")
+def device(shared):
+    from sparsepose.host import emulator
+
+    binary = L.built_device(L.tiny_model(shared, "mlp"), "host", shared)
+    dev = emulator.start_device(binary, "host", "serial")
+    yield dev
+    dev.stop()
+
+
+def test_device_stream_at_60hz(browser, shared, device):
+    data, model = L.tiny_dataset(shared), L.tiny_model(shared, "mlp")
+    view = View("--data", str(data), "--model", str(model), "--device", device.url, "--rate", "60")
+    try:
+        _open(browser, view.url)
+        body = _wait_text(browser, "device link")
+        for figure in ("rate", "latency p50", "late", "lost", "CRC errors", "dropped for view", "device (cm)"):
+            assert figure in body, figure
+        _wait_text(browser, "device (last pass): received 80")  # one whole pass of the 80-frame trial
+        _check_playing_then_paused(browser)
+        errors = _console_errors(browser)
+    finally:
+        browser.get("about:blank")  # leave the page before its server goes (no reconnect errors later)
+        rc, err = view.stop()
+    assert errors == [], errors
+    assert rc == 0 and "Traceback" not in err, err
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_no_device_at_the_url(browser, shared):
+    data = L.tiny_dataset(shared)
+    view = View("--data", str(data), "--device", f"socket://127.0.0.1:{_free_port()}", "--timeout", "0.3",
+                "--retries", "0")
+    try:
+        _open(browser, view.url)
+        body = _wait_text(browser, "error:")
+        errors = _console_errors(browser)
+    finally:
+        browser.get("about:blank")  # leave the page before its server goes (no reconnect errors later)
+        rc, err = view.stop()
+    assert "127.0.0.1" in body.split("error:", 1)[1][:300]
+    assert rc == 2 and "error: " in err and "Traceback" not in err, err
+    assert errors == [], errors
+
+
+def test_model_that_does_not_match_the_device(browser, shared, device):
+    data, other = L.tiny_dataset(shared), L.tiny_model(shared, "nns")
+    view = View("--data", str(data), "--model", str(other), "--device", device.url)
+    try:
+        _open(browser, view.url)
+        body = _wait_text(browser, "runs another model")
+    finally:
+        browser.get("about:blank")
+        rc, err = view.stop()
+    assert "model hash" in body and "kind: device mlp, file nns" in body
+    assert rc == 2 and "error: the device at" in err and "Traceback" not in err, err
+
+
+def test_port_in_use(shared):
+    data = L.tiny_dataset(shared)
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        res = subprocess.run([sys.executable, "-m", "sparsepose.cli", "view", "--data", str(data), "--port",
+                              str(port)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2, res.stderr
+    assert f"error: port {port} on 127.0.0.1 is already in use" in res.stderr
+    assert "Traceback" not in res.stderr
