@@ -170,6 +170,8 @@ OBJS := $(addprefix $(BUILD)/obj/,$(patsubst %.S,%.o,$(SRCS:.c=.o)))
 # ---- scheme: generated scheme header (owned by the scheme engineer) ----
 # sp_scheme.h from sparsepose/core/quantisation.py (firmware/scheme.mk); needs OBJS. The generated
 # folder comes first so that a model folder's copy of the header never shadows it.
+include $(FW)/scheme.mk
+CFLAGS := -I$(SCHEME_DIR) $(CFLAGS)
 # ---- end scheme ----
 
 all: $(OUT) $(IMAGES)
