@@ -161,7 +161,8 @@ def _cmd_stream(args: argparse.Namespace) -> int:
         reference = relative(world[:, :1], world)
         print(f"streaming trial {args.trial} ({tr.name}, {len(world)} frames) at {args.rate} Hz to {client.url}",
               file=sys.stderr)
-        res = run_stream(client, sensors, args.rate, reference=reference, display=not args.json)
+        res = run_stream(client, sensors, args.rate, reference=reference, display=not args.json, raw=args.raw,
+                         window=args.window)
     finally:
         client.close()
     if args.out:
@@ -220,4 +221,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--out", help="save the poses (.npz)")
     st.add_argument("--json", action="store_true")
     st.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    st.add_argument("--raw", action="store_true", help="CAN links: raw streaming mode (docs/protocol.md 5.3)")
+    st.add_argument("--window", type=int, default=2, help="most frames in flight (default 2)")
     st.set_defaults(func=_cmd_stream)

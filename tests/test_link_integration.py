@@ -342,3 +342,36 @@ def test_oversized_isotp_message_is_rejected(tiny: dict, host_binary: Path) -> N
         st = client.stream_stop()
         assert st["received"] == 1 and st["answered"] == 1
         client.close()
+
+
+def test_stream_over_slcan_raw_and_windowed_isotp(tiny: dict, host_binary: Path) -> None:
+    """Both CAN streaming modes of ``run_stream`` give the device's INFER poses, frame by frame."""
+    import link_fixtures as testing
+    from sparsepose.codegen import golden
+    from sparsepose.host.stream import run_stream
+    from sparsepose.host.transports.inproc import InprocDevice, InprocTransport
+
+    from sparsepose.core.dataset import load
+    from sparsepose.core.modelfile import load_model
+
+    im = golden.integer_model(load_model(tiny["model"]))
+    world = np.asarray(load(tiny["data"]).quat[:24], dtype=np.float64)
+    sensors = golden.sensors_from_world(im, world).astype(np.int16)
+    expected = golden.infer(im, sensors).astype(np.float64) / 16384.0
+    expected /= np.linalg.norm(expected, axis=-1, keepdims=True)
+    with emulator.start_device(host_binary, "host", "can", tcp=True) as dev:
+        client = DeviceClient(open_transport(dev.url), timeout=2.0)
+        try:
+            info = client.hello()
+            for raw in (True, False):
+                res = run_stream(client, sensors, 60, raw=raw, window=2)
+                assert res.sent == res.answered == 24 and res.lost == 0 and res.device_errors == 0, res.to_json()
+                np.testing.assert_allclose(res.poses, expected, atol=1e-6)
+                assert res.device_stats["received"] == 24 and res.device_stats["dropped"] == 0
+            assert info.n_sensors == sensors.shape[1]
+        finally:
+            client.close()
+    c = DeviceClient(InprocTransport(InprocDevice(testing.inproc_library(tiny["model"], tiny["root"]))))
+    with pytest.raises(SparseposeError, match="raw CAN streaming needs a CAN link"):
+        run_stream(c, sensors[:1], 60, raw=True)
+    c.close()
