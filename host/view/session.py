@@ -92,8 +92,10 @@ class ViewSession:
     # -- refresh --------------------------------------------------------------------------------
     def refresh(self, fps: float) -> None:
         page, n = self.page, self.rec.frames
+        window = int(PLOT_SECONDS * self.rate)
         hi = self.current + 1
-        lo = max(0, hi - int(PLOT_SECONDS * self.rate))
+        lo = max(0, hi - window)
+        hi = max(hi, min(n, lo + window))  # early in a pass: the rest of the window from the last pass
         t = np.arange(lo, hi) / self.rate
         page.set_plot(t, {k: v[lo:hi] for k, v in self.errors.items()})
         page.set_frame(self.current)
