@@ -126,3 +126,23 @@ def test_train_best_then_eval_codegen_budget(ds, tmp_path: Path, capsys: pytest.
     capsys.readouterr()
     assert main(["budget", str(out), "--target", "cortex-m4-64mhz", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)
+
+
+def test_recipe_cv_nests_the_choice_inside_the_training_subjects(ds, tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    from sparsepose.trainer.models import recipe_cv
+
+    data = save(ds, tmp_path / "toy.spd")
+    out = tmp_path / "cv.json"
+    assert recipe_cv.main(["--data", str(data), "--quick", "--steps", "mirror", "--inner-folds", "2",
+                           "--max-folds", "1", "--out", str(out)]) == 0
+    r = json.loads(out.read_text())
+    (fold,) = r["folds"]
+    assert fold["test"] == "toy0" and [t["recipe"] for t in fold["inner"]] == ["paper", "+mirror"]
+    assert fold["chosen_recipe"]["mirror"] == fold["inner"][1]["kept"]
+    assert set(fold["outer"]) == {"paper", "chosen", "best"}
+    for res in fold["outer"].values():
+        assert res["frames"] == sum(t.frames for t in ds.trials if ds.subjects[t.subject] == "toy0")
+        assert res["cm"] > 0 and res["baseline_cm"] > 0
+    assert recipe_cv.main(["--data", str(data), "--steps", "jump", "--out", str(out)]) == 2
+    assert "unknown step" in capsys.readouterr().err

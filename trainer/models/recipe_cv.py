@@ -71,14 +71,19 @@ def _stride(frames: int, cap: int | None) -> int:
     return 1 if cap is None or frames <= cap else int(math.ceil(frames / cap))
 
 
+#: ``--quick`` (tests, CI): a tiny MLP trained for a few epochs.
+QUICK = {"hidden": (16, 8), "max_epochs": 3, "qat_epochs": 1}
+
+
 def fit_and_score(ds: Dataset, train_subjects: set[str], test_subjects: set[str], recipe: Recipe, config: str,
-                  max_train_frames: int | None, extra: Dataset | None = None, seed: int = 0) -> dict:
+                  max_train_frames: int | None, extra: Dataset | None = None, seed: int = 0,
+                  quick: bool = False) -> dict:
     """Train an MLP with ``recipe`` on ``train_subjects`` (plus ``extra``), score it on ``test_subjects``."""
     train_ds = ds.select_trials(trials_of(ds, train_subjects))
     if extra is not None:
         train_ds = dataset.concatenate([train_ds, extra])
-    opts = TrainOptions(kind="mlp", recipe=recipe, seed=seed,
-                        frame_stride=_stride(train_ds.frames, max_train_frames))
+    opts = TrainOptions(kind="mlp", recipe=recipe, seed=seed, frame_stride=_stride(train_ds.frames, max_train_frames),
+                        **(QUICK if quick else {}))  # type: ignore[arg-type]
     model = train(train_ds, sensor_configuration(config), opts)
     test = trials_of(ds, test_subjects)
     data = gather(ds, test)
@@ -95,7 +100,7 @@ def inner_score(ds: Dataset, subjects: list[str], recipe: Recipe, args: argparse
     total, frames = 0.0, 0
     for g in groups:
         r = fit_and_score(ds, set(subjects) - set(g), set(g), recipe, args.config, args.inner_max_train_frames,
-                          extra, args.seed)
+                          extra, args.seed, args.quick)
         total, frames = total + r["cm"] * r["frames"], frames + r["frames"]
     return total / frames
 
@@ -106,7 +111,7 @@ def outer_fold(ds: Dataset, test: str, args: argparse.Namespace, extra: Dataset 
     recipe, steps = Recipe(), []
     if args.fixed:
         outer = {k: fit_and_score(ds, set(rest), {test}, recipes.resolve(k).recipe, args.config,
-                                  args.max_train_frames, None, args.seed) for k in ("mlp", "best")}
+                                  args.max_train_frames, None, args.seed, args.quick) for k in ("mlp", "best")}
         outer = {"paper": outer["mlp"], "best": outer["best"]}
         log(f"[{test}] outer paper {outer['paper']['cm']:.2f}, best {outer['best']['cm']:.2f}, "
             f"baseline {outer['paper']['baseline_cm']:.2f} cm")
@@ -128,11 +133,12 @@ def outer_fold(ds: Dataset, test: str, args: argparse.Namespace, extra: Dataset 
             if fn is None:
                 use_extra = extra
     outer = {
-        "paper": fit_and_score(ds, set(rest), {test}, Recipe(), args.config, args.max_train_frames, None, args.seed),
+        "paper": fit_and_score(ds, set(rest), {test}, Recipe(), args.config, args.max_train_frames, None,
+                               args.seed, args.quick),
         "chosen": fit_and_score(ds, set(rest), {test}, recipe, args.config, args.max_train_frames, use_extra,
-                                args.seed),
+                                args.seed, args.quick),
         "best": fit_and_score(ds, set(rest), {test}, recipes.resolve("best").recipe, args.config,
-                              args.max_train_frames, None, args.seed),
+                              args.max_train_frames, None, args.seed, args.quick),
     }
     log(f"[{test}] outer paper {outer['paper']['cm']:.2f}, chosen ({'+'.join(steps) or 'paper'}) "
         f"{outer['chosen']['cm']:.2f}, best {outer['best']['cm']:.2f}, baseline {outer['paper']['baseline_cm']:.2f} cm")
@@ -159,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--inner-max-train-frames", type=int, default=8_000)
     p.add_argument("--fixed", action="store_true",
                    help="no selection: only the paper's MLP and the `best` learner on the outer folds")
+    p.add_argument("--quick", action="store_true", help="a tiny MLP for a few epochs (tests)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="results JSON")
     args = p.parse_args(argv)
