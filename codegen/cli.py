@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from sparsepose.core import cliargs
 from sparsepose.core.errors import SparseposeError
 
 from . import golden
@@ -53,7 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("model", metavar="MODEL", help="model file (.spz)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder for the headers")
     p.add_argument("--force", action="store_true", help="overwrite existing headers")
-    p.add_argument("--k-max", type=int, default=golden.K_MAX_DEFAULT,
+    p.add_argument("--k-max", type=cliargs.positive_int(), default=golden.K_MAX_DEFAULT,
                    help=f"largest NNS k the firmware accepts (default {golden.K_MAX_DEFAULT})")
     p.set_defaults(func=_codegen)
 
@@ -64,5 +65,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--target", required=True, metavar="NAME", help="target name (built-in or from --targets-file)")
     b.add_argument("--targets-file", metavar="F", help="JSON file with more targets (one object or a list)")
     b.add_argument("--json", action="store_true", help="machine-readable output (schema in docs/budget.md)")
-    b.add_argument("--k-max", type=int, default=golden.K_MAX_DEFAULT, help=argparse.SUPPRESS)
+    b.add_argument("--k-max", type=cliargs.positive_int(), default=golden.K_MAX_DEFAULT, help=argparse.SUPPRESS)
     b.set_defaults(func=_budget)

@@ -12,6 +12,7 @@ import os
 import sys
 
 from sparsepose import __version__
+from sparsepose.core import cliargs
 from sparsepose.core.errors import SparseposeError
 
 DESCRIPTION = "Full-body pose from five body-worn IMUs: data, training, codegen, firmware and device link."
@@ -28,7 +29,8 @@ COMMAND_MODULES = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="sparsepose", description=DESCRIPTION)
+    # cliargs.Parser: argparse errors print as one `error: --option: ...` line, exit 2, like ours.
+    parser = cliargs.Parser(prog="sparsepose", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"sparsepose {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
@@ -38,11 +40,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
-    if not hasattr(args, "func"):
-        parser.print_help()
-        return 2
     try:
+        # Inside the try: renamed options and checked value types (sparsepose.cliopts) raise
+        # SparseposeError while the command line is parsed.
+        args = parser.parse_args(argv)
+        if not hasattr(args, "func"):
+            parser.print_help()
+            return 2
         return int(args.func(args) or 0)
     except SparseposeError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -6,7 +6,11 @@ import argparse
 import json
 from pathlib import Path
 
-from sparsepose.core import dataset
+from sparsepose.core import cliargs, dataset, resources
+
+#: Bounds no real use reaches: motion capture runs at up to a few hundred Hz.
+MAX_RATE_HZ = 10_000.0
+MAX_SUBJECTS = 10_000
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -15,11 +19,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = dsub.add_parser("synth", help="generate the synthetic default movement database")
     p.add_argument("--out", default="data/synth.spd", help="output dataset file (default: %(default)s)")
-    p.add_argument("--subjects", type=int, default=6, help="number of subjects (default: %(default)s)")
-    p.add_argument("--minutes", type=float, default=25.0, help="minutes per subject (default: %(default)s)")
-    p.add_argument("--rate", type=float, default=240.0, help="frame rate in Hz (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
-    p.add_argument("--downsample", type=int, default=1, help="keep every n-th frame (paper: 10)")
+    p.add_argument("--subjects", type=cliargs.positive_int(MAX_SUBJECTS), default=6,
+                   help="number of subjects (default: %(default)s)")
+    p.add_argument("--minutes", type=cliargs.positive(), default=25.0,
+                   help="minutes per subject (default: %(default)s)")
+    p.add_argument("--rate", type=cliargs.positive(MAX_RATE_HZ), default=240.0,
+                   help="frame rate in Hz (default: %(default)s)")
+    p.add_argument("--seed", type=cliargs.non_negative_int(), default=0, help="random seed (default: %(default)s)")
+    p.add_argument("--downsample", type=cliargs.positive_int(), default=1, help="keep every n-th frame (paper: 10)")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.set_defaults(func=_synth)
 
@@ -33,7 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "'style' (Bandai-Namco style label) or a fixed name",
     )
     p.add_argument("--rig", default="auto", help="rig mapping: auto (default), cc, bandai, cmu-asf, names")
-    p.add_argument("--rate", type=float, default=None, help="resample to this rate in Hz")
+    p.add_argument("--rate", type=cliargs.positive(MAX_RATE_HZ), default=None, help="resample to this rate in Hz")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.set_defaults(func=_import)
 
@@ -44,7 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = dsub.add_parser("view", help="draw one frame of a dataset as a skeleton PNG")
     p.add_argument("file")
-    p.add_argument("--frame", type=int, default=0)
+    p.add_argument("--frame", type=cliargs.non_negative_int(), default=0, help="frame index (default: 0)")
     p.add_argument("--out", default="pose.png")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.set_defaults(func=_view)
@@ -54,6 +61,8 @@ def _synth(args: argparse.Namespace) -> int:
     from . import synth
     from .preprocess import downsample
 
+    resources.check_frames(args.subjects * args.minutes * 60.0 * args.rate,
+                           f"synthesising {args.subjects} subjects × {args.minutes:g} min at {args.rate:g} Hz")
     ds = synth.generate(
         subjects=args.subjects, minutes=args.minutes, rate=args.rate, seed=args.seed, progress=True
     )

@@ -178,7 +178,8 @@ def read(path: str | Path) -> Mvnx:
             raise SparseposeError(f"{p}: line {line}: malformed MVNX XML ({msg})") from None
         except defusedxml.DefusedXmlException as exc:
             raise SparseposeError(
-                f"{p}: line {tracker.line}: MVNX files must not contain DTDs or entity declarations ({exc})"
+                f"{p}: line {tracker.line}: MVNX files must not contain DTDs or entity declarations "
+                f"({type(exc).__name__})"
             ) from None
 
 

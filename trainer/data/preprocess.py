@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from sparsepose.core import quaternion as qt
+from sparsepose.core import resources
 from sparsepose.core.body import SEGMENT_INDEX
 from sparsepose.core.dataset import Dataset, Trial
 from sparsepose.core.errors import SparseposeError
@@ -57,12 +58,29 @@ def resample_linear(x: np.ndarray, source_rate: float, target_rate: float) -> np
     return ((1 - frac) * x[i0] + frac * x[i1]).astype(x.dtype)
 
 
+def resampled_frames(ds: Dataset, target_rate: float) -> int:
+    """Frames the resampled dataset will have: per trial ``floor((F - 1) / r_src · r_dst) + 1``."""
+    total = 0.0
+    for t in ds.trials:
+        if t.frames:
+            total += np.floor((t.frames - 1) / ds.frame_rate * target_rate + 1e-9) + 1
+    return int(min(total, 2**62))
+
+
 def resample(ds: Dataset, target_rate: float) -> Dataset:
-    """Resample every trial of a dataset to ``target_rate`` (Hz)."""
+    """Resample every trial of a dataset to ``target_rate`` (Hz).
+
+    The output size is known in advance (:func:`resampled_frames`), so a rate that would need more
+    memory than the limit (``--rate 1e7`` on a 120 Hz recording: 83 000 × the frames) is refused
+    before anything is allocated.
+    """
     if not np.isfinite(target_rate) or target_rate <= 0:
         raise SparseposeError(f"target rate must be a positive number of Hz, not {target_rate}")
     if abs(target_rate - ds.frame_rate) < 1e-9:
         return ds
+    out = resampled_frames(ds, target_rate)
+    resources.check_frames(out, f"resampling {ds.frames} frames from {ds.frame_rate:g} to {target_rate:g} Hz "
+                                f"({out} frames)")
     quats, positions, trials, start = [], [], [], 0
     assert ds.position is not None
     for t in ds.trials:

@@ -1,0 +1,70 @@
+"""Numeric options (issue 16): NaN, infinities, negatives, zero and non-integers are refused at
+parse time with ``error: --option: rule, not value`` and exit status 2."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from sparsepose.cli import main
+from sparsepose.core import cliargs
+from sparsepose.core.errors import SparseposeError
+
+
+@pytest.mark.parametrize(
+    ("factory", "text", "expect"),
+    [
+        (cliargs.positive(), "nan", "must be a finite number, not nan"),
+        (cliargs.positive(), "-inf", "must be a finite number"),
+        (cliargs.positive(), "0", "must be > 0, not 0"),
+        (cliargs.non_negative(), "-0.5", "must be ≥ 0, not -0.5"),
+        (cliargs.probability(), "1.5", "must be ≤ 1, not 1.5"),
+        (cliargs.real(lo=1, hi=2, hi_open=True), "2", "must be < 2, not 2"),
+        (cliargs.positive(), "fast", "must be a number, not 'fast'"),
+        (cliargs.positive_int(), "-3", "must be ≥ 1, not -3"),
+        (cliargs.positive_int(), "2.5", "must be an integer, not '2.5'"),
+        (cliargs.positive_int(), "1e3", "must be an integer"),
+        (cliargs.non_negative_int(10), "11", "must be ≤ 10, not 11"),
+        (cliargs.non_negative_int(), "9" * 5000, "must be an integer"),
+    ],
+)
+def test_factories_refuse(factory, text, expect):
+    with pytest.raises(argparse.ArgumentTypeError, match=expect):
+        factory(text)
+
+
+def test_factories_accept():
+    assert cliargs.positive()("1e-3") == 1e-3
+    assert cliargs.probability()("1") == 1.0
+    assert cliargs.non_negative_int()(" 0 ") == 0
+    assert cliargs.integer(-5, 5)("-5") == -5
+
+
+def test_parser_value_errors_are_sparsepose_errors():
+    p = cliargs.Parser(prog="x")
+    p.add_argument("--frames", type=cliargs.positive_int())
+    with pytest.raises(SparseposeError, match="^--frames: must be ≥ 1, not -3$"):
+        p.parse_args(["--frames", "-3"])
+    with pytest.raises(SystemExit):
+        p.parse_args(["--unknown"])
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["data", "synth", "--out", "never.spd", "--minutes", "nan"],
+        ["data", "synth", "--out", "never.spd", "--subjects", "-3"],
+        ["data", "synth", "--out", "never.spd", "--rate", "inf"],
+        ["data", "synth", "--out", "never.spd", "--seed", "-1"],
+        ["data", "synth", "--out", "never.spd", "--downsample", "0"],
+        ["data", "view", "never.spd", "--frame", "-1"],
+        ["codegen", "never.spz", "--out", "never", "--k-max", "0"],
+    ],
+)
+def test_cli_options_exit_2_with_one_error_line(argv, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {argv[-2]}: must be") and err.count("\n") == 1
+    assert not list(tmp_path.iterdir())
