@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -12,6 +14,7 @@ from sparsepose.trainer.models.train import TrainOptions, train
 from sparsepose.cli import main
 from sparsepose.core import dataset
 from sparsepose.core.body import sensor_configuration
+from sparsepose.core.errors import SparseposeError
 from sparsepose.core.modelfile import save_model
 
 HEADLINE = ("joint_position_error_cm", "joint_angle_error_deg", "jitter", "frames", "baseline")
@@ -67,7 +70,9 @@ def test_eval_errors_name_what_exists(nns_model: Path, synth_file: Path, capsys:
 @pytest.mark.parametrize("name", ["activities", "cost", "beyond", "subjects"])
 def test_experiment_quick_writes_results_report_and_plots(name: str, synth_file: Path, tmp_path: Path) -> None:
     out = tmp_path / name
-    args = ["experiment", name, "--data", str(synth_file), "--out", str(out), "--quick", "--quiet", "--max-folds", "1"]
+    args = ["experiment", name, "--data", str(synth_file), "--out", str(out), "--quick", "--quiet"]
+    if name != "cost":  # cost uses the first fold only: it has no --max-folds
+        args += ["--max-folds", "1"]
     assert main(args) == 0
     results = json.loads((out / "results.json").read_text())
     for key in HEADLINE:
@@ -98,7 +103,7 @@ def test_experiment_bad_arguments(synth_file: Path, tmp_path: Path, capsys: pyte
     base = ["experiment", "cost", "--data", str(synth_file), "--out", str(tmp_path / "o"), "--quick", "--quiet"]
     assert main(base + ["--config", "Q"]) == 2
     assert "configurations are" in capsys.readouterr().err
-    assert main(base + ["--configs", "A,Q"]) == 2
+    assert main(["experiment", "configs", *base[2:], "--configs", "A,Q"]) == 2
     assert "configurations are" in capsys.readouterr().err
     assert main(base + ["--hidden", "a,b"]) == 2
     assert "--hidden" in capsys.readouterr().err
@@ -108,11 +113,64 @@ def test_experiment_bad_arguments(synth_file: Path, tmp_path: Path, capsys: pyte
     assert "no such dataset" in capsys.readouterr().err
 
 
-def test_cli_lists_every_experiment_without_importing_them():
-    from sparsepose.trainer.evaluate.cli import EXPERIMENT_NAMES
-    from sparsepose.trainer.evaluate.experiments import EXPERIMENTS
+def test_the_experiment_command_is_built_from_the_registry(capsys: pytest.CaptureFixture[str]) -> None:
+    from sparsepose.trainer.evaluate.experiments.registry import EXPERIMENTS, OPTIONS
 
-    assert EXPERIMENT_NAMES == tuple(sorted(EXPERIMENTS))
+    assert len(EXPERIMENTS) == 9
+    with pytest.raises(SystemExit):
+        main(["experiment", "--help"])
+    listing = " ".join(capsys.readouterr().out.split())  # argparse wraps long titles
+    for e in EXPERIMENTS.values():
+        assert e.name in listing and e.title.split(" (")[0] in listing
+        # The record's function is its module's run().
+        assert e.function.__module__ == f"sparsepose.trainer.evaluate.experiments.{e.name}"
+        assert e.function.__name__ == "run"
+        with pytest.raises(SystemExit):
+            main(["experiment", e.name, "--help"])
+        help_text = capsys.readouterr().out
+        for key, o in OPTIONS.items():
+            assert (o.flag in help_text) == (key in e.options), (e.name, o.flag)
+
+
+def test_help_reads_the_registry_without_torch_or_matplotlib() -> None:
+    code = ("import sys; from sparsepose.cli import build_parser; build_parser(); "
+            "print(sorted(m for m in ('torch', 'matplotlib') if m in sys.modules))")  # fmt: skip
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert res.stdout.strip() == "[]"
+
+
+NEW_AUG = "was renamed: use --augment-heading-deg"
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["experiment", "beyond", "--augment-heading", "3"], f"error: --augment-heading {NEW_AUG}"),
+        (["experiment", "cost", "--augment-heading=3"], f"error: --augment-heading {NEW_AUG}"),
+        (["eval", "m.spz", "--noise-heading", "3"], "error: --noise-heading was renamed: use --noise-heading-deg"),
+        (["experiment", "cost", "--max-folds", "2"], "error: --max-folds does not apply to the cost experiment"),
+        (["experiment", "timeline", "--configs", "A"], "error: --configs does not apply to the timeline experiment"),
+        (["experiment", "subjects", "--max-folds", "0"], "error: --max-folds must be at least 1, not 0"),
+        (["experiment", "beyond", "--augment-heading-deg", "-1"], "error: --augment-heading-deg must not be negative"),
+    ],
+)
+def test_old_and_misplaced_options_are_named(args: list[str], message: str, tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    common = ["--data", str(tmp_path / "d.spd")] + (["--out", str(tmp_path / "o")] if args[0] == "experiment" else [])
+    assert main([*args, *common]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(message) and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_augment_heading_deg_is_beyonds_sigma_not_the_learners_augmentation() -> None:
+    from sparsepose.trainer.evaluate.experiments.settings import Settings
+
+    s = Settings.make(quick=True, learn={"seed": 4, "k": None}, augment_heading_deg=3.0, seed=4)
+    assert s.augment_heading_deg == 3.0 and s.learn.augment_heading_deg == 0.0
+    assert s.seed == 4 and s.learn.seed == 4 and s.learn.k == 20
+    with pytest.raises(SparseposeError, match="unknown experiment setting 'epochs'"):
+        Settings.make(epochs=3)
 
 
 def test_model_cache_is_shared_between_experiments_and_poses_are_drawn(synth_file: Path, tmp_path: Path) -> None:

@@ -6,9 +6,14 @@ import argparse
 import sys
 from pathlib import Path
 
+from sparsepose.cliopts import deprecated_alias, joined
 from sparsepose.core.errors import SparseposeError
 
+from .models.recipes import describe, learner_names
+
 HIGH_RATE_HZ = 100.0
+#: The learners of ``train --learner`` (``--model`` is its deprecated old spelling): models/recipes.py.
+LEARNERS = learner_names()
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -17,7 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        epilog="Progress bars go to stderr when it is a terminal. The MLP trains with one torch "
                               "thread; set SPARSEPOSE_TORCH_THREADS=N for N.")
     p.add_argument("--data", required=True, help="dataset file (.spd)")
-    p.add_argument("--model", required=True, choices=("mlp", "nns"), help="learner: mlp (eager) or nns (lazy)")
+    p.add_argument("--learner", choices=LEARNERS, default=None, help=f"required; {describe()}")
+    deprecated_alias(p, "--model", "--learner", dest="learner", choices=LEARNERS)
     p.add_argument("--config", required=True, help="sensor configuration A..F or a comma-separated segment list")
     p.add_argument("--exclude-subject", action="append", default=[], metavar="S",
                    help="leave this subject out of training (repeatable)")
@@ -107,6 +113,8 @@ def _train(args: argparse.Namespace) -> int:
     TqdmProgress = _tqdm_progress_class()
     torch_threads()  # a bad $SPARSEPOSE_TORCH_THREADS fails here, before the data is read
 
+    if args.learner is None:
+        raise SparseposeError(f"train needs --learner {joined(LEARNERS)}")
     out = Path(args.out)
     check_writable(out, args.force)
     config = sensor_configuration(args.config)
@@ -114,8 +122,8 @@ def _train(args: argparse.Namespace) -> int:
     for name, value in (("--epochs", args.epochs), ("--k", args.k)):
         if value is not None and value < 1:
             raise SparseposeError(f"{name} must be at least 1, not {value}")
-    if args.prototypes is not None and args.model != "nns":
-        raise SparseposeError("--prototypes applies to --model nns only")
+    if args.prototypes is not None and args.learner != "nns":
+        raise SparseposeError("--prototypes applies to --learner nns only")
     if args.augment_heading_deg < 0:
         raise SparseposeError(f"--augment-heading-deg must not be negative, not {args.augment_heading_deg}")
     ds = load(args.data)
@@ -125,7 +133,7 @@ def _train(args: argparse.Namespace) -> int:
     for s in args.exclude_subject:
         ds.subject_index(s)  # names the existing subjects when it is unknown
     opts = TrainOptions(
-        kind=args.model, pelvis_inclination=args.pelvis_inclination,
+        kind=args.learner, pelvis_inclination=args.pelvis_inclination,
         exclude_subjects=tuple(args.exclude_subject), hidden=hidden, max_epochs=args.epochs,
         qat=not args.no_qat, qat_epochs=args.qat_epochs, max_seconds=args.max_seconds,
         augment_heading_deg=args.augment_heading_deg, k=args.k, prototypes=args.prototypes,
@@ -135,7 +143,7 @@ def _train(args: argparse.Namespace) -> int:
     with TqdmProgress() as progress:
         model = train(ds, config, opts, progress)
     save_model(model, out, overwrite=args.force)
-    print(f"wrote {out}: {args.model} for configuration {config.name}, "
+    print(f"wrote {out}: {args.learner} for configuration {config.name}, "
           f"{model.meta['training_frames']} training frames, {model.meta['training_seconds']:.1f} s, "
           f"hash {model.content_hash[:16]}")
     return 0

@@ -162,6 +162,12 @@ def _lca(b: bvhmod.Bvh, i: int, j: int) -> int:
     raise SparseposeError(f"{b.path}: joints {b.names[i]!r} and {b.names[j]!r} share no ancestor")
 
 
+def _has_end_site(b: bvhmod.Bvh, j: int) -> bool:
+    """Whether joint ``j`` ends in an End Site of non-zero length (a usable distal end)."""
+    end = b.joints[j].end_site
+    return end is not None and float(np.linalg.norm(end)) > 1e-6
+
+
 def _structure(b: bvhmod.Bvh, found: dict[str, int], m: Mapping) -> None:
     pelvis = _lca(b, found["RightUpperLeg"], found["LeftUpperLeg"])
     if "RightShoulder" in found and "LeftShoulder" in found:
@@ -223,11 +229,11 @@ def _structure(b: bvhmod.Bvh, found: dict[str, int], m: Mapping) -> None:
             kids = [c for c in b.children(j) if not tables.IGNORE.search(b.names[c].lower())]
             if kids:
                 m.tip[seg] = kids[0]
-            elif b.joints[j].end_site is not None and np.linalg.norm(b.joints[j].end_site) > 1e-6:
+            elif _has_end_site(b, j):
                 m.end_site[seg] = j
     hj = m.joint["Head"]
     hk = [c for c in b.children(hj) if not tables.IGNORE.search(b.names[c].lower())]
-    if b.joints[hj].end_site is not None and np.linalg.norm(b.joints[hj].end_site) > 1e-6:
+    if _has_end_site(b, hj):
         m.end_site["Head"] = hj
     elif len(hk) == 1 and not b.children(hk[0]):
         m.tip["Head"] = hk[0]
@@ -236,5 +242,5 @@ def _structure(b: bvhmod.Bvh, found: dict[str, int], m: Mapping) -> None:
             seg = side + s
             if side + "Toe" in m.copy:
                 j = m.joint[seg]
-                if b.joints[j].end_site is not None and np.linalg.norm(b.joints[j].end_site) > 1e-6:
+                if _has_end_site(b, j):
                     m.end_site[side + "Toe"] = j

@@ -8,11 +8,18 @@ import math
 import shlex
 import sys
 
+from sparsepose.cliopts import (
+    name_list,
+    non_negative_float,
+    not_here,
+    positive_float,
+    positive_int,
+    renamed,
+    size_list,
+)
 from sparsepose.core.errors import SparseposeError
 
-# The names of experiments.EXPERIMENTS, listed here so that `sparsepose --help` does not import
-# torch and matplotlib (a test keeps the two in step).
-EXPERIMENT_NAMES = ("activities", "beyond", "configs", "cost", "cv", "noise", "poses", "subjects", "timeline")
+from .experiments.registry import EXPERIMENTS, OPTIONS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -24,43 +31,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", default=None,
                    help="refuse a model trained for another sensor configuration than this (A..F or a list)")
     p.add_argument("--max-frames", type=int, default=None, help="evaluate at most this many frames")
-    p.add_argument("--noise-heading", type=float, default=0.0, help="Gaussian heading noise σ (deg) on the inputs")
+    p.add_argument("--noise-heading-deg", type=non_negative_float("--noise-heading-deg"), default=0.0, metavar="X",
+                   help="Gaussian heading noise of X degrees on the test inputs")
+    renamed(p, "--noise-heading", "--noise-heading-deg")
     p.add_argument("--smooth", action="store_true", help="apply the causal output smoother (≤ 1 frame latency)")
     p.add_argument("--fake-quant", action="store_true", help="evaluate the integer scheme emulated in float")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_eval)
 
-    p = sub.add_parser("experiment", help="run one evaluation experiment: results.json, report.md and plots")
-    p.add_argument("name", choices=EXPERIMENT_NAMES, help="which experiment")
-    p.add_argument("--data", required=True, help="dataset file (.spd)")
-    p.add_argument("--out", required=True, help="output folder (must be empty or new unless --force)")
-    p.add_argument("--quick", action="store_true", help="small and fast (CI): 2 folds, few epochs, small k")
-    p.add_argument("--force", action="store_true", help="write into a non-empty output folder")
-    p.add_argument("--config", default=None, help="sensor configuration A..F or a segment list (default D)")
-    p.add_argument("--configs", default=None,
-                   help="configs experiment: comma-separated configurations to compare (default A,B,C,D,E,F)")
-    p.add_argument("--learners", default=None, help="comma-separated: mlp,nns (default both)")
-    p.add_argument("--split", default=None,
-                   help="subject (leave-one-subject-out, default) or a trial attribute for leave-one-group-out: "
-                   "style, activity, name, source")  # fmt: skip
-    p.add_argument("--max-folds", type=int, default=None, help="use only the first N folds")
-    p.add_argument("--epochs", type=int, default=None, help="MLP maximum epochs (early stopping still applies)")
-    p.add_argument("--qat-epochs", type=int, default=None, help="MLP quantisation-aware fine-tuning epochs")
-    p.add_argument("--hidden", default=None, help="MLP hidden layer sizes, e.g. 250,100")
-    p.add_argument("--k", type=int, default=None, help="NNS neighbours")
-    p.add_argument("--max-train-frames", type=int, default=None, help="thin each fold's training frames to this")
-    p.add_argument("--max-test-frames", type=int, default=None, help="cap each fold's test frames")
-    p.add_argument("--max-rate", type=float, default=30.0,
-                   help="downsample the dataset by an integer factor to at most this rate in Hz (default 30)")
-    p.add_argument("--trial", default=None, help="timeline: the trial name to plot")
-    p.add_argument("--augment-heading", type=float, default=None, help="beyond: heading augmentation σ (deg)")
-    p.add_argument("--max-seconds", type=float, default=None,
-                   help="cap each MLP half's training at this many seconds (early stopping still applies)")
-    p.add_argument("--cache", default=None,
-                   help="folder of trained models shared between experiments (same data, settings and code)")
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
-    p.set_defaults(func=_experiment)
+    _register_experiment(sub)
 
 
 def _load_data(path: str, max_rate: float | None = None):  # noqa: ANN202
@@ -112,7 +91,7 @@ def _eval(args: argparse.Namespace) -> int:
     trained_on = set(model.meta.get("training_subjects", []))
     tested = {ds.subjects[ds.trials[i].subject] for i in test}
     data = gather(ds, test, args.max_frames)
-    noise = NoiseModel(heading_deg=args.noise_heading) if args.noise_heading > 0 else None
+    noise = NoiseModel(heading_deg=args.noise_heading_deg) if args.noise_heading_deg > 0 else None
     smooth = {"alpha_min": ALPHA_MIN_BOUND} if args.smooth else None
     err, _ = evaluate(model, data, noise=noise, smooth=smooth, fake_quant=args.fake_quant)
     # The mean-pose baseline: the model's own training mean (older files: fitted on --data, with a warning).
@@ -133,7 +112,7 @@ def _eval(args: argparse.Namespace) -> int:
         "baseline_trained_on": base.fitted_on,
         "baseline_source": base.source,
         "subjects_seen_in_training": sorted(tested & trained_on),
-        "noise_heading_deg": args.noise_heading,
+        "noise_heading_deg": args.noise_heading_deg,
         "smoothed": bool(args.smooth),
         "fake_quant": bool(args.fake_quant),
     }
@@ -156,32 +135,63 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _experiment(args: argparse.Namespace) -> int:
-    from .experiments import Settings, run
+def _register_experiment(sub: argparse._SubParsersAction) -> None:
+    """``sparsepose experiment NAME``: one subcommand per registry record, with the options it takes."""
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--data", required=True, help="dataset file (.spd)")
+    common.add_argument("--out", required=True, help="output folder (must be empty or new unless --force)")
+    common.add_argument("--quick", action="store_true", help="small and fast (CI): 2 folds, few epochs, small k")
+    common.add_argument("--force", action="store_true", help="write into a non-empty output folder")
+    common.add_argument("--config", default=None, help="sensor configuration A..F or a segment list (default D)")
+    common.add_argument("--learners", type=name_list("--learners"), default=None,
+                        help="comma-separated: mlp,nns (default both)")  # fmt: skip
+    common.add_argument("--epochs", type=positive_int("--epochs"), default=None,
+                        help="MLP maximum epochs (early stopping still applies)")  # fmt: skip
+    common.add_argument("--qat-epochs", type=int, default=None, help="MLP quantisation-aware fine-tuning epochs")
+    common.add_argument("--hidden", type=size_list("--hidden"), default=None,
+                        help="MLP hidden layer sizes, e.g. 250,100")  # fmt: skip
+    common.add_argument("--k", type=positive_int("--k"), default=None, help="NNS neighbours")
+    common.add_argument("--max-train-frames", type=positive_int("--max-train-frames"), default=None,
+                        help="thin each fold's training frames to this")  # fmt: skip
+    common.add_argument("--max-seconds", type=positive_float("--max-seconds"), default=None,
+                        help="cap each MLP half's training at this many seconds (early stopping still applies)")
+    common.add_argument("--max-test-frames", type=positive_int("--max-test-frames"), default=None,
+                        help="cap each fold's test frames")  # fmt: skip
+    common.add_argument("--max-rate", type=positive_float("--max-rate"), default=30.0,
+                        help="downsample the dataset by an integer factor to at most this rate in Hz (default 30)")
+    common.add_argument("--cache", default=None,
+                        help="folder of trained models shared between experiments (same data, settings and code)")
+    common.add_argument("--seed", type=int, default=None, help="seed of the learners, the test noise and CV folds")
+    common.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    renamed(common, "--augment-heading", "--augment-heading-deg")
 
-    hidden = None
-    if args.hidden:
-        try:
-            hidden = tuple(int(h) for h in args.hidden.split(",") if h.strip())
-        except ValueError:
-            msg = f"--hidden {args.hidden!r}: expected comma-separated integers, e.g. 250,100"
-            raise SparseposeError(msg) from None
-        if not hidden or min(hidden) < 1:
-            raise SparseposeError(f"--hidden {args.hidden!r}: layer sizes must be positive")
-    configs = tuple(x.strip() for x in args.configs.split(",") if x.strip()) if args.configs else None
-    learners = tuple(x.strip() for x in args.learners.split(",") if x.strip()) if args.learners else None
-    for name, v in (("--epochs", args.epochs), ("--k", args.k), ("--max-train-frames", args.max_train_frames),
-                    ("--max-test-frames", args.max_test_frames), ("--max-folds", args.max_folds)):  # fmt: skip
-        if v is not None and v < 1:
-            raise SparseposeError(f"{name} must be at least 1, not {v}")
-    if args.max_seconds is not None and not args.max_seconds > 0:
-        raise SparseposeError(f"--max-seconds must be positive, not {args.max_seconds}")
+    p = sub.add_parser("experiment", help="run one evaluation experiment: results.json, report.md and plots",
+                       description="Run one experiment of the paper (or beyond it) and write results.json, "
+                       "report.md and its plots into --out. `sparsepose experiment NAME --help` lists the "
+                       "options of one.")  # fmt: skip
+    names = p.add_subparsers(dest="name", metavar="NAME", required=True, title="experiments")
+    for e in EXPERIMENTS.values():
+        ep = names.add_parser(e.name, parents=[common], help=e.title, description=e.title)
+        takes = [OPTIONS[key].flag for key in e.options]
+        for key, o in OPTIONS.items():
+            if key in e.options:
+                ep.add_argument(o.flag, dest=o.setting, type=o.parse, default=None, metavar=o.metavar, help=o.help)
+            else:
+                not_here(ep, o.flag, f"does not apply to the {e.name} experiment (its own options: "
+                         f"{', '.join(takes) or 'none'})")  # fmt: skip
+        ep.set_defaults(func=_experiment)
+
+
+def _experiment(args: argparse.Namespace) -> int:
+    from .experiments.driver import run
+    from .experiments.settings import Settings
+
+    learn = {"epochs": args.epochs, "qat_epochs": args.qat_epochs, "hidden": args.hidden, "k": args.k,
+             "max_train_frames": args.max_train_frames, "max_seconds": args.max_seconds, "seed": args.seed}
+    own = {key: getattr(args, OPTIONS[key].setting) for key in EXPERIMENTS[args.name].options}
     s = Settings.make(
-        quick=args.quick, config=args.config, configs=configs, learners=learners, split=args.split,
-        max_folds=args.max_folds,
-        max_test_frames=args.max_test_frames, trial=args.trial, augment_heading_deg=args.augment_heading,
-        seed=args.seed, epochs=args.epochs, qat_epochs=args.qat_epochs, hidden=hidden, k=args.k,
-        max_train_frames=args.max_train_frames, max_seconds=args.max_seconds, cache_dir=args.cache,
+        quick=args.quick, learn=learn, config=args.config, learners=args.learners,
+        max_test_frames=args.max_test_frames, seed=args.seed, cache_dir=args.cache, **own,
     )  # fmt: skip
     if not args.quiet:
         s.progress = lambda msg: print(msg, file=sys.stderr, flush=True)

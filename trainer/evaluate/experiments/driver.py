@@ -1,0 +1,81 @@
+"""Run one experiment of the registry and write its outputs: ``results.json``, ``report.md`` and the plots.
+
+``results.json`` = what the experiment returned (always with the headline keys
+``joint_position_error_cm``, ``joint_angle_error_deg``, ``jitter``, ``frames`` and ``baseline``) plus
+the command, the dataset, the settings, the run time and how many models were trained or loaded
+from the cache; ``report.md`` = the title, the command, a summary of the headline and the settings,
+then the experiment's own sections. docs/evaluation.md describes each experiment and the schema.
+"""
+
+from __future__ import annotations
+
+import io
+import time
+from pathlib import Path
+
+from sparsepose.core.body import sensor_configuration
+from sparsepose.core.dataset import Dataset
+from sparsepose.core.errors import SparseposeError
+
+from .. import report
+from .lab import Lab
+from .registry import experiment
+from .settings import Settings
+
+
+def run(
+    name: str,
+    ds: Dataset,
+    out_dir: str | Path,
+    s: Settings,
+    force: bool = False,
+    command: str = "",
+    dataset_info: dict | None = None,
+) -> dict:
+    """Run one experiment and write results.json, report.md and its PNG plots into ``out_dir``."""
+    record = experiment(name)
+    for c in (s.config, *(s.configs or ())):
+        sensor_configuration(c)  # validate early
+    for k in s.learners:
+        if k not in ("mlp", "nns"):
+            raise SparseposeError(f"unknown learner {k!r}; use mlp and/or nns")
+    out = report.prepare_out_dir(out_dir, force)
+    t0 = time.perf_counter()
+    Lab.counts = {"trained": 0, "loaded_from_cache": 0}
+    outcome = record.function(ds, s, out)
+    info = {"frames": ds.frames, "frame_rate": ds.frame_rate, "subjects": list(ds.subjects),
+            "trials": len(ds.trials), "description": report.describe_dataset(dict(ds.meta)),
+            **(dataset_info or {})}  # fmt: skip
+    results = {"experiment": name, "command": command, "dataset": info, "settings": s.to_json(),
+               **outcome.results, "seconds": time.perf_counter() - t0, "models": dict(Lab.counts),
+               "plots": outcome.plots}  # fmt: skip
+    report.write_json(out / "results.json", results)
+    head = results["headline"]
+    summary = (
+        f"Headline ({', '.join(f'{k}={v}' for k, v in head.items())}): joint position error "
+        f"{results['joint_position_error_cm']['mean']:.2f} cm, joint angle error "
+        f"{results['joint_angle_error_deg']['mean']:.2f}° over {results['frames']} frames; mean-pose baseline "
+        f"{results['baseline']['joint_position_error_cm']['mean']:.2f} cm, "
+        f"{results['baseline']['joint_angle_error_deg']['mean']:.2f}°."
+    )
+    settings_txt = io.StringIO()
+    lr = s.learn
+    settings_txt.write(
+        f"config {s.config}, learners {', '.join(s.learners)}, split {s.split}, quick {s.quick}, "
+        f"MLP hidden {lr.hidden} max epochs {lr.epochs} (QAT {lr.qat}, {lr.qat_epochs} epochs), "
+        f"NNS k {lr.k}, max train frames {lr.max_train_frames}, max test frames {s.max_test_frames}"
+        + (f", MLP time cap {lr.max_seconds:g} s per half" if lr.max_seconds else "")
+        + (f", {s.max_folds} folds at most" if s.max_folds else "")
+        + f"; run time {results['seconds']:.1f} s; models trained {Lab.counts['trained']}, loaded from the "
+        f"model cache {Lab.counts['loaded_from_cache']} (`--cache`: the same training data, settings and "
+        "learner code, trained by an earlier experiment)."
+    )
+    text = report.report_markdown(
+        record.title,
+        command or f"sparsepose experiment {name}",
+        info,
+        [("Summary", summary), ("Settings", settings_txt.getvalue())] + outcome.sections,
+        outcome.plots,
+    )
+    report.write_text(out / "report.md", text)
+    return results
