@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from sparsepose.core import cliargs, dataset, resources
+from sparsepose.core import cliargs, dataset, fileio, resources
 
 #: Bounds no real use reaches: motion capture runs at up to a few hundred Hz.
 MAX_RATE_HZ = 10_000.0
@@ -61,6 +61,7 @@ def _synth(args: argparse.Namespace) -> int:
     from . import synth
     from .preprocess import downsample
 
+    fileio.check_output(args.out, args.force)
     resources.check_frames(args.subjects * args.minutes * 60.0 * args.rate,
                            f"synthesising {args.subjects} subjects × {args.minutes:g} min at {args.rate:g} Hz")
     ds = synth.generate(
@@ -75,6 +76,7 @@ def _import(args: argparse.Namespace) -> int:
     from . import importer
     from .preprocess import resample
 
+    fileio.check_output(args.out, args.force)
     ds = importer.import_paths([Path(p) for p in args.paths], subject_rule=args.subject, rig=args.rig,
                                progress=True)
     if args.rate:
@@ -109,6 +111,7 @@ def _info(args: argparse.Namespace) -> int:
 def _view(args: argparse.Namespace) -> int:
     from . import view
 
+    fileio.check_output(args.out, args.force)
     ds = dataset.load(args.file)
     view.draw_frame(ds, args.frame, Path(args.out), overwrite=args.force)
     print(f"wrote {args.out}")
