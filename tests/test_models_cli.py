@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from sparsepose.trainer.models import recipes
 
 from sparsepose.cli import main
 from sparsepose.core import toy
@@ -68,7 +69,7 @@ def test_model_is_a_deprecated_alias_of_learner(dataset: Path, tmp_path: Path, c
     assert "warning: --model is deprecated; use --learner" in err and len(err.strip().splitlines()) == 1
     assert load_model(out).kind == "nns"
     assert main(["train", "--data", str(dataset), "--config", "A", "--out", str(tmp_path / "x.spz")]) == 2
-    assert capsys.readouterr().err.strip() == "error: train needs --learner mlp|nns"
+    assert capsys.readouterr().err.strip() == f"error: train needs --learner {'|'.join(recipes.learner_names())}"
     assert not (tmp_path / "x.spz").exists()
 
 
