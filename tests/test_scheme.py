@@ -118,7 +118,8 @@ def test_firmware_build_generates_the_header_without_a_model(tmp_path: Path) -> 
 FORBIDDEN = [
     (re.compile(r"\b(16384|16383|16547|8192|32768|268435456|10737418)\b"), "a Q14/Q15/Q28 constant or threshold"),
     (re.compile(r">>\s*(13|14|15|28)\b"), "a requantising shift by a scheme's fraction bits"),
-    (re.compile(r"\b1[uUlL]*\s*<<\s*(9|12|13|14|15|28)\b"), "a power of two of the scheme"),
+    (re.compile(r"^(?!\s*#\s*define\s+(?!SP_)\w+).*\b1[uUlL]*\s*<<\s*(9|12|13|14|15|28)\b"),
+     "a power of two of the scheme"),  # a board's own register-bit macros (#define USART_CR1_UE ...) aside
     (re.compile(r"#\s*define\s+SP_(OK|ERR_\w+|Q_\w+|KIND_\w+|ANGLE_\w+|NNS_\w+|RANGE_\w+|UNIT_\w+|"
                 r"NUM_SEGMENTS|ACT_\w+|PROTO_INFO_SIZE|INFO_\w+)\b"), "a scheme macro defined by hand"),
     (re.compile(r"\b(rc|code|err)\s*[!=<>]=?\s*\(?-[1-4]\b"), "an sp_infer error code as a number"),
@@ -162,4 +163,6 @@ def test_the_grep_finds_what_it_looks_for() -> None:
                  "#define SP_ERR_INPUT_RANGE (-3)", "const uint32_t one = (uint32_t)1 << 28;",
                  "w[l] = (uint16_t)((1u << 15) / k);", "#define SP_NNS_HIST_BITS 9", "if (rc == -2) {"):
         assert any(p.search(_strip_comments(line)) for p, _ in FORBIDDEN), line
-    assert not any(p.search(_strip_comments("x ^= x << 13; /* 16384 */")) for p, _ in FORBIDDEN[:1])
+    for line in ("x ^= x << 13; /* 16384 */", "#define USART_CR1_UE (1u << 13)"):
+        assert not any(p.search(_strip_comments(line)) for p, _ in FORBIDDEN), line
+    assert any(p.search("#define SP_ROUND (1 << 13)") for p, _ in FORBIDDEN)
