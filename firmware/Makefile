@@ -44,7 +44,7 @@ endif
 
 # The fields Python reads (codegen/build.py board_info): one JSON object on one line.
 BOARD_INFO_FIELDS := DESCRIPTION KIND CORE ISA CPU_FLAGS FLOAT_ABI FPU CYCLE_UNIT CPU_HZ FLASH_ORIGIN FLASH_SIZE \
-	RAM_ORIGIN RAM_SIZE LDSCRIPT LINKS UART QEMU_MACHINE QEMU_ARGS PROBE_TARGET
+	RAM_ORIGIN RAM_SIZE STACK_SIZE LDSCRIPT LINKS UART QEMU_MACHINE QEMU_ARGS PROBE_TARGET
 json_str = "$(subst ",\",$(strip $(1)))"
 BOARD_INFO_JSON := {"NAME": $(call json_str,$(BOARD_NAME))$(foreach f,$(BOARD_INFO_FIELDS),$(comma) "$(f)": \
 	$(call json_str,$(BOARD_$(f))))}
@@ -118,8 +118,10 @@ WARN := -Wall -Wextra -Werror -Wshadow -Wdouble-promotion -Wundef
 # Board facts for the C code (sp_port.h documents them): no app tests which board it is built for.
 BOARD_DEFS := -DSP_BOARD_NAME='"$(BOARD_NAME)"' -DSP_BOARD_CPU_HZ=$(BOARD_CPU_HZ)u \
 	-DSP_BOARD_CYCLES_US=$(if $(filter us,$(BOARD_CYCLE_UNIT)),1,0) -DSP_BOARD_FPU=$(if $(BOARD_FPU),1,0)
+# the board's own folders (its port headers, e.g. ports/cortex-m/cortex_m.h) are on the include path
+BOARD_INC := $(addprefix -I$(FW)/,$(patsubst %/,%,$(sort $(dir $(BOARD_SRCS) $(BOARD_LINK_SRCS)))))
 COMMON_CFLAGS := -std=c99 $(OPT) -g $(WARN) -I$(FW)/include -I$(FW)/src $(MODEL_INC) $(BOARD_DEFS) $(BOARD_CFLAGS) \
-	-MMD -MP
+	$(BOARD_INC) -MMD -MP
 
 ifeq ($(BOARD_KIND),host)
 HOST_CC ?= gcc
@@ -152,7 +154,8 @@ ASFLAGS := $(ARCH)
 CFLAGS := $(COMMON_CFLAGS) $(ARCH) $(ASM_DEFS) -ffunction-sections -fdata-sections -fstack-usage
 BOARD_LDSCRIPT ?= ports/cortex-m/cortex_m.ld
 MEMORY_MAP := -Wl,--defsym=__sp_flash_origin=$(BOARD_FLASH_ORIGIN),--defsym=__sp_flash_size=$(BOARD_FLASH_SIZE) \
-	-Wl,--defsym=__sp_ram_origin=$(BOARD_RAM_ORIGIN),--defsym=__sp_ram_size=$(BOARD_RAM_SIZE)
+	-Wl,--defsym=__sp_ram_origin=$(BOARD_RAM_ORIGIN),--defsym=__sp_ram_size=$(BOARD_RAM_SIZE) \
+	$(if $(BOARD_STACK_SIZE),-Wl$(comma)--defsym=STACK_SIZE=$(BOARD_STACK_SIZE))
 LDFLAGS := $(ARCH) -T $(FW)/$(BOARD_LDSCRIPT) $(MEMORY_MAP) -nostartfiles -Wl,--gc-sections \
 	-Wl,-Map=$(BUILD)/$(APP_NAME).map --specs=nano.specs --specs=nosys.specs
 OUT := $(BUILD)/$(APP_NAME).elf

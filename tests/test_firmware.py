@@ -114,6 +114,40 @@ def test_cortex_m4_firmware_is_bit_exact(tmp_path, models, kind):
     assert "simd=1" in out
 
 
+OTHER_BOARDS = [b for b in build.boards() if b not in ("host", "mps2-an386")]
+SIMD_CORES = {"cortex-m4", "cortex-m7", "cortex-m33"}  # the DSP extension (SXTB16/SMLAD)
+
+
+def test_every_board_is_described():
+    """Each port folder's board.mk reads back through make, with the fields the tools need."""
+    assert {"host", "mps2-an386", "mps2-an385", "mps2-an500", "mps2-an505", "stm32f405", "nrf51822"} <= set(
+        build.boards())
+    for name in build.boards():
+        b = build.board_info(name)
+        assert b.name == name and b.kind in ("host", "cross") and b.cycle_unit in ("us", "cpu")
+        if b.kind == "cross":
+            assert b.flash_size > 0 and b.ram_size > 0 and b.cpu_hz > 0 and b.core.startswith("cortex-m")
+            assert "uart" in b.links and b.qemu_machine
+    with pytest.raises(SparseposeError, match="unknown board 'nope'.*stm32f405"):
+        build.board_info("nope")
+
+
+@needs_arm
+@pytest.mark.parametrize("board", OTHER_BOARDS)
+def test_board_kernels_and_bit_exact(tmp_path, models, board):
+    """Every other emulated board: the kernels' unit tests and the golden vectors of an MLP and an NNS."""
+    info = build.board_info(board)
+    elf = build.make(board, "tests", tmp_path / "tests", None)
+    rc, out = build.run(board, elf)
+    assert rc == 0 and f"kernels: {_kernel_test_count()} passed, 0 failed" in out, out
+    assert ("simd kernel: on" in out) == (info.core in SIMD_CORES), out
+    for kind in ("mlp", "nns"):
+        _, mdir = _model_dir(tmp_path, models[kind])
+        elf = build.make(board, "golden", tmp_path / f"golden_{kind}", mdir)
+        rc, out = build.run(board, elf)
+        _check_golden(out, rc, 40)
+
+
 @needs_arm
 def test_cortex_m4_exit_code_reports_mismatches(tmp_path, models):
     """Vectors whose expectations were tampered with must fail (the check can fail)."""

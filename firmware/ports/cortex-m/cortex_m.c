@@ -1,40 +1,17 @@
-/* Cortex-M port core shared by the boards: sp_port_init (the board's UART, then SysTick), the
- * SysTick tick counter, the calibration loop and a semihosting exit. SysTick runs on the processor
- * clock (SP_BOARD_CPU_HZ); under qemu -icount that clock advances by a fixed time per instruction,
- * so ticks are proportional to instructions (docs/budget.md). */
+/* Cortex-M port code shared by every board: the calibration loop and a semihosting exit (under
+ * qemu: the program's exit status; on a real part with a debugger attached: reported to it). */
 #include <stdint.h>
 
-#include "cortex_m.h"
 #include "sp_port.h"
 
-#define SYST_CSR (*(volatile uint32_t *)0xE000E010u)
-#define SYST_RVR (*(volatile uint32_t *)0xE000E014u)
-#define SYST_CVR (*(volatile uint32_t *)0xE000E018u)
-#define SYST_RELOAD 0x00FFFFFFu
-
-static volatile uint32_t systick_wraps;
-
-void SysTick_Handler(void) { systick_wraps++; }
-
-void sp_port_init(void) {
-    sp_board_uart_init();
-    SYST_RVR = SYST_RELOAD;
-    SYST_CVR = 0;
-    SYST_CSR = 7u; /* processor clock, interrupt, enable */
-}
-
-uint32_t sp_port_cycles(void) {
-    uint32_t hi, lo;
-    do {
-        hi = systick_wraps;
-        lo = SYST_CVR;
-    } while (hi != systick_wraps);
-    /* lo counts RELOAD..1, 0 (the wrap interrupt fires on reaching 0): ticks within the period */
-    return hi * (SYST_RELOAD + 1u) + ((SYST_RELOAD - lo + 1u) & SYST_RELOAD);
-}
-
 /* 2 instructions per iteration (SUBS, BNE; both Thumb-1, so on every Cortex-M): exactly 2 * n. */
-void sp_port_known_loop(uint32_t n) { __asm volatile("1: subs %0, %0, #1\n bne 1b" : "+l"(n) : : "cc"); }
+void sp_port_known_loop(uint32_t n) {
+#if defined(__ARM_ARCH_6M__) /* gcc writes ARMv6-M code in divided syntax: say SUBS in unified */
+    __asm volatile(".syntax unified\n1: subs %0, %0, #1\n bne 1b\n .syntax divided" : "+l"(n) : : "cc");
+#else
+    __asm volatile("1: subs %0, %0, #1\n bne 1b" : "+l"(n) : : "cc");
+#endif
+}
 
 static int semihost(int op, void *arg) {
     register int r0 __asm("r0") = op;

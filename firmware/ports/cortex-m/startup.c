@@ -11,7 +11,7 @@ extern uint32_t __stack_limit__, __stack_top__;
 extern int main(int argc, char **argv); /* called as crt0 does: main(0, NULL) */
 void Reset_Handler(void);
 void Default_Handler(void);
-void SysTick_Handler(void);
+void SysTick_Handler(void) __attribute__((weak, alias("Default_Handler")));
 
 #define SP_STACK_PAINT 0x5AA5F00Du
 
