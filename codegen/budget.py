@@ -1,12 +1,15 @@
 """Flash, RAM and time budgets of a model's firmware on a target (``sparsepose budget``).
 
-The firmware (``APP=cycles``) is built for the Cortex-M4 board that qemu emulates
-(``-M mps2-an386``) and run with ``-icount shift=0``. qemu does not model a pipeline, wait states or
-multi-cycle instructions: it **counts instructions**, and advances its virtual clock by a fixed
-time per instruction; SysTick runs off that clock. The app first times a loop of known length
-(``SUBS``/``BNE``, exactly 2 instructions per iteration) to get instructions per SysTick tick, then
-times ``sp_infer``. Latency at a target is ``instructions × cycles_per_instruction / clock``, where
-``cycles_per_instruction`` is the target file's stated estimate (not a measurement).
+Each target (``codegen/targets/*.json``, a real part or a core class) names the emulated board that
+runs its core (``measure_board``: ``nrf51822`` for Cortex-M0/M0+ parts, ``mps2-an385`` M3,
+``mps2-an386`` / ``stm32f405`` M4, ``mps2-an500`` M7, ``mps2-an505`` M33). The firmware
+(``APP=cycles``) is built for that board and run under its qemu machine with ``-icount shift=0``.
+qemu does not model a pipeline, wait states or multi-cycle instructions: it **counts instructions**,
+and advances its virtual clock by a fixed time per instruction; the board's cycle counter (SysTick,
+or TIMER0 on the nRF51) runs off that clock. The app first times a loop of known length
+(``SUBS``/``BNE``, exactly 2 instructions per iteration) to get instructions per tick, then times
+``sp_infer``. Latency at a target is ``instructions × cycles_per_instruction / clock``, where
+``cycles_per_instruction`` is the target file's stated assumption for its core (not a measurement).
 
 Flash comes from ``arm-none-eabi-size -A`` (sections) and ``arm-none-eabi-nm`` (model data are the
 ``spm_*`` symbols of the generated headers; the golden-vector inputs the app carries, ``sp_gv_*``,
@@ -29,7 +32,7 @@ from sparsepose.core.errors import SparseposeError
 from . import build, codegen, golden, synthetic
 
 TARGETS_DIR = Path(__file__).resolve().parent / "targets"
-MEASURED_ON = "qemu-system-arm -M mps2-an386 -icount shift=0 (Cortex-M4, instructions counted, not cycles)"
+DEFAULT_BOARD = "mps2-an386"
 NOTE = ("qemu counts instructions, not cycles: latency_ms = instructions x the target's assumed "
         "cycles_per_instruction / clock_hz")
 FLASH_SECTIONS = (".text", ".rodata", ".ARM.exidx", ".data")
@@ -46,6 +49,7 @@ class Target:
     simd: bool
     cycles_per_instruction: float = 1.0
     frame_hz: float = 60.0
+    measure_board: str = DEFAULT_BOARD  # the emulated board whose core runs the measurement
 
 
 def _target_from(data: dict, where: str) -> Target:
@@ -60,12 +64,23 @@ def _target_from(data: dict, where: str) -> Target:
             simd=bool(data.get("simd", True)),
             cycles_per_instruction=float(data.get("cycles_per_instruction", 1.0)),
             frame_hz=float(data.get("frame_hz", 60.0)),
+            measure_board=str(data.get("measure_board", DEFAULT_BOARD)),
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise SparseposeError(f"{where}: a target needs name, clock_hz, flash_bytes, ram_bytes ({exc})") from None
     if t.clock_hz <= 0 or t.flash_bytes <= 0 or t.ram_bytes <= 0 or t.cycles_per_instruction <= 0 or t.frame_hz <= 0:
         raise SparseposeError(f"{where}: target {t.name!r} has a non-positive clock, memory size, CPI or frame rate")
+    if t.measure_board not in build.boards():
+        raise SparseposeError(f"{where}: target {t.name!r} is measured on unknown board {t.measure_board!r} "
+                              f"(boards: {', '.join(build.boards())})")
     return t
+
+
+def measured_on(board: str) -> str:
+    """What a measurement on ``board`` is: the qemu machine, its core, and that it counts instructions."""
+    b = build.board_info(board)
+    return (f"qemu-system-arm -M {b.qemu_machine} -icount shift=0 ({b.core}, board {b.name}; "
+            "instructions counted, not cycles)")
 
 
 def load_targets(targets_file: str | Path | None = None) -> dict[str, Target]:
@@ -151,11 +166,13 @@ class Measurement:
     ram: dict[str, int]
     stack_usage: dict[str, int]
     simd: bool
+    board: str = DEFAULT_BOARD
 
 
 def measure(model, simd: bool = True, frames: int = 4, seed: int = 0, work_dir: str | Path | None = None,
-            k_max: int = golden.K_MAX_DEFAULT) -> Measurement:
-    """Build APP=cycles for the board, run it under qemu, read sizes; needs the ARM toolchain + qemu."""
+            k_max: int = golden.K_MAX_DEFAULT, board: str = DEFAULT_BOARD) -> Measurement:
+    """Build APP=cycles for ``board``, run it under its qemu machine, read sizes; needs the ARM
+    toolchain + qemu. ``simd=False`` builds the portable C kernels (PORTABLE=1)."""
     if not build.have_arm_toolchain():
         raise SparseposeError("budget needs arm-none-eabi-gcc and qemu-system-arm "
                               "(apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm)")
@@ -168,17 +185,23 @@ def measure(model, simd: bool = True, frames: int = 4, seed: int = 0, work_dir: 
         for name, text in codegen.render(im, "sparsepose budget").items():
             (model_dir / name).write_text(text)
         (model_dir / "sp_golden_vectors.h").write_text(codegen.render_vectors(im, _vectors(im, frames, seed)))
-        elf = build.make("mps2-an386", "cycles", build_dir, model_dir, {} if simd else {"PORTABLE": 1})
-        rc, out = build.run("mps2-an386", elf)
+        try:
+            elf = build.make(board, "cycles", build_dir, model_dir, {} if simd else {"PORTABLE": 1})
+        except SparseposeError as exc:
+            if "will not fit in region" in str(exc) or "overflowed by" in str(exc):
+                raise SparseposeError(f"the model's measurement firmware does not fit the flash/RAM of board {board} "
+                                      f"(the emulated {build.board_info(board).core} budget targets run on)") from None
+            raise
+        rc, out = build.run(board, elf)
         if rc != 0:
-            raise SparseposeError(f"the measurement firmware failed (exit {rc}):\n{out}")
-        return _parse(out, elf, build_dir, simd)
+            raise SparseposeError(f"the measurement firmware failed on {board} (exit {rc}):\n{out}")
+        return _parse(out, elf, build_dir, simd, board)
     finally:
         if tmp is not None:
             tmp.cleanup()
 
 
-def _parse(out: str, elf: Path, build_dir: Path, simd: bool) -> Measurement:
+def _parse(out: str, elf: Path, build_dir: Path, simd: bool, board: str = DEFAULT_BOARD) -> Measurement:
     calib = infer = None
     ticks, halves, stack = [], {}, 0
     for line in out.splitlines():
@@ -193,6 +216,7 @@ def _parse(out: str, elf: Path, build_dir: Path, simd: bool) -> Measurement:
             halves[("upper", "lower")[int(kv["index"])]] = int(kv["ticks"])
         elif line.startswith("stack"):
             stack = int(kv["used"])
+            simd = simd and kv.get("simd", "1") == "1"  # what the build really ran (no DSP: portable C)
     if calib is None or infer is None or not ticks:
         raise SparseposeError(f"unexpected output of the measurement firmware:\n{out}")
     loop_ticks = int(calib["ticks"]) - int(calib["empty_ticks"])
@@ -225,6 +249,7 @@ def _parse(out: str, elf: Path, build_dir: Path, simd: bool) -> Measurement:
         ram=ram,
         stack_usage=stack_usage(build_dir / "obj" / "src"),
         simd=simd,
+        board=board,
     )
 
 
@@ -256,7 +281,9 @@ def report(model, target: Target, m: Measurement) -> dict:
     return {
         "model": {"hash": im.content_hash, "kind": im.kind, "config": im.config},
         "target": asdict(target),
-        "measured_on": MEASURED_ON,
+        "measured_on": measured_on(m.board),
+        "measured_board": m.board,
+        "measured_core": build.board_info(m.board).core,
         "note": NOTE,
         "kernel": "simd (SXTB16/SMLAD, 4 rows per pass)" if m.simd else "portable C",
         "instructions_per_tick": round(m.instructions_per_tick, 4),

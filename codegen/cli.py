@@ -37,7 +37,7 @@ def _budget(args: argparse.Namespace) -> int:
 
     target = budget.get_target(args.target, args.targets_file)
     model = _load(args.model)
-    m = budget.measure(model, simd=target.simd, k_max=args.k_max)
+    m = budget.measure(model, simd=target.simd, k_max=args.k_max, board=target.measure_board)
     rep = budget.report(model, target, m)
     if args.json:
         json.dump(rep, sys.stdout, indent=2, sort_keys=True)

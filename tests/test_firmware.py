@@ -198,3 +198,42 @@ def test_budget_target_errors(tmp_path):
     with pytest.raises(SparseposeError, match="needs name, clock_hz"):
         budget.load_targets(tmp_path / "bad.json")
     assert {"cortex-m4-64mhz", "stm32l4", "cortex-m0plus-48mhz"} <= set(budget.load_targets())
+    (tmp_path / "bad_board.json").write_text(json.dumps({"name": "x", "clock_hz": 1, "flash_bytes": 1, "ram_bytes": 1,
+                                                         "measure_board": "nope"}))
+    with pytest.raises(SparseposeError, match="unknown board 'nope'"):
+        budget.load_targets(tmp_path / "bad_board.json")
+
+
+REAL_PARTS = ("nrf52840", "stm32f405", "stm32l476", "stm32g474", "nrf51822", "samd21", "rp2040")
+
+
+def test_budget_targets_name_their_measuring_core():
+    targets = budget.load_targets()
+    assert set(REAL_PARTS) <= set(targets)
+    for t in targets.values():
+        board = build.board_info(t.measure_board)
+        assert board.emulated and board.core.startswith("cortex-m")
+        # ARMv6-M parts measure on the ARMv6-M board, the others on a board of their own core
+        armv6m = t.core in ("cortex-m0", "cortex-m0plus")
+        assert (board.core == "cortex-m0") == armv6m, t.name
+        if not armv6m:
+            assert board.core == t.core, t.name
+    assert {build.board_info(t.measure_board).core for t in targets.values()} == {
+        "cortex-m0", "cortex-m3", "cortex-m4", "cortex-m7", "cortex-m33"}
+
+
+@needs_arm
+def test_budget_measures_each_core(tmp_path, models, capsys):
+    """The same model measured on the M0 (nrf51822) and M4 (stm32f405) builds: each report names its
+    machine and core, and ARMv6-M (no DSP, no 32x32->64 multiply) needs more instructions."""
+    path = save_model(models["mlp"], tmp_path / "m.spz")
+    reps = {}
+    for name in ("nrf51822", "stm32f405"):
+        assert main(["budget", str(path), "--target", name, "--json"]) == 0
+        reps[name] = json.loads(capsys.readouterr().out)
+    m0, m4 = reps["nrf51822"], reps["stm32f405"]
+    assert m0["measured_core"] == "cortex-m0" and "-M microbit" in m0["measured_on"]
+    assert m4["measured_core"] == "cortex-m4" and "-M netduinoplus2" in m4["measured_on"]
+    assert m0["kernel"] == "portable C" and m4["kernel"].startswith("simd")
+    assert m0["total"]["instructions_per_inference"] > m4["total"]["instructions_per_inference"] > 0
+    assert m0["total"]["macs"] == m4["total"]["macs"]
