@@ -262,6 +262,7 @@ def load_model(path: str | Path, expect_config: str | None = None) -> PoseModel:
             raise SparseposeError(f"{path}: the model's segment list differs from the 23-segment model")
         halves = {h: _half(path, h, manifest["halves"][h], config, incl, arrays) for h in HALVES}
         baseline = _baseline(path, manifest.get("baseline"), arrays)
+        meta = dict(manifest.get("meta") or {})
     except (KeyError, TypeError, AttributeError, ValueError, OverflowError) as exc:
         raise SparseposeError(f"{path}: corrupt model manifest (missing or bad field {exc})") from None
     if expect_config is not None:
@@ -271,5 +272,5 @@ def load_model(path: str | Path, expect_config: str | None = None) -> PoseModel:
                 f"{path}: the model was trained for sensor configuration {config.name} "
                 f"({', '.join(config.segments)}), not {want.name} ({', '.join(want.segments)})"
             )
-    model = PoseModel(kind, config, incl, halves, dict(manifest.get("meta", {})), str(stored), baseline)
+    model = PoseModel(kind, config, incl, halves, meta, str(stored), baseline)
     return modelcheck.check_model(model, path, manifest, arrays)

@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import os
 import zipfile
+import zlib
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -127,7 +128,7 @@ def read_archive(
         raise SparseposeError(f"{path}: not a readable {schema.what} file (not a zip archive: {exc})") from None
     except MemoryError:
         raise SparseposeError(f"{path}: not enough memory to read this {schema.what} file") from None
-    except (OSError, EOFError, ValueError, NotImplementedError, RuntimeError, OverflowError) as exc:
+    except (OSError, EOFError, ValueError, NotImplementedError, RuntimeError, OverflowError, zlib.error) as exc:
         raise SparseposeError(f"{path}: corrupt {schema.what} file ({type(exc).__name__}: {_short(exc)})") from None
 
 
@@ -228,8 +229,9 @@ def _read_header(path: Path, name: str, fh: IO[bytes]) -> _Header:
             shape, fortran, dtype = fmt.read_array_header_2_0(fh, max_header_size=MAX_HEADER_CHARS)
         else:
             raise ValueError(f"npy format version {version} is not supported")
-    except (ValueError, TypeError, KeyError, SyntaxError, RecursionError, MemoryError, OverflowError,
-            UnicodeDecodeError, EOFError, IndexError, AttributeError) as exc:
+    except Exception as exc:
+        # numpy's header parser meets untrusted text here; ValueError, SyntaxError,
+        # tokenize.TokenError, RecursionError, MemoryError ... all mean the same to the user.
         raise SparseposeError(f"{path}: member {name!r} is not a valid .npy array ({_short(exc)})") from None
     if fortran:
         raise SparseposeError(f"{path}: member {name!r} is stored in Fortran order; expected C order")

@@ -181,6 +181,8 @@ def read(path: str | Path) -> Mvnx:
                 f"{p}: line {tracker.line}: MVNX files must not contain DTDs or entity declarations "
                 f"({type(exc).__name__})"
             ) from None
+        except (LookupError, ValueError) as exc:  # e.g. an unknown encoding in the XML declaration
+            raise SparseposeError(f"{p}: line {tracker.line}: unreadable MVNX XML ({str(exc)[:200]})") from None
 
 
 def _parse(p: str, tracker: _LineTracker) -> Mvnx:
