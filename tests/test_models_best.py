@@ -146,3 +146,42 @@ def test_recipe_cv_nests_the_choice_inside_the_training_subjects(ds, tmp_path: P
         assert res["cm"] > 0 and res["baseline_cm"] > 0
     assert recipe_cv.main(["--data", str(data), "--steps", "jump", "--out", str(out)]) == 2
     assert "unknown step" in capsys.readouterr().err
+
+
+def test_validation_never_takes_mixed_in_rows() -> None:
+    from sparsepose.trainer.models.samples import validation_split
+
+    subject = np.array([0] * 50 + [1] * 50 + [2] * 50 + [-1] * 200)
+    for seed in range(5):
+        tr, va = validation_split(subject, seed)
+        assert len(va) and (subject[va] >= 0).all() and (subject[tr] == -1).sum() == 200
+    tr, va = validation_split(np.array([0] * 100 + [-1] * 100), 0)  # one own subject: 10 % of its rows
+    assert len(va) == 10 and (va < 100).all()
+
+
+def test_mixed_training_keeps_the_recordings_baseline_and_validation(ds) -> None:
+    other = toy.generate(subjects=2, frames_per_subject=150, seed=9)
+    other.subjects = ["other0", "other1"]
+    opts = TrainOptions(kind="mlp-mix", recipe=Recipe(synthetic=True, mix_max_frames=120), hidden=(16, 8),
+                        max_epochs=2, qat_epochs=1, exclude_subjects=("toy2",))
+    model = train(ds, sensor_configuration("D"), opts, mix=[other], mix_names=["other.spd"])
+    mixed = {m["name"]: m["frames"] for m in model.meta["mixed_in"]}
+    assert set(mixed) == {"other.spd", "synthetic default data"}
+    assert all(0 < n <= 120 + 150 for n in mixed.values())  # whole trials until the cap is reached
+    assert model.meta["training_samples"] == model.meta["training_frames"] + sum(mixed.values())
+    assert model.baseline is not None and model.baseline.fitted_on == ("toy0", "toy1")
+    for half in ("upper", "lower"):
+        assert set(model.meta["halves"][half]["val_subjects"]) <= {0, 1}
+
+
+def test_train_cli_mix(ds, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    data = save(ds, tmp_path / "toy.spd")
+    other = save(toy.generate(subjects=1, frames_per_subject=100, seed=3), tmp_path / "other.spd")
+    out = tmp_path / "mix.spz"
+    assert main(["train", "--data", str(data), "--learner", "mlp-mix", "--mix", str(other), "--config", "D",
+                 "--hidden", "8,4", "--epochs", "2", "--qat-epochs", "1", "--out", str(out)]) == 0
+    meta = load_model(out).meta
+    assert meta["learner"] == "mlp-mix" and meta["mixed_in"][0] == {"name": str(other), "frames": 100}
+    assert main(["train", "--data", str(data), "--learner", "mlp-mix", "--mix", str(tmp_path / "none.spd"),
+                 "--config", "D", "--out", str(tmp_path / "x.spz")]) == 2
+    assert "error:" in capsys.readouterr().err

@@ -21,8 +21,6 @@ from collections.abc import Callable
 from dataclasses import asdict, replace
 from pathlib import Path
 
-import numpy as np
-
 from sparsepose.core import dataset
 from sparsepose.core.body import sensor_configuration
 from sparsepose.core.dataset import Dataset
@@ -42,6 +40,7 @@ STEPS: dict[str, Callable[[Recipe], Recipe]] = {
     "tilt-wide": lambda r: replace(r, tilt_copies=2, tilt_pitch_deg=20.0, tilt_roll_deg=5.0),
     "mount": lambda r: replace(r, mount_deg=3.0),
     "heading": lambda r: replace(r, heading_deg=5.0),
+    "synthetic": lambda r: replace(r, synthetic=True),
 }
 
 
@@ -56,17 +55,6 @@ def trials_of(ds: Dataset, subjects: set[str]) -> list[int]:
     return [i for i, t in enumerate(ds.trials) if ds.subjects[t.subject] in subjects]
 
 
-def thin_trials(ds: Dataset, max_frames: int, seed: int = 0) -> Dataset:
-    """Whole trials of ``ds`` in a seeded random order until ``max_frames`` are reached."""
-    keep, n = [], 0
-    for i in np.random.default_rng(seed).permutation(len(ds.trials)):
-        if n >= max_frames:
-            break
-        keep.append(int(i))
-        n += ds.trials[i].frames
-    return ds.select_trials(sorted(keep))
-
-
 def _stride(frames: int, cap: int | None) -> int:
     return 1 if cap is None or frames <= cap else int(math.ceil(frames / cap))
 
@@ -76,15 +64,14 @@ QUICK = {"hidden": (16, 8), "max_epochs": 3, "qat_epochs": 1}
 
 
 def fit_and_score(ds: Dataset, train_subjects: set[str], test_subjects: set[str], recipe: Recipe, config: str,
-                  max_train_frames: int | None, extra: Dataset | None = None, seed: int = 0,
+                  max_train_frames: int | None, extra: list[Dataset] | None = None, seed: int = 0,
                   quick: bool = False) -> dict:
-    """Train an MLP with ``recipe`` on ``train_subjects`` (plus ``extra``), score it on ``test_subjects``."""
+    """Train an MLP with ``recipe`` on ``train_subjects`` (with the ``extra`` databases mixed in, see
+    :mod:`.mixing`), score it on ``test_subjects``."""
     train_ds = ds.select_trials(trials_of(ds, train_subjects))
-    if extra is not None:
-        train_ds = dataset.concatenate([train_ds, extra])
     opts = TrainOptions(kind="mlp", recipe=recipe, seed=seed, frame_stride=_stride(train_ds.frames, max_train_frames),
                         **(QUICK if quick else {}))  # type: ignore[arg-type]
-    model = train(train_ds, sensor_configuration(config), opts)
+    model = train(train_ds, sensor_configuration(config), opts, mix=extra or ())
     test = trials_of(ds, test_subjects)
     data = gather(ds, test)
     err, _ = evaluate(model, data, fake_quant=True)
@@ -94,7 +81,7 @@ def fit_and_score(ds: Dataset, train_subjects: set[str], test_subjects: set[str]
 
 
 def inner_score(ds: Dataset, subjects: list[str], recipe: Recipe, args: argparse.Namespace,
-                extra: Dataset | None) -> float:
+                extra: list[Dataset] | None) -> float:
     """Pooled (frame-weighted) position error over the inner subject-group folds."""
     groups = [subjects[i :: args.inner_folds] for i in range(min(args.inner_folds, len(subjects)))]
     total, frames = 0.0, 0
@@ -105,16 +92,19 @@ def inner_score(ds: Dataset, subjects: list[str], recipe: Recipe, args: argparse
     return total / frames
 
 
-def outer_fold(ds: Dataset, test: str, args: argparse.Namespace, extra: Dataset | None,
+def outer_fold(ds: Dataset, test: str, args: argparse.Namespace, extra: list[Dataset] | None,
                log: Callable[[str], None]) -> dict:
     rest = [s for s in ds.subjects if s != test]
     recipe, steps = Recipe(), []
     if args.fixed:
-        outer = {k: fit_and_score(ds, set(rest), {test}, recipes.resolve(k).recipe, args.config,
-                                  args.max_train_frames, None, args.seed, args.quick) for k in ("mlp", "best")}
-        outer = {"paper": outer["mlp"], "best": outer["best"]}
-        log(f"[{test}] outer paper {outer['paper']['cm']:.2f}, best {outer['best']['cm']:.2f}, "
-            f"baseline {outer['paper']['baseline_cm']:.2f} cm")
+        runs = {"paper": ("mlp", None), "best": ("best", None)}
+        if extra:
+            runs["best+extra"] = ("best", extra)
+        outer = {k: fit_and_score(ds, set(rest), {test}, recipes.resolve(name).recipe, args.config,
+                                  args.max_train_frames, mix, args.seed, args.quick)
+                 for k, (name, mix) in runs.items()}
+        log(f"[{test}] outer " + ", ".join(f"{k} {v['cm']:.2f}" for k, v in outer.items())
+            + f", baseline {outer['paper']['baseline_cm']:.2f} cm")
         return {"test": test, "outer": outer}
     best = inner_score(ds, rest, recipe, args, None)
     tried = [{"recipe": "paper", "inner_cm": best, "kept": True}]
@@ -156,7 +146,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data", required=True)
     p.add_argument("--extra", action="append", default=[],
                    help="a dataset for the 'extra' step, added to the training sets (never tested; repeatable)")
-    p.add_argument("--extra-max-frames", type=int, default=8_000, help="whole trials of each --extra up to this")
     p.add_argument("--config", default="D")
     p.add_argument("--steps", default="mirror,tilt,mount,heading", help="candidate steps, in order (and 'extra')")
     p.add_argument("--inner-folds", type=int, default=3)
@@ -175,11 +164,7 @@ def main(argv: list[str] | None = None) -> int:
         if unknown:
             raise SparseposeError(f"unknown step(s) {', '.join(unknown)}; steps are {', '.join(STEPS)}, extra")
         ds = load_at_rate(args.data)
-        extras = [thin_trials(load_at_rate(e), args.extra_max_frames, args.seed) for e in args.extra]
-        for e, x in zip(args.extra, extras, strict=True):
-            if abs(x.frame_rate - ds.frame_rate) > 1e-6:
-                raise SparseposeError(f"--extra {e} is at {x.frame_rate:g} Hz, --data at {ds.frame_rate:g} Hz")
-        extra = dataset.concatenate(extras) if extras else None
+        extra = [load_at_rate(e) for e in args.extra] or None
         t0 = time.perf_counter()
         folds = []
         for test in ds.subjects[: args.max_folds]:

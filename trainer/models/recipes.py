@@ -9,6 +9,9 @@ the firmware run it unchanged. ``sparsepose train``'s learner choices are :func:
   mirror image and pelvis-tilted copies, with fresh sensor calibration/mounting error every epoch.
   Its settings were chosen by cross-validation inside the training subjects
   (docs/results/beyond-paper.md).
+* ``mlp-mix`` — the paper's MLP trained on the recording plus other movement databases: the synthetic
+  default data, and any passed with ``sparsepose train --mix`` (e.g. another rig's recordings),
+  each up to 8000 frames (:mod:`.mixing`).
 * ``best`` — an alias of the most accurate deployable learner measured there.
 """
 
@@ -17,6 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from sparsepose.core.errors import SparseposeError
+
+from .mixing import MIX_MAX_FRAMES
 
 
 @dataclass(frozen=True)
@@ -27,6 +32,8 @@ class Recipe:
     with the pelvis tilted by pitch ~ N(0, ``tilt_pitch_deg``), roll ~ N(0, ``tilt_roll_deg``).
     ``mount_deg``: σ of the fresh per-epoch sensor rotation (MLP). ``heading_deg``: σ of the
     per-epoch heading noise (MLP; the larger of this and ``TrainOptions.augment_heading_deg``).
+    ``synthetic``: mix the synthetic default data into the training frames; it and every database
+    passed to ``train(mix=...)`` contribute at most ``mix_max_frames`` frames (:mod:`.mixing`).
     """
 
     mirror: bool = False
@@ -35,6 +42,8 @@ class Recipe:
     tilt_roll_deg: float = 0.0
     mount_deg: float = 0.0
     heading_deg: float = 0.0
+    synthetic: bool = False
+    mix_max_frames: int = MIX_MAX_FRAMES
 
     @property
     def is_plain(self) -> bool:
@@ -56,15 +65,19 @@ class Learner:
 
 #: The augmented MLP recipe (docs/results/beyond-paper.md has the measurements behind each value).
 AUGMENTED = Recipe(mirror=True, tilt_copies=1, tilt_pitch_deg=10.0, tilt_roll_deg=3.0, mount_deg=3.0)
+#: Other movement data mixed in: the step that nested CV kept on every CMU fold.
+MIXED = Recipe(synthetic=True)
 
 LEARNERS: dict[str, Learner] = {
     "mlp": Learner("mlp", "mlp", "the paper's eager learner (MLP 250-100, QAT)"),
     "nns": Learner("nns", "nns", "the paper's lazy learner (k-nearest-neighbour search)"),
     "mlp-aug": Learner("mlp-aug", "mlp", "MLP trained with mirroring, pelvis-tilt and sensor-mounting "
                        "augmentation (a standard mlp model file)", AUGMENTED),
+    "mlp-mix": Learner("mlp-mix", "mlp", "MLP trained with the synthetic default data and any --mix "
+                       "databases mixed in (a standard mlp model file)", MIXED),
 }
 #: ``best``: the most accurate deployable learner (docs/results/beyond-paper.md).
-ALIASES: dict[str, str] = {"best": "mlp-aug"}
+ALIASES: dict[str, str] = {"best": "mlp-mix"}
 
 
 def learner_names() -> tuple[str, ...]:

@@ -87,14 +87,17 @@ def samples_from_world(layout: HalfLayout, world: np.ndarray, subject: np.ndarra
 
 def validation_split(subject: np.ndarray, seed: int, fraction: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
     """Rows for training and validation: subject-wise (about ``fraction`` of the subjects, at least one)
-    when there are two or more subjects, else a random 10 % of the rows."""
+    when there are two or more subjects, else a random 10 % of the rows. Rows with a negative subject
+    (frames mixed in from other databases, see :mod:`.mixing`) are always training rows."""
     rng = np.random.default_rng(seed)
-    subs = np.unique(subject)
+    subject = np.asarray(subject)
+    own = np.flatnonzero(subject >= 0)
+    subs = np.unique(subject[own])
     if len(subs) >= 2:
         n_val = max(1, int(round(fraction * len(subs))))
         val_subs = rng.choice(subs, size=n_val, replace=False)
         val = np.isin(subject, val_subs)
     else:
         val = np.zeros(len(subject), dtype=bool)
-        val[rng.choice(len(subject), size=max(1, len(subject) // 10), replace=False)] = True
+        val[rng.choice(own, size=max(1, len(own) // 10), replace=False)] = True
     return np.flatnonzero(~val), np.flatnonzero(val)

@@ -9,7 +9,7 @@ its (clean, unexpanded) training frames, the honest baseline ``sparsepose eval``
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -22,7 +22,7 @@ from sparsepose.core.model import KINDS, HalfModel, MeanPose, PoseModel
 from sparsepose.core.modelfile import content_hash
 
 from ..data.sensors import NoiseModel
-from . import augment, mlp, prototypes, recipes
+from . import augment, mixing, mlp, prototypes, recipes
 from .progress import Progress, as_progress
 from .recipes import Recipe
 from .samples import HalfSamples, samples_from_world, select_frames, validation_split
@@ -134,11 +134,28 @@ def expand_frames(world: np.ndarray, subject: np.ndarray, frames: np.ndarray, re
     return np.concatenate(w), np.concatenate(sub), np.concatenate(fr)
 
 
+def _mix(ds: Dataset, recipe: Recipe, mix: Sequence[Dataset], mix_names: Sequence[str] | None,
+         seed: int) -> tuple[np.ndarray, list[dict]]:
+    """The frames mixed in (``mix`` and, with ``recipe.synthetic``, the synthetic default data)."""
+    sources = list(mix)
+    names = list(mix_names) if mix_names is not None else [f"mix{i}" for i in range(len(sources))]
+    if recipe.synthetic:
+        minutes = mixing.synthetic_minutes_for(recipe.mix_max_frames, float(ds.frame_rate))
+        sources.append(mixing.synthetic(minutes, float(ds.frame_rate), seed))
+        names.append("synthetic default data")
+    parts = [mixing.mixed_frames([d], [n], float(ds.frame_rate), recipe.mix_max_frames, seed)
+             for d, n in zip(sources, names, strict=True)]
+    info = [{"name": n, "frames": int(len(p))} for n, p in zip(names, parts, strict=True)]
+    return (np.concatenate(parts) if parts else np.zeros((0, 23, 4))), info
+
+
 def train(ds: Dataset, config: SensorConfiguration, opts: TrainOptions,
-          progress: Progress | Callable[[str], None] | None = None) -> PoseModel:
+          progress: Progress | Callable[[str], None] | None = None, mix: Sequence[Dataset] = (),
+          mix_names: Sequence[str] | None = None) -> PoseModel:
     """Train both halves; returns a model with its content hash set. ``progress``: a
     :class:`~.progress.Progress` (``sparsepose train`` passes a progress bar), a ``callable(message)``
-    or None (no reports)."""
+    or None (no reports). ``mix``: other databases whose frames join the training frames (all of
+    their subjects; see :mod:`.mixing`), named in the model's metadata by ``mix_names``."""
     report = as_progress(progress)
     learner = recipes.resolve(opts.kind)
     assert learner.kind in KINDS
@@ -148,8 +165,12 @@ def train(ds: Dataset, config: SensorConfiguration, opts: TrainOptions,
     used = sorted({ds.subjects[s] for s in np.unique(ds.frame_subject()[frames])})
     clean = np.asarray(ds.quat[frames], dtype=np.float64)
     baseline = MeanPose.fit(clean, used)
-    world, subject, source = expand_frames(clean, ds.frame_subject()[frames], frames, recipe, opts.seed)
-    del clean
+    extra, mixed_in = _mix(ds, recipe, mix, mix_names, opts.seed)
+    outside = np.full(len(extra), -1, dtype=np.int64)  # mixed-in rows: no subject of ds, no frame of ds
+    world, subject, source = expand_frames(np.concatenate([clean, extra]),
+                                           np.concatenate([ds.frame_subject()[frames], outside]),
+                                           np.concatenate([frames, outside]), recipe, opts.seed)
+    del clean, extra
     halves: dict[str, HalfModel] = {}
     half_info: dict[str, dict] = {}
     for half in HALVES:
@@ -174,6 +195,7 @@ def train(ds: Dataset, config: SensorConfiguration, opts: TrainOptions,
         "training_subjects": used,
         "training_frames": int(len(frames)),
         "training_samples": int(len(world)),
+        "mixed_in": mixed_in,
         "options": opt_meta,
         "halves": half_info,
         "training_seconds": time.perf_counter() - t0,
