@@ -146,6 +146,12 @@ def test_recipe_cv_nests_the_choice_inside_the_training_subjects(ds, tmp_path: P
         assert res["cm"] > 0 and res["baseline_cm"] > 0
     assert recipe_cv.main(["--data", str(data), "--steps", "jump", "--out", str(out)]) == 2
     assert "unknown step" in capsys.readouterr().err
+    other = save(toy.generate(subjects=1, frames_per_subject=100, seed=3), tmp_path / "other.spd")
+    assert recipe_cv.main(["--data", str(data), "--quick", "--fixed", "--learners", "mlp,mlp-aug+extra",
+                           "--extra", str(other), "--max-folds", "1", "--out", str(out)]) == 0
+    fixed = json.loads(out.read_text())
+    assert set(fixed["folds"][0]["outer"]) == {"paper", "mlp-aug+extra"} and set(fixed["pooled_cm"]) == {
+        "paper", "mlp-aug+extra"}
 
 
 def test_validation_never_takes_mixed_in_rows() -> None:

@@ -97,12 +97,12 @@ def outer_fold(ds: Dataset, test: str, args: argparse.Namespace, extra: list[Dat
     rest = [s for s in ds.subjects if s != test]
     recipe, steps = Recipe(), []
     if args.fixed:
-        runs = {"paper": ("mlp", None), "best": ("best", None)}
-        if extra:
-            runs["best+extra"] = ("best", extra)
-        outer = {k: fit_and_score(ds, set(rest), {test}, recipes.resolve(name).recipe, args.config,
-                                  args.max_train_frames, mix, args.seed, args.quick)
-                 for k, (name, mix) in runs.items()}
+        outer = {}
+        for col in ("mlp",) + tuple(c for c in args.learners if c != "mlp"):
+            name, plus = col.split("+")[0], col.endswith("+extra")
+            outer["paper" if col == "mlp" else col] = fit_and_score(
+                ds, set(rest), {test}, recipes.resolve(name).recipe, args.config, args.max_train_frames,
+                extra if plus else None, args.seed, args.quick)
         log(f"[{test}] outer " + ", ".join(f"{k} {v['cm']:.2f}" for k, v in outer.items())
             + f", baseline {outer['paper']['baseline_cm']:.2f} cm")
         return {"test": test, "outer": outer}
@@ -155,15 +155,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fixed", action="store_true",
                    help="no selection: only the paper's MLP and the `best` learner on the outer folds")
     p.add_argument("--quick", action="store_true", help="a tiny MLP for a few epochs (tests)")
+    p.add_argument("--learners", default="mlp,best",
+                   help="--fixed: the learners to measure; NAME+extra mixes the --extra datasets in")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="results JSON")
     args = p.parse_args(argv)
     args.steps = tuple(s.strip() for s in args.steps.split(",") if s.strip())
+    args.learners = tuple(s.strip() for s in args.learners.split(",") if s.strip())
     try:
         unknown = [s for s in args.steps if s not in STEPS and s != "extra"]
         if unknown:
             raise SparseposeError(f"unknown step(s) {', '.join(unknown)}; steps are {', '.join(STEPS)}, extra")
         ds = load_at_rate(args.data)
+        for col in args.learners:
+            recipes.resolve(col.removesuffix("+extra"))
         extra = [load_at_rate(e) for e in args.extra] or None
         t0 = time.perf_counter()
         folds = []
