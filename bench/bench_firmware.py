@@ -11,6 +11,13 @@
 3. emlearn: the same MLP shape and weights through emlearn's generated float C (ReLU hidden
    activations, emlearn has no hardtanh; compiled with the FPU) on the same board and measurement:
    instructions, flash and RAM as ratios in one process run.
+
+    python bench/bench_firmware.py --per-core [--out F.json]
+
+4. Per core (the docs/budget.md table): the configuration-D MLP (250/100) and NNS (1024 prototypes per
+   half, k = 500) with random weights of the real shapes (instruction counts depend on the shapes, not
+   the values), measured on the emulated board of each core: nrf51822 (Cortex-M0), mps2-an385 (M3),
+   mps2-an386 and stm32f405 (M4), mps2-an500 (M7), mps2-an505 (M33).
 """
 
 from __future__ import annotations
@@ -99,6 +106,47 @@ def emlearn_measure(model, work: Path) -> dict:
             "ram_bytes": sum(m.ram.values()), "ram": m.ram}
 
 
+PER_CORE_BOARDS = ("nrf51822", "mps2-an385", "mps2-an386", "stm32f405", "mps2-an500", "mps2-an505")
+
+
+def per_core(out: str | None) -> int:
+    """Measure the configuration-D MLP and a 1024-prototype NNS on every core's board; print a table."""
+    from sparsepose.codegen import synthetic
+
+    from sparsepose.core.errors import SparseposeError
+
+    models = {"mlp": synthetic.random_pose_model("mlp", config="D", hidden=(250, 100), seed=1),
+              "nns": synthetic.random_pose_model("nns", config="D", n_prototypes=1024, k=500, seed=2)}
+    rows = []
+    for board in PER_CORE_BOARDS:
+        info = build.board_info(board)
+        for kind, model in models.items():
+            row = {"board": board, "core": info.core, "model": kind, "measured_on": budget.measured_on(board)}
+            try:
+                m = budget.measure(model, simd=True, board=board)
+            except SparseposeError as exc:
+                row["error"] = str(exc).splitlines()[0]
+            else:
+                macs = golden.integer_model(model).macs
+                row.update(instructions=m.instructions, macs=macs, instructions_per_mac=round(m.instructions / macs, 3),
+                           flash_bytes=m.flash_bytes, ram_bytes=sum(m.ram.values()), stack_bytes=m.ram["stack"],
+                           kernel="simd" if m.simd else "portable C")
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    print("\n| core | board | learner | kernel | instructions | instr/MAC | flash B | RAM B |")
+    print("|---|---|---|---|---:|---:|---:|---:|")
+    for r in rows:
+        if "error" in r:
+            print(f"| {r['core']} | {r['board']} | {r['model']} | - | does not fit: {r['error']} | | | |")
+        else:
+            print(f"| {r['core']} | {r['board']} | {r['model']} | {r['kernel']} | {r['instructions']} | "
+                  f"{r['instructions_per_mac']} | {r['flash_bytes']} | {r['ram_bytes']} |")
+    if out:
+        Path(out).write_text(json.dumps({"command": "python bench/bench_firmware.py --per-core", "rows": rows},
+                                        indent=2))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", help="dataset file (default: synthetic generator)")
@@ -107,10 +155,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--max-seconds", type=float, default=90.0, help="MLP training time per half")
     ap.add_argument("--out", help="write the results as JSON here")
+    ap.add_argument("--per-core", action="store_true", help="only the per-core table (4. above)")
     args = ap.parse_args(argv)
     if not build.have_arm_toolchain():
         print("needs arm-none-eabi-gcc and qemu-system-arm", file=sys.stderr)
         return 2
+    if args.per_core:
+        return per_core(args.out)
     from sparsepose.trainer.models import train as tr
 
     t0 = time.perf_counter()
