@@ -1,8 +1,9 @@
 /* Nearest-neighbour search (paper eqs. 1-3) in fixed point; see codegen/golden.py. */
+#include "sp_angle.h"
 #include "sp_fixed.h"
 #include "sp_kernels.h"
 
-static int32_t dot_q28(const int16_t *a, const int16_t *b) {
+static inline int32_t dot_q28(const int16_t *a, const int16_t *b) {
 #if SP_HAVE_SIMD && !defined(SP_EMULATE_SIMD)
     return SP_SMLAD(sp_ld32(a), sp_ld32(b), SP_SMUAD(sp_ld32(a + 2), sp_ld32(b + 2)));
 #else
@@ -26,32 +27,38 @@ int sp_nns_select(const int16_t *x, uint8_t n_features, const int16_t *protos, u
                   const uint16_t *angle_table, int32_t *dist, uint16_t *hist, uint16_t *sel, int32_t *dmax,
                   uint16_t *nearest) {
     const uint32_t stride = 4u * n_features;
+    const int select = k < n_protos;
     int32_t best = INT32_MAX, worst = 0;
     uint16_t best_i = 0;
+    /* the first radix-select histogram (D >> SP_NNS_HIST_BITS) is counted while the distances are
+     * computed, which saves a pass over dist[] */
+    if (select)
+        for (int b = 0; b < SP_NNS_HIST_BINS; b++) hist[b] = 0;
+    const int16_t *pp = protos;
     for (uint32_t p = 0; p < n_protos; p++) {
-        const int16_t *pp = protos + p * stride;
         int32_t d = 0;
-        for (int s = 0; s < n_features; s++) {
-            int32_t dot = dot_q28(x + 4 * s, pp + 4 * s);
+        for (uint32_t s = 0; s < stride; s += 4) {
+            int32_t dot = dot_q28(x + s, pp + s);
             if (dot < 0) dot = -dot;
-            d += sp_angle_q13((uint32_t)dot, angle_table);
+            d += sp_angle_q13_fast((uint32_t)dot, angle_table);
         }
+        pp += stride;
         dist[p] = d;
         if (d < best) {
             best = d;
             best_i = (uint16_t)p;
         }
         if (d > worst) worst = d;
+        if (select) hist[(uint32_t)d >> SP_NNS_HIST_BITS]++;
     }
     *nearest = best_i;
-    if (k >= n_protos) {
+    if (!select) {
         for (uint32_t p = 0; p < n_protos; p++) sel[p] = (uint16_t)p;
         *dmax = worst;
         return n_protos;
     }
-    /* radix select of the k-th smallest distance: high bits, then low bits within the bin */
-    for (int b = 0; b < SP_NNS_HIST_BINS; b++) hist[b] = 0;
-    for (uint32_t p = 0; p < n_protos; p++) hist[(uint32_t)dist[p] >> SP_NNS_HIST_BITS]++;
+    /* radix select of the k-th smallest distance: high bits (counted above), then low bits within
+     * the bin */
     uint32_t below_hi, below_lo;
     const uint32_t hi = hist_find(hist, k, &below_hi);
     for (int b = 0; b < SP_NNS_HIST_BINS; b++) hist[b] = 0;
@@ -93,6 +100,41 @@ void sp_nns_weights(const int32_t *dist, const uint16_t *sel, uint16_t k, int32_
     }
 }
 
+/* Eq. 2 for one neighbour: acc[4o + c] += s_o * p[4o + c] with s_o = +-wl, the sign making
+ * <p_o, first_o> >= 0. The SIMD form multiplies the halfwords in place (SMLABB/SMLABT: the bottom
+ * halfword of s, so |s| must fit int16, i.e. wl <= 32767; wl = 32768, one neighbour with all the
+ * weight, takes the plain form). Both add the same exact products (no overflow:
+ * |acc| <= (2^15 + k) * 2^14 < 2^31), so the result does not depend on the form. */
+static void blend_one(const int16_t *p, const int16_t *first, uint32_t n_outputs, int32_t wl, int32_t *acc) {
+#if SP_HAVE_SIMD
+    if (wl <= INT16_MAX) {
+        for (uint32_t o = 0; o < n_outputs; o++) {
+            const uint32_t q01 = sp_ld32(p), q23 = sp_ld32(p + 2);
+            const int32_t dot = SP_SMLAD(q01, sp_ld32(first), SP_SMUAD(q23, sp_ld32(first + 2)));
+            const int32_t s = dot < 0 ? -wl : wl;
+            acc[0] = SP_SMLABB((uint32_t)s, q01, acc[0]);
+            acc[1] = SP_SMLABT((uint32_t)s, q01, acc[1]);
+            acc[2] = SP_SMLABB((uint32_t)s, q23, acc[2]);
+            acc[3] = SP_SMLABT((uint32_t)s, q23, acc[3]);
+            p += 4;
+            first += 4;
+            acc += 4;
+        }
+        return;
+    }
+#endif
+    for (uint32_t o = 0; o < n_outputs; o++) {
+        const int32_t s = dot_q28(p, first) < 0 ? -wl : wl;
+        acc[0] += s * p[0];
+        acc[1] += s * p[1];
+        acc[2] += s * p[2];
+        acc[3] += s * p[3];
+        p += 4;
+        first += 4;
+        acc += 4;
+    }
+}
+
 void sp_nns_blend(const int16_t *proto_out, uint8_t n_outputs, const uint16_t *sel, const uint16_t *w,
                   uint16_t k, uint16_t nearest, int32_t *acc, int16_t *y) {
     const uint32_t stride = 4u * n_outputs;
@@ -101,15 +143,7 @@ void sp_nns_blend(const int16_t *proto_out, uint8_t n_outputs, const uint16_t *s
     for (int l = 0; l < k; l++) {
         const int32_t wl = w[l];
         if (wl == 0) continue; /* adds nothing (the farthest selected always has weight 0) */
-        const int16_t *p = proto_out + sel[l] * stride;
-        for (int o = 0; o < n_outputs; o++) {
-            const int16_t *q = p + 4 * o;
-            const int32_t s = dot_q28(q, first + 4 * o) < 0 ? -wl : wl;
-            acc[4 * o] += s * q[0];
-            acc[4 * o + 1] += s * q[1];
-            acc[4 * o + 2] += s * q[2];
-            acc[4 * o + 3] += s * q[3];
-        }
+        blend_one(proto_out + sel[l] * stride, first, n_outputs, wl, acc);
     }
     for (uint32_t i = 0; i < stride; i++) y[i] = sp_sat16(((int64_t)acc[i] + SP_NNS_WEIGHT_ROUND) >> SP_NNS_WEIGHT_BITS);
 }

@@ -19,6 +19,9 @@ static inline uint32_t sp_sxtb16_ror8(uint32_t x) {
 #define SP_SXTB16_ROR8(x) sp_sxtb16_ror8((uint32_t)(x))
 #define SP_SMLAD(a, b, acc) __smlad((int16x2_t)(a), (int16x2_t)(b), (acc))
 #define SP_SMUAD(a, b) __smuad((int16x2_t)(a), (int16x2_t)(b))
+/* acc + bottom(a) * bottom(b), acc + bottom(a) * top(b) (signed halfwords) */
+#define SP_SMLABB(a, b, acc) __smlabb((int32_t)(a), (int32_t)(b), (acc))
+#define SP_SMLABT(a, b, acc) __smlabt((int32_t)(a), (int32_t)(b), (acc))
 #elif defined(SP_EMULATE_SIMD)
 #define SP_HAVE_SIMD 1
 static inline uint32_t sp_emu_sxtb16(uint32_t x) {
@@ -36,6 +39,12 @@ static inline int32_t sp_emu_smlad(uint32_t a, uint32_t b, int32_t acc) {
 #define SP_SXTB16_ROR8(x) sp_emu_sxtb16(((uint32_t)(x) >> 8) | ((uint32_t)(x) << 24))
 #define SP_SMLAD(a, b, acc) sp_emu_smlad((uint32_t)(a), (uint32_t)(b), (acc))
 #define SP_SMUAD(a, b) sp_emu_smlad((uint32_t)(a), (uint32_t)(b), 0)
+static inline int32_t sp_emu_smlabx(uint32_t a, uint32_t b_half, int32_t acc) {
+    const int32_t p = (int32_t)(int16_t)(uint16_t)(a & 0xffffu) * (int32_t)(int16_t)(uint16_t)(b_half & 0xffffu);
+    return (int32_t)((uint32_t)acc + (uint32_t)p); /* wraps like the hardware; never overflows here */
+}
+#define SP_SMLABB(a, b, acc) sp_emu_smlabx((uint32_t)(a), (uint32_t)(b), (acc))
+#define SP_SMLABT(a, b, acc) sp_emu_smlabx((uint32_t)(a), (uint32_t)(b) >> 16, (acc))
 #else
 #define SP_HAVE_SIMD 0
 #endif

@@ -3,6 +3,7 @@
 #include <stdint.h>
 #include <string.h>
 
+#include "sp_angle.h"
 #include "sp_fixed.h"
 #include "sp_kernels.h"
 #include "sp_port.h"
@@ -204,6 +205,18 @@ static void test_angle_lookup(void) {
     }
 }
 
+static void test_angle_fast(void) {
+    /* the inline reformulation (sp_angle.h) equals sp_angle_q13 on the real arccos-shaped table's
+     * structure: every T below 2^20 (all short octaves and the first long ones), then a sweep with an
+     * odd stride up to and beyond 2^28 (clamped) */
+    for (int i = 0; i < SP_ANGLE_TABLE_LEN; i++) table[i] = (uint16_t)(i * 58 + (i * i) % 37);
+    const uint32_t one = (uint32_t)SP_PRODUCT_ONE;
+    int bad = 0;
+    for (uint32_t t = 0; t < (1u << 20); t++) bad += sp_angle_q13_fast(one - t, table) != sp_angle_q13(one - t, table);
+    for (uint32_t d = 0; d <= one + 40000u; d += 997u) bad += sp_angle_q13_fast(d, table) != sp_angle_q13(d, table);
+    CHECK(bad == 0);
+}
+
 int main(void) {
     sp_port_init();
     RUN(test_isqrt);
@@ -214,6 +227,7 @@ int main(void) {
     RUN(test_requant);
     RUN(test_nns_select);
     RUN(test_angle_lookup);
+    RUN(test_angle_fast);
     sp_print(sp_dense_is_simd() ? "simd kernel: on\n" : "simd kernel: off\n");
     sp_port_exit(sp_test_summary("kernels"));
     return 0;
