@@ -85,6 +85,8 @@ def verify(client: DeviceClient, model, frames: CheckFrames, tolerance_deg: floa
     from sparsepose.core.kinematics import joint_positions
     from sparsepose.core.quaternion import angle_between
 
+    if not (np.isfinite(tolerance_deg) and 0.0 <= tolerance_deg <= 180.0):
+        raise SparseposeError(f"--tolerance-deg must be a number of degrees in 0..180, not {tolerance_deg}")
     info = client.hello()
     diffs = signature_mismatch(model, info)
     if diffs:
@@ -140,7 +142,7 @@ def verify(client: DeviceClient, model, frames: CheckFrames, tolerance_deg: floa
     if not bit_exact:
         first = int(np.flatnonzero(mismatch)[0])
         failures.append(f"{int(mismatch.sum())} of {n} frames differ from the golden integer model (first: {first})")
-    if max_ang > tolerance_deg:
+    if not max_ang <= tolerance_deg:  # fail closed: a NaN angle is a failure, never a pass
         failures.append(f"max quaternion angle to the float model {max_ang:.3f} deg > tolerance {tolerance_deg} deg")
     c = client.counters
     if c.timeouts:

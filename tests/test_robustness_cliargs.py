@@ -68,3 +68,16 @@ def test_cli_options_exit_2_with_one_error_line(argv, capsys, tmp_path, monkeypa
     err = capsys.readouterr().err
     assert err.startswith(f"error: {argv[-2]}: must be") and err.count("\n") == 1
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("tol", [float("nan"), float("inf"), -1.0, 181.0])
+def test_verify_refuses_a_tolerance_that_cannot_fail_or_cannot_pass(tol):
+    # Issue 16: `verify ... --tolerance-deg nan` printed PASSED whatever the device answered. The
+    # check comes before any device traffic, so no device (client) is needed to see it refuse.
+    from sparsepose.codegen import synthetic
+    from sparsepose.host import verify
+
+    model = synthetic.random_pose_model("mlp", hidden=(4,), seed=5)
+    frames = verify.load_check_frames(model, None, 3)
+    with pytest.raises(SparseposeError, match="--tolerance-deg must be a number of degrees in 0..180"):
+        verify.verify(None, model, frames, tolerance_deg=tol)  # type: ignore[arg-type]
