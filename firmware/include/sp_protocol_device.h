@@ -21,6 +21,8 @@
 #define SP_CAN_RAW_OUT_BASE 0x120u
 #define SP_CAN_RAW_STATUS_ID 0x140u
 #define SP_CAN_RAW_ERROR_ID 0x141u
+/* 0x141's code when a set was incomplete (the last sensor's frame came before the others) */
+#define SP_CAN_RAW_INCOMPLETE (-100)
 
 enum sp_link_mode { SP_LINK_AUTO = 0, SP_LINK_SERIAL = 1, SP_LINK_CAN = 2 };
 enum sp_cycle_unit { SP_CYCLES_CPU = 0, SP_CYCLES_US = 1, SP_CYCLES_INSTRUCTIONS = 2 };
@@ -58,6 +60,9 @@ typedef struct {
 typedef struct sp_device {
     sp_device_config cfg;
     uint8_t active;           /* the link in use: SP_LINK_AUTO until the first valid message */
+    bool auto_dirty;          /* automatic link: a binary line since the last 0x00 / valid line */
+    bool auto_line_binary;    /* automatic link: the current line has a non-printable byte */
+    bool auto_cobs_seen;      /* automatic link in SLCAN use: a 0x00 since the last valid line */
     sp_link_write_fn write;
     void *write_ctx;
     sp_cycles_fn cycles;
@@ -80,6 +85,8 @@ void sp_device_init(sp_device *dev, const sp_device_config *cfg, sp_link_write_f
                     sp_cycles_fn cycles);
 /* Bytes that arrived on the link, in order; any content, any split. */
 void sp_device_feed(sp_device *dev, const uint8_t *data, size_t n);
+/* A new peer on the link (a reconnect): drop partial input; the automatic link decides anew. */
+void sp_device_link_new(sp_device *dev);
 /* Advance time (milliseconds, wrapping) for ISO-TP timeouts and pending consecutive frames. */
 void sp_device_poll(sp_device *dev, uint32_t now_ms);
 /* The raw-frame handler (used by feed for both links; exposed for tests and the fuzz harness).

@@ -171,31 +171,26 @@ static void reset_state(sp_device *dev)
     dev->slcan.errors = 0;
 }
 
-static bool expect_len(sp_device *dev, int via, const sp_frame *f, size_t want)
-{
-    if (f->length == want) {
-        return true;
-    }
-    dev->counters[SP_CNT_BAD_LENGTH]++;
-    send_error(dev, via, f->seq, SP_PERR_BAD_LENGTH, f->type, (int16_t)want);
-    return false;
-}
-
+/* Index order is serial-number arithmetic (RFC 1982) on u32: `index` follows `last` when
+ * (int32_t)(index - last) > 0, so a stream may run past 0xFFFFFFFF -> 0 without a false
+ * out-of-order; the gap index - last - 1 (mod 2^32) is counted as dropped. */
 static void on_stream_frame(sp_device *dev, int via, const sp_frame *f, uint8_t ns)
 {
     sp_stream_state *st = &dev->stream;
-    if (!st->running || st->raw_can) {
+    if (!st->running) {
         send_error(dev, via, f->seq, SP_PERR_NOT_STREAMING, f->type, 0);
         return;
     }
-    if (!expect_len(dev, via, f, 4u + 8u * ns)) {
+    if (st->raw_can) {
+        send_error(dev, via, f->seq, SP_PERR_BUSY, f->type, 0); /* the raw stream takes raw frames */
         return;
     }
     uint32_t index = sp_get_u32(f->payload);
+    int32_t ahead = (int32_t)(index - st->last_index);
     st->received++;
-    if (!st->have_index || index > st->last_index) {
-        if (st->have_index && index - st->last_index > 1u) {
-            st->dropped += index - st->last_index - 1u;
+    if (!st->have_index || ahead > 0) {
+        if (st->have_index && ahead > 1) {
+            st->dropped += (uint32_t)ahead - 1u;
         }
         st->last_index = index;
         st->have_index = true;
@@ -214,14 +209,62 @@ static void on_stream_frame(sp_device *dev, int via, const sp_frame *f, uint8_t 
     send_message(dev, via, SP_MSG_STREAM_POSE, f->seq, SP_PROTO_STREAM_POSE_SIZE);
 }
 
+/* The payload size a request type must have (docs/protocol.md section 3): 0 and *want set for a
+ * fixed size, 1 for PING (any 0..512), -1 for a type that is not a request. */
+static int request_size(uint8_t type, uint8_t ns, size_t *want)
+{
+    switch (type) {
+    case SP_MSG_HELLO:
+    case SP_MSG_STREAM_STOP:
+    case SP_MSG_RESET:
+    case SP_MSG_STATS: *want = 0; return 0;
+    case SP_MSG_PING: return 1;
+    case SP_MSG_INFER: *want = 8u * ns; return 0;
+    case SP_MSG_STREAM_START: *want = 4; return 0;
+    case SP_MSG_STREAM_FRAME: *want = 4u + 8u * ns; return 0;
+    default: return -1;
+    }
+}
+
+/* STREAM_START's checks, in this order (docs/protocol.md 3.4): rate, flag bits 1-7 and the
+ * reserved byte (must be 0, so later versions can give them a meaning), raw mode off the CAN link.
+ * Returns 0 or the BAD_INPUT detail. */
+static int16_t stream_start_check(const sp_frame *f, int via)
+{
+    uint16_t rate = sp_get_u16(f->payload);
+    uint8_t flags = f->payload[2];
+    if (rate == 0 || rate > 1000) {
+        return SP_DETAIL_STREAM_RATE;
+    }
+    if ((flags & ~1u) != 0 || f->payload[3] != 0) {
+        return SP_DETAIL_STREAM_FLAGS;
+    }
+    if ((flags & 1u) != 0 && via != VIA_CAN) {
+        return SP_DETAIL_STREAM_RAW_LINK;
+    }
+    return 0;
+}
+
+/* The receiver checks of a frame with a good header (docs/protocol.md 2.1, in that order): known
+ * request type, its payload size; then the message's own checks (section 3). */
 static void dispatch(sp_device *dev, int via, const sp_frame *f)
 {
     uint8_t ns = n_sensors();
+    size_t want = 0;
+    int kind = request_size(f->type, ns, &want);
+    if (kind < 0) {
+        dev->counters[SP_CNT_UNKNOWN_TYPE]++;
+        send_error(dev, via, f->seq, SP_PERR_UNKNOWN_TYPE, f->type, 0);
+        return;
+    }
+    if (kind == 0 && f->length != want) {
+        dev->counters[SP_CNT_BAD_LENGTH]++;
+        send_error(dev, via, f->seq, SP_PERR_BAD_LENGTH, f->type, (int16_t)want);
+        return;
+    }
     switch (f->type) {
     case SP_MSG_HELLO:
-        if (expect_len(dev, via, f, 0)) {
-            send_message(dev, via, SP_MSG_INFO, f->seq, build_info(dev));
-        }
+        send_message(dev, via, SP_MSG_INFO, f->seq, build_info(dev));
         return;
     case SP_MSG_PING:
         if (f->length > 0) {
@@ -234,9 +277,6 @@ static void dispatch(sp_device *dev, int via, const sp_frame *f)
             send_error(dev, via, f->seq, SP_PERR_BUSY, f->type, 0);
             return;
         }
-        if (!expect_len(dev, via, f, 8u * ns)) {
-            return;
-        }
         load_sensors(dev, f->payload, ns);
         int rc = run_inference(dev, dev->payload);
         if (rc != SP_OK) {
@@ -247,20 +287,16 @@ static void dispatch(sp_device *dev, int via, const sp_frame *f)
         return;
     }
     case SP_MSG_STREAM_START: {
-        if (!expect_len(dev, via, f, 4)) {
+        int16_t detail = stream_start_check(f, via);
+        if (detail != 0) {
+            dev->counters[SP_CNT_BAD_INPUT]++;
+            send_error(dev, via, f->seq, SP_PERR_BAD_INPUT, f->type, detail);
             return;
         }
-        uint16_t rate = sp_get_u16(f->payload);
-        uint8_t flags = f->payload[2];
-        bool raw = (flags & 1u) != 0;
-        if (rate == 0 || rate > 1000 || (flags & ~1u) != 0 || (raw && via != VIA_CAN)) {
-            send_error(dev, via, f->seq, SP_PERR_BAD_INPUT, f->type, 0);
-            return;
-        }
-        memset(&dev->stream, 0, sizeof dev->stream);
+        memset(&dev->stream, 0, sizeof dev->stream); /* a running stream (either mode) restarts */
         dev->stream.running = true;
-        dev->stream.raw_can = raw;
-        dev->stream.rate_hz = rate;
+        dev->stream.raw_can = (f->payload[2] & 1u) != 0;
+        dev->stream.rate_hz = sp_get_u16(f->payload);
         memmove(dev->payload, f->payload, 4);
         send_message(dev, via, SP_MSG_STREAM_STARTED, f->seq, 4);
         return;
@@ -269,9 +305,6 @@ static void dispatch(sp_device *dev, int via, const sp_frame *f)
         on_stream_frame(dev, via, f, ns);
         return;
     case SP_MSG_STREAM_STOP: {
-        if (!expect_len(dev, via, f, 0)) {
-            return;
-        }
         sp_stream_state *st = &dev->stream;
         if (!st->running) {
             send_error(dev, via, f->seq, SP_PERR_NOT_STREAMING, f->type, 0);
@@ -287,19 +320,13 @@ static void dispatch(sp_device *dev, int via, const sp_frame *f)
         return;
     }
     case SP_MSG_RESET:
-        if (!expect_len(dev, via, f, 0)) {
-            return;
-        }
         reset_state(dev);
         dev->resets++;
-        dev->counters[SP_CNT_RESETS] = dev->resets;
+        dev->counters[SP_CNT_RESETS] = dev->resets; /* the one counter that is a total since power-on */
         sp_put_u32(dev->payload, dev->resets);
         send_message(dev, via, SP_MSG_RESET_ACK, f->seq, 4);
         return;
-    case SP_MSG_STATS:
-        if (!expect_len(dev, via, f, 0)) {
-            return;
-        }
+    default: /* SP_MSG_STATS */
         dev->counters[SP_CNT_ISOTP_ERRORS] = dev->isotp.errors + dev->isotp.timeouts;
         dev->counters[SP_CNT_SLCAN_ERRORS] = dev->slcan.errors;
         for (int i = 0; i < SP_CNT_COUNT; i++) {
@@ -307,32 +334,38 @@ static void dispatch(sp_device *dev, int via, const sp_frame *f)
         }
         send_message(dev, via, SP_MSG_LINK_STATS, f->seq, SP_PROTO_LINK_STATS_SIZE);
         return;
-    default:
-        dev->counters[SP_CNT_UNKNOWN_TYPE]++;
-        send_error(dev, via, f->seq, SP_PERR_UNKNOWN_TYPE, f->type, 0);
-        return;
     }
 }
 
+/* One decoded raw frame from either link (docs/protocol.md 2.1, checks in the spec's order). A frame
+ * the device cannot trust (too short, too long, bad CRC) is answered with seq 0xFFFF; one with a
+ * good CRC with its own seq, and on the automatic link it selects the link it came on. */
 void sp_device_handle_raw(sp_device *dev, const uint8_t *raw, size_t n, int can)
 {
     int via = can ? VIA_CAN : VIA_SERIAL;
     sp_frame f;
     f.seq = SP_PROTO_SEQ_UNSOLICITED;
     int e = sp_frame_parse(raw, n, &f);
-    if (e == SP_PERR_BAD_LENGTH && n >= SP_PROTO_HEADER_SIZE + SP_PROTO_CRC_SIZE) {
-        /* CRC good, length field wrong: the header is trusted, answer with its seq. */
+    bool trusted = e == SP_PERR_NONE || (e == SP_PERR_BAD_LENGTH && n >= SP_PROTO_HEADER_SIZE + SP_PROTO_CRC_SIZE);
+    if (!trusted) {
+        if (!can && dev->active == SP_LINK_CAN) {
+            return; /* automatic link in SLCAN use: undecodable bytes are not a COBS peer's */
+        }
         count_error(dev, e);
-        send_error(dev, via, f.seq, (uint8_t)e, f.type, 0);
+        send_error(dev, via, SP_PROTO_SEQ_UNSOLICITED, (uint8_t)e, 0,
+                   (int16_t)(e == SP_PERR_BAD_LENGTH ? n : 0)); /* detail: the short frame's size */
         return;
     }
-    if (e != SP_PERR_NONE) {
-        count_error(dev, e);
-        send_error(dev, via, SP_PROTO_SEQ_UNSOLICITED, (uint8_t)e, 0, 0);
-        return;
-    }
-    if (dev->active == SP_LINK_AUTO) {
+    if (dev->cfg.link == SP_LINK_AUTO && dev->active != (can ? SP_LINK_CAN : SP_LINK_SERIAL)) {
         dev->active = can ? SP_LINK_CAN : SP_LINK_SERIAL;
+        dev->auto_cobs_seen = false;
+    }
+    if (e == SP_PERR_BAD_LENGTH) {
+        /* CRC good, length field wrong: the header is trusted; detail = the payload that came */
+        count_error(dev, e);
+        send_error(dev, via, f.seq, SP_PERR_BAD_LENGTH, f.type,
+                   (int16_t)(n - SP_PROTO_HEADER_SIZE - SP_PROTO_CRC_SIZE));
+        return;
     }
     if (f.version != SP_PROTO_VERSION) {
         count_error(dev, SP_PERR_WRONG_VERSION);
@@ -340,12 +373,6 @@ void sp_device_handle_raw(sp_device *dev, const uint8_t *raw, size_t n, int can)
         return;
     }
     dev->counters[SP_CNT_FRAMES_OK]++;
-    if (dev->stream.running && dev->stream.raw_can && f.type != SP_MSG_STREAM_STOP &&
-        f.type != SP_MSG_PING && f.type != SP_MSG_HELLO && f.type != SP_MSG_STATS &&
-        f.type != SP_MSG_RESET) {
-        send_error(dev, via, f.seq, SP_PERR_BUSY, f.type, 0);
-        return;
-    }
     dispatch(dev, via, &f);
 }
 
@@ -383,7 +410,7 @@ static void raw_can_frame(sp_device *dev, const sp_can_frame *cf)
         out.id = SP_CAN_RAW_ERROR_ID;
         out.dlc = 4;
         memset(out.data, 0, sizeof out.data);
-        sp_put_i16(out.data, (int16_t)(complete ? rc : -100));
+        sp_put_i16(out.data, (int16_t)(complete ? rc : SP_CAN_RAW_INCOMPLETE));
         can_send(dev, &out);
         return;
     }
@@ -448,20 +475,55 @@ static void feed_serial(sp_device *dev, uint8_t b)
     int r = sp_frame_rx_byte(&dev->rx, b, &raw_len, &err);
     if (r == SP_RX_FRAME) {
         sp_device_handle_raw(dev, dev->rx.buf, raw_len, 0);
-    } else if (r == SP_RX_ERROR) {
-        count_error(dev, err);
+    } else if (r == SP_RX_ERROR && dev->active != SP_LINK_CAN) {
+        count_error(dev, err); /* (in SLCAN use the COBS receiver only waits for a good frame) */
         send_error(dev, VIA_SERIAL, SP_PROTO_SEQ_UNSOLICITED, (uint8_t)err, 0, 0);
     }
 }
 
+/* The automatic link (docs/protocol.md 5.2) feeds both receivers and answers on the one in use: a
+ * frame with a good CRC selects COBS, a valid SLCAN command line selects SLCAN unless the line
+ * before it held a byte outside printable ASCII (auto_dirty; cleared by a 0x00 or a valid line):
+ * such a line is ignored. Every COBS frame's first line holds the version byte 0x01, so the lines
+ * inside a frame are never taken for SLCAN, while an SLCAN host's first command is. An invalid line is answered (BEL) only
+ * in SLCAN use, when it is printable and no 0x00 came since the last valid line (a 0x00 announces
+ * a COBS peer whose frame is on its way: auto_cobs_seen). */
 static void feed_slcan(sp_device *dev, uint8_t b)
 {
     sp_can_frame cf;
     char reply[SP_SLCAN_REPLY_MAX];
     size_t rl = 0;
+    uint32_t errors = dev->slcan.errors;
     unsigned r = sp_slcan_byte(&dev->slcan, b, &cf, reply, &rl);
-    if ((r & SP_SLCAN_VALID) && dev->active == SP_LINK_AUTO) {
-        dev->active = SP_LINK_CAN;
+    if (dev->cfg.link == SP_LINK_AUTO) {
+        bool binary = dev->auto_line_binary;
+        if (b == 0) {
+            dev->auto_dirty = false;
+            dev->auto_line_binary = false;
+            dev->auto_cobs_seen = dev->active == SP_LINK_CAN;
+        } else if (b == '\r') {
+            dev->auto_line_binary = false;
+        } else if (b != '\n' && (b < 0x20u || b > 0x7Eu)) {
+            dev->auto_line_binary = true;
+        }
+        if (r & SP_SLCAN_VALID) {
+            bool ours = !dev->auto_dirty;
+            dev->auto_dirty = false;
+            dev->auto_cobs_seen = false;
+            if (!ours) {
+                return; /* after a binary line: inside a COBS frame, not answered */
+            }
+            if (dev->active != SP_LINK_CAN) {
+                sp_frame_rx_init(&dev->rx); /* the COBS receiver held this line */
+            }
+            dev->active = SP_LINK_CAN;
+        } else if ((r & SP_SLCAN_ERROR) && binary) {
+            dev->auto_dirty = true;
+        }
+        if ((r & SP_SLCAN_ERROR) && (dev->active != SP_LINK_CAN || dev->auto_cobs_seen || binary)) {
+            dev->slcan.errors = errors; /* not an SLCAN host's line: not answered, not counted */
+            return;
+        }
     }
     if ((r & SP_SLCAN_REPLY) && dev->active == SP_LINK_CAN) {
         link_write(dev, (const uint8_t *)reply, rl);
@@ -474,13 +536,25 @@ static void feed_slcan(sp_device *dev, uint8_t b)
 void sp_device_feed(sp_device *dev, const uint8_t *data, size_t n)
 {
     for (size_t i = 0; i < n; i++) {
-        uint8_t active = dev->active;
-        if (active == SP_LINK_SERIAL || active == SP_LINK_AUTO) {
+        if (dev->cfg.link != SP_LINK_CAN) {
             feed_serial(dev, data[i]);
         }
-        if (active == SP_LINK_CAN || active == SP_LINK_AUTO) {
+        if (dev->cfg.link != SP_LINK_SERIAL) {
             feed_slcan(dev, data[i]);
         }
+    }
+}
+
+void sp_device_link_new(sp_device *dev)
+{
+    sp_frame_rx_init(&dev->rx);
+    sp_slcan_discard_line(&dev->slcan);
+    dev->isotp.rx_active = false;
+    dev->auto_dirty = false;
+    dev->auto_cobs_seen = false;
+    dev->auto_line_binary = false;
+    if (dev->cfg.link == SP_LINK_AUTO) {
+        dev->active = SP_LINK_AUTO;
     }
 }
 

@@ -11,6 +11,12 @@ void sp_slcan_init(sp_slcan *s)
     s->bitrate = 6; /* 500 kbit/s */
 }
 
+void sp_slcan_discard_line(sp_slcan *s)
+{
+    s->len = 0;
+    s->overlong = false;
+}
+
 static int hexval(char c)
 {
     if (c >= '0' && c <= '9') {
@@ -176,6 +182,10 @@ unsigned sp_slcan_byte(sp_slcan *s, uint8_t b, sp_can_frame *frame, char reply[S
 {
     *reply_len = 0;
     if (b == '\n') {
+        return 0;
+    }
+    if (b == 0) {
+        sp_slcan_discard_line(s); /* never part of SLCAN text: a COBS delimiter, drop the partial line */
         return 0;
     }
     if (b != '\r') {

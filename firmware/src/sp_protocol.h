@@ -53,6 +53,11 @@ enum sp_proto_error {
     SP_PERR_INTERNAL = 10
 };
 
+/* ERROR details that are neither a size nor an sp_infer code (docs/protocol.md 3.9). */
+#define SP_DETAIL_STREAM_RATE 1     /* STREAM_START rate_hz 0 or > 1000 */
+#define SP_DETAIL_STREAM_FLAGS 2    /* STREAM_START flag bits 1-7 or the reserved byte not 0 */
+#define SP_DETAIL_STREAM_RAW_LINK 3 /* STREAM_START raw-CAN mode on the serial link */
+
 /* SP_PROTO_INFO_SIZE and the INFO field offsets are in the generated sp_scheme.h (host/protocol.py). */
 #define SP_PROTO_POSE_SIZE (4u + SP_PROTO_POSE_SEGMENTS * 8u)   /* 188 */
 #define SP_PROTO_STREAM_POSE_SIZE (4u + SP_PROTO_POSE_SIZE)    /* 192 */

@@ -29,6 +29,8 @@ typedef struct {
 #define SP_SLCAN_ERROR 8u  /* the line was invalid (reply is BEL) */
 
 void sp_slcan_init(sp_slcan *s);
+/* Forget a partial line (a reconnect; a 0x00 byte does the same). */
+void sp_slcan_discard_line(sp_slcan *s);
 unsigned sp_slcan_byte(sp_slcan *s, uint8_t b, sp_can_frame *frame, char reply[SP_SLCAN_REPLY_MAX],
                        size_t *reply_len);
 /* Encode a standard frame as "tIIILDD..\r" (no NUL written). Returns the length, 0 if cap too small. */

@@ -60,7 +60,7 @@ int main(int argc, char **argv)
         sp_device_poll(&dev, tick_ms());
         r = sp_port_link_idle(sp_isotp_tx_busy(&dev.isotp));
         if (r == SP_PORT_LINK_NEW) {
-            sp_device_feed(&dev, (const uint8_t *)"\0", 1); /* drop a partial frame of the old client */
+            sp_device_link_new(&dev); /* drop the old client's partial input; auto decides anew */
         } else if (r != SP_PORT_RUN) {
             return r;
         }

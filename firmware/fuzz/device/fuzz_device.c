@@ -224,9 +224,8 @@ static void check_reply(const request *rq)
     CHECK(peer.n_replies == 1);
     CHECK(peer.reply.seq == rq->seq);
     int known = rq->type >= SP_MSG_HELLO && rq->type <= SP_MSG_STATS;
-    if (!known) { /* (during raw CAN streaming every such request is BUSY first) */
-        CHECK(peer.reply.type == SP_MSG_ERROR &&
-              (peer.reply_payload[0] == SP_PERR_UNKNOWN_TYPE || (raw_streaming && peer.reply_payload[0] == SP_PERR_BUSY)));
+    if (!known) {
+        CHECK(peer.reply.type == SP_MSG_ERROR && peer.reply_payload[0] == SP_PERR_UNKNOWN_TYPE);
         return;
     }
     CHECK(peer.reply.type == (rq->type | 0x80u) || peer.reply.type == SP_MSG_ERROR);
@@ -383,8 +382,7 @@ static void structured_can(cursor *c)
             } else if (peer.reply.type == SP_MSG_STREAM_STATS || peer.reply.type == SP_MSG_RESET_ACK) {
                 raw_streaming = 0;
             }
-            if (was_raw && rq.type != SP_MSG_STREAM_STOP && rq.type != SP_MSG_PING && rq.type != SP_MSG_HELLO &&
-                rq.type != SP_MSG_STATS && rq.type != SP_MSG_RESET) {
+            if (was_raw && rq.exact && (rq.type == SP_MSG_INFER || rq.type == SP_MSG_STREAM_FRAME)) {
                 CHECK(peer.reply.type == SP_MSG_ERROR && peer.reply_payload[0] == SP_PERR_BUSY);
             }
         } else if (kind == 5u) {
