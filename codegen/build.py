@@ -172,7 +172,7 @@ def qemu_command(board: Board | str, image: str | Path, serial: str = "stdio", h
     b = board_info(board) if isinstance(board, str) else board
     if not b.emulated:
         raise SparseposeError(f"board {b.name} has no qemu machine (BOARD_QEMU_MACHINE in its board.mk)")
-    cmd = [QEMU, "-M", b.qemu_machine, "-display", "none", "-monitor", "none", "-nodefaults", "-nic", "none",
+    cmd = [QEMU, "-M", b.qemu_machine, "-display", "none", "-monitor", "none", "-nodefaults",
            "-serial", serial, *b.qemu_args]
     if halted:
         cmd.append("-S")

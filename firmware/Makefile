@@ -183,9 +183,10 @@ $(BUILD)/obj/%.o: $(FW)/%.c
 	@mkdir -p $(dir $@)
 	$(CC) $(CFLAGS) -c $< -o $@
 
+# assembly goes through the C preprocessor with the same include paths and defines (sp_scheme.h)
 $(BUILD)/obj/%.o: $(FW)/%.S
 	@mkdir -p $(dir $@)
-	$(CC) $(ASFLAGS) -c $< -o $@
+	$(CC) $(ASFLAGS) $(filter -I% -D%,$(CFLAGS)) -MMD -MP -c $< -o $@
 
 $(OUT): $(OBJS)
 	@mkdir -p $(dir $@)
