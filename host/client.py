@@ -21,8 +21,12 @@ from .transports.base import LinkClosed, Transport
 
 T = TypeVar("T")
 
-# Errors that mean "your frame was damaged on the way": retry at once.
-_DAMAGED = {P.ErrorCode.BAD_CRC, P.ErrorCode.BAD_FRAME, P.ErrorCode.OVERRUN}
+# Unsolicited errors (seq 0xFFFF) that mean "a frame was damaged on the way": resend at once.
+_DAMAGED = {P.ErrorCode.BAD_CRC, P.ErrorCode.BAD_FRAME, P.ErrorCode.OVERRUN, P.ErrorCode.BAD_LENGTH}
+#: immediate resends per try on such errors: the error may be a stale one, for garbage sent before
+#: the request, so a resend does not use up a try (its deadline stays); the bound stops a flood of
+#: garbage turning into a flood of requests (docs/protocol.md 4)
+RESENDS_PER_TRY = 2
 
 
 class DeviceRejected(SparseposeError):
@@ -39,7 +43,8 @@ class LinkCounters:
 
     A request is a frame the host expects one reply to: ``answered`` + ``timeouts`` (given up on;
     for a stream: lost) count how each ended, ``late`` the replies that came after their deadline
-    (a stream's frame period), ``retries`` the resends. Received garbage is ``crc_errors`` or
+    (a stream's frame period), ``retries`` the tries after the first, ``resends`` the immediate
+    resends within a try on an unsolicited damage report. Received garbage is ``crc_errors`` or
     ``decode_errors``; ``stale_replies`` answer something no longer asked; ``device_errors`` are
     ERROR replies by code, ``damaged_reports`` the unsolicited ERRORs that said a request arrived
     damaged; ``restarts`` the streams started again after the device forgot them.
@@ -48,6 +53,7 @@ class LinkCounters:
     requests: int = 0
     answered: int = 0
     retries: int = 0
+    resends: int = 0
     timeouts: int = 0
     late: int = 0
     crc_errors: int = 0
@@ -112,13 +118,10 @@ class DeviceClient:
         for attempt in range(retries + 1):
             if attempt:
                 self.counters.retries += 1
-            try:
-                self.transport.send(raw)
-            except LinkClosed as exc:
-                raise SparseposeError(f"link to the device closed ({exc}) while sending {msg_type.name}") from exc
+            self._send(raw, msg_type)
             deadline = time.monotonic() + timeout
-            retry_now = False
-            while not retry_now:
+            resends = RESENDS_PER_TRY
+            while True:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     break
@@ -142,16 +145,16 @@ class DeviceClient:
                         )
                     if item.type == P.MsgType.ERROR:
                         err = self._error_of(item, msg_type)
-                        if item.seq == seq:
+                        if item.seq == seq and seq != P.SEQ_UNSOLICITED:
                             self.counters.note_device_error(err.code)
-                            if err.code in _DAMAGED:
-                                retry_now = True
-                                break
                             raise DeviceRejected(self.url, err)
                         if item.seq == P.SEQ_UNSOLICITED and err.code in _DAMAGED:
                             self.counters.damaged_reports += 1
-                            retry_now = True
-                            break
+                            if resends > 0:  # ours or a stale one: resend now, within this try
+                                resends -= 1
+                                self.counters.resends += 1
+                                self._send(raw, msg_type)
+                            continue
                         self.counters.stale_replies += 1
                         continue
                     if item.seq != seq:
@@ -165,8 +168,7 @@ class DeviceClient:
                         )
                     self.counters.answered += 1
                     return item
-            if not retry_now:
-                self.counters.timeouts += 1
+            self.counters.timeouts += 1
         c = self.counters
         hint = self.transport.hint()
         raise SparseposeError(
@@ -175,6 +177,12 @@ class DeviceClient:
             f"requests reported damaged {c.damaged_reports}, replies to other requests {c.stale_replies}); "
             f"is the device running and on this link?" + (f" {hint}" if hint else "")
         )
+
+    def _send(self, raw: bytes, msg_type: P.MsgType) -> None:
+        try:
+            self.transport.send(raw)
+        except LinkClosed as exc:
+            raise SparseposeError(f"link to the device closed ({exc}) while sending {msg_type.name}") from exc
 
     def _error_of(self, item: P.Frame, msg_type: P.MsgType) -> P.DeviceError:
         try:

@@ -94,6 +94,15 @@ ERROR_TEXT = {
 # Detail values of ERROR BAD_INPUT: the sp_infer error codes (sparsepose.core.quantisation, C sp_scheme.h).
 INFER_ERROR_TEXT = {e.value: e.text for e in INFER_ERRORS if e.value != SP_OK}
 KIND_NAMES = {v: k for k, v in MODEL_KIND_IDS.items()}
+#: BAD_INPUT details of STREAM_START (SP_DETAIL_STREAM_* in firmware/src/sp_protocol.h), checked in this order
+STREAM_START_ERROR_TEXT = {
+    1: "rate_hz must be 1..1000",
+    2: "flag bits 1-7 and the reserved byte must be 0",
+    3: "raw-CAN mode needs the CAN link",
+}
+#: the i16 code of raw-CAN error frame 0x141 for an incomplete set (SP_CAN_RAW_INCOMPLETE); other
+#: codes are sp_infer's (INFER_ERROR_TEXT)
+RAW_INCOMPLETE = -100
 CYCLE_UNITS = {0: "cycles", 1: "us", 2: "instructions"}
 
 
@@ -507,10 +516,13 @@ class DeviceError:
         except ValueError:
             req = f"0x{self.request_type:02x}"
         what = f"{name} ({text}) for {req}, detail {self.detail}"
-        if self.code == ErrorCode.BAD_INPUT and self.detail in INFER_ERROR_TEXT:
+        if self.code == ErrorCode.BAD_INPUT and self.request_type == MsgType.STREAM_START:
+            what += f": {STREAM_START_ERROR_TEXT.get(self.detail, 'the stream parameters were refused')}"
+        elif self.code == ErrorCode.BAD_INPUT and self.detail in INFER_ERROR_TEXT:
             what += f": {INFER_ERROR_TEXT[self.detail]}"
-        elif self.code == ErrorCode.BAD_LENGTH and self.detail > 0:
-            what += f": the device expects a {self.detail}-byte payload"
+        elif self.code == ErrorCode.BAD_LENGTH and self.request_type != 0:
+            what += (f": {self.detail} bytes is the payload size for this type (or, when the header's length "
+                     "field disagreed with the frame, the size that arrived)")
         elif self.code == ErrorCode.WRONG_VERSION:
             what += f": the device speaks protocol version {self.detail}"
         return what

@@ -253,8 +253,20 @@ def test_damaged_request_is_retried_at_once(proxied) -> None:
     errors = [f for f in link.sent("to_host") if f.type == P.MsgType.ERROR]
     assert len(errors) == 1 and errors[0].seq == P.SEQ_UNSOLICITED
     assert P.unpack_error(errors[0].payload).code == P.ErrorCode.BAD_CRC
-    assert c.counters.damaged_reports == 1 and c.counters.retries == 1 and c.counters.timeouts == 0
+    assert c.counters.damaged_reports == 1 and c.counters.resends == 1 and c.counters.timeouts == 0
+    assert c.counters.retries == 0  # an immediate resend does not use up a try
     assert c.stats()["crc_errors"] == 1  # the device counted it too
+
+
+def test_stale_damage_reports_do_not_use_up_tries(device: DeviceClient) -> None:
+    """ERRORs (seq 0xFFFF) for garbage sent before a request arrive while it is pending: the host
+    resends at once within the same try, so even with no retries the request is answered."""
+    device.hello()
+    device.retries = 0
+    device.transport.send_bytes(b"\x00\x05ab\x00\x00\x07cd\x00")  # two BAD_FRAMEs, not yet read
+    assert device.ping(b"after garbage") > 0
+    assert device.counters.damaged_reports == 2 and device.counters.resends == 2
+    assert device.counters.timeouts == 0 and device.counters.retries == 0
 
 
 def test_resync_after_garbage_before_a_reply(proxied) -> None:

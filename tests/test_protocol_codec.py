@@ -111,3 +111,19 @@ def test_pose_and_error_layouts() -> None:
         P.unpack_pose(payload[:-1])
     err = P.unpack_error(P.pack_error(P.ErrorCode.BAD_INPUT, P.MsgType.INFER, -2))
     assert err == P.DeviceError(4, 3, -2) and "BAD_INPUT" in err.describe()
+
+
+def test_error_details_agree_with_the_firmware() -> None:
+    """The STREAM_START details and the raw-CAN incomplete code are the C headers' values."""
+    import re
+    from pathlib import Path
+
+    fw = Path(__file__).resolve().parents[1] / "firmware"
+    proto = (fw / "src" / "sp_protocol.h").read_text()
+    details = {int(v): name for name, v in re.findall(r"#define SP_DETAIL_STREAM_(\w+) (\d+)", proto)}
+    assert sorted(details) == sorted(P.STREAM_START_ERROR_TEXT) == [1, 2, 3]
+    dev = (fw / "include" / "sp_protocol_device.h").read_text()
+    assert re.search(r"#define SP_CAN_RAW_INCOMPLETE \((-\d+)\)", dev).group(1) == str(P.RAW_INCOMPLETE)
+    text = P.DeviceError(P.ErrorCode.BAD_INPUT, P.MsgType.STREAM_START, 2).describe()
+    assert "flag bits 1-7 and the reserved byte must be 0" in text
+    assert "payload size for this type" in P.DeviceError(P.ErrorCode.BAD_LENGTH, P.MsgType.INFER, 40).describe()
