@@ -11,7 +11,8 @@
 /* requantise one accumulator: (acc * M + 2^(n-1)) >> n, then clamp */
 int16_t sp_requant(int32_t acc, int32_t mult, uint8_t shift, uint8_t hidden);
 
-/* One dense layer: x has in_pad int16 (4-byte aligned, padding zero), y gets out_pad int16;
+/* One dense layer: x has in_pad int16 (4-byte aligned, padding zero), y gets out_pad int16 (4-byte
+ * aligned);
  * acc: out_pad int32 scratch. */
 void sp_dense(const sp_dense_layer *layer, const int16_t *x, int16_t *y, int32_t *acc);
 void sp_dense_portable(const sp_dense_layer *layer, const int16_t *x, int16_t *y, int32_t *acc);

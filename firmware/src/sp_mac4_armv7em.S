@@ -10,6 +10,22 @@
  * about 19 instructions per 16 multiply-accumulates. The sums are exactly those of
  * sp_dense_portable (integers; codegen proves they never overflow int32), hence bit-exact.
  * n_chunks >= 1, n_groups >= 1.
+ *
+ *   void sp_dense_fused_armv7em(const int16_t *x, const sp_fused_args *a);
+ *
+ * The same loop with the requantisation fused in (layers whose every shift is >= 33, the case of
+ * trained layers): the 4 accumulators of a group never leave their registers. Per row
+ *   t = SMMUL(acc, M) = floor(acc * M / 2^32),  t >>= (n - 33)        (floor(acc * M / 2^(n-1)))
+ *   output layer: y = SSAT16((t + 1) >> 1)                              (round half up, int16)
+ *   hidden layer: y = (SSAT16(t) + 1) >> 1
+ * The hidden form equals clamp((t + 1) >> 1, -2^14, 2^14): inside (-2^15, 2^15) SSAT does nothing;
+ * t >= 2^15 - 1 gives (2^15 - 1 + 1) >> 1 = 2^14 and t <= -2^15 gives (-2^15 + 1) >> 1 = -2^14
+ * (arithmetic shift), exactly the hardtanh limits SP_ACT_MIN/MAX (sp_mlp.c checks them against
+ * the scheme: this file is assembled without the generated header's include path). The 4 shift bytes of a group are read as one word (unaligned LDR is allowed on
+ * ARMv7-M) and reduced by 33 bytewise with one SUB (every byte is >= 33, so no borrow crosses a
+ * byte); ASR by register uses the bottom byte. The rows are packed in pairs (PKHBT) and stored
+ * with one STRD (y 4-byte aligned). About 9.5 instructions per hidden output and 8.5 per final
+ * output instead of a separate pass over acc[].
  */
     .syntax unified
     .thumb
@@ -81,3 +97,113 @@ sp_mac_layer_armv7em:
     add     sp, sp, #12
     pop     {r0-r11, pc}
     .size sp_mac_layer_armv7em, . - sp_mac_layer_armv7em
+
+/* sp_fused_args (sp_kernels.h): w, bias, mult, shift, y, n_chunks, n_groups, hidden at 0..28 */
+    .set A_W, 0
+    .set A_BIAS, 4
+    .set A_MULT, 8
+    .set A_SHIFT, 12
+    .set A_Y, 16
+    .set A_NCHUNKS, 20
+    .set A_NGROUPS, 24
+    .set A_HIDDEN, 28
+/* local frame: [sp, #0] x base, #4 n_chunks, #8 groups left, #12 bias, #16 mult, #20 shift, #24 y */
+    .set F_X, 0
+    .set F_NCHUNKS, 4
+    .set F_GROUPS, 8
+    .set F_BIAS, 12
+    .set F_MULT, 16
+    .set F_SHIFT, 20
+    .set F_Y, 24
+
+    /* one requantised row: \acc = requant(\acc * \m >> ... ), shift byte in the bottom of r12 */
+    .macro REQ_HIDDEN acc, m
+    smmul   \acc, \acc, \m
+    asr     \acc, \acc, r12
+    ssat    \acc, #16, \acc
+    add     \acc, \acc, #1
+    asr     \acc, \acc, #1
+    .endm
+    .macro REQ_OUTPUT acc, m
+    smmul   \acc, \acc, \m
+    asr     \acc, \acc, r12
+    add     \acc, \acc, #1
+    ssat    \acc, #16, \acc, asr #1
+    .endm
+
+    /* the group loop; \req is REQ_HIDDEN or REQ_OUTPUT */
+    .macro FUSED_GROUPS req, tag
+.Lfg\tag:
+    ldr     r3, [sp, #F_BIAS]
+    ldmia   r3!, {r4-r7}
+    str     r3, [sp, #F_BIAS]
+    ldr     r0, [sp, #F_X]
+    ldr     r2, [sp, #F_NCHUNKS]
+    tst     r2, #1
+    beq     .Lfp\tag
+    CHUNK
+    subs    r2, r2, #1
+    beq     .Lfr\tag
+.Lfp\tag:
+    CHUNK
+    CHUNK
+    subs    r2, r2, #2
+    bne     .Lfp\tag
+.Lfr\tag:
+    ldr     r0, [sp, #F_MULT]
+    ldmia   r0!, {r8-r11}
+    str     r0, [sp, #F_MULT]
+    ldr     r0, [sp, #F_SHIFT]
+    ldr     r12, [r0], #4
+    str     r0, [sp, #F_SHIFT]
+    sub     r12, r12, #0x21212121
+    \req    r4, r8
+    lsr     r12, r12, #8
+    \req    r5, r9
+    lsr     r12, r12, #8
+    \req    r6, r10
+    lsr     r12, r12, #8
+    \req    r7, r11
+    pkhbt   r4, r4, r5, lsl #16
+    pkhbt   r6, r6, r7, lsl #16
+    ldr     r0, [sp, #F_Y]
+    strd    r4, r6, [r0], #8
+    str     r0, [sp, #F_Y]
+    ldr     r3, [sp, #F_GROUPS]
+    subs    r3, r3, #1
+    str     r3, [sp, #F_GROUPS]
+    bne     .Lfg\tag
+    .endm
+
+    .align 2
+    .global sp_dense_fused_armv7em
+    .type sp_dense_fused_armv7em, %function
+    .thumb_func
+sp_dense_fused_armv7em:
+    push    {r4-r11, lr}
+    sub     sp, sp, #28
+    str     r0, [sp, #F_X]
+    ldr     r2, [r1, #A_NCHUNKS]
+    str     r2, [sp, #F_NCHUNKS]
+    ldr     r2, [r1, #A_NGROUPS]
+    str     r2, [sp, #F_GROUPS]
+    ldr     r2, [r1, #A_BIAS]
+    str     r2, [sp, #F_BIAS]
+    ldr     r2, [r1, #A_MULT]
+    str     r2, [sp, #F_MULT]
+    ldr     r2, [r1, #A_SHIFT]
+    str     r2, [sp, #F_SHIFT]
+    ldr     r2, [r1, #A_Y]
+    str     r2, [sp, #F_Y]
+    ldr     r2, [r1, #A_HIDDEN]
+    ldr     r1, [r1, #A_W]
+    cmp     r2, #0
+    beq     .Lfused_output
+    FUSED_GROUPS REQ_HIDDEN, h
+    b       .Lfused_done
+.Lfused_output:
+    FUSED_GROUPS REQ_OUTPUT, o
+.Lfused_done:
+    add     sp, sp, #28
+    pop     {r4-r11, pc}
+    .size sp_dense_fused_armv7em, . - sp_dense_fused_armv7em

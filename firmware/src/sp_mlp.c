@@ -81,6 +81,22 @@ void sp_dense_portable(const sp_dense_layer *L, const int16_t *x, int16_t *y, in
 /* firmware/src/sp_mac4_armv7em.S: the same loop in assembly (gcc spills the intrinsic version) */
 void sp_mac_layer_armv7em(const int16_t *x, const int8_t *w, uint32_t n_chunks, uint32_t n_groups,
                           const int32_t *bias, int32_t *acc);
+/* The arguments of the fused kernel, read by offset in the assembly (0, 4, ..., 28). */
+typedef struct {
+    const int8_t *w;
+    const int32_t *bias;
+    const int32_t *mult;
+    const uint8_t *shift;
+    int16_t *y;
+    uint32_t n_chunks, n_groups, hidden;
+} sp_fused_args;
+typedef char sp_fused_args_layout[(sizeof(sp_fused_args) == 32 && sizeof(void *) == 4) ? 1 : -1];
+/* the layer with the requantisation fused in (every shift >= 33; y 4-byte aligned); its hardtanh is
+ * (SSAT16(t) + 1) >> 1, which is the scheme's clamp only for these limits */
+#if SP_ACT_MIN != -SP_ACT_MAX || 2 * SP_ACT_MAX != INT16_MAX + 1
+#error "sp_dense_fused_armv7em: the SSAT16 hardtanh needs SP_ACT_MAX == -SP_ACT_MIN == (INT16_MAX + 1) / 2"
+#endif
+void sp_dense_fused_armv7em(const int16_t *x, const sp_fused_args *a);
 #else
 /* 4 output rows per pass with ACLE intrinsics: each pair of input words is loaded once for the 4
  * rows; per 4 inputs and row one weight word, SXTB16, SXTB16 ROR 8 and two SMLAD. */
@@ -113,6 +129,13 @@ static void sp_mac_layer_acle(const int16_t *x, const int8_t *w, uint32_t n_chun
 
 void sp_dense_simd(const sp_dense_layer *L, const int16_t *x, int16_t *y, int32_t *acc) {
 #if defined(SP_USE_ASM)
+    if (L->min_shift >= 33) {
+        const sp_fused_args a = {L->weight, L->bias, L->mult, L->shift, y,
+                                 L->in_pad / 4u, L->out_pad / 4u, L->hidden ? 1u : 0u};
+        sp_dense_fused_armv7em(x, &a);
+        (void)acc;
+        return;
+    }
     sp_mac_layer_armv7em(x, L->weight, L->in_pad / 4u, L->out_pad / 4u, L->bias, acc);
 #else
     sp_mac_layer_acle(x, L->weight, L->in_pad / 4u, L->out_pad / 4u, L->bias, acc);

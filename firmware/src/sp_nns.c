@@ -1,5 +1,5 @@
 /* Nearest-neighbour search (paper eqs. 1-3) in fixed point; see codegen/golden.py. */
-#include "sp_angle.h"
+#include "sp_arccos.h"
 #include "sp_fixed.h"
 #include "sp_kernels.h"
 

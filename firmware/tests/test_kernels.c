@@ -3,7 +3,7 @@
 #include <stdint.h>
 #include <string.h>
 
-#include "sp_angle.h"
+#include "sp_arccos.h"
 #include "sp_fixed.h"
 #include "sp_kernels.h"
 #include "sp_port.h"
@@ -87,7 +87,7 @@ static int8_t w_inter[OUT_PAD * IN_PAD] __attribute__((aligned(4)));
 static int32_t bias[OUT_PAD], mult[OUT_PAD];
 static uint8_t shift[OUT_PAD];
 static int16_t x_in[IN_PAD] __attribute__((aligned(4)));
-static int16_t y_a[OUT_PAD], y_b[OUT_PAD];
+static int16_t y_a[OUT_PAD] __attribute__((aligned(4))), y_b[OUT_PAD] __attribute__((aligned(4)));
 static int32_t acc_a[OUT_PAD], acc_b[OUT_PAD];
 
 static void make_layer(sp_dense_layer *L, int hidden, int small_shifts) {
@@ -206,7 +206,7 @@ static void test_angle_lookup(void) {
 }
 
 static void test_angle_fast(void) {
-    /* the inline reformulation (sp_angle.h) equals sp_angle_q13 on the real arccos-shaped table's
+    /* the inline reformulation (sp_arccos.h) equals sp_angle_q13 on the real arccos-shaped table's
      * structure: every T below 2^20 (all short octaves and the first long ones), then a sweep with an
      * odd stride up to and beyond 2^28 (clamped) */
     for (int i = 0; i < SP_ANGLE_TABLE_LEN; i++) table[i] = (uint16_t)(i * 58 + (i * i) % 37);

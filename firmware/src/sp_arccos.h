@@ -11,15 +11,15 @@
  * DIRECT + (e - MIN_EXP) * KNOTS + m = (31 - MIN_EXP - c) * KNOTS + (u >> INTERP), because
  * DIRECT == 2^SEG. firmware/tests/test_kernels.c compares it with sp_angle_q13 over every T < 2^20
  * and a sweep up to 2^28. */
-#ifndef SP_ANGLE_H
-#define SP_ANGLE_H
+#ifndef SP_ARCCOS_H
+#define SP_ARCCOS_H
 
 #include <stdint.h>
 
 #include "sp_scheme.h"
 
 #if SP_ANGLE_DIRECT != (1 << SP_ANGLE_SEG_BITS)
-#error "sp_angle.h assumes SP_ANGLE_DIRECT == 2^SP_ANGLE_SEG_BITS"
+#error "sp_arccos.h assumes SP_ANGLE_DIRECT == 2^SP_ANGLE_SEG_BITS"
 #endif
 
 static inline int32_t sp_angle_q13_fast(uint32_t abs_dot_q28, const uint16_t *table) {
@@ -34,4 +34,4 @@ static inline int32_t sp_angle_q13_fast(uint32_t abs_dot_q28, const uint16_t *ta
     return a + (((b - a) * frac + (1 << (SP_ANGLE_INTERP_BITS - 1))) >> SP_ANGLE_INTERP_BITS);
 }
 
-#endif /* SP_ANGLE_H */
+#endif /* SP_ARCCOS_H */
