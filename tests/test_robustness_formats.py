@@ -144,3 +144,16 @@ def test_frames_estimate_is_exact_integers():
     with pytest.raises(SparseposeError, match="not finite"):
         resources.check_frames(float("inf"), "x")
     assert np.isfinite(resources.memory_limit())
+
+
+def test_malformed_label_files_beside_recordings_do_not_break_an_import(tmp_path):
+    # Side files are best-effort labels: a broken one leaves the file-name labels, never a traceback.
+    from sparsepose.trainer.data import importer
+
+    folder = tmp_path / "cmu" / "01"
+    folder.mkdir(parents=True)
+    (folder / "01_02.bvh").write_text(human_bvh(human_frames(20, 1, 15.0), rate=60))
+    (tmp_path / "cmu" / "cmu_index.csv").write_text('Subject,Trial #,Motion Description\n1,2,"' + "x" * 200_000
+                                                     + '"\n1,"3\n')
+    importer._cmu_cache.clear()
+    assert isinstance(importer.activity_of(folder / "01_02.bvh"), str)

@@ -95,9 +95,9 @@ def _cmu_index(folder: Path) -> dict[tuple[int, int], str] | None:
                         for row in csv.DictReader(fh):
                             try:
                                 table[(int(row["Subject"]), int(row["Trial #"]))] = row["Motion Description"].strip()
-                            except (KeyError, ValueError, TypeError):
-                                continue
-                except OSError:
+                            except (KeyError, ValueError, TypeError, AttributeError):
+                                continue  # a malformed row: no description for that trial
+                except (OSError, csv.Error):  # unreadable, or a field beyond csv's size limit
                     pass
                 _cmu_cache[f] = table
             return _cmu_cache[f]
@@ -119,8 +119,8 @@ def _bandai_labels(path: Path) -> tuple[str, str] | None:
             styles = _labels(cfg / "style_label.txt")
             content = contents[int(lab["content"])]
             style = styles[int(lab["style"])]
-        except (OSError, ValueError, KeyError, IndexError, TypeError):
-            pass
+        except (OSError, ValueError, KeyError, IndexError, TypeError, RecursionError):
+            pass  # an unreadable or malformed label file: the file name's labels stand
     return content, style
 
 
