@@ -308,15 +308,16 @@ def _map(path: Path, info: zipfile.ZipInfo, head: _Header) -> np.ndarray:
 def _load(path: Path, zf: zipfile.ZipFile, info: zipfile.ZipInfo, head: _Header) -> np.ndarray:
     """Read the member into one buffer of exactly the declared size (the CRC is checked at the end)."""
     arr = np.empty(head.shape, dtype=head.dtype)
-    view = memoryview(arr.reshape(-1).view(np.uint8))
+    view = arr.reshape(-1).view(np.uint8)
     with zf.open(info) as fh:
         fh.read(head.header_len)
         got = 0
         while got < len(view):
-            n = fh.readinto(view[got:])
-            if not n:
+            block = fh.read(min(1 << 20, len(view) - got))
+            if not block:
                 raise SparseposeError(f"{path}: member {info.filename!r} ends early (truncated?)")
-            got += n
+            view[got : got + len(block)] = np.frombuffer(block, dtype=np.uint8)
+            got += len(block)
         if fh.read(1):
             raise SparseposeError(f"{path}: member {info.filename!r} holds more data than its header declares")
     return arr
