@@ -7,6 +7,11 @@
 
 void sp_port_init(void);
 int sp_port_read(uint8_t *buf, int max); /* non-blocking, returns bytes read (0 if none) */
+/* Block until input is waiting (1) or timeout_ms has passed (0); the device loop sleeps here with
+ * the time to its next protocol timer (ISO-TP STmin, N_Cr, N_Bs), so timers fire on time and an
+ * idle device does not spin. Host: poll(2) on the link; boards: the receive flag against
+ * sp_port_cycles (a board whose UART interrupt is wired may WFI instead). */
+int sp_port_wait_input(uint32_t timeout_ms);
 void sp_port_write(const uint8_t *buf, int n);
 /* SysTick-derived tick counter on the board (under qemu -icount: proportional to instructions,
  * see docs/budget.md), a monotonic counter (microseconds) on host. */

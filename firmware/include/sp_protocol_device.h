@@ -89,6 +89,9 @@ void sp_device_feed(sp_device *dev, const uint8_t *data, size_t n);
 void sp_device_link_new(sp_device *dev);
 /* Advance time (milliseconds, wrapping) for ISO-TP timeouts and pending consecutive frames. */
 void sp_device_poll(sp_device *dev, uint32_t now_ms);
+/* Milliseconds until the device's next timer as of its last poll (at most max_ms): how long the
+ * loop may wait for input (sp_port_wait_input). */
+uint32_t sp_device_idle_ms(const sp_device *dev, uint32_t max_ms);
 /* The raw-frame handler (used by feed for both links; exposed for tests and the fuzz harness).
  * can != 0 answers over ISO-TP, else as a COBS frame. */
 void sp_device_handle_raw(sp_device *dev, const uint8_t *raw, size_t n, int can);

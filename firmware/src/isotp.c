@@ -223,3 +223,26 @@ void sp_isotp_poll(sp_isotp *tp, uint32_t now)
 }
 
 bool sp_isotp_tx_busy(const sp_isotp *tp) { return tp->tx_state != TX_IDLE; }
+
+static uint32_t until(uint32_t now, uint32_t when, uint32_t wait)
+{
+    int32_t left = (int32_t)(when - now);
+    if (left <= 0) {
+        return 0;
+    }
+    return (uint32_t)left < wait ? (uint32_t)left : wait;
+}
+
+uint32_t sp_isotp_idle_ms(const sp_isotp *tp, uint32_t now, uint32_t max_ms)
+{
+    uint32_t wait = max_ms;
+    if (tp->rx_active) {
+        wait = until(now, tp->rx_deadline, wait);
+    }
+    if (tp->tx_state == TX_WAIT_FC) {
+        wait = until(now, tp->tx_deadline, wait);
+    } else if (tp->tx_state == TX_SENDING) {
+        wait = until(now, tp->tx_next_ms, wait);
+    }
+    return wait;
+}

@@ -558,6 +558,11 @@ void sp_device_link_new(sp_device *dev)
     }
 }
 
+uint32_t sp_device_idle_ms(const sp_device *dev, uint32_t max_ms)
+{
+    return sp_isotp_idle_ms(&dev->isotp, dev->now_ms, max_ms);
+}
+
 void sp_device_poll(sp_device *dev, uint32_t now_ms)
 {
     dev->now_ms = now_ms;

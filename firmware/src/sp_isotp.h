@@ -63,5 +63,8 @@ int sp_isotp_send(sp_isotp *tp, const uint8_t *msg, size_t len, uint32_t now_ms)
 /* Timeouts and pending consecutive frames (sends at most one block per call). */
 void sp_isotp_poll(sp_isotp *tp, uint32_t now_ms);
 bool sp_isotp_tx_busy(const sp_isotp *tp);
+/* Milliseconds from now until the channel's next timer (STmin of the next consecutive frame, N_Bs,
+ * N_Cr), at most max_ms; 0 when one is due. */
+uint32_t sp_isotp_idle_ms(const sp_isotp *tp, uint32_t now_ms, uint32_t max_ms);
 
 #endif

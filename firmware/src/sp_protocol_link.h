@@ -1,6 +1,6 @@
 /* Host-build links for the device app (firmware/ports/host/link_*.c): they connect the process's
  * stdin/stdout (which the host port reads and writes) to a pseudo-terminal or a TCP socket on
- * 127.0.0.1, and let the application loop sleep until bytes arrive. Not used on boards. */
+ * 127.0.0.1 (the loop sleeps in sp_port_wait_input, ports/host/port_host.c). Not used on boards. */
 #ifndef SP_PROTOCOL_LINK_H
 #define SP_PROTOCOL_LINK_H
 
@@ -18,8 +18,5 @@ int sp_link_tcp_listen(int port);
 int sp_link_tcp_accept(long watch_parent);
 /* 1 when the TCP client has closed the connection (then call sp_link_tcp_accept again). */
 int sp_link_tcp_closed(void);
-
-/* Sleep until fd 0 is readable or timeout_ms passes. */
-void sp_link_wait(int timeout_ms);
 
 #endif

@@ -14,6 +14,7 @@ typedef char sp_link_kinds_agree[((int)SP_PORT_LINK_AUTO == (int)SP_LINK_AUTO &&
                                   (int)SP_PORT_LINK_CAN == (int)SP_LINK_CAN) ? 1 : -1];
 
 static sp_device dev;
+#define SP_IDLE_MAX_MS 20u /* longest wait for input: the host port checks its parent and link this often */
 
 static void write_link(void *ctx, const uint8_t *data, size_t n)
 {
@@ -63,6 +64,9 @@ int main(int argc, char **argv)
             sp_device_link_new(&dev); /* drop the old client's partial input; auto decides anew */
         } else if (r != SP_PORT_RUN) {
             return r;
+        } else {
+            /* sleep until input or the next protocol timer; 20 ms at most (the host's watch) */
+            (void)sp_port_wait_input(sp_device_idle_ms(&dev, SP_IDLE_MAX_MS));
         }
     }
 }

@@ -2,7 +2,6 @@
 #define _XOPEN_SOURCE 600
 #define _DEFAULT_SOURCE
 #include <fcntl.h>
-#include <poll.h>
 #include <stdlib.h>
 #include <string.h>
 #include <termios.h>
@@ -46,10 +45,4 @@ int sp_link_pty_open(char *name, size_t cap)
         close(master);
     }
     return 0;
-}
-
-void sp_link_wait(int timeout_ms)
-{
-    struct pollfd p = {0, POLLIN, 0};
-    (void)poll(&p, 1, timeout_ms);
 }

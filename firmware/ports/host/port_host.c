@@ -16,6 +16,12 @@ int sp_port_read(uint8_t *buf, int max) {
     return n > 0 ? (int)n : 0;
 }
 
+int sp_port_wait_input(uint32_t timeout_ms) {
+    struct pollfd p = {0, POLLIN, 0};
+    const int ms = timeout_ms > 60000u ? 60000 : (int)timeout_ms;
+    return poll(&p, 1, ms) > 0 ? 1 : 0; /* POLLHUP counts: the caller's read sees the hang-up */
+}
+
 void sp_port_write(const uint8_t *buf, int n) {
     while (n > 0) {
         const ssize_t w = write(1, buf, (size_t)n);

@@ -108,6 +108,6 @@ int sp_port_link_idle(int busy) {
         }
         return SP_PORT_LINK_NEW;
     }
-    sp_link_wait(busy ? 1 : 20);
+    (void)busy; /* the loop then waits in sp_port_wait_input, until its next timer */
     return SP_PORT_RUN;
 }

@@ -60,6 +60,14 @@ int sp_port_read(uint8_t *buf, int max) {
     return n;
 }
 
+int sp_port_wait_input(uint32_t timeout_ms) {
+    const uint32_t t0 = sp_port_cycles(), span = timeout_ms * SP_PORT_CYCLES_PER_MS;
+    while (!(UART_RXDRDY)) {
+        if (sp_port_cycles() - t0 >= span) return 0;
+    }
+    return 1;
+}
+
 void sp_port_write(const uint8_t *buf, int n) {
     for (int i = 0; i < n; i++) {
         UART_TXDRDY = 0u;
