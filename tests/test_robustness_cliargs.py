@@ -4,8 +4,11 @@ parse time with ``error: --option: rule, not value`` and exit status 2."""
 from __future__ import annotations
 
 import argparse
+import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sparsepose.cli import main
 from sparsepose.core import cliargs
@@ -39,6 +42,33 @@ def test_factories_accept():
     assert cliargs.probability()("1") == 1.0
     assert cliargs.non_negative_int()(" 0 ") == 0
     assert cliargs.integer(-5, 5)("-5") == -5
+
+
+_NUMBERS = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.integers().map(str),
+                     st.text(max_size=12), st.sampled_from(["nan", "-inf", "1e999", "0x10", "1_000", " 3 ", "-0"]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(text=_NUMBERS, lo=st.floats(-10, 10), width=st.floats(0, 10))
+def test_real_returns_a_finite_value_in_range_or_refuses(text, lo, width):
+    parse = cliargs.real(lo, lo + width)
+    try:
+        x = parse(text)
+    except argparse.ArgumentTypeError as exc:
+        assert str(exc).startswith("must be ")
+    else:
+        assert math.isfinite(x) and lo <= x <= lo + width
+
+
+@settings(max_examples=300, deadline=None)
+@given(text=_NUMBERS)
+def test_positive_int_returns_an_int_of_at_least_one_or_refuses(text):
+    try:
+        n = cliargs.positive_int()(text)
+    except argparse.ArgumentTypeError as exc:
+        assert str(exc).startswith("must be ")
+    else:
+        assert isinstance(n, int) and n >= 1
 
 
 def test_parser_value_errors_are_sparsepose_errors():

@@ -55,6 +55,15 @@ def test_a_path_through_a_file(tmp_path, capsys, spd):
     assert capsys.readouterr().err.startswith("error: ")
 
 
+def test_a_device_or_fifo_is_never_replaced(tmp_path, capsys):
+    fifo = tmp_path / "pipe.spd"
+    os.mkfifo(fifo)
+    for target in (Path("/dev/null"), fifo):
+        assert main(_synth(target, "--force")) == 2
+        assert capsys.readouterr().err == f"error: cannot write {target}: it is not a regular file\n"
+    assert Path("/dev/null").is_char_device() and fifo.is_fifo()
+
+
 def test_a_missing_parent_folder_is_created(tmp_path, capsys):
     out = tmp_path / "new" / "deeper" / "s.spd"
     assert main(_synth(out)) == 0

@@ -51,11 +51,14 @@ def describe_os_error(exc: OSError) -> str:
 
 
 def check_writable(path: Path, overwrite: bool) -> None:
-    """Refuse a folder, and an existing file unless the user asked for it (``--force``)."""
+    """Refuse a folder or special file, and an existing file unless the user asked (``--force``)."""
     path = Path(path)
     try:
         if path.is_dir():
             raise SparseposeError(f"cannot write {path}: it is a folder; give a file name")
+        if path.exists() and not path.is_file():
+            # a device, FIFO or socket: renaming a file onto /dev/null (as root) would replace it
+            raise SparseposeError(f"cannot write {path}: it is not a regular file")
         if path.exists() and not overwrite:
             raise SparseposeError(f"{path} already exists; pass --force to overwrite it")
     except OSError as exc:
