@@ -45,6 +45,11 @@ def open_client(args: argparse.Namespace):
 def _cmd_start(args: argparse.Namespace) -> int:
     from . import emulator
 
+    if args.empty:
+        from .flash import cmd_start_empty
+
+        return cmd_start_empty(args)
+
     root = Path(args.build_dir) if args.build_dir else emulator.default_build_root()
     last = root / f"last-{args.target}"
     if args.model:
@@ -194,6 +199,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                        help="--link can, host target: ISO-TP id the device receives on (default 0x6A0)")
     start.add_argument("--can-tx-id", type=_int_id, default=None,
                        help="--link can, host target: ISO-TP id the device sends on (default 0x6A8)")
+    start.add_argument("--empty", action="store_true",
+                       help="emulated board: start halted with nothing in flash; prints its gdb:// and UART URLs "
+                            "(then `sparsepose flash`)")
     start.set_defaults(func=_cmd_start)
     info = dsub.add_parser("info", help="ask a device for its INFO (firmware, model signature)")
     _link_args(info)

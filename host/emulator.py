@@ -104,6 +104,7 @@ class EmulatedDevice:
     target: str
     link: str
     log_path: Path | None = None
+    gdb_url: str | None = None  # an empty board started halted (start_empty): its GDB stub
 
     @property
     def serial_url(self) -> str:
@@ -191,7 +192,8 @@ def start_device(binary: str | Path, target: str, link: str = "serial", tcp: boo
             raise
     else:
         port = port or free_port()
-        args = build.qemu_command(board, binary, serial=f"tcp:127.0.0.1:{port},server=on,wait=on,nodelay=on")
+        args = build.qemu_command(board, binary, serial=f"tcp:127.0.0.1:{port},server=on,wait=on,nodelay=on",
+                                  wall_clock=True)  # device time = wall time on a link (-icount is for budgets)
         proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                 process_group=0)
         serial_url = f"socket://127.0.0.1:{port}"
@@ -209,6 +211,37 @@ def start_device(binary: str | Path, target: str, link: str = "serial", tcp: boo
             time.sleep(0.05)
     url = f"can://slcan/{serial_url}" if link == "can" else serial_url
     return EmulatedDevice(proc, url, target, link)
+
+
+def start_empty(target: str, port: int | None = None, gdb_port: int | None = None,
+                timeout: float = 10.0) -> EmulatedDevice:
+    """Start an emulated board halted, with nothing in flash, its GDB stub on 127.0.0.1:``gdb_port``
+    and its UART on 127.0.0.1:``port`` (``sparsepose device start --empty``): ``sparsepose flash
+    IMAGE --gdb 127.0.0.1:GDB_PORT`` then loads, checks and starts a program. ``gdb_url`` of the
+    result is ``gdb://127.0.0.1:GDB_PORT``; ``url`` is the UART's."""
+    check_toolchain(target)
+    board = build.board_info(target)
+    if board.kind == "host":
+        raise SparseposeError("--empty is for emulated boards (a host device has no flash to write)")
+    port = port or free_port()
+    gdb_port = gdb_port or free_port()
+    args = build.qemu_command(board, "", serial=f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on", halted=True,
+                              gdb_port=gdb_port)
+    proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            process_group=0)
+    deadline = time.monotonic() + timeout
+    while not (_listening(port) and _listening(gdb_port)):
+        if proc.poll() is not None:
+            err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
+            raise SparseposeError(f"qemu exited with code {proc.returncode}: {err[-500:]}")
+        if time.monotonic() > deadline:
+            proc.kill()
+            proc.wait()
+            raise SparseposeError(f"qemu did not open 127.0.0.1:{port} and :{gdb_port} within {timeout:g} s")
+        time.sleep(0.05)
+    dev = EmulatedDevice(proc, f"socket://127.0.0.1:{port}", target, "serial")
+    dev.gdb_url = f"gdb://127.0.0.1:{gdb_port}"
+    return dev
 
 
 def _listening(port: int) -> bool:

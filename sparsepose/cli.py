@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "sparsepose.trainer.evaluate.cli",
     "sparsepose.codegen.cli",
     "sparsepose.host.cli",
+    "sparsepose.host.flash",
     "sparsepose.host.view.cli",
 )
 

@@ -22,4 +22,4 @@ BOARD_SRCS := ports/cortex-m/startup.c ports/cortex-m/cortex_m.c ports/nrf51822/
 BOARD_LINK_SRCS := ports/cortex-m/link_uart.c
 BOARD_QEMU_MACHINE := microbit
 BOARD_QEMU_ARGS := -semihosting-config enable=on,target=native -icount shift=0
-BOARD_PROBE_TARGET := nrf51
+BOARD_PROBE_TARGET := nrf51822
