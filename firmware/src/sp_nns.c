@@ -23,6 +23,17 @@ static uint32_t hist_find(const uint16_t *hist, uint32_t need, uint32_t *below) 
     return b;
 }
 
+#if defined(SP_USE_ASM) && SP_HAVE_SIMD
+/* firmware/src/sp_nns_armv7em.S: the distance loop below, with the angle lookup, in assembly. It
+ * spells the scheme's angle-table and histogram constants; they are checked here. */
+void sp_nns_dist_armv7em(const int16_t *x, uint32_t n_features, const int16_t *protos, uint32_t n_protos,
+                         const uint16_t *table, int32_t *dist, uint16_t *hist, int32_t out[3]);
+#if SP_PRODUCT_ONE != 0x10000000 || SP_ANGLE_DIRECT != 16 || SP_ANGLE_SEG_BITS + SP_ANGLE_INTERP_BITS != 16 || \
+    SP_ANGLE_MIN_EXP != 4 || SP_ANGLE_KNOTS != 17 || SP_NNS_HIST_BITS != 9
+#error "sp_nns_armv7em.S assumes the angle table and histogram of the current scheme"
+#endif
+#endif
+
 int sp_nns_select(const int16_t *x, uint8_t n_features, const int16_t *protos, uint16_t n_protos, uint16_t k,
                   const uint16_t *angle_table, int32_t *dist, uint16_t *hist, uint16_t *sel, int32_t *dmax,
                   uint16_t *nearest) {
@@ -32,6 +43,15 @@ int sp_nns_select(const int16_t *x, uint8_t n_features, const int16_t *protos, u
     uint16_t best_i = 0;
     /* the first radix-select histogram (D >> SP_NNS_HIST_BITS) is counted while the distances are
      * computed, which saves a pass over dist[] */
+#if defined(SP_USE_ASM) && SP_HAVE_SIMD
+    for (int b = 0; b < SP_NNS_HIST_BINS; b++) hist[b] = 0;
+    int32_t res[3];
+    sp_nns_dist_armv7em(x, n_features, protos, n_protos, angle_table, dist, hist, res);
+    worst = res[2];
+    best_i = (uint16_t)res[1];
+    (void)best;
+    (void)stride;
+#else
     if (select)
         for (int b = 0; b < SP_NNS_HIST_BINS; b++) hist[b] = 0;
     const int16_t *pp = protos;
@@ -51,6 +71,7 @@ int sp_nns_select(const int16_t *x, uint8_t n_features, const int16_t *protos, u
         if (d > worst) worst = d;
         if (select) hist[(uint32_t)d >> SP_NNS_HIST_BITS]++;
     }
+#endif
     *nearest = best_i;
     if (!select) {
         for (uint32_t p = 0; p < n_protos; p++) sel[p] = (uint16_t)p;
@@ -105,8 +126,18 @@ void sp_nns_weights(const int32_t *dist, const uint16_t *sel, uint16_t k, int32_
  * halfword of s, so |s| must fit int16, i.e. wl <= 32767; wl = 32768, one neighbour with all the
  * weight, takes the plain form). Both add the same exact products (no overflow:
  * |acc| <= (2^15 + k) * 2^14 < 2^31), so the result does not depend on the form. */
+#if defined(SP_USE_ASM) && SP_HAVE_SIMD
+/* firmware/src/sp_nns_armv7em.S: the SIMD form below in 14 instructions per output quaternion */
+void sp_nns_blend_one_armv7em(const int16_t *p, const int16_t *first, uint32_t n_outputs, int32_t wl, int32_t *acc);
+#endif
+
 static void blend_one(const int16_t *p, const int16_t *first, uint32_t n_outputs, int32_t wl, int32_t *acc) {
-#if SP_HAVE_SIMD
+#if defined(SP_USE_ASM) && SP_HAVE_SIMD
+    if (wl <= INT16_MAX && n_outputs > 0) {
+        sp_nns_blend_one_armv7em(p, first, n_outputs, wl, acc);
+        return;
+    }
+#elif SP_HAVE_SIMD
     if (wl <= INT16_MAX) {
         for (uint32_t o = 0; o < n_outputs; o++) {
             const uint32_t q01 = sp_ld32(p), q23 = sp_ld32(p + 2);
