@@ -178,7 +178,7 @@ def measure(model, simd: bool = True, frames: int = 4, seed: int = 0, work_dir: 
                               "(apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm)")
     im = golden.integer_model(model, k_max=k_max)
     tmp = tempfile.TemporaryDirectory(prefix="sparsepose-budget-") if work_dir is None else None
-    root = Path(tmp.name if tmp else work_dir)
+    root = Path(tmp.name) if tmp is not None else Path(str(work_dir))
     try:
         model_dir, build_dir = root / "model", root / "build"
         model_dir.mkdir(parents=True, exist_ok=True)

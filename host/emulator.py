@@ -183,7 +183,7 @@ def start_device(binary: str | Path, target: str, link: str = "serial", tcp: boo
         args = [str(binary), "--link", link, *ids, "--exit-with-parent"] + (
             ["--tcp", str(port or 0)] if tcp else ["--pty"])
         proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                process_group=0)
+                                start_new_session=True)
         try:
             serial_url = _read_url(proc, timeout)
         except BaseException:
@@ -195,7 +195,7 @@ def start_device(binary: str | Path, target: str, link: str = "serial", tcp: boo
         args = build.qemu_command(board, binary, serial=f"tcp:127.0.0.1:{port},server=on,wait=on,nodelay=on",
                                   wall_clock=True)  # device time = wall time on a link (-icount is for budgets)
         proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                process_group=0)
+                                start_new_session=True)
         serial_url = f"socket://127.0.0.1:{port}"
         deadline = time.monotonic() + timeout
         while True:  # qemu listens before it starts the CPU (wait=on): poll for the socket
@@ -228,7 +228,7 @@ def start_empty(target: str, port: int | None = None, gdb_port: int | None = Non
     args = build.qemu_command(board, "", serial=f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on", halted=True,
                               gdb_port=gdb_port)
     proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            process_group=0)
+                            start_new_session=True)
     deadline = time.monotonic() + timeout
     while not (_listening(port) and _listening(gdb_port)):
         if proc.poll() is not None:

@@ -226,10 +226,11 @@ def cmd_start_empty(args: argparse.Namespace) -> int:
         raise SparseposeError("--empty starts the board with nothing in flash; flash the model's firmware with "
                               "`sparsepose flash --model M --board B --gdb ...` instead of --model here")
     dev = emulator.start_empty(args.target, port=args.port)
-    print(dev.gdb_url, flush=True)
+    gdb_url = dev.gdb_url or ""
+    print(gdb_url, flush=True)
     print(dev.url, flush=True)
     print(f"board {args.target} halted with empty flash; flash it with `sparsepose flash IMAGE --board "
-          f"{args.target} --gdb {dev.gdb_url[len('gdb://'):]}`; Ctrl-C stops it", file=sys.stderr, flush=True)
+          f"{args.target} --gdb {gdb_url[len('gdb://'):]}`; Ctrl-C stops it", file=sys.stderr, flush=True)
     stop = {"now": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
     try:

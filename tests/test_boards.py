@@ -41,6 +41,7 @@ def _verify(url: str, model: Path, data: Path, frames: int = 12) -> dict:
     return json.loads(res.stdout)
 
 
+@pytest.mark.slow
 @needs_arm
 @pytest.mark.parametrize("board", BOARDS)
 @pytest.mark.parametrize("kind", ["mlp", "nns"])
@@ -52,6 +53,7 @@ def test_verify_is_bit_exact_on_board(tiny: dict, board: str, kind: str) -> None
     assert out["device"]["build_target"] == board and out["device_cycles"]["unit"] == "cycles"
 
 
+@pytest.mark.slow
 @needs_arm
 def test_device_start_cli_on_stm32f405(tiny: dict, tmp_path: Path) -> None:
     """The command a user runs: prints the UART URL, serves verify, stops on SIGTERM."""

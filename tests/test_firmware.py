@@ -132,6 +132,7 @@ def test_every_board_is_described():
         build.board_info("nope")
 
 
+@pytest.mark.slow
 @needs_arm
 @pytest.mark.parametrize("board", OTHER_BOARDS)
 def test_board_kernels_and_bit_exact(tmp_path, models, board):
@@ -222,6 +223,7 @@ def test_budget_targets_name_their_measuring_core():
         "cortex-m0", "cortex-m3", "cortex-m4", "cortex-m7", "cortex-m33"}
 
 
+@pytest.mark.slow
 @needs_arm
 def test_budget_measures_each_core(tmp_path, models, capsys):
     """The same model measured on the M0 (nrf51822) and M4 (stm32f405) builds: each report names its

@@ -148,6 +148,7 @@ class _EmptyBoard:
         return self.proc.stderr.read() if self.proc.stderr else ""
 
 
+@pytest.mark.slow
 @needs_arm
 @needs_gdb
 def test_emulated_board_empty_flash_then_verify(tmp_path: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
@@ -175,6 +176,7 @@ def test_emulated_board_empty_flash_then_verify(tmp_path: Path, tmp_path_factory
     assert "device stopped" in err
 
 
+@pytest.mark.slow
 @needs_arm
 @needs_gdb
 def test_flash_intel_hex_onto_empty_nrf51822(tmp_path_factory: pytest.TempPathFactory) -> None:
