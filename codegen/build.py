@@ -164,16 +164,25 @@ def make(target: str, app: str, build_dir: Path, model_dir: Path | None = None, 
 
 
 def qemu_command(board: Board | str, image: str | Path, serial: str = "stdio", halted: bool = False,
-                 gdb_port: int | None = None) -> list[str]:
+                 gdb_port: int | None = None, wall_clock: bool = False) -> list[str]:
     """The command that runs ``image`` on the emulated ``board``, its first UART on ``serial``
     (a qemu chardev: ``stdio``, ``tcp:127.0.0.1:PORT,server=on,wait=on``, ...). ``halted``: start
     with the CPU stopped (``-S``); ``gdb_port``: qemu's GDB stub on 127.0.0.1:PORT. An empty image
-    (``""``) starts the board with nothing loaded (to be flashed over GDB)."""
+    (``""``) starts the board with nothing loaded (to be flashed over GDB).
+
+    ``wall_clock``: drop the board's ``-icount`` so that the virtual clock (SysTick, the device's
+    milliseconds) follows wall time, as a peer on the link expects of ISO-TP's STmin, N_Cr and N_Bs;
+    ``-icount shift=0`` (one instruction per virtual ns) stays for cycle and budget measurements,
+    where time must count instructions (docs/budget.md)."""
     b = board_info(board) if isinstance(board, str) else board
     if not b.emulated:
         raise SparseposeError(f"board {b.name} has no qemu machine (BOARD_QEMU_MACHINE in its board.mk)")
+    args = list(b.qemu_args)
+    while wall_clock and "-icount" in args:
+        i = args.index("-icount")
+        del args[i:i + 2]
     cmd = [QEMU, "-M", b.qemu_machine, "-display", "none", "-monitor", "none", "-nodefaults",
-           "-serial", serial, *b.qemu_args]
+           "-serial", serial, *args]
     if halted:
         cmd.append("-S")
     if gdb_port is not None:
