@@ -17,5 +17,6 @@ SP_LINK_SRCS = $(BOARD_LINK_SRCS)
 # Hand-written inner loops per instruction set (BOARD_ISA of board.mk), linked with KERNEL unless
 # PORTABLE=1 or NO_ASM=1.
 SP_KERNEL_ASM_armv7em := src/sp_mac4_armv7em.S src/sp_nns_armv7em.S
+SP_KERNEL_ASM_armv8m.main := $(SP_KERNEL_ASM_armv7em) # the same DSP instructions (Cortex-M33 with DSP)
 
 SP_PARTS := KERNEL MODEL PROTOCOL DEVICE LINK
