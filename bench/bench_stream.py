@@ -1,12 +1,17 @@
-"""60 Hz streaming over CAN (SLCAN) on the emulated host device: late, lost and latency per mode.
+"""60 Hz streaming over CAN (SLCAN) on the emulated devices: late, lost, latency and bus load per mode.
 
-    python bench/bench_stream.py [--model M.spz] [--rate 60] [--seconds 30] [--window 4] [--json]
+    python bench/bench_stream.py [--model M.spz] [--rate 60] [--seconds 30] [--window 2]
+                                 [--targets host mps2-an386] [--json]
 
-Builds the host device for the model (without --model a tiny 16-8 MLP is trained on the toy
-generator), starts it with ``--link can`` on TCP and streams the same frames (identity-free toy
-data, repeated to fill the time) once in raw CAN mode and once as windowed ISO-TP STREAM_FRAMEs,
-through ``FastSlcanBus``. Reports sent / answered / late / lost and latency p50 / p99 from the
-frame's scheduled time; the figures go in docs/protocol.md section 7.
+Builds the device for the model on each target (without --model a tiny 16-8 MLP is trained on the
+toy generator), starts it on TCP (host: ``--link can``; qemu: its automatic UART link, without
+-icount) and streams the same frames (toy data, repeated to fill the time) once in raw CAN mode and
+once as windowed ISO-TP STREAM_FRAMEs, through ``FastSlcanBus``. Reports sent / answered / late /
+lost and latency p50 / p99 from the frame's scheduled time, and the bus load of the CAN frames that
+really went both ways (every frame the host sent through python-can and every frame it received),
+in bits from each frame's own bit string (``can_frame_bits``: with its CRC-15 and the stuff bits it
+really needs) next to the spec's estimate (8 data bytes per frame, no / worst-case stuffing); the
+figures go in docs/protocol.md section 7.
 """
 
 from __future__ import annotations
@@ -44,36 +49,114 @@ def frames(model: Path, n: int) -> np.ndarray:
     return np.resize(sensors, (n, *sensors.shape[1:]))
 
 
+def _crc15(bits: list[int]) -> int:
+    crc = 0
+    for b in bits:
+        crc = ((crc << 1) ^ (0x4599 if ((crc >> 14) & 1) ^ b else 0)) & 0x7FFF
+    return crc
+
+
+def can_frame_bits(arbitration_id: int, data: bytes) -> int:
+    """Bits on the wire of a classic 11-bit data frame, stuff bits included: SOF, ID, RTR, IDE, r0,
+    DLC, data, CRC-15 (stuffed: after 5 equal bits one opposite bit), then CRC delimiter, ACK slot
+    and delimiter, 7 EOF and 3 intermission bits (12, never stuffed)."""
+    bits = [0] + [(arbitration_id >> i) & 1 for i in range(10, -1, -1)] + [0, 0, 0]
+    bits += [(len(data) >> i) & 1 for i in range(3, -1, -1)]
+    for byte in data:
+        bits += [(byte >> i) & 1 for i in range(7, -1, -1)]
+    crc = _crc15(bits)
+    bits += [(crc >> i) & 1 for i in range(14, -1, -1)]
+    stuffed, run, last = 0, 0, None
+    for b in bits:
+        run = run + 1 if b == last else 1
+        last = b
+        if run == 5:
+            stuffed += 1
+            last, run = 1 - b, 1  # the stuff bit starts a new run
+    return len(bits) + stuffed + 1 + 2 + 7 + 3
+
+
+class BusMeter:
+    """Counts the CAN frames a transport's bus sends and receives, and their bits on the wire."""
+
+    def __init__(self, transport: CanTransport) -> None:
+        import can
+
+        self.frames = {"sent": 0, "received": 0}
+        self.bits = 0
+        self.plain_bits = 0
+        bus_send = transport.bus.send
+
+        def send(msg: can.Message, timeout: float | None = None) -> None:
+            self._count("sent", msg)
+            bus_send(msg, timeout)
+
+        transport.bus.send = send  # type: ignore[method-assign]
+        transport.notifier.add_listener(lambda msg: self._count("received", msg))
+
+    def _count(self, way: str, msg: object) -> None:
+        data = bytes(msg.data)  # type: ignore[attr-defined]
+        self.frames[way] += 1
+        self.bits += can_frame_bits(msg.arbitration_id, data)  # type: ignore[attr-defined]
+        self.plain_bits += 47 + 8 * len(data)
+
+    def to_json(self, poses: int, seconds: float, bitrate: int = 500000) -> dict:
+        n = self.frames["sent"] + self.frames["received"]
+        return {"frames": dict(self.frames), "frames_per_pose": round(n / max(poses, 1), 2),
+                "bits_per_pose": round(self.bits / max(poses, 1), 1),
+                "bits_per_pose_unstuffed": round(self.plain_bits / max(poses, 1), 1),
+                "bus_load_500k_pct": round(100.0 * self.bits / seconds / bitrate, 2)}
+
+
+#: docs/protocol.md 5.4: frames per pose, bits per pose without / with worst-case stuffing
+SPEC_ESTIMATE = {"raw": (29, 3219, 3915), "isotp": (38, 4218, 5130)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model")
     ap.add_argument("--rate", type=int, default=60)
     ap.add_argument("--seconds", type=float, default=30.0)
-    ap.add_argument("--window", type=int, default=4)
+    ap.add_argument("--window", type=int, default=2)
+    ap.add_argument("--targets", nargs="+", default=["host", "mps2-an386"])
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="sparsepose-bench-stream-"))
     model = Path(args.model) if args.model else tiny_model(work)
-    binary = emulator.build_device(model, "host", work / "build")
     data = frames(model, int(args.rate * args.seconds))
     rows = []
-    for mode in ("raw", "isotp"):
-        with emulator.start_device(binary, "host", "can", tcp=True) as dev:
-            client = DeviceClient(CanTransport("slcan", dev.serial_url), timeout=2.0)
-            try:
-                res = run_stream(client, data, args.rate, raw=mode == "raw", window=args.window)
-            finally:
-                client.close()
-        rows.append({"mode": mode, **res.to_json()})
+    for target in args.targets:
+        binary = emulator.build_device(model, target, work / "build")
+        for mode in ("raw", "isotp"):
+            with emulator.start_device(binary, target, "can", tcp=True) as dev:
+                tr = CanTransport("slcan", dev.serial_url)
+                client = DeviceClient(tr, timeout=2.0)
+                try:
+                    client.hello()
+                    meter = BusMeter(tr)
+                    res = run_stream(client, data, args.rate, raw=mode == "raw", window=args.window)
+                finally:
+                    client.close()
+            load = meter.to_json(res.answered, len(data) / args.rate)
+            rows.append({"target": target, "mode": mode, **res.to_json(), "bus": load,
+                         "spec_estimate": dict(zip(("frames_per_pose", "bits_plain", "bits_worst"),
+                                                   SPEC_ESTIMATE[mode], strict=True))})
     if args.json:
         print(json.dumps(rows, indent=1))
         return
-    print(f"{args.rate} Hz for {args.seconds:g} s, window {args.window}, host device over SLCAN/TCP")
-    print("| mode | sent | answered | late | lost | latency p50 / p99 ms | device dropped |")
-    print("|---|---|---|---|---|---|---|")
+    print(f"{args.rate} Hz for {args.seconds:g} s, window {args.window}, over SLCAN/TCP")
+    print("| target | mode | sent | answered | late | lost | latency p50 / p99 ms | device dropped |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['mode']} | {r['sent']} | {r['answered']} | {r['late']} | {r['lost']} | "
+        print(f"| {r['target']} | {r['mode']} | {r['sent']} | {r['answered']} | {r['late']} | {r['lost']} | "
               f"{r['latency_ms_p50']:.2f} / {r['latency_ms_p99']:.2f} | {r['device_stats'].get('dropped')} |")
+    print("\n| target | mode | frames per pose (spec) | bits per pose, stuffed (spec: plain / worst) | "
+          "bus load at 500 kbit/s |")
+    print("|---|---|---|---|---|")
+    for r in rows:
+        b, e = r["bus"], r["spec_estimate"]
+        print(f"| {r['target']} | {r['mode']} | {b['frames_per_pose']} ({e['frames_per_pose']}) | "
+              f"{b['bits_per_pose']} ({e['bits_plain']} / {e['bits_worst']}) | {b['bus_load_500k_pct']} % |")
 
 
 if __name__ == "__main__":
