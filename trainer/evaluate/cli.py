@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import shlex
 import sys
 
@@ -43,18 +42,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _load_data(path: str, max_rate: float | None = None):  # noqa: ANN202
-    from sparsepose.core import dataset
+    """The dataset, down-sampled to at most ``max_rate`` Hz: as every experiment worker loads it."""
+    from .experiments.data import load
 
-    from ..data.preprocess import downsample
-
-    ds = dataset.load(path)
-    if max_rate is not None:
-        if not max_rate > 0:
-            raise SparseposeError(f"--max-rate must be positive, not {max_rate}")
-        factor = int(math.ceil(ds.frame_rate / max_rate - 1e-9))
-        if factor > 1:
-            ds = downsample(ds, factor)
-    return ds
+    return load(path, max_rate)
 
 
 def _untracked_segments(ds, segments: tuple[str, ...]) -> list[str]:  # noqa: ANN001
@@ -163,6 +154,10 @@ def _register_experiment(sub: argparse._SubParsersAction) -> None:
                         help="folder of trained models shared between experiments (same data, settings and code)")
     common.add_argument("--seed", type=int, default=None, help="seed of the learners, the test noise and CV folds")
     common.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    common.add_argument("--executor", default="local", metavar="SPEC",
+                        help="where the tasks (fold x condition x learner) run: local (this process, default), "
+                        "local:N (N worker processes) or dask://HOST:PORT (a Dask scheduler; workers need "
+                        "--data and --cache at the same paths); results are the same on each")  # fmt: skip
     renamed(common, "--augment-heading", "--augment-heading-deg")
 
     p = sub.add_parser("experiment", help="run one evaluation experiment: results.json, report.md and plots",
@@ -183,6 +178,8 @@ def _register_experiment(sub: argparse._SubParsersAction) -> None:
 
 
 def _experiment(args: argparse.Namespace) -> int:
+    from .executors.registry import make
+    from .experiments.data import DataRef
     from .experiments.driver import run
     from .experiments.settings import Settings
 
@@ -195,11 +192,14 @@ def _experiment(args: argparse.Namespace) -> int:
     )  # fmt: skip
     if not args.quiet:
         s.progress = lambda msg: print(msg, file=sys.stderr, flush=True)
+    if not args.executor.startswith("dask:"):
+        make(args.executor).close()  # a malformed spec fails before the dataset is read
     ds = _load_data(args.data, args.max_rate)
     command = "sparsepose " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["experiment"] \
         else f"sparsepose experiment {args.name} --data {args.data} --out {args.out}"
     results = run(args.name, ds, args.out, s, force=args.force, command=command,
-                  dataset_info={"path": args.data, "rate_used_hz": ds.frame_rate})  # fmt: skip
+                  dataset_info={"path": args.data, "rate_used_hz": ds.frame_rate}, executor=args.executor,
+                  data=DataRef.of_file(args.data, args.max_rate))  # fmt: skip
     print(f"wrote {args.out}/results.json, report.md and {len(results['plots'])} plots: joint position error "
           f"{results['joint_position_error_cm']['mean']:.2f} cm (mean-pose baseline "
           f"{results['baseline']['joint_position_error_cm']['mean']:.2f} cm)")  # fmt: skip

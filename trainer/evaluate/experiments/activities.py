@@ -30,9 +30,9 @@ def run(ds: Dataset, s: Settings, out: Path) -> Outcome:
     bases: list[PoseErrors] = []
     missing: dict[str, dict[str, str]] = {}
     info: dict[str, dict] = {}
-    for subj in subjects:
-        name = ds.subjects[subj]
-        cases = splits.activity_cases(ds, name)
+    by_subject = {ds.subjects[subj]: splits.activity_cases(ds, ds.subjects[subj]) for subj in subjects}
+    lab.run([t for cases in by_subject.values() for k in s.learners for t in lab.plan(cases.folds, k, cfg)])
+    for name, cases in by_subject.items():
         missing[name] = cases.missing
         for fold in cases.folds:
             s.say(f"subject {name} case {fold.held_out}")

@@ -31,6 +31,12 @@ def run(ds: Dataset, s: Settings, out: Path) -> Outcome:
     aug = s.learn.with_(augment_heading_deg=sigma)
     incl = s.learn.with_(pelvis_inclination=True)
     cond: dict[str, dict] = {}
+    variants: list[dict] = [{}, {"smooth": SMOOTHER}, {"learn": incl}, {"noise": noise}]
+    plan = [t for k in s.learners for kw in variants for t in lab.plan(folds, k, cfg, **kw)]
+    if "mlp" in s.learners:
+        augmented: list[dict] = [{"learn": aug}, {"learn": aug, "noise": noise}]
+        plan += [t for kw in augmented for t in lab.plan(folds, "mlp", cfg, **kw)]
+    lab.run(plan)
     for k in s.learners:
         s.say(f"beyond: {k}")
         cond[f"{k} faithful"] = lab.pooled(folds, k, cfg)

@@ -29,6 +29,7 @@ def run(ds: Dataset, s: Settings, out: Path) -> Outcome:
     folds = folds_for(ds, s)
     lab = Lab(ds, s)
     cond: dict[str, dict[str, dict]] = {}
+    lab.run([t for c in configs for k in s.learners for t in lab.plan(folds, k, sensor_configuration(c))])
     for c in configs:
         cfg = sensor_configuration(c)
         s.say(f"configuration {c}")

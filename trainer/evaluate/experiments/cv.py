@@ -22,6 +22,11 @@ def run(ds: Dataset, s: Settings, out: Path) -> Outcome:
     inner = splits.subject_kfold(ds, outer.train, k=5, seed=s.seed)
     lab = Lab(ds, s)
     grid: dict[str, list[dict]] = {"nns": [], "mlp": []}
+    plan = [lab.test(f, "nns", cfg, learn=s.learn.with_(k=int(k))) for k in s.cv_k for f in inner] \
+        if "nns" in s.learners else []  # fmt: skip
+    if "mlp" in s.learners:
+        plan += [lab.test(f, "mlp", cfg, learn=s.learn.with_(hidden=tuple(h))) for h in s.cv_hidden for f in inner]
+    lab.run(plan)
     if "nns" in s.learners:
         for k in s.cv_k:
             learn = s.learn.with_(k=int(k))
@@ -49,12 +54,15 @@ def run(ds: Dataset, s: Settings, out: Path) -> Outcome:
             s.say(f"cv mlp {hidden}: {grid['mlp'][-1]['joint_position_error_cm']:.2f} cm")
     chosen: dict[str, dict] = {}
     blocks: dict[str, dict] = {}
-    base_err = lab.baseline(outer, cfg)
+    learns = {}
     for kind in s.learners:
         best = min(grid[kind], key=lambda g: g["joint_position_error_cm"])
-        learn = s.learn.with_(k=best["k"]) if kind == "nns" else s.learn.with_(hidden=tuple(best["hidden"]))
+        learns[kind] = s.learn.with_(k=best["k"]) if kind == "nns" else s.learn.with_(hidden=tuple(best["hidden"]))
         chosen[kind] = {k: v for k, v in best.items() if k in ("k", "hidden")}
-        blocks[kind] = report_block(lab.errors(outer, kind, cfg, learn=learn), base_err)
+    lab.run([lab.test(outer, "baseline", cfg)] + [lab.test(outer, k, cfg, learn=learns[k]) for k in s.learners])
+    base_err = lab.baseline(outer, cfg)
+    for kind in s.learners:
+        blocks[kind] = report_block(lab.errors(outer, kind, cfg, learn=learns[kind]), base_err)
     results = headline(
         blocks[s.learners[0]], learner=s.learners[0], config=cfg.name, fold=outer.name, selected=chosen[s.learners[0]]
     )

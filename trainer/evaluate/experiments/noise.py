@@ -29,6 +29,8 @@ def run(ds: Dataset, s: Settings, out: Path) -> Outcome:
     lab = Lab(ds, s)
     sigmas = QUICK_NOISE_SIGMAS if s.quick else NOISE_SIGMAS
     gauss: dict[str, list[dict]] = {k: [] for k in s.learners}
+    conditions = [NoiseModel(heading_deg=sigma) if sigma > 0 else None for sigma in sigmas] + [PAPER_MEASURED_NOISE]
+    lab.run([t for noise in conditions for k in s.learners for t in lab.plan(folds, k, cfg, noise=noise)])
     for sigma in sigmas:
         s.say(f"heading noise sigma {sigma}")
         noise = NoiseModel(heading_deg=sigma) if sigma > 0 else None

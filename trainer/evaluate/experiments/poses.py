@@ -31,6 +31,7 @@ def run(ds: Dataset, s: Settings, out: Path) -> Outcome:
     cfg = sensor_configuration(s.config)
     fold = folds_for(ds, s)[0]
     lab = Lab(ds, s)
+    lab.run([t for k in s.learners for t in lab.plan([fold], k, cfg)])
     data = lab.test_data(fold)
     base = lab.baseline(fold, cfg)
     n_draw = 1 if s.quick else 3

@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
+from typing import TYPE_CHECKING
 
 from sparsepose.core.errors import SparseposeError
 
 from ..learners import LearnSettings
+
+if TYPE_CHECKING:
+    from .runtime import Runtime
 
 
 @dataclass
@@ -32,6 +36,7 @@ class Settings:
     cv_hidden: tuple[tuple[int, ...], ...] = ((100, 50), (250, 100))
     cache_dir: str | None = None  # trained models shared between experiments (cache.ModelCache)
     progress: Callable[[str], None] | None = None
+    runtime: Runtime | None = None  # where the tasks run (the driver's executor); not a result setting
 
     @classmethod
     def make(cls, quick: bool = False, learn: dict[str, object] | None = None, **overrides: object) -> Settings:
@@ -62,7 +67,8 @@ class Settings:
         return s
 
     def to_json(self) -> dict:
-        return {k: v for k, v in asdict(self).items() if k != "progress"}
+        return {k: v for k, v in asdict(replace(self, progress=None, runtime=None)).items()
+                if k not in ("progress", "runtime")}  # fmt: skip
 
     def say(self, msg: str) -> None:
         if self.progress is not None:

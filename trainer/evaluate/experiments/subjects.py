@@ -25,6 +25,7 @@ def run(ds: Dataset, s: Settings, out: Path) -> Outcome:
     per: dict[str, dict[str, dict]] = {k: {} for k in s.learners}
     all_err: dict[str, list[PoseErrors]] = {k: [] for k in s.learners}
     bases = []
+    lab.run([t for k in s.learners for t in lab.plan(folds, k, cfg)])
     for f in folds:
         s.say(f"fold {f.name}")
         b = lab.baseline(f, cfg)

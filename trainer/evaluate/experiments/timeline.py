@@ -39,6 +39,7 @@ def run(ds: Dataset, s: Settings, out: Path) -> Outcome:
     data = lab.test_data(fold)
     t = np.arange(data.frames) / data.frame_rate
     series, blocks = {}, {}
+    lab.run([t for k in s.learners for t in lab.plan([fold], k, cfg)])
     base = lab.baseline(fold, cfg)
     for k in s.learners:
         e = lab.errors(fold, k, cfg)

@@ -1,0 +1,79 @@
+"""``--executor local:N``: N worker processes on this machine (``concurrent.futures``, spawned).
+
+Workers are *spawned* (a fresh interpreter each), not forked: a fork of a process that has already
+started torch's thread pool can deadlock. Each worker pins torch's threads (:func:`base.worker_setup`).
+A task whose worker dies (killed, out of memory) breaks the pool; the pool is then started again and
+the unfinished tasks are resubmitted, each counting one try.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+
+from .base import RETRIES, Done, worker_setup
+
+
+class ProcessExecutor:
+    """A spawned process pool with per-task retries."""
+
+    def __init__(self, workers: int, retries: int = RETRIES) -> None:
+        self.workers, self.retries = workers, retries
+        self.spec = f"local:{workers}"
+        self._pool: ProcessPoolExecutor | None = None
+        #: future -> (key, function, arguments, tries so far, the pool it runs in)
+        self._running: dict[Future, tuple[str, Callable[..., object], tuple[object, ...], int, object]] = {}
+
+    def _get_pool(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            ctx = multiprocessing.get_context("spawn")
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=worker_setup)
+        return self._pool
+
+    def _start(self, key: str, fn: Callable[..., object], args: tuple[object, ...], tries: int) -> None:
+        pool = self._get_pool()
+        self._running[pool.submit(fn, *args)] = (key, fn, args, tries, pool)
+
+    def submit(self, key: str, fn: Callable[..., object], *args: object) -> None:
+        self._start(key, fn, args, 0)
+
+    def results(self) -> Iterator[Done]:
+        while self._running:
+            done, _ = wait(list(self._running), return_when=FIRST_COMPLETED)
+            for fut in done:
+                key, fn, args, tries, pool = self._running.pop(fut)
+                error = fut.exception()
+                if error is None:
+                    yield Done(key, fut.result())
+                    continue
+                if isinstance(error, BrokenProcessPool) and pool is self._pool:
+                    self._restart()
+                if tries < self.retries:
+                    self._start(key, fn, args, tries + 1)
+                else:
+                    yield Done(key, error=error)
+
+    def _restart(self) -> None:
+        """A dead worker broke the pool: start a new one (the old one's tasks fail and are retried)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool = None
+
+    def cancel(self) -> None:
+        for fut in self._running:
+            fut.cancel()
+        self._running.clear()
+        if self._pool is not None:
+            for p in list(getattr(self._pool, "_processes", {}).values()):
+                p.terminate()  # a running task would otherwise finish first
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def close(self) -> None:
+        if self._running:
+            self.cancel()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
