@@ -18,7 +18,7 @@ from .base import RETRIES, Done
 if TYPE_CHECKING:
     from distributed import Future
 
-CONNECT_TIMEOUT_S = 10
+CONNECT_TIMEOUT_S = 5
 
 
 class DaskExecutor:
@@ -38,7 +38,7 @@ class DaskExecutor:
                                   f"(within {CONNECT_TIMEOUT_S} s): {e}") from None  # fmt: skip
         self.workers = max(1, sum(w.get("nthreads", 1) for w in self.client.scheduler_info()["workers"].values()))
         self._futures: dict[str, Future] = {}
-        self._pending = as_completed()  # futures are added as they are submitted, also while iterating
+        self._pending = as_completed(loop=self.client.loop)  # submit adds futures, also while iterating
 
     def submit(self, key: str, fn: Callable[..., object], *args: object) -> None:
         fut = self.client.submit(fn, *args, key=key, retries=self.retries, pure=False)

@@ -1,7 +1,9 @@
-"""``--executor local:N``: N worker processes on this machine (``concurrent.futures``, spawned).
+"""``--executor local:N``: N worker processes on this machine (``concurrent.futures``, forkserver).
 
-Workers are *spawned* (a fresh interpreter each), not forked: a fork of a process that has already
-started torch's thread pool can deadlock. Each worker pins torch's threads (:func:`base.worker_setup`).
+Workers are forked from a *fork server*, a fresh interpreter that has imported the task code (and
+so torch) once but run nothing, never from this process: a fork of a process whose torch thread
+pool has started can deadlock, and spawning N fresh interpreters pays the import N times. Each
+worker pins torch's threads (:func:`base.worker_setup`).
 A task whose worker dies (killed, out of memory) breaks the pool; the pool is then started again and
 the unfinished tasks are resubmitted, each counting one try.
 """
@@ -14,6 +16,9 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 
 from .base import RETRIES, Done, worker_setup
+
+#: Imported by the fork server before it forks the workers (the tasks and what they import).
+PRELOAD = "sparsepose.trainer.evaluate.experiments.tasks"
 
 
 class ProcessExecutor:
@@ -28,7 +33,8 @@ class ProcessExecutor:
 
     def _get_pool(self) -> ProcessPoolExecutor:
         if self._pool is None:
-            ctx = multiprocessing.get_context("spawn")
+            ctx = multiprocessing.get_context("forkserver")
+            ctx.set_forkserver_preload([PRELOAD])
             self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=worker_setup)
         return self._pool
 
