@@ -3,6 +3,7 @@
  *   --link serial|can|auto            protocol on it (default serial)
  *   --can-rx-id ID --can-tx-id ID     ISO-TP identifiers (default 0x6A0 / 0x6A8)
  *   --exit-with-parent                exit when the process that started it is gone (no orphans)
+ *   --flash FILE, --cut-after N       the flash store and its power-cut hook (flash_file.c)
  * It prints "sparsepose-device: URL link=KIND" on stderr (the URL a host connects to; the Python
  * side, host/emulator.py, waits for that line). */
 #define _POSIX_C_SOURCE 200809L /* getppid, pid_t */
@@ -11,6 +12,7 @@
 #include <string.h>
 #include <unistd.h>
 
+#include "flash_file.h"
 #include "sp_port.h"
 #include "sp_protocol_link.h"
 
@@ -34,7 +36,11 @@ int sp_port_link_open(int argc, char **argv, sp_port_link *link) {
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
         const char *v = i + 1 < argc ? argv[i + 1] : NULL;
-        if (strcmp(a, "--pty") == 0) {
+        const int fl = sp_host_flash_option(a, v); /* --flash FILE, --cut-after N (flash_file.c) */
+        if (fl != 0) {
+            if (fl < 0) return 2;
+            i++;
+        } else if (strcmp(a, "--pty") == 0) {
             use_tcp = 0;
         } else if (strcmp(a, "--stdio") == 0) {
             use_stdio = 1;
@@ -63,7 +69,7 @@ int sp_port_link_open(int argc, char **argv, sp_port_link *link) {
             fprintf(stderr,
                     "sparsepose-device: unknown or incomplete option %s\n"
                     "usage: %s [--pty | --tcp PORT | --stdio] [--link serial|can|auto] "
-                    "[--can-rx-id ID] [--can-tx-id ID] [--exit-with-parent]\n",
+                    "[--can-rx-id ID] [--can-tx-id ID] [--exit-with-parent] [--flash FILE] [--cut-after N]\n",
                     a, argv[0]);
             return 2;
         }

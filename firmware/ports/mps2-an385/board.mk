@@ -18,8 +18,8 @@ BOARD_RAM_SIZE := 4194304
 BOARD_LDSCRIPT := ports/cortex-m/cortex_m.ld
 BOARD_LINKS := uart
 BOARD_UART := UART0 0x40004000
-BOARD_CFLAGS := -DSP_UART_CMSDK_BASE=0x40004000u
-BOARD_SRCS := ports/cortex-m/startup.c ports/cortex-m/cortex_m.c ports/cortex-m/systick.c ports/cortex-m/uart_cmsdk.c
+BOARD_CFLAGS := -DSP_UART_CMSDK_BASE=0x40004000u -DSP_FLASH_RAM_BASE=0x21000000u
+BOARD_SRCS := ports/cortex-m/startup.c ports/cortex-m/cortex_m.c ports/cortex-m/systick.c ports/cortex-m/uart_cmsdk.c ports/cortex-m/flash_ram.c
 BOARD_LINK_SRCS := ports/cortex-m/link_uart.c
 BOARD_QEMU_MACHINE := mps2-an385
 BOARD_QEMU_ARGS := -semihosting-config enable=on,target=native -icount shift=0

@@ -1,0 +1,82 @@
+/* sp_flash.h on a board without a flash driver of its own: the store lives in a RAM region the
+ * linker does not use (board.mk: -DSP_FLASH_RAM_BASE=ADDR, e.g. the 16 MB PSRAM of qemu's MPS2
+ * boards at 0x21000000), with the NOR rules enforced as on the host port (ports/host/flash_file.c).
+ *
+ * The first word of the region is a format mark: RAM that does not carry it (a fresh qemu, whose
+ * RAM is zero) is erased to 0xFF once, so the store starts erased as real flash does. A store that
+ * carries it is kept, which is how a store survives across qemu runs: qemu's generic loader puts a
+ * saved image of the region back before reset (`-device loader,file=STORE,addr=0x21000000,
+ * force-raw=on`, docs/hub.md).
+ *
+ * Layout: pages of 4 KB, 4-byte write unit (word programming, as on STM32F4 at 2.7-3.6 V):
+ *   slot A 256 KB, slot B 256 KB, boot state 2 pages, calibration 2 pages. */
+#include <stdint.h>
+#include <string.h>
+
+#include "sp_flash.h"
+
+#ifndef SP_FLASH_RAM_BASE
+#error "ports/cortex-m/flash_ram.c needs -DSP_FLASH_RAM_BASE=ADDR in the board's BOARD_CFLAGS"
+#endif
+
+#define PAGE 4096u
+#define WUNIT 4u
+#define SLOT_SIZE (256u * 1024u)
+#define STORE_SIZE (2u * SLOT_SIZE + 4u * PAGE)
+#define MARK 0x53504631u /* "SPF1" */
+
+static volatile uint32_t *const mark = (volatile uint32_t *)SP_FLASH_RAM_BASE;
+#define STORE ((uint8_t *)(SP_FLASH_RAM_BASE + PAGE))
+
+static const sp_flash_region_info regions[SP_FLASH_REGION_COUNT] = {
+    {0u, SLOT_SIZE, PAGE, WUNIT},
+    {SLOT_SIZE, SLOT_SIZE, PAGE, WUNIT},
+    {2u * SLOT_SIZE, 2u * PAGE, PAGE, WUNIT},
+    {2u * SLOT_SIZE + 2u * PAGE, 2u * PAGE, PAGE, WUNIT},
+};
+
+static void format_once(void)
+{
+    if (*mark != MARK) {
+        memset(STORE, 0xFF, STORE_SIZE);
+        *mark = MARK;
+    }
+}
+
+int sp_port_flash_region(enum sp_flash_region r, sp_flash_region_info *info)
+{
+    if ((unsigned)r >= SP_FLASH_REGION_COUNT) return SP_FLASH_E_NONE;
+    format_once();
+    *info = regions[r];
+    return SP_FLASH_OK;
+}
+
+int sp_port_flash_erase(uint32_t offset)
+{
+    format_once();
+    if (offset >= STORE_SIZE) return SP_FLASH_E_RANGE;
+    memset(STORE + (offset - offset % PAGE), 0xFF, PAGE);
+    return SP_FLASH_OK;
+}
+
+int sp_port_flash_write(uint32_t offset, const void *src, uint32_t len)
+{
+    format_once();
+    if (offset > STORE_SIZE || len > STORE_SIZE - offset) return SP_FLASH_E_RANGE;
+    if (offset % WUNIT != 0 || len % WUNIT != 0) return SP_FLASH_E_RULE;
+    const uint8_t *s = (const uint8_t *)src;
+    uint8_t *d = STORE + offset;
+    for (uint32_t i = 0; i < len; i++) {
+        if ((d[i] & s[i]) != s[i]) return SP_FLASH_E_RULE;
+    }
+    for (uint32_t i = 0; i < len; i++) d[i] &= s[i];
+    return SP_FLASH_OK;
+}
+
+int sp_port_flash_read(uint32_t offset, void *dst, uint32_t len)
+{
+    format_once();
+    if (offset > STORE_SIZE || len > STORE_SIZE - offset) return SP_FLASH_E_RANGE;
+    memcpy(dst, STORE + offset, len);
+    return SP_FLASH_OK;
+}
