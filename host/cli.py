@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from sparsepose.core import cliargs
 from sparsepose.core.errors import SparseposeError
 
 
@@ -23,11 +24,14 @@ def _link_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("url", nargs="?", help="device URL: /dev/pts/N, socket://127.0.0.1:PORT, can://slcan/CHANNEL")
     p.add_argument("--can-interface", help="python-can interface (slcan, socketcan, pcan, ...)")
     p.add_argument("--can-channel", help="python-can channel (for slcan: a serial port, pty or socket:// URL)")
-    p.add_argument("--can-bitrate", type=int, default=500000, help="CAN bit rate (default 500000)")
+    p.add_argument("--can-bitrate", type=cliargs.positive_int(10_000_000), default=500000,
+                   help="CAN bit rate (default 500000)")
     p.add_argument("--can-tx-id", type=_int_id, default=None, help="ISO-TP id host -> device (default 0x6A0)")
     p.add_argument("--can-rx-id", type=_int_id, default=None, help="ISO-TP id device -> host (default 0x6A8)")
-    p.add_argument("--timeout", type=float, default=1.0, help="seconds to wait for each reply (default 1)")
-    p.add_argument("--retries", type=int, default=2, help="retries of an unanswered request (default 2)")
+    p.add_argument("--timeout", type=cliargs.positive(3600.0), default=1.0,
+                   help="seconds to wait for each reply (default 1)")
+    p.add_argument("--retries", type=cliargs.non_negative_int(100), default=2,
+                   help="retries of an unanswered request (default 2)")
 
 
 def open_client(args: argparse.Namespace):
@@ -193,7 +197,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     start.add_argument("--link", choices=LINKS, default="serial")
     start.add_argument("--model", help="model file (.spz) to build the device for")
     start.add_argument("--tcp", action="store_true", help="host target: listen on TCP instead of a pty")
-    start.add_argument("--port", type=int, default=None, help="TCP port (default: any free one)")
+    start.add_argument("--port", type=cliargs.integer(1, 65535), default=None, help="TCP port (default: any free one)")
     start.add_argument("--build-dir", help="where builds go (default $TMPDIR/sparsepose-device)")
     start.add_argument("--can-rx-id", type=_int_id, default=None,
                        help="--link can, host target: ISO-TP id the device receives on (default 0x6A0)")
@@ -213,8 +217,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     _link_args(ver)
     ver.add_argument("--model", required=True, help="model file (.spz)")
     ver.add_argument("--data", help="dataset (.spd) to take held-out test frames from")
-    ver.add_argument("--frames", type=int, default=200, help="number of test frames (default 200)")
-    ver.add_argument("--tolerance-deg", type=float, default=5.0, help="max angle to the float model (default 5)")
+    ver.add_argument("--frames", type=cliargs.positive_int(), default=200, help="number of test frames (default 200)")
+    ver.add_argument("--tolerance-deg", type=cliargs.real(0.0, 180.0), default=5.0,
+                     help="max angle to the float model in degrees, 0..180 (default 5)")
     ver.add_argument("--json", action="store_true", help="print one JSON object (docs/protocol.md 6.1)")
     ver.add_argument("--junit", help="also write a JUnit XML report")
     ver.add_argument("--force", action="store_true", help="overwrite an existing --junit file")
@@ -223,12 +228,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     st = sub.add_parser("stream", help="stream a recorded trial through a device at a rate")
     _link_args(st)
     st.add_argument("--data", required=True, help="dataset (.spd)")
-    st.add_argument("--trial", type=int, default=0, help="trial index (default 0)")
-    st.add_argument("--rate", type=float, default=60.0, help="frames per second (default 60)")
-    st.add_argument("--frames", type=int, default=None, help="stop after this many frames")
+    st.add_argument("--trial", type=cliargs.non_negative_int(), default=0, help="trial index (default 0)")
+    st.add_argument("--rate", type=cliargs.positive(10_000.0), default=60.0, help="frames per second (default 60)")
+    st.add_argument("--frames", type=cliargs.positive_int(), default=None, help="stop after this many frames")
     st.add_argument("--out", help="save the poses (.npz)")
     st.add_argument("--json", action="store_true")
     st.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     st.add_argument("--raw", action="store_true", help="CAN links: raw streaming mode (docs/protocol.md 5.3)")
-    st.add_argument("--window", type=int, default=2, help="most frames in flight (default 2)")
+    st.add_argument("--window", type=cliargs.positive_int(1024), default=2, help="most frames in flight (default 2)")
     st.set_defaults(func=_cmd_stream)

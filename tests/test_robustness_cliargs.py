@@ -90,6 +90,15 @@ def test_parser_value_errors_are_sparsepose_errors():
         ["data", "synth", "--out", "never.spd", "--downsample", "0"],
         ["data", "view", "never.spd", "--frame", "-1"],
         ["codegen", "never.spz", "--out", "never", "--k-max", "0"],
+        # issue 16: `verify --tolerance-deg nan` printed PASSED; a negative `stream --frames` streamed the whole trial
+        ["verify", "socket://127.0.0.1:9", "--model", "never.spz", "--tolerance-deg", "nan"],
+        ["verify", "socket://127.0.0.1:9", "--model", "never.spz", "--frames", "0"],
+        ["stream", "socket://127.0.0.1:9", "--data", "never.spd", "--frames", "-3"],
+        ["stream", "socket://127.0.0.1:9", "--data", "never.spd", "--rate", "inf"],
+        ["stream", "socket://127.0.0.1:9", "--data", "never.spd", "--trial", "-1"],
+        ["device", "info", "socket://127.0.0.1:9", "--timeout", "nan"],
+        ["device", "info", "socket://127.0.0.1:9", "--retries", "-1"],
+        ["device", "start", "--port", "70000"],
     ],
 )
 def test_cli_options_exit_2_with_one_error_line(argv, capsys, tmp_path, monkeypatch):
