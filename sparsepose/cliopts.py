@@ -8,6 +8,7 @@ and a generic "invalid value"; these name the option, the value and what would b
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Callable, Sequence
 
@@ -87,9 +88,12 @@ def positive_int(flag: str) -> Callable[[str], int]:
 
 def _float(flag: str, text: str) -> float:
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
         raise SparseposeError(f"{flag} {text!r}: expected a number") from None
+    if not math.isfinite(value):  # inf noise or an infinite cap is as meaningless as NaN
+        raise SparseposeError(f"{flag}: must be a finite number, not {text}")
+    return value
 
 
 def positive_float(flag: str) -> Callable[[str], float]:

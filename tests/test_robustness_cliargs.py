@@ -99,6 +99,12 @@ def test_parser_value_errors_are_sparsepose_errors():
         ["device", "info", "socket://127.0.0.1:9", "--timeout", "nan"],
         ["device", "info", "socket://127.0.0.1:9", "--retries", "-1"],
         ["device", "start", "--port", "70000"],
+        # issue 16: NaN noise meant no noise
+        ["eval", "never.spz", "--data", "never.spd", "--noise-heading-deg", "nan"],
+        ["eval", "never.spz", "--data", "never.spd", "--noise-heading-deg", "inf"],
+        ["eval", "never.spz", "--data", "never.spd", "--max-frames", "0"],
+        ["experiment", "cost", "--data", "never.spd", "--out", "never", "--seed", "-1"],
+        ["experiment", "cost", "--data", "never.spd", "--out", "never", "--qat-epochs", "-2"],
     ],
 )
 def test_cli_options_exit_2_with_one_error_line(argv, capsys, tmp_path, monkeypatch):

@@ -16,6 +16,7 @@ from sparsepose.cliopts import (
     renamed,
     size_list,
 )
+from sparsepose.core import cliargs
 from sparsepose.core.errors import SparseposeError
 
 from .experiments.registry import EXPERIMENTS, OPTIONS
@@ -29,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="evaluate only this subject's trials (repeatable; default: all)")  # fmt: skip
     p.add_argument("--config", default=None,
                    help="refuse a model trained for another sensor configuration than this (A..F or a list)")
-    p.add_argument("--max-frames", type=int, default=None, help="evaluate at most this many frames")
+    p.add_argument("--max-frames", type=cliargs.positive_int(), default=None, help="evaluate at most this many frames")
     p.add_argument("--noise-heading-deg", type=non_negative_float("--noise-heading-deg"), default=0.0, metavar="X",
                    help="Gaussian heading noise of X degrees on the test inputs")
     renamed(p, "--noise-heading", "--noise-heading-deg")
@@ -138,7 +139,8 @@ def _register_experiment(sub: argparse._SubParsersAction) -> None:
                         help="comma-separated: mlp,nns (default both)")  # fmt: skip
     common.add_argument("--epochs", type=positive_int("--epochs"), default=None,
                         help="MLP maximum epochs (early stopping still applies)")  # fmt: skip
-    common.add_argument("--qat-epochs", type=int, default=None, help="MLP quantisation-aware fine-tuning epochs")
+    common.add_argument("--qat-epochs", type=cliargs.non_negative_int(), default=None,
+                        help="MLP quantisation-aware fine-tuning epochs")
     common.add_argument("--hidden", type=size_list("--hidden"), default=None,
                         help="MLP hidden layer sizes, e.g. 250,100")  # fmt: skip
     common.add_argument("--k", type=positive_int("--k"), default=None, help="NNS neighbours")
@@ -152,7 +154,8 @@ def _register_experiment(sub: argparse._SubParsersAction) -> None:
                         help="downsample the dataset by an integer factor to at most this rate in Hz (default 30)")
     common.add_argument("--cache", default=None,
                         help="folder of trained models shared between experiments (same data, settings and code)")
-    common.add_argument("--seed", type=int, default=None, help="seed of the learners, the test noise and CV folds")
+    common.add_argument("--seed", type=cliargs.non_negative_int(), default=None,
+                        help="seed of the learners, the test noise and CV folds")
     common.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     common.add_argument("--executor", default="local", metavar="SPEC",
                         help="where the tasks (fold x condition x learner) run: local (this process, default), "
