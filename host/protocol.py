@@ -521,8 +521,8 @@ class DeviceError:
         elif self.code == ErrorCode.BAD_INPUT and self.detail in INFER_ERROR_TEXT:
             what += f": {INFER_ERROR_TEXT[self.detail]}"
         elif self.code == ErrorCode.BAD_LENGTH and self.request_type != 0:
-            what += (f": {self.detail} bytes is the payload size for this type (or, when the header's length "
-                     "field disagreed with the frame, the size that arrived)")
+            what += (f": the device expects a {self.detail}-byte payload for this type (or, when the header's "
+                     f"length field disagreed with the frame, {self.detail} bytes arrived)")
         elif self.code == ErrorCode.WRONG_VERSION:
             what += f": the device speaks protocol version {self.detail}"
         return what

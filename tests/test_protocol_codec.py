@@ -126,4 +126,4 @@ def test_error_details_agree_with_the_firmware() -> None:
     assert re.search(r"#define SP_CAN_RAW_INCOMPLETE \((-\d+)\)", dev).group(1) == str(P.RAW_INCOMPLETE)
     text = P.DeviceError(P.ErrorCode.BAD_INPUT, P.MsgType.STREAM_START, 2).describe()
     assert "flag bits 1-7 and the reserved byte must be 0" in text
-    assert "payload size for this type" in P.DeviceError(P.ErrorCode.BAD_LENGTH, P.MsgType.INFER, 40).describe()
+    assert "expects a 40-byte payload" in P.DeviceError(P.ErrorCode.BAD_LENGTH, P.MsgType.INFER, 40).describe()
