@@ -105,6 +105,11 @@ def test_parser_value_errors_are_sparsepose_errors():
         ["eval", "never.spz", "--data", "never.spd", "--max-frames", "0"],
         ["experiment", "cost", "--data", "never.spd", "--out", "never", "--seed", "-1"],
         ["experiment", "cost", "--data", "never.spd", "--out", "never", "--qat-epochs", "-2"],
+        ["train", "--data", "never.spd", "--config", "D", "--out", "m.spz", "--augment-heading-deg", "nan"],
+        ["train", "--data", "never.spd", "--config", "D", "--out", "m.spz", "--max-seconds", "-1"],
+        ["train", "--data", "never.spd", "--config", "D", "--out", "m.spz", "--prototypes", "0"],
+        ["train", "--data", "never.spd", "--config", "D", "--out", "m.spz", "--seed", "-1"],
+        ["train", "--data", "never.spd", "--config", "D", "--out", "m.spz", "--qat-epochs", "-1"],
     ],
 )
 def test_cli_options_exit_2_with_one_error_line(argv, capsys, tmp_path, monkeypatch):

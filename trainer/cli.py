@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from sparsepose.cliopts import deprecated_alias, joined
+from sparsepose.core import cliargs
 from sparsepose.core.errors import SparseposeError
 
 from .models.recipes import describe, learner_names
@@ -27,21 +28,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", required=True, help="sensor configuration A..F or a comma-separated segment list")
     p.add_argument("--exclude-subject", action="append", default=[], metavar="S",
                    help="leave this subject out of training (repeatable)")
-    p.add_argument("--prototypes", type=int, default=None, metavar="P", help="NNS: prune the database to P prototypes")
+    p.add_argument("--prototypes", type=cliargs.positive_int(), default=None, metavar="P",
+                   help="NNS: prune the database to P prototypes")
     p.add_argument("--prototype-method", default="kmeans", choices=("kmeans", "fps"), help="NNS pruning method")
     p.add_argument("--prototype-output", default="mean", choices=("mean", "medoid"),
                    help="NNS pruning: prototype = cluster mean or medoid frame")
-    p.add_argument("--k", type=int, default=None,
+    p.add_argument("--k", type=cliargs.positive_int(), default=None,
                    help="NNS neighbours (default: 500, or 20 with --prototypes; clipped to P)")
     p.add_argument("--hidden", default="250,100", help="MLP hidden layer sizes (default: %(default)s)")
-    p.add_argument("--epochs", type=int, default=1000, help="MLP maximum float epochs (default: %(default)s)")
-    p.add_argument("--qat-epochs", type=int, default=100, help="MLP maximum QAT epochs (default: %(default)s)")
+    p.add_argument("--epochs", type=cliargs.positive_int(), default=1000,
+                   help="MLP maximum float epochs (default: %(default)s)")
+    p.add_argument("--qat-epochs", type=cliargs.non_negative_int(), default=100,
+                   help="MLP maximum QAT epochs (default: %(default)s)")
     p.add_argument("--no-qat", action="store_true", help="MLP: skip quantisation-aware fine-tuning")
-    p.add_argument("--max-seconds", type=float, default=None, help="MLP: wall-clock cap per body half")
+    p.add_argument("--max-seconds", type=cliargs.positive(), default=None, help="MLP: wall-clock cap per body half")
     p.add_argument("--pelvis-inclination", action="store_true", help="add the pelvis inclination as an input")
-    p.add_argument("--augment-heading-deg", type=float, default=0.0, metavar="X",
+    p.add_argument("--augment-heading-deg", type=cliargs.non_negative(180.0), default=0.0, metavar="X",
                    help="MLP: train with Gaussian heading noise of X degrees on the sensor inputs")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=cliargs.non_negative_int(), default=0)
     p.add_argument("--out", required=True, help="output model file (.spz)")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.set_defaults(func=_train)
