@@ -22,11 +22,12 @@ def _load(path: str):
 
 
 def _codegen(args: argparse.Namespace) -> int:
-    from . import codegen
+    from . import codegen, image
 
     model = _load(args.model)
     command = f"sparsepose codegen {Path(args.model).name} --out {Path(args.out).name}"
     written = codegen.generate(model, args.out, overwrite=args.force, command=command, k_max=args.k_max)
+    written.append(image.write_model_image(model, args.out, key=args.key, k_max=args.k_max, overwrite=args.force))
     for path in written:
         print(path)
     return 0
@@ -54,6 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("model", metavar="MODEL", help="model file (.spz)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder for the headers")
     p.add_argument("--force", action="store_true", help="overwrite existing headers")
+    p.add_argument("--key", metavar="KEY", help="sign model.img with this Ed25519 private key (docs/hub.md)")
     p.add_argument("--k-max", type=cliargs.positive_int(), default=golden.K_MAX_DEFAULT,
                    help=f"largest NNS k the firmware accepts (default {golden.K_MAX_DEFAULT})")
     p.set_defaults(func=_codegen)

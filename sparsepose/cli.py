@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "sparsepose.codegen.cli",
     "sparsepose.host.cli",
     "sparsepose.host.flash",
+    "sparsepose.host.keys",
     "sparsepose.host.view.cli",
 )
 
