@@ -11,7 +11,7 @@
 SP_KERNEL_SRCS := src/sp_fixed.c src/sp_mlp.c src/sp_nns.c src/sp_print.c
 SP_MODEL_SRCS := src/sp_infer.c src/sp_model.c
 SP_PROTOCOL_SRCS := src/crc16.c src/cobs.c src/protocol.c src/isotp.c src/slcan.c
-SP_DEVICE_SRCS := src/protocol_device.c src/sp_flash_none.c
+SP_DEVICE_SRCS := src/protocol_device.c src/sp_flash_none.c src/sp_calib_device.c src/sp_calib_msg.c src/sp_calstore.c
 SP_LINK_SRCS = $(BOARD_LINK_SRCS)
 
 # Hand-written inner loops per instruction set (BOARD_ISA of board.mk), linked with KERNEL unless

@@ -42,6 +42,7 @@ class MsgType(enum.IntEnum):
     STREAM_STOP = 0x06
     RESET = 0x07
     STATS = 0x08
+    CALIBRATE = 0x09
     INFO = 0x81
     PONG = 0x82
     POSE = 0x83
@@ -50,6 +51,7 @@ class MsgType(enum.IntEnum):
     STREAM_STATS = 0x86
     RESET_ACK = 0x87
     LINK_STATS = 0x88
+    CALIBRATED = 0x89
     ERROR = 0xFF
 
 
@@ -62,6 +64,7 @@ REPLY_OF = {
     MsgType.STREAM_STOP: MsgType.STREAM_STATS,
     MsgType.RESET: MsgType.RESET_ACK,
     MsgType.STATS: MsgType.LINK_STATS,
+    MsgType.CALIBRATE: MsgType.CALIBRATED,
 }
 
 
@@ -76,6 +79,10 @@ class ErrorCode(enum.IntEnum):
     OVERRUN = 8
     NOT_STREAMING = 9
     INTERNAL = 10
+    NOT_STILL = 16
+    SENSOR_MISSING = 17
+    NOT_CALIBRATING = 18
+    STORE_FAILED = 19
 
 
 ERROR_TEXT = {
@@ -89,6 +96,10 @@ ERROR_TEXT = {
     ErrorCode.OVERRUN: "frame longer than the maximum frame size",
     ErrorCode.NOT_STREAMING: "stream frame or stop without a running stream",
     ErrorCode.INTERNAL: "internal device error",
+    ErrorCode.NOT_STILL: "the N-pose calibration window moved too much",
+    ErrorCode.SENSOR_MISSING: "a sensor gave no reading in the calibration window",
+    ErrorCode.NOT_CALIBRATING: "calibration frames without an open window",
+    ErrorCode.STORE_FAILED: "the calibration could not be stored in flash",
 }
 
 # Detail values of ERROR BAD_INPUT: the sp_infer error codes (sparsepose.core.quantisation, C sp_scheme.h).

@@ -9,6 +9,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "sp_calib_device.h"
 #include "sp_infer.h"
 #include "sp_isotp.h"
 #include "sp_protocol.h"
@@ -79,6 +80,7 @@ typedef struct sp_device {
     int16_t sensors[SP_PROTO_MAX_SENSORS][4];
     int16_t pose[SP_NUM_SEGMENTS][4];
     sp_workspace ws;
+    sp_calib calib; /* N-pose mounting offsets (sp_calib_device.h) */
 } sp_device;
 
 void sp_device_init(sp_device *dev, const sp_device_config *cfg, sp_link_write_fn write, void *write_ctx,

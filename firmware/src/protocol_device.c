@@ -3,6 +3,7 @@
 
 #include <string.h>
 
+#include "sp_calib_msg.h"
 #include "sp_crc16.h"
 
 #define VIA_SERIAL 0
@@ -142,7 +143,10 @@ static void load_sensors(sp_device *dev, const uint8_t *src, uint8_t n)
 static int run_inference(sp_device *dev, uint8_t *out)
 {
     uint32_t t0 = dev->cycles();
-    int rc = sp_infer((const int16_t(*)[4])dev->sensors, dev->pose, &dev->ws);
+    int rc = sp_calib_apply(&dev->calib, dev->sensors, n_sensors()); /* raw readings -> segments */
+    if (rc == SP_OK) {
+        rc = sp_infer((const int16_t(*)[4])dev->sensors, dev->pose, &dev->ws);
+    }
     uint32_t t1 = dev->cycles();
     if (rc != SP_OK) {
         dev->counters[SP_CNT_BAD_INPUT]++;
@@ -218,7 +222,8 @@ static int request_size(uint8_t type, uint8_t ns, size_t *want)
     case SP_MSG_STREAM_STOP:
     case SP_MSG_RESET:
     case SP_MSG_STATS: *want = 0; return 0;
-    case SP_MSG_PING: return 1;
+    case SP_MSG_PING:
+    case SP_MSG_CALIBRATE: return 1; /* CALIBRATE checks its own op-dependent size (sp_calib_msg.c) */
     case SP_MSG_INFER: *want = 8u * ns; return 0;
     case SP_MSG_STREAM_START: *want = 4; return 0;
     case SP_MSG_STREAM_FRAME: *want = 4u + 8u * ns; return 0;
@@ -304,6 +309,18 @@ static void dispatch(sp_device *dev, int via, const sp_frame *f)
     case SP_MSG_STREAM_FRAME:
         on_stream_frame(dev, via, f, ns);
         return;
+    case SP_MSG_CALIBRATE: {
+        size_t len = 0;
+        int16_t detail = 0;
+        int code = sp_calib_request(&dev->calib, f->payload, f->length, dev->stream.running,
+                                    dev->stream.running && dev->stream.raw_can, f->seq, dev->payload, &len, &detail);
+        if (code != 0) {
+            send_error(dev, via, f->seq, (uint8_t)code, f->type, detail);
+        } else {
+            send_message(dev, via, SP_MSG_CALIBRATED, f->seq, len);
+        }
+        return;
+    }
     case SP_MSG_STREAM_STOP: {
         sp_stream_state *st = &dev->stream;
         if (!st->running) {
@@ -464,6 +481,7 @@ void sp_device_init(sp_device *dev, const sp_device_config *cfg, sp_link_write_f
     dev->cycles = cycles;
     sp_frame_rx_init(&dev->rx);
     sp_slcan_init(&dev->slcan);
+    sp_calib_init(&dev->calib, n_sensors()); /* the stored calibration, when there is one */
     sp_isotp_init(&dev->isotp, (uint16_t)(dev->cfg.can_rx_id & 0x7FFu), (uint16_t)(dev->cfg.can_tx_id & 0x7FFu),
                   can_send, dev);
 }

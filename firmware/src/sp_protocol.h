@@ -28,6 +28,7 @@ enum sp_msg_type {
     SP_MSG_STREAM_STOP = 0x06,
     SP_MSG_RESET = 0x07,
     SP_MSG_STATS = 0x08,
+    SP_MSG_CALIBRATE = 0x09, /* docs/protocol.md 3.11 */
     SP_MSG_INFO = 0x81,
     SP_MSG_PONG = 0x82,
     SP_MSG_POSE = 0x83,
@@ -36,6 +37,7 @@ enum sp_msg_type {
     SP_MSG_STREAM_STATS = 0x86,
     SP_MSG_RESET_ACK = 0x87,
     SP_MSG_LINK_STATS = 0x88,
+    SP_MSG_CALIBRATED = 0x89,
     SP_MSG_ERROR = 0xFF
 };
 
@@ -50,7 +52,11 @@ enum sp_proto_error {
     SP_PERR_BAD_FRAME = 7,
     SP_PERR_OVERRUN = 8,
     SP_PERR_NOT_STREAMING = 9,
-    SP_PERR_INTERNAL = 10
+    SP_PERR_INTERNAL = 10,
+    SP_PERR_NOT_STILL = 16,       /* CALIBRATE: the window moved (detail: its max sin(theta/2), Q14) */
+    SP_PERR_SENSOR_MISSING = 17,  /* CALIBRATE: a NaN-like reading (detail: the sensor) */
+    SP_PERR_NOT_CALIBRATING = 18, /* CALIBRATE SAMPLES without an open window */
+    SP_PERR_STORE_FAILED = 19     /* CALIBRATE: the flash store failed (detail: the sp_flash code) */
 };
 
 /* ERROR details that are neither a size nor an sp_infer code (docs/protocol.md 3.9). */
