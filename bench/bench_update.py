@@ -1,0 +1,133 @@
+"""Cost of the update machinery's Ed25519 check (SUPERCOP ref via firmware/third_party/fetch.sh).
+
+    python3 bench/bench_update.py [--target mps2-an386] [--json]
+
+Signs a real model image header (codegen/image.py, a fresh key), builds firmware/app/sigbench for
+the board, runs it (qemu -icount for boards: SysTick ticks become instructions through the
+calibration loop, as in codegen/budget.py) and reports instructions per verification (a good and a
+corrupted signature) plus the flash (.text + .rodata) and RAM (.data + .bss) of the verifier's
+objects from the link map. Exit 1 when the good signature fails or the bad one passes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from sparsepose.codegen import build, golden, image
+
+from sparsepose.core.errors import SparseposeError
+
+REPO = Path(__file__).resolve().parents[1]
+SIG_OBJECTS = ("fe25519", "ge25519", "sc25519", "sha512-blocks", "sha512-hash", "ed25519", "verify", "sp_sig")
+
+
+def write_vector(folder: Path) -> None:
+    """``sp_sig_vector.h``: the signed bytes, signature and public key of a toy model's image."""
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.hazmat.primitives.asymmetric import ed25519
+
+    sys.path.insert(0, str(REPO / "tests"))
+    from link_fixtures import tiny_model
+
+    from sparsepose.core.modelfile import load_model
+
+    key = ed25519.Ed25519PrivateKey.generate()
+    im = golden.integer_model(load_model(tiny_model(folder)))
+    data = image.build_image(im, private_key=key)
+    h = image.parse_header(data)
+    pk = key.public_key().public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
+
+    def arr(name: str, b: bytes) -> str:
+        return f"static const uint8_t {name}[{len(b)}] = {{{', '.join(str(x) for x in b)}}};\n"
+
+    (folder / "sp_sig_vector.h").write_text(
+        "#include <stdint.h>\n" + arr("sp_sig_msg", data[:image.SIGNED_LEN]) + arr("sp_sig_sig", h.signature)
+        + arr("sp_sig_pk", pk))
+
+
+def object_sizes(build_dir: Path, target: str) -> dict[str, int]:
+    """Flash and RAM bytes of the verifier's objects: on a board, what the link kept of them (the
+    map's input sections after --gc-sections); on host, ``size -A`` of the objects."""
+    board = build.board_info(target)
+    flash = ram = 0
+    if board.kind == "host":
+        for obj in sorted((build_dir / "obj").rglob("*.o")):
+            if obj.stem not in SIG_OBJECTS:
+                continue
+            out = subprocess.run(["size", "-A", str(obj)], capture_output=True, text=True, check=True).stdout
+            for line in out.splitlines():
+                parts = line.split()
+                if len(parts) >= 2 and parts[1].isdigit():
+                    if parts[0].startswith((".text", ".rodata")):
+                        flash += int(parts[1])
+                    elif parts[0].startswith((".data", ".bss")):
+                        ram += int(parts[1])
+        return {"flash_bytes": flash, "ram_bytes": ram}
+    text = (build_dir / "sigbench.map").read_text()
+    text = text[text.index("Linker script and memory map"):]
+    section = ""
+    for line in text.splitlines():
+        parts = line.split()
+        if line.startswith("."):  # an output section: its input sections follow, indented
+            continue
+        if parts and parts[0].startswith("."):
+            section = parts[0]
+            parts = parts[1:]
+        if len(parts) == 3 and parts[0].startswith("0x") and parts[1].startswith("0x") and parts[2].endswith(".o"):
+            if Path(parts[2]).stem in SIG_OBJECTS:
+                size = int(parts[1], 16)
+                if section.startswith((".text", ".rodata")):
+                    flash += size
+                elif section.startswith((".data", ".bss")):
+                    ram += size
+    return {"flash_bytes": flash, "ram_bytes": ram}
+
+
+def measure(target: str, folder: Path) -> dict:
+    ref = subprocess.run(["sh", str(REPO / "firmware/third_party/fetch.sh")], capture_output=True, text=True)
+    if ref.returncode != 0:
+        raise SparseposeError(f"fetching the Ed25519 sources failed:\n{ref.stderr}")
+    write_vector(folder)
+    out_dir = folder / f"sigbench-{target}"
+    binary = build.make(target, "sigbench", out_dir, options={"SIG_VECTOR_DIR": str(folder)})
+    rc, text = build.run(target, binary)
+    kv: dict[str, dict[str, str]] = {}
+    for line in text.splitlines():
+        if line.startswith(("calib", "sig")):
+            kv[line.split()[0]] = build.parse_kv(line)
+    sig = kv["sig"]
+    res: dict = {"target": target, "rc": rc, "good": int(sig["good"]), "bad": int(sig["bad"])}
+    if build.board_info(target).kind == "host":
+        res["good_us"], res["bad_us"] = int(sig["good_ticks"]), int(sig["bad_ticks"])
+    else:
+        calib = kv["calib"]
+        ipt = int(calib["loop_instructions"]) / (int(calib["ticks"]) - int(calib["empty_ticks"]))
+        res["good_instructions"] = round(int(sig["good_ticks"]) * ipt)
+        res["bad_instructions"] = round(int(sig["bad_ticks"]) * ipt)
+    res.update(object_sizes(out_dir, target))
+    res["stack_note"] = "static buffers: 2 x (152 + 64) bytes in sp_sig.c, counted in ram_bytes"
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--target", default="mps2-an386")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            res = measure(args.target, Path(tmp))
+        except SparseposeError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    print(json.dumps(res, indent=2) if args.json else " ".join(f"{k}={v}" for k, v in res.items()))
+    return 0 if res["good"] == 0 and res["bad"] != 0 and res["rc"] == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
