@@ -130,8 +130,11 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     frames = V.load_check_frames(model, args.data, args.frames)
     client = open_client(args)
     try:
+        from .calibrate_cli import verify_prepare
+
+        prepare = verify_prepare(args, client, model, frames) if args.raw_sensors else None
         result = V.verify(client, model, frames, tolerance_deg=args.tolerance_deg,
-                          progress=not args.json and sys.stderr.isatty())
+                          progress=not args.json and sys.stderr.isatty(), prepare=prepare)
     finally:
         client.close()
     if args.junit:
@@ -167,6 +170,10 @@ def _cmd_stream(args: argparse.Namespace) -> int:
 
         sensors = world[:, [SEGMENT_INDEX[s] for s in idx]]
         sensors = golden.quantize_q14(sensors / np.linalg.norm(sensors, axis=-1, keepdims=True)).astype(np.int16)
+        if args.raw_sensors:
+            from .calibrate_cli import stream_sensors
+
+            sensors = stream_sensors(args, client, world)
         reference = relative(world[:, :1], world)
         print(f"streaming trial {args.trial} ({tr.name}, {len(world)} frames) at {args.rate} Hz to {client.url}",
               file=sys.stderr)
@@ -211,6 +218,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     _link_args(info)
     info.add_argument("--json", action="store_true")
     info.set_defaults(func=_cmd_info)
+    from . import calibrate_cli
+
+    calibrate_cli.register(dsub, _link_args)
     dev.set_defaults(func=lambda a: (dev.print_help(), 2)[1])
 
     ver = sub.add_parser("verify", help="check a device against a model: bit-exact and float tolerance")
@@ -223,6 +233,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     ver.add_argument("--json", action="store_true", help="print one JSON object (docs/protocol.md 6.1)")
     ver.add_argument("--junit", help="also write a JUnit XML report")
     ver.add_argument("--force", action="store_true", help="overwrite an existing --junit file")
+    calibrate_cli.add_raw_args(ver)
     ver.set_defaults(func=_cmd_verify)
 
     st = sub.add_parser("stream", help="stream a recorded trial through a device at a rate")
@@ -236,4 +247,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     st.add_argument("--raw", action="store_true", help="CAN links: raw streaming mode (docs/protocol.md 5.3)")
     st.add_argument("--window", type=cliargs.positive_int(1024), default=2, help="most frames in flight (default 2)")
+    calibrate_cli.add_raw_args(st)
     st.set_defaults(func=_cmd_stream)

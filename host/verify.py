@@ -79,7 +79,9 @@ def _pct(x: list[float], q: float) -> float:
 
 
 def verify(client: DeviceClient, model, frames: CheckFrames, tolerance_deg: float = DEFAULT_TOLERANCE_DEG,
-           pings: int = 20, progress: bool = False) -> dict:
+           pings: int = 20, progress: bool = False, prepare=None) -> dict:
+    """``prepare(im) -> (inputs Q14, golden poses, float poses, kept frame indices)`` replaces the
+    calibrated-segment inputs (``--raw-sensors``: host/calibrate.py prepare_raw)."""
     from sparsepose.codegen import golden
 
     from sparsepose.core.kinematics import joint_positions
@@ -95,14 +97,18 @@ def verify(client: DeviceClient, model, frames: CheckFrames, tolerance_deg: floa
             + "; ".join(diffs) + " — flash/start the device with this model"
         )
     im = golden.integer_model(model)
-    sensors = golden.sensors_from_world(im, frames.world)
-    codes = golden.validate(sensors.astype(np.int64))
-    keep = np.flatnonzero(codes == golden.SP_OK)
-    sensors, world, offsets = sensors[keep], frames.world[keep], frames.offsets[keep]
+    if prepare is None:
+        sensors = golden.sensors_from_world(im, frames.world)
+        codes = golden.validate(sensors.astype(np.int64))
+        keep = np.flatnonzero(codes == golden.SP_OK)
+    else:
+        sensors, expected, floats, keep = prepare(im)
+    sensors, world, offsets = sensors[keep] if prepare is None else sensors, frames.world[keep], frames.offsets[keep]
     if len(sensors) == 0:
         raise SparseposeError("no valid test frames (every frame has an invalid sensor quaternion)")
-    expected = golden.infer(im, sensors)
-    floats = model.predict(world)
+    if prepare is None:
+        expected = golden.infer(im, sensors)
+        floats = model.predict(world)
 
     ping_rtt = [client.ping(bytes(range(16))) for _ in range(pings)]
     n = len(sensors)
