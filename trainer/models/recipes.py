@@ -6,8 +6,8 @@ the firmware run it unchanged. ``sparsepose train``'s learner choices are :func:
 
 * ``mlp``, ``nns`` — the paper's learners (Wouda et al. 2016), trained on the recording as it is.
 * ``mlp-aug`` — the paper's MLP (250-100, hardtanh, QAT) trained on the recording plus its left/right
-  mirror image and pelvis-tilted copies, with fresh sensor calibration/mounting error every epoch.
-  Its settings were chosen by cross-validation inside the training subjects
+  mirror image and pelvis-tilted copies, with fresh sensor calibration/mounting error every epoch:
+  the steps nested cross-validation inside the training subjects kept on most CMU folds
   (docs/results/beyond-paper.md).
 * ``mlp-mix`` — the paper's MLP trained on the recording plus other movement databases: the synthetic
   default data, and any passed with ``sparsepose train --mix`` (e.g. another rig's recordings),
@@ -76,8 +76,9 @@ LEARNERS: dict[str, Learner] = {
     "mlp-mix": Learner("mlp-mix", "mlp", "MLP trained with the synthetic default data and any --mix "
                        "databases mixed in (a standard mlp model file)", MIXED),
 }
-#: ``best``: the most accurate deployable learner (docs/results/beyond-paper.md).
-ALIASES: dict[str, str] = {"best": "mlp-mix"}
+#: ``best``: the most accurate deployable learner measured on held-out subjects (docs/results/beyond-paper.md):
+#: still the paper's MLP — neither recipe beat it pooled over the CMU or the Bandai-Namco folds.
+ALIASES: dict[str, str] = {"best": "mlp"}
 
 
 def learner_names() -> tuple[str, ...]:
