@@ -395,6 +395,22 @@ void sp_device_handle_raw(sp_device *dev, const uint8_t *raw, size_t n, int can)
 
 /* ---------------------------------------------------------------------------------- CAN */
 
+/* One complete raw set into the open raw-CAN window: no answer until the window ends, then
+ * CALIBRATED (or the ERROR) over ISO-TP with the seq of the CALIBRATE that opened it. */
+static void calib_raw_set(sp_device *dev)
+{
+    int16_t detail = 0;
+    int rc = sp_calib_add(&dev->calib, (const int16_t(*)[4])dev->sensors, &detail);
+    if (rc == SP_CALIB_MORE) {
+        return;
+    }
+    if (rc < 0) {
+        send_error(dev, VIA_CAN, dev->calib.req_seq, sp_calib_error_code(rc), SP_MSG_CALIBRATE, detail);
+        return;
+    }
+    send_message(dev, VIA_CAN, SP_MSG_CALIBRATED, dev->calib.req_seq, sp_calib_reply(&dev->calib, dev->payload));
+}
+
 static void raw_can_frame(sp_device *dev, const sp_can_frame *cf)
 {
     sp_stream_state *st = &dev->stream;
@@ -417,6 +433,10 @@ static void raw_can_frame(sp_device *dev, const sp_can_frame *cf)
     st->raw_mask = 0;
     st->received++;
     st->raw_sets++;
+    if (complete && dev->calib.collecting && dev->calib.raw_can) {
+        calib_raw_set(dev); /* a raw-CAN calibration window takes the set (docs/protocol.md 3.11) */
+        return;
+    }
     int rc = complete ? run_inference(dev, dev->payload) : SP_ERR_INPUT_NAN_LIKE;
     if (!complete) {
         st->dropped++;
