@@ -158,16 +158,19 @@ def _board(name: str | None):
 
 
 def _verify_after(args: argparse.Namespace, model_path: str | None) -> int:
-    """--verify URL: the device's model signature, then the verify command."""
+    """--verify URL: the device's model signature, then ``sparsepose verify`` (parsed by the real
+    parser, so that every verify option keeps its default)."""
+    from sparsepose.cli import build_parser
     from sparsepose.core.modelfile import load_model
 
-    from .cli import _cmd_verify, open_client
+    from .cli import open_client
 
     if not model_path:
         raise SparseposeError("--verify needs --model (the model the device must carry)")
     model = load_model(model_path)
-    vargs = argparse.Namespace(url=args.verify, can_interface=None, can_channel=None, can_bitrate=500000,
-                               can_tx_id=None, can_rx_id=None, timeout=args.timeout, retries=2)
+    argv = ["verify", args.verify, "--model", str(model_path), "--frames", str(args.frames),
+            "--timeout", str(args.timeout)] + (["--data", str(args.data)] if args.data else [])
+    vargs = build_parser().parse_args(argv)
     client = open_client(vargs)
     try:
         info = client.hello().to_json()
@@ -177,9 +180,7 @@ def _verify_after(args: argparse.Namespace, model_path: str | None) -> int:
         raise SparseposeError(f"the device at {args.verify} carries model {info['model_hash'][:16]}, not "
                               f"{model.content_hash[:16]} ({model_path})")
     print(f"device at {args.verify}: {info['build_target']}, model {info['model_hash'][:16]} (matches)")
-    vargs.model, vargs.data, vargs.frames = model_path, args.data, args.frames
-    vargs.tolerance_deg, vargs.json, vargs.junit, vargs.force = 5.0, False, None, False
-    return int(_cmd_verify(vargs))
+    return int(vargs.func(vargs) or 0)
 
 
 def cmd_flash(args: argparse.Namespace) -> int:
