@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -66,6 +67,10 @@ class StreamResult:
                 "restarts": self.restarts, "device_errors": self.device_errors, "device_stats": self.device_stats,
                 "mean_angle_deg": self.mean_angle_deg, "latency_ms_p50": self.latency_ms_p50,
                 "latency_ms_p99": self.latency_ms_p99, "link": self.counters.to_json()}
+
+
+#: ``on_pose(frame index, unit pose (23, 4), round trip s, the stream's result so far)``
+PoseHook = Callable[[int, np.ndarray, float, StreamResult], None]
 
 
 @dataclass
@@ -158,10 +163,13 @@ class RawCanFrames:
 
 def run_stream(client: DeviceClient, sensors_q14: np.ndarray, rate_hz: float, reference: np.ndarray | None = None,
                display: bool = False, reply_timeout: float = 1.0, raw: bool = False,
-               window: int = 2) -> StreamResult:
+               window: int = 2, on_pose: PoseHook | None = None) -> StreamResult:
     """Stream (N, n_sensors, 4) Q14 frames; ``reference`` (N, 23, 4) pelvis-relative poses for the error display.
 
-    ``raw``: raw CAN mode (CAN links only); ``window``: most frames in flight (>= 1).
+    ``raw``: raw CAN mode (CAN links only); ``window``: most frames in flight (>= 1). ``on_pose(index,
+    pose, rtt_s, result)`` is called in the stream's loop for every answered frame, after its unit
+    pose (23, 4) is stored in ``result.poses`` and counted: it must return at once (the live view
+    only puts the index into a latest-value slot), since the stream waits for it.
     """
     from sparsepose.core.quaternion import angle_between
 
@@ -221,6 +229,8 @@ def run_stream(client: DeviceClient, sensors_q14: np.ndarray, rate_hz: float, re
                 res.poses[r.index] = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
                 if reference is not None:
                     errs.append(float(np.rad2deg(np.mean(angle_between(res.poses[r.index], reference[r.index])))))
+                if on_pose is not None:
+                    on_pose(r.index, res.poses[r.index], rtt, res)
             for idx, due_at in list(pending.items()):
                 if now - due_at > reply_timeout:
                     del pending[idx]
