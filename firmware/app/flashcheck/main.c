@@ -12,7 +12,7 @@
 #include "flash_file.h"
 #include "sp_flash.h"
 
-#define MAX_BYTES 8192
+#define MAX_BYTES 5000 /* more than one 4 KB page */
 
 static int number(const char *s, uint32_t *out)
 {
