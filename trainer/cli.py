@@ -45,6 +45,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pelvis-inclination", action="store_true", help="add the pelvis inclination as an input")
     p.add_argument("--augment-heading-deg", type=cliargs.non_negative(180.0), default=0.0, metavar="X",
                    help="MLP: train with Gaussian heading noise of X degrees on the sensor inputs")
+    p.add_argument("--mix", action="append", default=[], metavar="FILE",
+                   help="mix this dataset's frames into training (all its subjects, whole trials up to 8000 "
+                        "frames; repeatable): e.g. another rig's recordings for mlp-mix")
     p.add_argument("--seed", type=cliargs.non_negative_int(), default=0)
     p.add_argument("--out", required=True, help="output model file (.spz)")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
@@ -144,8 +147,9 @@ def _train(args: argparse.Namespace) -> int:
         prototype_method=args.prototype_method, prototype_output=args.prototype_output, seed=args.seed,
         extra_meta={"data_file": str(args.data)},
     )
+    mix = [load(m) for m in args.mix]
     with TqdmProgress() as progress:
-        model = train(ds, config, opts, progress)
+        model = train(ds, config, opts, progress, mix=mix, mix_names=[str(m) for m in args.mix])
     save_model(model, out, overwrite=args.force)
     print(f"wrote {out}: {args.learner} for configuration {config.name}, "
           f"{model.meta['training_frames']} training frames, {model.meta['training_seconds']:.1f} s, "
