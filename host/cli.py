@@ -145,6 +145,15 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------------ stream
 def _cmd_stream(args: argparse.Namespace) -> int:
+    import contextlib
+
+    if args.model and not args.view:
+        raise SparseposeError("--model is shown beside the device by the view: add --view")
+    with contextlib.ExitStack() as closing:  # --view: the page closes however the stream ends
+        return _stream(args, closing)
+
+
+def _stream(args: argparse.Namespace, closing) -> int:
     import numpy as np
     from sparsepose.codegen import golden
 
@@ -162,9 +171,16 @@ def _cmd_stream(args: argparse.Namespace) -> int:
     tr = ds.trials[args.trial]
     stop = tr.stop if args.frames is None else min(tr.stop, tr.start + args.frames)
     world = np.asarray(ds.quat[tr.start:stop], dtype=np.float64)
+    view = None
+    if args.view:  # served before the device is touched: a port in use fails here
+        from .view.streamview import StreamView
+
+        view = closing.enter_context(StreamView.open(args, ds, len(world)))
     client = open_client(args)
     try:
         info = client.hello()
+        if view is not None:
+            view.connected(client.url, info, args.rate)
         idx = [ds_seg for ds_seg in info.sensor_segments]
         from sparsepose.core.body import SEGMENT_INDEX
 
@@ -178,7 +194,7 @@ def _cmd_stream(args: argparse.Namespace) -> int:
         print(f"streaming trial {args.trial} ({tr.name}, {len(world)} frames) at {args.rate} Hz to {client.url}",
               file=sys.stderr)
         res = run_stream(client, sensors, args.rate, reference=reference, display=not args.json, raw=args.raw,
-                         window=args.window)
+                         window=args.window, on_pose=None if view is None else view.on_pose)
     finally:
         client.close()
     if args.out:
@@ -189,8 +205,12 @@ def _cmd_stream(args: argparse.Namespace) -> int:
     print(json.dumps(report, indent=1) if args.json else
           f"sent {res.sent}, answered {res.answered}, late {res.late}, lost {res.lost}, restarts {res.restarts}; "
           f"mean error vs recording {res.mean_angle_deg:.2f} deg; latency p50 {res.latency_ms_p50:.2f} ms, "
-          f"p99 {res.latency_ms_p99:.2f} ms; device {res.device_stats}")
-    return 0 if res.lost == 0 and res.answered == res.sent else 1
+          f"p99 {res.latency_ms_p99:.2f} ms; device {res.device_stats}", flush=True)
+    status = 0 if res.lost == 0 and res.answered == res.sent else 1
+    if view is not None:
+        view.finished(res)
+        return view.linger(status)
+    return status
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -247,5 +267,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     st.add_argument("--raw", action="store_true", help="CAN links: raw streaming mode (docs/protocol.md 5.3)")
     st.add_argument("--window", type=cliargs.positive_int(1024), default=2, help="most frames in flight (default 2)")
+    st.add_argument("--view", action="store_true",
+                    help="watch the stream in the browser: device beside the truth (docs/view.md); the page "
+                         "stays up after the report until Ctrl-C")
+    st.add_argument("--model", help="with --view: also show this model's float and fake-quantised estimates "
+                                    "(the device must run it)")
+    from .view.cli import add_view_args
+
+    add_view_args(st)
     calibrate_cli.add_raw_args(st)
     st.set_defaults(func=_cmd_stream)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import io
 import os
+import re
 import shutil
 import signal
 import socket
@@ -235,3 +236,107 @@ def test_port_in_use(shared):
     assert res.returncode == 2, res.stderr
     assert f"error: port {port} on 127.0.0.1 is already in use" in res.stderr
     assert "Traceback" not in res.stderr
+
+
+# ---------------------------------------------------------------------------------- stream --view
+#: frames of the one trial streamed with --view: at 60 Hz long enough (12 s) for the page to load and
+#: two screenshots to be taken while the stream runs
+STREAM_FRAMES = 720
+
+
+def _long_trial(shared: Path) -> Path:
+    from sparsepose.core import toy
+    from sparsepose.core.dataset import save
+
+    path = shared / "toy-stream.spd"
+    if not path.exists():
+        save(toy.generate(subjects=1, frames_per_subject=2 * STREAM_FRAMES, rate=60.0, seed=5), path)
+    return path
+
+
+def _stream_cmd(url: str, data: Path, out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "sparsepose.cli", "stream", url, "--data", str(data), "--rate", "60", "--json",
+            "--out", str(out), *extra]
+
+
+def _view_url(proc: subprocess.Popen) -> str:
+    """The page's address from the ``view: URL ...`` line ``stream --view`` prints on stderr."""
+    assert proc.stderr is not None
+    seen = []
+    for line in proc.stderr:
+        seen.append(line)
+        if line.startswith("view: http://"):
+            return line.split()[1]
+    raise AssertionError(f"no view URL from sparsepose stream --view: {''.join(seen)}")
+
+
+def test_stream_view(browser, shared, device):
+    from sparsepose.host import emulator
+
+    data, model = _long_trial(shared), L.tiny_model(shared, "mlp")
+    plain_dev = emulator.start_device(L.built_device(model, "host", shared), "host", "serial")
+    plain_out, view_out = shared / "stream-plain.npz", shared / "stream-view.npz"
+    try:  # the same stream without the view, at the same time on a second device of the same build
+        plain = subprocess.Popen(_stream_cmd(plain_dev.url, data, plain_out, "--force"),
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        viewed = subprocess.Popen(_stream_cmd(device.url, data, view_out, "--force", "--view", "--port", "0",
+                                              "--model", str(model)),
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            t0 = time.monotonic()
+            _open(browser, _view_url(viewed))
+            t1 = time.monotonic()
+            _wait_text(browser, "streaming to")
+            a = _scene(browser)
+            t2 = time.monotonic()
+            body = browser.execute_script("return document.body.innerText")
+            assert "streaming to" in body, (f"the stream ended before the first screenshot (page {t1 - t0:.1f} s, "
+                                            f"screenshot {t2 - t1:.1f} s); make STREAM_FRAMES larger")
+            background = a[0, 0]
+            assert int(np.count_nonzero(np.abs(a - background).max(axis=-1) > 0.1)) > 2000, "blank 3-D view"
+            time.sleep(0.5)
+            b = _scene(browser)  # the stream may just have ended: then b shows its last frame
+            assert _changed(a, b) > 200, "the skeletons did not move between two screenshots while streaming"
+            rate = re.search(r"rate ([0-9.]+) Hz \(target 60 Hz\)", body)
+            assert rate and 40.0 < float(rate.group(1)) < 80.0, body  # the stream's answered rate, not the view's
+            for figure in ("latency p50", "dropped for view", "device (cm)", "float (cm)"):
+                assert figure in body, figure
+            body = _wait_text(browser, "stream finished", timeout=30)
+            assert f"sent {STREAM_FRAMES}, answered {STREAM_FRAMES}" in body, body
+            errors = _console_errors(browser)
+        finally:
+            browser.get("about:blank")
+            viewed.send_signal(signal.SIGTERM)
+            v_out, v_err = viewed.communicate(timeout=30)
+            p_out, p_err = plain.communicate(timeout=30)
+    finally:
+        plain_dev.stop()
+    assert errors == [], errors
+    assert viewed.returncode == 0 and "Traceback" not in v_err, v_err
+    assert plain.returncode == 0, p_err
+    import json
+
+    with_view, without = json.loads(v_out), json.loads(p_out)
+    for key in ("sent", "answered", "lost", "restarts", "device_errors"):
+        assert with_view[key] == without[key], (key, with_view, without)
+    assert with_view["answered"] == STREAM_FRAMES and with_view["device_stats"]["dropped"] == 0
+    a_npz, b_npz = np.load(view_out), np.load(plain_out)
+    assert np.array_equal(a_npz["poses"], b_npz["poses"], equal_nan=True)
+    assert np.array_equal(a_npz["reference"], b_npz["reference"])
+
+
+def test_stream_view_port_in_use(shared, device):
+    data = L.tiny_dataset(shared)
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        res = subprocess.run(_stream_cmd(device.url, data, shared / "unused.npz", "--view", "--port", str(port)),
+                             capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2, res.stderr
+    assert f"error: port {port} on 127.0.0.1 is already in use" in res.stderr
+    assert "streaming trial" not in res.stderr and res.stdout == "", "the stream started before the port check"
+    assert not (shared / "unused.npz").exists() and "Traceback" not in res.stderr
+    res = subprocess.run(_stream_cmd(device.url, data, shared / "unused.npz", "--model", "m.spz"),
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "error: --model is shown beside the device by the view" in res.stderr

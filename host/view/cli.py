@@ -29,6 +29,12 @@ def add_view_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-fps", type=float, default=60.0, help="view updates per second at most (default 60)")
 
 
+def check_view_args(args: argparse.Namespace) -> None:
+    """Refuse bad values of the options :func:`add_view_args` adds (the port is checked when it is bound)."""
+    if not args.max_fps > 0:
+        raise SparseposeError(f"--max-fps {args.max_fps:g} must be > 0")
+
+
 def _link_args(p: argparse.ArgumentParser) -> None:
     from ..cli import _int_id
 
@@ -85,8 +91,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
     if args.frames is not None and args.frames < 1:
         raise SparseposeError("--frames must be at least 1")
-    if args.max_fps <= 0:
-        raise SparseposeError("--max-fps must be > 0")
+    check_view_args(args)
     if args.url is None and (args.can_interface or args.can_channel):
         args.url = ""  # the CAN flags name the device
     rec = load_recording(args.data, args.trial, args.frames)

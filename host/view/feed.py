@@ -47,6 +47,24 @@ class LinkMonitor:
             self._rtt.append(rtt_s)
             self._at.append(time.monotonic())
 
+    def on_stream_answer(self, rtt_s: float, counts: dict[str, int]) -> None:
+        """One answer of ``sparsepose stream`` (host/stream.py): its round trip and the stream's own counters.
+
+        The stream counts sent/answered/late/lost itself; the monitor takes them as they are so the page
+        shows exactly the figures the stream reports, and adds the round trip to the percentiles and rate.
+        """
+        with self._lock:
+            self._rtt.append(rtt_s)
+            self._at.append(time.monotonic())
+            for k, v in counts.items():
+                setattr(self, k, v)
+
+    def set_counts(self, **counts: int) -> None:
+        """Set named counters to the values given (a stream's final figures)."""
+        with self._lock:
+            for k, v in counts.items():
+                setattr(self, k, v)
+
     def add(self, **counts: int) -> None:
         """Add to named counters (lost, restarts, device_errors, passes, crc_errors)."""
         with self._lock:

@@ -35,6 +35,16 @@ def sensor_inputs(world: np.ndarray, info: P.DeviceInfo) -> np.ndarray:
     return quantize_q14(s / np.maximum(np.linalg.norm(s, axis=-1, keepdims=True), 1e-12)).astype(np.int16)
 
 
+def check_device_model(model, info: P.DeviceInfo, url: str) -> None:
+    """Refuse a device whose INFO signature differs from the model file shown beside it."""
+    from ..verify import signature_mismatch
+
+    diffs = signature_mismatch(model, info)
+    if diffs:
+        raise SparseposeError(f"the device at {url} runs another model than "
+                              f"{model.meta.get('path', 'the model file')}: " + "; ".join(diffs))
+
+
 class DeviceStreamer(threading.Thread):
     def __init__(self, connect: Callable[[], DeviceClient], world: np.ndarray, rate_hz: float, feed: DeviceFeed,
                  model=None, loop: bool = True, reply_timeout: float = 1.0) -> None:
@@ -71,13 +81,7 @@ class DeviceStreamer(threading.Thread):
         self.client = client = self._connect()
         info = client.hello()
         if self._model is not None:
-            from ..verify import signature_mismatch
-
-            diffs = signature_mismatch(self._model, info)
-            if diffs:
-                raise SparseposeError(
-                    f"the device at {client.url} runs another model than "
-                    f"{self._model.meta.get('path', 'the model file')}: " + "; ".join(diffs))
+            check_device_model(self._model, info, client.url)
         sensors = sensor_inputs(self._world, info)
         self.feed.set_status(f"streaming to {client.url} at {self._rate} Hz ({info.build_target}, "
                              f"model {info.model_hash[:12]}…)")

@@ -61,7 +61,11 @@ def load_recording(path: str | Path, trial: int, max_frames: int | None = None) 
     """Trial ``trial`` of the dataset at ``path`` (a clear error for a bad file or trial index)."""
     from sparsepose.core.dataset import load
 
-    ds = load(path)
+    return recording_of(load(path), path, trial, max_frames)
+
+
+def recording_of(ds, path: str | Path, trial: int, max_frames: int | None = None) -> Recording:
+    """Trial ``trial`` (its first ``max_frames`` frames) of the loaded dataset ``ds`` read from ``path``."""
     if not ds.trials:
         raise SparseposeError(f"{path} has no trials")
     if not 0 <= trial < len(ds.trials):
