@@ -6,6 +6,9 @@ wrong device gives a :class:`SparseposeError` naming the link and what was asked
 
 from __future__ import annotations
 
+import signal
+import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -27,6 +30,8 @@ _DAMAGED = {P.ErrorCode.BAD_CRC, P.ErrorCode.BAD_FRAME, P.ErrorCode.OVERRUN, P.E
 #: the request, so a resend does not use up a try (its deadline stays); the bound stops a flood of
 #: garbage turning into a flood of requests (docs/protocol.md 4)
 RESENDS_PER_TRY = 2
+#: the answer of an idle device to STREAM_STOP: a state, not a failure
+_IDLE = frozenset({P.ErrorCode.NOT_STREAMING})
 
 
 class DeviceRejected(SparseposeError):
@@ -35,6 +40,44 @@ class DeviceRejected(SparseposeError):
     def __init__(self, url: str, error: P.DeviceError) -> None:
         super().__init__(f"device at {url} answered ERROR {error.describe()}")
         self.error = error
+
+
+class DeviceBusy(DeviceRejected):
+    """ERROR BUSY: the device is streaming (docs/protocol.md 3.9), so it answers no INFER.
+
+    A stream left running by a client that was killed looks like this; it must never be taken for
+    a wrong answer (a verify that compares the zeros of unanswered requests reports a false model
+    mismatch).
+    """
+
+    def __init__(self, url: str, error: P.DeviceError) -> None:
+        super().__init__(url, error)
+        self.args = (f"device at {url} is busy streaming (it answered ERROR {error.describe()}): another "
+                     f"client's stream is running, or was left running by a client that was killed; end "
+                     f"that client, or run `sparsepose verify`, which stops a stream left running",)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM turned into an exception, so that the same clean path as Ctrl-C runs (``finally``)."""
+
+    exit_status = 128 + signal.SIGTERM
+
+
+def sigterm_raises() -> Callable[[], None]:
+    """From now on SIGTERM raises :class:`Terminated` (a ``KeyboardInterrupt``); returns the undo.
+
+    Python's default SIGTERM action ends the process at once, skipping every ``finally``: a device
+    stream would be left running. Outside the main thread signals cannot be handled; there this does
+    nothing (and the undo neither).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def _raise(signum: int, frame: object) -> None:
+        raise Terminated("terminated (SIGTERM)")
+
+    previous = signal.signal(signal.SIGTERM, _raise)
+    return lambda: signal.signal(signal.SIGTERM, previous)
 
 
 @dataclass
@@ -107,8 +150,12 @@ class DeviceClient:
 
     # -- core ------------------------------------------------------------------------------
     def request(self, msg_type: P.MsgType, payload: bytes = b"", timeout: float | None = None,
-                retries: int | None = None) -> P.Frame:
-        """Send a request and return its reply frame (raises DeviceRejected on an ERROR reply)."""
+                retries: int | None = None, answers: frozenset[int] = frozenset()) -> P.Frame:
+        """Send a request and return its reply frame (raises DeviceRejected on an ERROR reply).
+
+        ``answers``: error codes that are an answer here, not a device error (NOT_STREAMING to a
+        STREAM_STOP that probes the state): raised as DeviceRejected all the same, but not counted.
+        """
         timeout = self.timeout if timeout is None else timeout
         retries = self.retries if retries is None else retries
         seq = self.next_seq()
@@ -146,7 +193,12 @@ class DeviceClient:
                     if item.type == P.MsgType.ERROR:
                         err = self._error_of(item, msg_type)
                         if item.seq == seq and seq != P.SEQ_UNSOLICITED:
+                            if err.code in answers:
+                                self.counters.answered += 1
+                                raise DeviceRejected(self.url, err)
                             self.counters.note_device_error(err.code)
+                            if err.code == P.ErrorCode.BUSY:
+                                raise DeviceBusy(self.url, err)
                             raise DeviceRejected(self.url, err)
                         if item.seq == P.SEQ_UNSOLICITED and err.code in _DAMAGED:
                             self.counters.damaged_reports += 1
@@ -236,8 +288,46 @@ class DeviceClient:
         if frame.payload != P.pack_stream_start(rate_hz, raw_can):
             raise SparseposeError(f"device at {self.url} acknowledged another stream than it was asked for")
 
-    def stream_stop(self) -> dict[str, int]:
-        return self._decode(self.request(P.MsgType.STREAM_STOP), P.unpack_stream_stats, "STREAM_STATS")
+    def stream_stop(self, timeout: float | None = None, retries: int | None = None,
+                    answers: frozenset[int] = frozenset()) -> dict[str, int]:
+        frame = self.request(P.MsgType.STREAM_STOP, timeout=timeout, retries=retries, answers=answers)
+        return self._decode(frame, P.unpack_stream_stats, "STREAM_STATS")
+
+    def stop_stream_bounded(self) -> str | None:
+        """Stop a stream after an exception or a signal, in bounded time; None, or why it failed.
+
+        One STREAM_STOP with at most two tries of ``min(timeout, 0.5)`` s: a dead link must not
+        hang the exit (at most about 1 s here). Never raises a :class:`SparseposeError`: the
+        exception that ended the stream is the one to report.
+        """
+        try:
+            self.stream_stop(timeout=min(self.timeout, 0.5), retries=1, answers=_IDLE)
+        except DeviceRejected as exc:
+            if exc.error.code != P.ErrorCode.NOT_STREAMING:  # NOT_STREAMING: already stopped (reset)
+                return str(exc)
+        except SparseposeError as exc:
+            return str(exc)
+        return None
+
+    def ensure_idle(self, note: Callable[[str], None] | None = None) -> dict[str, int] | None:
+        """Leave the device idle: stop a stream it is running, and say so; its STREAM_STATS or None.
+
+        STREAM_STOP is the state probe of the protocol (docs/protocol.md 3.6): a running stream (either
+        mode, raw CAN included) answers STREAM_STATS and is stopped, an idle device ERROR
+        NOT_STREAMING. ``note`` (default: a line on stderr) hears about a stopped stream, so that a
+        command never silently ends what another client started.
+        """
+        try:
+            stats = self.stream_stop(answers=_IDLE)
+        except DeviceRejected as exc:
+            if exc.error.code == P.ErrorCode.NOT_STREAMING:
+                return None
+            raise
+        say = note or (lambda text: print(text, file=sys.stderr, flush=True))
+        say(f"note: the device at {self.url} was streaming (a stream left running by another or a killed "
+            f"client: {stats.get('received', 0)} frames received, last index {stats.get('last_index', 0)}); "
+            f"stopped that stream first")
+        return stats
 
     def reset(self) -> int:
         frame = self.request(P.MsgType.RESET)

@@ -22,7 +22,7 @@ import numpy as np
 from sparsepose.core.errors import SparseposeError
 
 from . import protocol as P
-from .client import DeviceClient, LinkCounters
+from .client import DeviceClient, LinkCounters, sigterm_raises
 from .transports.base import LinkClosed
 
 
@@ -185,7 +185,6 @@ def run_stream(client: DeviceClient, sensors_q14: np.ndarray, rate_hz: float, re
     res = StreamResult(poses=np.full((n, 23, 4), np.nan))
     cnt = res.counters
     link: IsotpFrames | RawCanFrames = RawCanFrames(client.transport) if raw else IsotpFrames(client, cnt)
-    client.stream_start(rate, raw_can=raw)
     period = 1.0 / rate
     pending: dict[int, float] = {}  # frame index -> scheduled time
     rtts: list[float] = []
@@ -193,7 +192,10 @@ def run_stream(client: DeviceClient, sensors_q14: np.ndarray, rate_hz: float, re
     t0 = time.perf_counter()
     last_print = 0.0
     i = 0
+    undo_sigterm = sigterm_raises()  # SIGTERM takes the Ctrl-C path below: the device is left idle
     try:
+        client.stream_start(rate, raw_can=raw)
+        t0 = time.perf_counter()  # the schedule starts once the device streams
         while i < n or pending:
             now = time.perf_counter()
             due = t0 + i * period
@@ -240,8 +242,17 @@ def run_stream(client: DeviceClient, sensors_q14: np.ndarray, rate_hz: float, re
                 e = f", error {np.mean(errs[-50:]):6.2f} deg" if errs else ""
                 print(f"\rframe {i}/{n}: answered {cnt.answered}, late {cnt.late}, lost {cnt.timeouts}{e}   ",
                       end="", file=sys.stderr, flush=True)
-    except LinkClosed as exc:
-        raise SparseposeError(f"link to {client.url} closed during the stream at frame {i}: {exc}") from exc
+    except BaseException as exc:  # an error, Ctrl-C or SIGTERM: stop the device's stream, bounded, then go on
+        if display:
+            print(file=sys.stderr)
+        why = client.stop_stream_bounded()
+        if why:
+            print(f"note: the stream on the device may still be running: {why}", file=sys.stderr)
+        if isinstance(exc, LinkClosed):
+            raise SparseposeError(f"link to {client.url} closed during the stream at frame {i}: {exc}") from exc
+        raise
+    finally:
+        undo_sigterm()
     if display:
         print(file=sys.stderr)
     try:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import time
 import xml.etree.ElementTree as ET
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from sparsepose.core.errors import SparseposeError
 from sparsepose.core.quantisation import Q_ONE
 
 from . import protocol as P
-from .client import DeviceClient, DeviceRejected
+from .client import DeviceBusy, DeviceClient, DeviceRejected
 
 DEFAULT_TOLERANCE_DEG = 5.0
 
@@ -74,6 +75,13 @@ def load_check_frames(model, data: str | None, frames: int, seed: int = 0) -> Ch
                       f"generated movement (toy generator, seed {1000 + seed}, {len(pick)} frames)")
 
 
+def _code_name(code: int) -> str:
+    try:
+        return P.ErrorCode(code).name
+    except ValueError:
+        return f"code {code}"
+
+
 def _pct(x: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(x) * 1e3, q)) if x else float("nan")
 
@@ -96,6 +104,9 @@ def verify(client: DeviceClient, model, frames: CheckFrames, tolerance_deg: floa
             f"the device at {client.url} runs another model than {model.meta.get('path', 'the model file')}: "
             + "; ".join(diffs) + " — flash/start the device with this model"
         )
+    # A stream left running (a killed `sparsepose stream`) makes every INFER an ERROR BUSY: stop it
+    # first and say so, rather than compare unanswered frames with the golden model.
+    client.ensure_idle()
     im = golden.integer_model(model)
     if prepare is None:
         sensors = golden.sensors_from_world(im, frames.world)
@@ -116,6 +127,8 @@ def verify(client: DeviceClient, model, frames: CheckFrames, tolerance_deg: floa
     rtt, cycles = [], []
     failures: list[str] = []
     device_errors = 0
+    answered = np.zeros(n, dtype=bool)  # frames the device answered with a pose
+    rejected: list[tuple[int, DeviceRejected]] = []
     it = range(n)
     if progress:
         from tqdm import tqdm
@@ -126,26 +139,35 @@ def verify(client: DeviceClient, model, frames: CheckFrames, tolerance_deg: floa
         t0 = time.perf_counter()
         try:
             pose = client.infer(sensors[i])
+        except DeviceBusy as exc:  # another client started a stream during the check
+            raise SparseposeError(f"{exc} (at test frame {i} of {n}, after {i} answered; nothing was "
+                                  "compared)") from exc
         except DeviceRejected as exc:
             device_errors += 1
-            failures.append(f"frame {i}: {exc}")
-            device[i] = 0
+            rejected.append((i, exc))
             continue
         rtt.append(time.perf_counter() - t0)
         device[i] = pose.pose
+        answered[i] = True
         cycles.append(pose.cycles)
     elapsed = time.perf_counter() - t_start
 
-    mismatch = np.any(device != expected, axis=(1, 2))
-    bit_exact = not bool(np.any(mismatch))
+    if rejected:  # the cause is the device's error replies: never counted as pose mismatches
+        codes = Counter(_code_name(exc.error.code) for _, exc in rejected)
+        failures.append(f"{len(rejected)} of {n} INFER requests got an ERROR reply ("
+                        + ", ".join(f"{k} x{v}" for k, v in sorted(codes.items()))
+                        + f"; first: frame {rejected[0][0]}: {rejected[0][1]}); those frames were not compared")
+    # Compared: the answered frames only. Nothing answered proves nothing: not bit-exact, NaN angles.
+    mismatch = np.any(device != expected, axis=(1, 2)) & answered
+    bit_exact = bool(answered.any()) and not bool(np.any(mismatch))
     dq = device.astype(np.float64) / Q_ONE
     dq /= np.maximum(np.linalg.norm(dq, axis=-1, keepdims=True), 1e-12)
-    ang = np.rad2deg(angle_between(dq, floats))
-    pos_dev = joint_positions(dq, offsets)
-    pos_flt = joint_positions(floats, offsets)
-    delta_cm = float(np.mean(np.linalg.norm(pos_dev - pos_flt, axis=-1)) * 100.0)
-    max_ang = float(np.max(ang))
-    if not bit_exact:
+    ang = np.rad2deg(angle_between(dq, floats))[answered]
+    pos_dev = joint_positions(dq, offsets)[answered]
+    pos_flt = joint_positions(floats, offsets)[answered]
+    delta_cm = float(np.mean(np.linalg.norm(pos_dev - pos_flt, axis=-1)) * 100.0) if len(ang) else float("nan")
+    max_ang = float(np.max(ang)) if len(ang) else float("nan")
+    if np.any(mismatch):
         first = int(np.flatnonzero(mismatch)[0])
         failures.append(f"{int(mismatch.sum())} of {n} frames differ from the golden integer model (first: {first})")
     if not max_ang <= tolerance_deg:  # fail closed: a NaN angle is a failure, never a pass
@@ -161,7 +183,7 @@ def verify(client: DeviceClient, model, frames: CheckFrames, tolerance_deg: floa
         "frames": int(n),
         "skipped_invalid_frames": int(len(frames.world) - n),
         "max_quat_angle_deg": max_ang,
-        "mean_quat_angle_deg": float(np.mean(ang)),
+        "mean_quat_angle_deg": float(np.mean(ang)) if len(ang) else float("nan"),
         "joint_position_delta_cm": delta_cm,
         "tolerance_deg": float(tolerance_deg),
         "latency_ms": {"p50": _pct(rtt, 50), "p99": _pct(rtt, 99), "max": _pct(rtt, 100)},

@@ -53,9 +53,10 @@ def main(argv: list[str] | None = None) -> int:
     except SparseposeError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        # Ctrl-C: 130; SIGTERM turned into this exception for a clean exit (host.client.Terminated): 143
+        print("terminated" if getattr(exc, "exit_status", 130) != 130 else "interrupted", file=sys.stderr)
+        return int(getattr(exc, "exit_status", 130))
     except BrokenPipeError:
         # The reader went away (`sparsepose data info F | head`): stop quietly, like other tools.
         devnull = os.open(os.devnull, os.O_WRONLY)
