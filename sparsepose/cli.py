@@ -43,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
-        # Inside the try: renamed options and checked value types (sparsepose.cliopts) raise
+        # Inside the try: renamed options (sparsepose.cliopts) and value types (core.cliargs) raise
         # SparseposeError while the command line is parsed.
         args = parser.parse_args(argv)
         if not hasattr(args, "func"):

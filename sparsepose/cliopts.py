@@ -1,16 +1,16 @@
-"""argparse pieces the command modules share: renamed options, deprecated aliases, checked value types.
+"""Option *spellings* the command modules share: renamed options, deprecated aliases, options of a
+sibling command that this one does not take.
 
-Everything here answers bad input by raising :class:`SparseposeError`, which ``sparsepose.cli.main``
-prints as one ``error: ...`` line with exit status 2 (argparse's own messages are a usage block
-and a generic "invalid value"; these name the option, the value and what would be right).
+Each answers its spelling by raising :class:`SparseposeError`, which ``sparsepose.cli.main`` prints
+as one ``error: ...`` line with exit status 2, naming the option and what to use instead. Value
+*types* (numbers, ranges, lists) live in one place, :mod:`sparsepose.core.cliargs`.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 from sparsepose.core.errors import SparseposeError
 
@@ -69,82 +69,6 @@ class _Deprecated(argparse.Action):
 def deprecated_alias(parser: argparse.ArgumentParser, old: str, new: str, dest: str, **kwargs: object) -> None:
     """Accept ``old`` as ``new`` (same ``dest`` and ``kwargs``, e.g. choices) with a one-line warning."""
     parser.add_argument(old, action=_Deprecated, new=new, dest=dest, **kwargs)  # type: ignore[arg-type]
-
-
-def positive_int(flag: str) -> Callable[[str], int]:
-    """An argparse type: an integer >= 1."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise SparseposeError(f"{flag} {text!r}: expected an integer") from None
-        if value < 1:
-            raise SparseposeError(f"{flag} must be at least 1, not {value}")
-        return value
-
-    return parse
-
-
-def _float(flag: str, text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise SparseposeError(f"{flag} {text!r}: expected a number") from None
-    if not math.isfinite(value):  # inf noise or an infinite cap is as meaningless as NaN
-        raise SparseposeError(f"{flag}: must be a finite number, not {text}")
-    return value
-
-
-def positive_float(flag: str) -> Callable[[str], float]:
-    """An argparse type: a number > 0 (``nan`` is not)."""
-
-    def parse(text: str) -> float:
-        value = _float(flag, text)
-        if not value > 0:
-            raise SparseposeError(f"{flag} must be positive, not {text}")
-        return value
-
-    return parse
-
-
-def non_negative_float(flag: str) -> Callable[[str], float]:
-    """An argparse type: a number >= 0 (``nan`` is not)."""
-
-    def parse(text: str) -> float:
-        value = _float(flag, text)
-        if not value >= 0:
-            raise SparseposeError(f"{flag} must not be negative, not {text}")
-        return value
-
-    return parse
-
-
-def name_list(flag: str) -> Callable[[str], tuple[str, ...]]:
-    """An argparse type: comma-separated names, blanks dropped, at least one."""
-
-    def parse(text: str) -> tuple[str, ...]:
-        names = tuple(x.strip() for x in text.split(",") if x.strip())
-        if not names:
-            raise SparseposeError(f"{flag} {text!r}: give at least one name, separated by commas")
-        return names
-
-    return parse
-
-
-def size_list(flag: str, example: str = "250,100") -> Callable[[str], tuple[int, ...]]:
-    """An argparse type: comma-separated positive integers (layer sizes)."""
-
-    def parse(text: str) -> tuple[int, ...]:
-        try:
-            sizes = tuple(int(x) for x in text.split(",") if x.strip())
-        except ValueError:
-            sizes = ()
-        if not sizes or min(sizes) < 1:
-            raise SparseposeError(f"{flag} {text!r}: give positive integers separated by commas, e.g. {example}")
-        return sizes
-
-    return parse
 
 
 def joined(values: Sequence[str]) -> str:

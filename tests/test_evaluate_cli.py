@@ -150,8 +150,8 @@ NEW_AUG = "was renamed: use --augment-heading-deg"
         (["eval", "m.spz", "--noise-heading", "3"], "error: --noise-heading was renamed: use --noise-heading-deg"),
         (["experiment", "cost", "--max-folds", "2"], "error: --max-folds does not apply to the cost experiment"),
         (["experiment", "timeline", "--configs", "A"], "error: --configs does not apply to the timeline experiment"),
-        (["experiment", "subjects", "--max-folds", "0"], "error: --max-folds must be at least 1, not 0"),
-        (["experiment", "beyond", "--augment-heading-deg", "-1"], "error: --augment-heading-deg must not be negative"),
+        (["experiment", "subjects", "--max-folds", "0"], "error: --max-folds: must be ≥ 1, not 0"),
+        (["experiment", "beyond", "--augment-heading-deg", "-1"], "error: --augment-heading-deg: must be ≥ 0, not -1"),
     ],
 )
 def test_old_and_misplaced_options_are_named(args: list[str], message: str, tmp_path: Path,

@@ -30,6 +30,11 @@ from sparsepose.core.errors import SparseposeError
         (cliargs.positive_int(), "1e3", "must be an integer"),
         (cliargs.non_negative_int(10), "11", "must be ≤ 10, not 11"),
         (cliargs.non_negative_int(), "9" * 5000, "must be an integer"),
+        (cliargs.name_list(), " , ", "give at least one name, separated by commas, not ' , '"),
+        (cliargs.size_list(), "250,0", "must be ≥ 1, not 0 in '250,0'"),
+        (cliargs.size_list(), "250,1e2", "must be an integer, not '1e2'"),
+        (cliargs.size_list(), "2000000", "must be ≤ 1000000"),
+        (cliargs.size_list(), ",", "give sizes separated by commas"),
     ],
 )
 def test_factories_refuse(factory, text, expect):
@@ -42,6 +47,8 @@ def test_factories_accept():
     assert cliargs.probability()("1") == 1.0
     assert cliargs.non_negative_int()(" 0 ") == 0
     assert cliargs.integer(-5, 5)("-5") == -5
+    assert cliargs.name_list()(" mlp, ,nns") == ("mlp", "nns")
+    assert cliargs.size_list()("250, 100") == (250, 100)
 
 
 _NUMBERS = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.integers().map(str),
@@ -105,6 +112,14 @@ def test_parser_value_errors_are_sparsepose_errors():
         ["eval", "never.spz", "--data", "never.spd", "--max-frames", "0"],
         ["experiment", "cost", "--data", "never.spd", "--out", "never", "--seed", "-1"],
         ["experiment", "cost", "--data", "never.spd", "--out", "never", "--qat-epochs", "-2"],
+        # the options that had their own types in sparsepose.cliopts, now cliargs' like every other
+        ["experiment", "subjects", "--data", "never.spd", "--out", "never", "--max-folds", "0"],
+        ["experiment", "beyond", "--data", "never.spd", "--out", "never", "--augment-heading-deg", "-1"],
+        ["experiment", "cost", "--data", "never.spd", "--out", "never", "--hidden", "250,0"],
+        ["experiment", "cost", "--data", "never.spd", "--out", "never", "--max-rate", "nan"],
+        ["experiment", "cost", "--data", "never.spd", "--out", "never", "--max-seconds", "inf"],
+        ["experiment", "cost", "--data", "never.spd", "--out", "never", "--epochs", "0"],
+        ["experiment", "cost", "--data", "never.spd", "--out", "never", "--k", "1.5"],
         ["train", "--data", "never.spd", "--config", "D", "--out", "m.spz", "--augment-heading-deg", "nan"],
         ["train", "--data", "never.spd", "--config", "D", "--out", "m.spz", "--max-seconds", "-1"],
         ["train", "--data", "never.spd", "--config", "D", "--out", "m.spz", "--prototypes", "0"],

@@ -11,7 +11,11 @@ stated here:
 * :func:`real` — a finite float within optional bounds ``lo ≤ x ≤ hi`` (or strict ``lo < x``);
   :func:`positive`, :func:`non_negative`, :func:`probability` are the common cases;
 * :func:`integer` — an integer (``3``, not ``3.5`` or ``1e3``) within optional bounds;
-  :func:`positive_int`, :func:`non_negative_int`.
+  :func:`positive_int`, :func:`non_negative_int`;
+* :func:`name_list`, :func:`size_list` — comma-separated names, and positive integers (layer sizes).
+
+This is the only home of option *value types*; ``sparsepose.cliopts`` has the option *spellings*
+(renamed, deprecated, not-here).
 
 :class:`Parser` turns argparse's own value errors into the same :class:`SparseposeError` (printed
 as ``error: ...``, exit status 2); the ``sparsepose`` entry point uses it for every subcommand.
@@ -106,3 +110,39 @@ def positive_int(hi: int | None = None) -> Callable[[str], int]:
 def non_negative_int(hi: int | None = None) -> Callable[[str], int]:
     """An integer ``≥ 0`` (and ``≤ hi``): seeds, indices, offsets."""
     return integer(0, hi)
+
+
+def name_list() -> Callable[[str], tuple[str, ...]]:
+    """Comma-separated names, blanks dropped, at least one (``--learners mlp,nns``, ``--configs A,D``)."""
+
+    def parse(text: str) -> tuple[str, ...]:
+        names = tuple(x.strip() for x in text.split(",") if x.strip())
+        if not names:
+            raise argparse.ArgumentTypeError(f"give at least one name, separated by commas, not {text!r}")
+        return names
+
+    parse.__name__ = "names"
+    return parse
+
+
+def size_list(hi: int = 1_000_000, example: str = "250,100") -> Callable[[str], tuple[int, ...]]:
+    """Comma-separated integers in ``1..hi`` (MLP layer sizes): ``--hidden 250,100``.
+
+    Each entry through :func:`integer`, so ``1e3`` or ``2.5`` is refused like anywhere else; the
+    bound keeps a typo (``--hidden 2500000``) from allocating gigabytes of weights.
+    """
+    one = integer(1, hi)
+
+    def parse(text: str) -> tuple[int, ...]:
+        parts = [x for x in text.split(",") if x.strip()]
+        try:
+            sizes = tuple(one(x) for x in parts)
+        except argparse.ArgumentTypeError as exc:
+            raise argparse.ArgumentTypeError(f"{exc} in {text!r} (give sizes separated by commas, e.g. "
+                                             f"{example})") from None
+        if not sizes:
+            raise argparse.ArgumentTypeError(f"give sizes separated by commas, e.g. {example}, not {text!r}")
+        return sizes
+
+    parse.__name__ = "sizes"
+    return parse

@@ -7,15 +7,7 @@ import json
 import shlex
 import sys
 
-from sparsepose.cliopts import (
-    name_list,
-    non_negative_float,
-    not_here,
-    positive_float,
-    positive_int,
-    renamed,
-    size_list,
-)
+from sparsepose.cliopts import not_here, renamed
 from sparsepose.core import cliargs
 from sparsepose.core.errors import SparseposeError
 
@@ -31,7 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", default=None,
                    help="refuse a model trained for another sensor configuration than this (A..F or a list)")
     p.add_argument("--max-frames", type=cliargs.positive_int(), default=None, help="evaluate at most this many frames")
-    p.add_argument("--noise-heading-deg", type=non_negative_float("--noise-heading-deg"), default=0.0, metavar="X",
+    p.add_argument("--noise-heading-deg", type=cliargs.non_negative(), default=0.0, metavar="X",
                    help="Gaussian heading noise of X degrees on the test inputs")
     renamed(p, "--noise-heading", "--noise-heading-deg")
     p.add_argument("--smooth", action="store_true", help="apply the causal output smoother (≤ 1 frame latency)")
@@ -135,22 +127,22 @@ def _register_experiment(sub: argparse._SubParsersAction) -> None:
     common.add_argument("--quick", action="store_true", help="small and fast (CI): 2 folds, few epochs, small k")
     common.add_argument("--force", action="store_true", help="write into a non-empty output folder")
     common.add_argument("--config", default=None, help="sensor configuration A..F or a segment list (default D)")
-    common.add_argument("--learners", type=name_list("--learners"), default=None,
+    common.add_argument("--learners", type=cliargs.name_list(), default=None,
                         help="comma-separated: mlp,nns (default both)")  # fmt: skip
-    common.add_argument("--epochs", type=positive_int("--epochs"), default=None,
+    common.add_argument("--epochs", type=cliargs.positive_int(), default=None,
                         help="MLP maximum epochs (early stopping still applies)")  # fmt: skip
     common.add_argument("--qat-epochs", type=cliargs.non_negative_int(), default=None,
                         help="MLP quantisation-aware fine-tuning epochs")
-    common.add_argument("--hidden", type=size_list("--hidden"), default=None,
+    common.add_argument("--hidden", type=cliargs.size_list(), default=None,
                         help="MLP hidden layer sizes, e.g. 250,100")  # fmt: skip
-    common.add_argument("--k", type=positive_int("--k"), default=None, help="NNS neighbours")
-    common.add_argument("--max-train-frames", type=positive_int("--max-train-frames"), default=None,
+    common.add_argument("--k", type=cliargs.positive_int(), default=None, help="NNS neighbours")
+    common.add_argument("--max-train-frames", type=cliargs.positive_int(), default=None,
                         help="thin each fold's training frames to this")  # fmt: skip
-    common.add_argument("--max-seconds", type=positive_float("--max-seconds"), default=None,
+    common.add_argument("--max-seconds", type=cliargs.positive(), default=None,
                         help="cap each MLP half's training at this many seconds (early stopping still applies)")
-    common.add_argument("--max-test-frames", type=positive_int("--max-test-frames"), default=None,
+    common.add_argument("--max-test-frames", type=cliargs.positive_int(), default=None,
                         help="cap each fold's test frames")  # fmt: skip
-    common.add_argument("--max-rate", type=positive_float("--max-rate"), default=30.0,
+    common.add_argument("--max-rate", type=cliargs.positive(), default=30.0,
                         help="downsample the dataset by an integer factor to at most this rate in Hz (default 30)")
     common.add_argument("--cache", default=None,
                         help="folder of trained models shared between experiments (same data, settings and code)")

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from sparsepose.cliopts import name_list, non_negative_float, positive_int
+from sparsepose.core import cliargs
 from sparsepose.core.errors import SparseposeError
 
 if TYPE_CHECKING:
@@ -45,12 +45,12 @@ OPTIONS: dict[str, Option] = {
     for o in (
         Option("--split", "subject (leave-one-subject-out, default) or a trial attribute for "
                "leave-one-group-out: style, activity, name, source", metavar="ATTR"),  # fmt: skip
-        Option("--max-folds", "use only the first N folds", positive_int("--max-folds"), "N"),
+        Option("--max-folds", "use only the first N folds", cliargs.positive_int(), "N"),
         Option("--configs", "comma-separated configurations to compare (default A,B,C,D,E,F; quick A,D)",
-               name_list("--configs"), "A,B,..."),  # fmt: skip
+               cliargs.name_list(), "A,B,..."),  # fmt: skip
         Option("--trial", "the trial to plot (default: the longest trial of the first subject)", metavar="NAME"),
         Option("--augment-heading-deg", "heading-noise σ in degrees of the MLP's training augmentation and of "
-               "the test noise (default 5)", non_negative_float("--augment-heading-deg"), "X"),  # fmt: skip
+               "the test noise (default 5)", cliargs.non_negative(180.0), "X"),  # fmt: skip
     )
 }
 
