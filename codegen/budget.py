@@ -20,6 +20,7 @@ stack, and the per-function ``-fstack-usage`` numbers are reported beside it.
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import tempfile
 from dataclasses import asdict, dataclass
@@ -52,28 +53,135 @@ class Target:
     measure_board: str = DEFAULT_BOARD  # the emulated board whose core runs the measurement
 
 
-def _target_from(data: dict, where: str) -> Target:
-    try:
-        t = Target(
-            name=str(data["name"]),
-            description=str(data.get("description", "")),
-            core=str(data.get("core", "cortex-m4")),
-            clock_hz=int(data["clock_hz"]),
-            flash_bytes=int(data["flash_bytes"]),
-            ram_bytes=int(data["ram_bytes"]),
-            simd=bool(data.get("simd", True)),
-            cycles_per_instruction=float(data.get("cycles_per_instruction", 1.0)),
-            frame_hz=float(data.get("frame_hz", 60.0)),
-            measure_board=str(data.get("measure_board", DEFAULT_BOARD)),
-        )
-    except (KeyError, TypeError, ValueError) as exc:
-        raise SparseposeError(f"{where}: a target needs name, clock_hz, flash_bytes, ram_bytes ({exc})") from None
-    if t.clock_hz <= 0 or t.flash_bytes <= 0 or t.ram_bytes <= 0 or t.cycles_per_instruction <= 0 or t.frame_hz <= 0:
-        raise SparseposeError(f"{where}: target {t.name!r} has a non-positive clock, memory size, CPI or frame rate")
-    if t.measure_board not in build.boards():
-        raise SparseposeError(f"{where}: target {t.name!r} is measured on unknown board {t.measure_board!r} "
-                              f"(boards: {', '.join(build.boards())})")
+#: the cores a target may name (the Cortex-M classes the emulated boards cover: ARMv6-M parts measure on
+#: the Cortex-M0 board); a misspelt core would otherwise only label the report wrongly
+KNOWN_CORES = ("cortex-m0", "cortex-m0plus", "cortex-m3", "cortex-m4", "cortex-m7", "cortex-m33")
+#: field -> (type, lowest, highest, required). Numbers are finite and > 0; sizes up to 4 GiB (32-bit
+#: addresses), clocks up to 10 GHz, frame rates up to 10 kHz, CPI up to 100.
+TARGET_FIELDS: dict[str, tuple[type, float | None, float | None, bool]] = {
+    "name": (str, None, None, True),
+    "clock_hz": (int, 1, 10_000_000_000, True),
+    "flash_bytes": (int, 1, 2**32, True),
+    "ram_bytes": (int, 1, 2**32, True),
+    "description": (str, None, None, False),
+    "core": (str, None, None, False),
+    "simd": (bool, None, None, False),
+    "cycles_per_instruction": (float, 0.0, 100.0, False),
+    "frame_hz": (float, 0.0, 10_000.0, False),
+    "measure_board": (str, None, None, False),
+    "cpi_note": (str, None, None, False),  # documentation only: where the CPI assumption comes from
+}
+#: bounds on a targets file: its size, the targets in it, and any text field
+MAX_TARGETS_FILE_BYTES, MAX_TARGETS, MAX_TEXT = 1 << 20, 1000, 1000
+
+
+def _field(data: dict, key: str, where: str) -> object:
+    """One field of a target, checked against :data:`TARGET_FIELDS` (type first, then range)."""
+    kind, lo, hi, _ = TARGET_FIELDS[key]
+    value = data[key]
+    # bool is an int to Python; an int is a fine float (JSON writes 60 for 60.0); nothing else converts
+    ok = (isinstance(value, kind) and not (kind is int and isinstance(value, bool))) or (
+        kind is float and isinstance(value, int) and not isinstance(value, bool))
+    if not ok:
+        raise SparseposeError(f"{where}: field {key!r} must be {_KIND_WORDS[kind]}, not {json.dumps(value)[:60]}")
+    if kind is str:
+        if not value.strip() or len(value) > MAX_TEXT or not value.isprintable():
+            raise SparseposeError(f"{where}: field {key!r} must be a non-empty printable text of at most "
+                                  f"{MAX_TEXT} characters")
+        return value
+    if kind is float:
+        value = float(value)
+        if not math.isfinite(value):
+            raise SparseposeError(f"{where}: field {key!r} must be a finite number, not {value}")
+    if lo is not None and hi is not None:  # floats: lo < x <= hi (a CPI or rate of 0 is no rate); ints: lo <= n
+        too_low = value <= lo if kind is float else value < lo
+        if too_low or value > hi:
+            low = f"> {lo:g}" if kind is float else f">= {lo}"
+            raise SparseposeError(f"{where}: field {key!r} must be {low} and <= {hi:g}, not {value:g}")
+    return value
+
+
+_KIND_WORDS = {str: "a text", int: "an integer", float: "a number", bool: "true or false"}
+
+
+def _target_from(data: object, where: str) -> Target:
+    """The target schema, the one check of bundled and user target files alike.
+
+    Required fields present, every field of its type (no ``"64000000"`` for a number, no ``true``
+    for 1), numbers finite and positive within :data:`TARGET_FIELDS`' ranges, a known core and an
+    emulated measuring board; an unknown field is refused, since it would be silently ignored (a
+    ``clock_mhz`` that changes nothing).
+    """
+    if not isinstance(data, dict):
+        raise SparseposeError(f"{where}: each target must be a JSON object, not {type(data).__name__}")
+    unknown = sorted(set(data) - set(TARGET_FIELDS))
+    if unknown:
+        raise SparseposeError(f"{where}: unknown target field {unknown[0][:60]!r} (it would be ignored); the "
+                              f"fields are: {', '.join(TARGET_FIELDS)}")
+    missing = [k for k, (_, _, _, required) in TARGET_FIELDS.items() if required and k not in data]
+    if missing:
+        raise SparseposeError(f"{where}: a target needs name, clock_hz, flash_bytes, ram_bytes "
+                              f"(missing {', '.join(missing)})")
+    where = f"{where}: target {data['name']!r}" if isinstance(data["name"], str) else where
+    values = {k: _field(data, k, where) for k in TARGET_FIELDS if k in data}
+    values.pop("cpi_note", None)
+    values = {"description": "", "core": "cortex-m4", "simd": True, **values}  # the defaults of old files
+    t = Target(**values)  # type: ignore[arg-type]
+    if t.core not in KNOWN_CORES:
+        raise SparseposeError(f"{where}: unknown core {t.core!r} (cores: {', '.join(KNOWN_CORES)})")
+    if t.measure_board not in build.boards() or t.measure_board == "host":
+        raise SparseposeError(f"{where} is measured on unknown board {t.measure_board!r} (boards: "
+                              f"{', '.join(b for b in build.boards() if b != 'host')})")
     return t
+
+
+def _no_constant(name: str) -> object:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def _no_duplicates(pairs: list[tuple[str, object]]) -> dict:
+    out: dict = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"field {key[:60]!r} appears twice")
+        out[key] = value
+    return out
+
+
+def read_targets_file(path: str | Path) -> list[Target]:
+    """The targets of a JSON file (one object or a list of them), each through :func:`_target_from`.
+
+    Bounded before parsing (size), and the parse refuses what ``json`` would otherwise accept or
+    choke on: ``NaN``/``Infinity`` constants, a key given twice (the last would win silently),
+    nesting too deep for the parser, numbers of more digits than Python converts.
+    """
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if not path.is_file():
+            raise SparseposeError(f"targets file {path} is not a file")
+        if size > MAX_TARGETS_FILE_BYTES:
+            raise SparseposeError(f"targets file {path} is {size} bytes; a targets file is at most "
+                                  f"{MAX_TARGETS_FILE_BYTES} bytes")
+        data = json.loads(path.read_bytes().decode("utf-8"), parse_constant=_no_constant,
+                          object_pairs_hook=_no_duplicates)
+    except FileNotFoundError:
+        raise SparseposeError(f"targets file {path} does not exist") from None
+    except OSError as exc:
+        raise SparseposeError(f"targets file {path} is not readable: {exc.strerror or exc}") from None
+    except RecursionError:
+        raise SparseposeError(f"targets file {path} is not readable JSON: nested too deeply") from None
+    except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError, the hooks, int digit limits
+        raise SparseposeError(f"targets file {path} is not readable JSON: {str(exc)[:200]}") from None
+    items = data if isinstance(data, list) else [data]
+    if not items or len(items) > MAX_TARGETS:
+        raise SparseposeError(f"targets file {path} must hold 1..{MAX_TARGETS} targets, not {len(items)}")
+    targets = [_target_from(item, f"targets file {path}, target {i}") for i, item in enumerate(items)]
+    names = [t.name for t in targets]
+    for name in names:
+        if names.count(name) > 1:
+            raise SparseposeError(f"targets file {path} names target {name!r} twice")
+    return targets
 
 
 def measured_on(board: str) -> str:
@@ -84,28 +192,26 @@ def measured_on(board: str) -> str:
 
 
 def load_targets(targets_file: str | Path | None = None) -> dict[str, Target]:
-    """The built-in targets plus those of ``targets_file`` (one object or a list of them)."""
+    """The built-in targets plus those of ``targets_file`` (one object or a list of them); both
+    through the same schema check (:func:`read_targets_file`)."""
     targets = {}
     for path in sorted(TARGETS_DIR.glob("*.json")):
-        t = _target_from(json.loads(path.read_text()), str(path))
-        targets[t.name] = t
+        for t in read_targets_file(path):
+            targets[t.name] = t
     if targets_file is not None:
-        path = Path(targets_file)
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise SparseposeError(f"targets file {path} does not exist") from None
-        except (OSError, json.JSONDecodeError) as exc:
-            raise SparseposeError(f"targets file {path} is not readable JSON: {exc}") from None
-        for item in data if isinstance(data, list) else [data]:
-            if not isinstance(item, dict):
-                raise SparseposeError(f"targets file {path}: each target must be a JSON object")
-            t = _target_from(item, str(path))
+        for t in read_targets_file(targets_file):
             targets[t.name] = t
     return targets
 
 
 def get_target(name: str, targets_file: str | Path | None = None) -> Target:
+    """A target by name, or ``--target FILE.json``: the one target that file holds."""
+    if name.endswith(".json"):
+        found = read_targets_file(name)
+        if len(found) != 1:
+            raise SparseposeError(f"--target {name} holds {len(found)} targets; give one, or pass the file as "
+                                  f"--targets-file and the name as --target")
+        return found[0]
     targets = load_targets(targets_file)
     if name not in targets:
         raise SparseposeError(f"unknown target {name!r}; targets are: {', '.join(sorted(targets))}")
