@@ -194,7 +194,7 @@ def _signed_bytes(h: ImageHeader) -> bytes:
 def build_image(im: IntegerModel, core: str = "any", board: str = "", private_key: object | None = None,
                 n_selftest: int = SELFTEST_VECTORS) -> bytes:
     """The image bytes of ``im``; signed with ``private_key`` (an Ed25519 private key of the
-    ``cryptography`` package, :mod:`sparsepose.host.keys`) when given."""
+    ``cryptography`` package, :mod:`sparsepose.core.keys`) when given."""
     if len(core.encode()) > 15 or len(board.encode()) > 15:
         raise SparseposeError("image core and board names are at most 15 bytes")
     secs = sections(im, n_selftest)
@@ -275,7 +275,7 @@ def write_model_image(model, out_dir: str | Path, key: str | Path | None = None,
     """``sparsepose codegen``'s ``model.img`` for a ``PoseModel``, signed with the private key file ``key``."""
     private = None
     if key is not None:
-        from sparsepose.host.keys import load_private
+        from sparsepose.core.keys import load_private
 
         private = load_private(key)
     return write_image(golden.integer_model(model, k_max=k_max), out_dir, private_key=private, overwrite=overwrite)

@@ -1,4 +1,4 @@
-"""Model images (codegen/image.py) and signing keys (host/keys.py): layout, integrity, signatures."""
+"""Model images (codegen/image.py) and signing keys (sparsepose/core/keys.py): layout, integrity, signatures."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ import pytest
 from link_fixtures import tiny_model
 from sparsepose.codegen import golden, image
 from sparsepose.codegen.codegen import deinterleave_weights
-from sparsepose.host import keys
 
+from sparsepose.core import keys
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.modelfile import load_model
 
