@@ -1,19 +1,56 @@
-/* Arm CMSDK APB UART (the MPS2 boards' UART0), polled. SP_UART_CMSDK_BASE comes from board.mk. */
+/* Arm CMSDK APB UART (the MPS2 boards' UART0), polled; the wait for input sleeps (WFI) until a byte
+ * arrives or the timeout ends. SP_UART_CMSDK_BASE comes from board.mk.
+ *
+ * Why sleep: a guest that busy-polls the UART status register under qemu without -icount (a link
+ * device, wall-clock time) keeps one host core at 100 % and takes qemu's I/O lock on every MMIO
+ * read, so qemu's own main loop (which moves the socket's bytes into the one-byte RX register) and
+ * the host client on the other end of the socket starve: measured on the 2-core CI machine, 60 Hz
+ * raw-CAN streaming lost or delayed most frames (docs/protocol.md section 7). With WFI the vCPU
+ * halts until the UART's RX interrupt or a wake-up timer fires.
+ *
+ * The sleep needs no interrupt handler: PRIMASK is set around WFI (a pending enabled interrupt wakes
+ * WFI even when masked), and the UART's and the timer's NVIC lines are enabled only while asleep and
+ * cleared (device flag first, then the NVIC's pending bit) before PRIMASK is released. SysTick (the
+ * cycle counter's wrap) is taken as usual once PRIMASK is cleared. The wake-up timer is the CMSDK
+ * APB timer 0, counting SP_PORT_CYCLES_PER_MS per ms (the MPS2 system clock is the CPU clock); the
+ * deadline itself is always checked on sp_port_cycles, the timer only ends the sleep. Boards whose
+ * UART is not at 0x40004000 (AN505: other IRQ numbers and secure aliases) keep the busy poll. */
 #include <stdint.h>
 
 #include "cortex_m.h"
 #include "sp_port.h"
 
-#define UART_DATA (*(volatile uint32_t *)(SP_UART_CMSDK_BASE + 0x00u))
-#define UART_STATE (*(volatile uint32_t *)(SP_UART_CMSDK_BASE + 0x04u))
-#define UART_CTRL (*(volatile uint32_t *)(SP_UART_CMSDK_BASE + 0x08u))
-#define UART_BAUDDIV (*(volatile uint32_t *)(SP_UART_CMSDK_BASE + 0x10u))
+#define REG(addr) (*(volatile uint32_t *)(addr))
+#define UART_DATA REG(SP_UART_CMSDK_BASE + 0x00u)
+#define UART_STATE REG(SP_UART_CMSDK_BASE + 0x04u)
+#define UART_CTRL REG(SP_UART_CMSDK_BASE + 0x08u)
+#define UART_INTCLEAR REG(SP_UART_CMSDK_BASE + 0x0Cu)
+#define UART_BAUDDIV REG(SP_UART_CMSDK_BASE + 0x10u)
 #define UART_STATE_TXFULL 1u
 #define UART_STATE_RXFULL 2u
+#define UART_CTRL_TX_RX 3u
+#define UART_CTRL_RXINT 8u
+#define UART_INT_RX 2u
+
+#if SP_UART_CMSDK_BASE == 0x40004000u /* MPS2 AN385/AN386/AN500: UART0 RX IRQ 0, TIMER0 IRQ 8 */
+#define SP_UART_SLEEP 1
+#define TIMER_BASE 0x40000000u
+#define TIMER_CTRL REG(TIMER_BASE + 0x00u)
+#define TIMER_VALUE REG(TIMER_BASE + 0x04u)
+#define TIMER_RELOAD REG(TIMER_BASE + 0x08u)
+#define TIMER_INTCLEAR REG(TIMER_BASE + 0x0Cu)
+#define TIMER_CTRL_RUN_IRQ 9u /* enable, interrupt enable */
+#define NVIC_ISER0 REG(0xE000E100u)
+#define NVIC_ICER0 REG(0xE000E180u)
+#define NVIC_ICPR0 REG(0xE000E280u)
+#define WAKE_IRQS ((1u << 0) | (1u << 8)) /* UART0 RX, TIMER0 */
+#else
+#define SP_UART_SLEEP 0
+#endif
 
 void sp_board_uart_init(void) {
     UART_BAUDDIV = 16;
-    UART_CTRL = 3u; /* TX and RX enable */
+    UART_CTRL = UART_CTRL_TX_RX | (SP_UART_SLEEP ? UART_CTRL_RXINT : 0u);
 }
 
 int sp_port_read(uint8_t *buf, int max) {
@@ -22,10 +59,37 @@ int sp_port_read(uint8_t *buf, int max) {
     return n;
 }
 
+#if SP_UART_SLEEP
+/* Halt until a byte is in the RX register or about `cycles` have passed (the timer's interrupt). */
+static void sleep_for(uint32_t cycles) {
+    __asm volatile("cpsid i" ::: "memory");
+    TIMER_CTRL = 0;
+    TIMER_INTCLEAR = 1u;
+    UART_INTCLEAR = UART_INT_RX;
+    NVIC_ICPR0 = WAKE_IRQS;
+    TIMER_VALUE = cycles;
+    TIMER_RELOAD = cycles;
+    TIMER_CTRL = TIMER_CTRL_RUN_IRQ;
+    NVIC_ISER0 = WAKE_IRQS;
+    /* a byte that came after the caller's check set the RX flag above or after: WFI returns at once */
+    if (!(UART_STATE & UART_STATE_RXFULL)) __asm volatile("dsb\n wfi" ::: "memory");
+    NVIC_ICER0 = WAKE_IRQS;
+    TIMER_CTRL = 0;
+    TIMER_INTCLEAR = 1u;
+    UART_INTCLEAR = UART_INT_RX;
+    NVIC_ICPR0 = WAKE_IRQS;
+    __asm volatile("cpsie i\n isb" ::: "memory");
+}
+#endif
+
 int sp_port_wait_input(uint32_t timeout_ms) {
     const uint32_t t0 = sp_port_cycles(), span = timeout_ms * SP_PORT_CYCLES_PER_MS;
     while (!(UART_STATE & UART_STATE_RXFULL)) {
-        if (sp_port_cycles() - t0 >= span) return 0;
+        const uint32_t spent = sp_port_cycles() - t0;
+        if (spent >= span) return 0;
+#if SP_UART_SLEEP
+        sleep_for(span - spent);
+#endif
     }
     return 1;
 }
