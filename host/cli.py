@@ -54,7 +54,8 @@ def _cmd_start(args: argparse.Namespace) -> int:
 
         return cmd_start_empty(args)
 
-    root = Path(args.build_dir) if args.build_dir else emulator.default_build_root()
+    # Absolute: make runs inside firmware/, where a relative --build-dir would point elsewhere.
+    root = Path(args.build_dir).resolve() if args.build_dir else emulator.default_build_root()
     last = root / f"last-{args.target}"
     if args.model:
         binary = emulator.build_device(args.model, args.target, root)

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sparsepose.core.body import NUM_SEGMENTS, SEGMENTS
-from sparsepose.core.quantisation import INFER_ERRORS, MODEL_KIND_IDS, SP_OK
+from sparsepose.core.quantisation import INFER_ERRORS, MODEL_KIND_IDS, Q_ONE, SP_OK
 
 PROTOCOL_VERSION = 1
 HEADER_SIZE = 6
@@ -463,6 +463,12 @@ class Pose:
     cycles: int
     pose: np.ndarray  # (23, 4) int16 Q14
     frame_index: int | None = None
+
+
+def unit_pose(pose_q14: np.ndarray) -> np.ndarray:
+    """A device pose (int16 Q14 quaternions) as float unit quaternions (renormalised: Q14 rounding)."""
+    q = np.asarray(pose_q14, dtype=np.float64) / Q_ONE
+    return q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
 
 
 def unpack_pose(payload: bytes) -> Pose:

@@ -227,8 +227,7 @@ def run_stream(client: DeviceClient, sensors_q14: np.ndarray, rate_hz: float, re
                 rtts.append(rtt)
                 if rtt > period:
                     cnt.late += 1
-                q = r.pose.astype(np.float64) / 16384.0
-                res.poses[r.index] = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
+                res.poses[r.index] = P.unit_pose(r.pose)
                 if reference is not None:
                     errs.append(float(np.rad2deg(np.mean(angle_between(res.poses[r.index], reference[r.index])))))
                 if on_pose is not None:

@@ -19,6 +19,9 @@ import pytest
 from sparsepose.codegen import build
 from sparsepose.host import emulator
 
+# Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
+pytestmark = pytest.mark.slow
+
 BOARDS = [b for b in build.boards() if b not in ("host", "mps2-an386") and build.board_info(b).emulated]
 needs_arm = pytest.mark.skipif(not build.have_arm_toolchain() or shutil.which("make") is None,
                                reason="arm-none-eabi-gcc / qemu-system-arm missing")

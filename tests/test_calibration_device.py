@@ -26,7 +26,8 @@ from sparsepose.core import sensors as S
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.quantisation import INPUT_SENTINEL
 
-pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc for the host device")
+# Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc for the host device")]
 
 
 @pytest.fixture(scope="module")

@@ -17,6 +17,9 @@ from sparsepose.core.body import sensor_configuration
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.modelfile import save_model
 
+# Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
+pytestmark = pytest.mark.slow
+
 HEADLINE = ("joint_position_error_cm", "joint_angle_error_deg", "jitter", "frames", "baseline")
 
 

@@ -28,6 +28,9 @@ from sparsepose.trainer.evaluate.experiments.driver import RUN_KEYS
 from sparsepose.cli import main
 from sparsepose.core import dataset
 
+# Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
+pytestmark = pytest.mark.slow
+
 distributed = pytest.importorskip("distributed")
 
 #: A small noise experiment: 1 fold x 2 learners (2 models) x 4 test conditions + 1 baseline = 11 tasks.

@@ -16,6 +16,9 @@ from sparsepose.cli import main
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.modelfile import save_model
 
+# Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
+pytestmark = pytest.mark.slow
+
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None, reason="no gcc/make")
 needs_arm = pytest.mark.skipif(not build.have_arm_toolchain(), reason="arm-none-eabi-gcc / qemu-system-arm missing")
 

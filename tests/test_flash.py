@@ -21,6 +21,9 @@ from sparsepose.host.image import load_image
 from sparsepose.cli import main
 from sparsepose.core.errors import SparseposeError
 
+# Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
+pytestmark = pytest.mark.slow
+
 needs_arm = pytest.mark.skipif(not build.have_arm_toolchain() or shutil.which("make") is None,
                                reason="arm-none-eabi-gcc / qemu-system-arm missing")
 needs_gdb = pytest.mark.skipif(shutil.which("gdb-multiarch") is None, reason="gdb-multiarch missing (.ci/setup)")

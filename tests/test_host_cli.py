@@ -20,6 +20,9 @@ from sparsepose.host import emulator
 from sparsepose.host.client import DeviceClient
 from sparsepose.host.transports import open_transport
 
+# Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
+pytestmark = pytest.mark.slow
+
 CLI = [sys.executable, "-m", "sparsepose.cli"]
 INFO_KEYS = {"protocol_version", "max_payload", "firmware_version", "build_target", "model_hash", "kind",
              "q_frac_bits", "pelvis_inclination", "cycle_unit", "cpu_hz", "sensor_config", "sensor_segments",

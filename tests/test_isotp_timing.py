@@ -15,6 +15,9 @@ from pathlib import Path
 import pytest
 from sparsepose.host import emulator
 
+# Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

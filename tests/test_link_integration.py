@@ -21,6 +21,9 @@ from sparsepose.host.transports import open_transport
 
 from sparsepose.core.errors import SparseposeError
 
+# Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
+pytestmark = pytest.mark.slow
+
 
 def _need(*tools: str) -> None:
     missing = [t for t in tools if shutil.which(t) is None]

@@ -22,6 +22,9 @@ from sparsepose.host import protocol as P
 from sparsepose.host.transports import open_transport
 from sparsepose.host.transports.base import Transport
 
+# Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
+pytestmark = pytest.mark.slow
+
 E = P.ErrorCode
 T = P.MsgType
 FFFF = P.SEQ_UNSOLICITED

@@ -11,6 +11,9 @@ from pathlib import Path
 
 import pytest
 
+# Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 FRAME_SECONDS, DEVICE_SECONDS = 2, 6
 

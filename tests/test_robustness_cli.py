@@ -21,6 +21,9 @@ from test_robustness_model import _nan_weight, _transpose_hidden, rehashed
 from sparsepose.core import dataset
 from sparsepose.core.modelfile import save_model
 
+# Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
+pytestmark = pytest.mark.slow
+
 
 def run(*argv: str, cwd: Path, env: dict | None = None) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "sparsepose.cli", *argv], capture_output=True, text=True,

@@ -28,7 +28,11 @@ from sparsepose.host.transports.inproc import InprocDevice, InprocTransport
 
 from sparsepose.core.errors import SparseposeError
 
-pytestmark = pytest.mark.skipif(not (shutil.which("make") and shutil.which("gcc")), reason="needs make and gcc")
+# Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(not (shutil.which("make") and shutil.which("gcc")), reason="needs make and gcc"),
+]
 
 
 @pytest.fixture(scope="module")

@@ -31,8 +31,9 @@ FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
          "--enable-unsafe-swiftshader", "--window-size=1280,800")
 
-pytestmark = pytest.mark.skipif(not (os.path.exists(CHROMIUM) and os.path.exists(DRIVER)),
-                                reason="needs Debian's chromium and chromium-driver (see .ci/setup)")
+# Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(not (os.path.exists(CHROMIUM) and os.path.exists(DRIVER)),
+                                reason="needs Debian's chromium and chromium-driver (see .ci/setup)")]
 
 
 @pytest.fixture(scope="module")

@@ -151,5 +151,4 @@ class DeviceStreamer(threading.Thread):
             raise SparseposeError(f"device at {client.url} sent a malformed STREAM_POSE: {exc}") from exc
         rtt = now - sent_at
         mon.on_answer(rtt, rtt > period)
-        q = pose.pose.astype(np.float64) / 16384.0
-        self.feed.publish(idx, q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12))
+        self.feed.publish(idx, P.unit_pose(pose.pose))
