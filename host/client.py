@@ -77,7 +77,11 @@ def sigterm_raises() -> Callable[[], None]:
         raise Terminated("terminated (SIGTERM)")
 
     previous = signal.signal(signal.SIGTERM, _raise)
-    return lambda: signal.signal(signal.SIGTERM, previous)
+
+    def undo() -> None:
+        signal.signal(signal.SIGTERM, previous)
+
+    return undo
 
 
 @dataclass

@@ -153,9 +153,9 @@ def verify(client: DeviceClient, model, frames: CheckFrames, tolerance_deg: floa
     elapsed = time.perf_counter() - t_start
 
     if rejected:  # the cause is the device's error replies: never counted as pose mismatches
-        codes = Counter(_code_name(exc.error.code) for _, exc in rejected)
+        replies = Counter(_code_name(exc.error.code) for _, exc in rejected)
         failures.append(f"{len(rejected)} of {n} INFER requests got an ERROR reply ("
-                        + ", ".join(f"{k} x{v}" for k, v in sorted(codes.items()))
+                        + ", ".join(f"{k} x{v}" for k, v in sorted(replies.items()))
                         + f"; first: frame {rejected[0][0]}: {rejected[0][1]}); those frames were not compared")
     # Compared: the answered frames only. Nothing answered proves nothing: not bit-exact, NaN angles.
     mismatch = np.any(device != expected, axis=(1, 2)) & answered

@@ -47,7 +47,7 @@ class CanTransport(Transport):
                 if interface == "slcan" and fast_slcan:
                     from .slcan import FastSlcanBus
 
-                    self.bus = FastSlcanBus(channel=channel, **kwargs)
+                    self.bus: can.BusABC = FastSlcanBus(channel=channel, **kwargs)
                 else:
                     self.bus = can.Bus(interface=interface, channel=channel, **kwargs)
                 break

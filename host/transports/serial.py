@@ -125,4 +125,4 @@ class SerialTransport(Transport):
                 port.close()
             except (pyserial.SerialException, OSError):
                 pass
-            self._port = None  # type: ignore[assignment]
+            self._port = None

@@ -13,7 +13,8 @@ import contextlib
 import errno
 import io
 import socket
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -112,13 +113,14 @@ class ViewPage:
         self.side.on_update(lambda _: self.place())
         for name in names:
             box = g.add_checkbox(f"show {name}", initial_value=True)
-            box.on_update(lambda ev, n=name: self._visible(n, ev.target.value))
+            box.on_update(self._visibility_handler(name))
         estimates = [n for n in names if n != "truth"]
         self.plot_names = estimates
         from .sources import COLOURS
 
-        series = [{"label": "t (s)"}] + [{"label": f"{n} (cm)", "stroke": "#{:02x}{:02x}{:02x}".format(*COLOURS[n]),
-                                          "width": 2} for n in estimates]
+        series: list[Any] = [{"label": "t (s)"}]
+        series += [{"label": f"{n} (cm)", "stroke": "#{:02x}{:02x}{:02x}".format(*COLOURS[n]), "width": 2}
+                   for n in estimates]
         self.plot = g.add_uplot(tuple(np.zeros(2) for _ in series), tuple(series),
                                 title="mean joint position error vs truth (cm)",
                                 scales={"x": {"time": False}}, aspect=1.6,
@@ -145,11 +147,15 @@ class ViewPage:
             nodes.place(bool(self.side.value))
 
     # -- content --------------------------------------------------------------------------------
+    def _visibility_handler(self, name: str) -> Callable[[Any], None]:
+        """The ``show NAME`` checkbox's handler (one closure per source)."""
+        return lambda event: self._visible(name, event.target.value)
+
     def show(self, name: str, pos: np.ndarray, errors_cm: np.ndarray | None) -> None:
         self.tracks[name].show(pos, errors_cm)
 
     def set_frame(self, index: int) -> None:
-        self.frame.value = int(index)
+        self.frame.value = int(index)  # type: ignore[misc]  # viser's stubs mark value read-only; it is settable
 
     def set_error(self, message: str | None) -> None:
         if message:

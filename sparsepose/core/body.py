@@ -172,8 +172,8 @@ def sensor_configuration(spec: str) -> SensorConfiguration:
         raise SparseposeError(
             f"unknown sensor configuration {spec!r}; configurations are {', '.join(CONFIGURATION_SITES)}"
         )
-    names = {SEGMENTS[segment_index(p)] for p in parts} | {"Pelvis"}
-    ordered = tuple(sorted(names, key=SEGMENT_INDEX.__getitem__))
+    chosen = {SEGMENTS[segment_index(p)] for p in parts} | {"Pelvis"}
+    ordered = tuple(sorted(chosen, key=SEGMENT_INDEX.__getitem__))
     return SensorConfiguration(",".join(ordered), ordered)
 
 

@@ -229,7 +229,7 @@ class ClusterIndex:
         rows, sums, computed = self.query_rows(q, k)
         return self.order.take(rows), sums, computed
 
-    def query_rows(self, q: np.ndarray, k: int, qv: np.ndarray | None = None,
+    def query_rows(self, q: np.ndarray | None, k: int, qv: np.ndarray | None = None,
                    dqc: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
         """As :meth:`query`, with stored-row numbers (``order`` maps them to database indices).
         ``qv`` and ``dqc`` are the query's :meth:`query_vectors` and :meth:`centre_sums` when the
@@ -237,6 +237,8 @@ class ClusterIndex:
         n, c, n_feat = self.rows[0].shape[0], self.radius.shape[0], self.centre_rows.shape[1] // 4
         k = min(max(int(k), 1), n)
         if qv is None:
+            if q is None:
+                raise ValueError("query_rows needs the query q or its query vectors qv")
             qv = self.query_vectors(q)
         if dqc is None:
             dqc = self._centre_sums(qv)

@@ -256,7 +256,8 @@ class QuantizedLayer:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return tuple(self.weight.shape)  # type: ignore[return-value]
+        rows, cols = self.weight.shape
+        return int(rows), int(cols)
 
 
 def quantize_layer(weight: np.ndarray, bias: np.ndarray, hidden: bool) -> QuantizedLayer:
