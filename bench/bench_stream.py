@@ -1,7 +1,7 @@
 """60 Hz streaming over CAN (SLCAN) on the emulated devices: late, lost, latency and bus load per mode.
 
     python bench/bench_stream.py [--model M.spz] [--rate 60] [--seconds 30] [--window 2]
-                                 [--targets host mps2-an386] [--json]
+                                 [--targets host mps2-an386] [--modes raw isotp serial] [--json]
 
 Builds the device for the model on each target (without --model a tiny 16-8 MLP is trained on the
 toy generator), starts it on TCP (host: ``--link can``; qemu: its automatic UART link, without
@@ -11,7 +11,9 @@ lost and latency p50 / p99 from the frame's scheduled time, and the bus load of 
 really went both ways (every frame the host sent through python-can and every frame it received),
 in bits from each frame's own bit string (``can_frame_bits``: with its CRC-15 and the stuff bits it
 really needs) next to the spec's estimate (8 data bytes per frame, no / worst-case stuffing); the
-figures go in docs/protocol.md section 7.
+figures go in docs/protocol.md section 7. Mode ``serial`` streams the same frames as COBS
+STREAM_FRAMEs over the device's serial link (host: ``--link serial`` on TCP; qemu: the same UART),
+with no bus figures.
 """
 
 from __future__ import annotations
@@ -112,6 +114,19 @@ class BusMeter:
 SPEC_ESTIMATE = {"raw": (29, 3219, 3915), "isotp": (38, 4218, 5130)}
 
 
+def stream_serial(binary: Path, target: str, data: np.ndarray, args: argparse.Namespace):
+    """The same stream as COBS STREAM_FRAMEs over the device's serial link (TCP)."""
+    from sparsepose.host.transports import open_transport
+
+    with emulator.start_device(binary, target, "serial", tcp=True) as dev:
+        client = DeviceClient(open_transport(dev.url), timeout=2.0)
+        try:
+            client.hello()
+            return run_stream(client, data, args.rate, window=args.window)
+        finally:
+            client.close()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model")
@@ -119,6 +134,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--window", type=int, default=2)
     ap.add_argument("--targets", nargs="+", default=["host", "mps2-an386"])
+    ap.add_argument("--modes", nargs="+", choices=("raw", "isotp", "serial"), default=["raw", "isotp"])
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="sparsepose-bench-stream-"))
@@ -127,7 +143,10 @@ def main() -> None:
     rows = []
     for target in args.targets:
         binary = emulator.build_device(model, target, work / "build")
-        for mode in ("raw", "isotp"):
+        for mode in args.modes:
+            if mode == "serial":
+                rows.append({"target": target, "mode": mode, **stream_serial(binary, target, data, args).to_json()})
+                continue
             with emulator.start_device(binary, target, "can", tcp=True) as dev:
                 tr = CanTransport("slcan", dev.serial_url)
                 client = DeviceClient(tr, timeout=2.0)
@@ -154,6 +173,8 @@ def main() -> None:
           "bus load at 500 kbit/s |")
     print("|---|---|---|---|---|")
     for r in rows:
+        if "bus" not in r:
+            continue
         b, e = r["bus"], r["spec_estimate"]
         print(f"| {r['target']} | {r['mode']} | {b['frames_per_pose']} ({e['frames_per_pose']}) | "
               f"{b['bits_per_pose']} ({e['bits_plain']} / {e['bits_worst']}) | {b['bus_load_500k_pct']} % |")
