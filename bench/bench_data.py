@@ -18,9 +18,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from sparsepose.trainer.data import synth
 
 from sparsepose.core import dataset
+from sparsepose.trainer.data import synth
 
 
 def timed(fn: Callable[[], int], repeat: int = 1) -> tuple[float, int]:
@@ -98,8 +98,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--subjects", type=int, default=2, help="subjects (default: %(default)s)")
     ap.add_argument("--rate", type=float, default=240.0, help="frame rate in Hz (default: %(default)s)")
     ap.add_argument("--repeat", type=int, default=1, help="best of N runs per case (default: %(default)s)")
-    ap.add_argument("--bvh", type=Path, default=DEFAULT_BVH,
-                    help="folder of BVH files for the import case (default: %(default)s; skipped if absent)")
+    ap.add_argument(
+        "--bvh",
+        type=Path,
+        default=DEFAULT_BVH,
+        help="folder of BVH files for the import case (default: %(default)s; skipped if absent)",
+    )
     args = ap.parse_args(argv)
     cases = dict(CASES)
     if args.bvh.exists():
@@ -115,8 +119,10 @@ def main(argv: list[str] | None = None) -> int:
         for name, fn in cases.items():
             t, n = timed(lambda fn=fn: fn(args, work), args.repeat)
             rows.append((name, n, t, n / t, (n / t) / base_fps))
-    print(f"{args.subjects} subjects x {args.minutes:g} min at {args.rate:g} Hz = {frames} frames "
-          f"(python {sys.version.split()[0]}, numpy {np.__version__})")
+    print(
+        f"{args.subjects} subjects x {args.minutes:g} min at {args.rate:g} Hz = {frames} frames "
+        f"(python {sys.version.split()[0]}, numpy {np.__version__})"
+    )
     print(f"{'case':<36} {'frames':>10} {'seconds':>9} {'frames/s':>12} {'vs baseline':>12}")
     for name, n, t, fps, ratio in rows:
         print(f"{name:<36} {n:>10} {t:>9.3f} {fps:>12,.0f} {ratio:>12.3f}")

@@ -43,10 +43,10 @@ def main(argv: list[str] | None = None) -> int:
     args, passed = p.parse_known_args(argv)  # other options go to `sparsepose experiment` as they are
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from distributed import LocalCluster
-    from sparsepose.trainer.data import synth
-    from sparsepose.trainer.evaluate.experiments.driver import RUN_KEYS
 
     from sparsepose.core import dataset
+    from sparsepose.trainer.data import synth
+    from sparsepose.trainer.evaluate.experiments.driver import RUN_KEYS
 
     extra = ([] if args.full else ["--quick"]) + ["--max-folds", str(args.max_folds), *passed]
     with tempfile.TemporaryDirectory() as tmp:
@@ -68,14 +68,21 @@ def main(argv: list[str] | None = None) -> int:
     base = runs["local"][0]
     out = {
         "experiment": args.experiment,
-        "settings": {"subjects": args.subjects, "minutes": args.minutes, "max_folds": args.max_folds,
-                     "quick": not args.full, "experiment_options": passed},  # fmt: skip
+        "settings": {
+            "subjects": args.subjects,
+            "minutes": args.minutes,
+            "max_folds": args.max_folds,
+            "quick": not args.full,
+            "experiment_options": passed,
+        },  # fmt: skip
         "tasks": runs["local"][1]["timing"]["tasks"],
         "models_trained": runs["local"][1]["models"]["trained"],
         "cpu_count": os.cpu_count(),
         "load_average_1min": os.getloadavg()[0],
-        "runs": {name: {"seconds": round(s, 2), "speedup_over_local": round(base / s, 3),
-                        "same_results_as_local": same(r)} for name, (s, r) in runs.items()},  # fmt: skip
+        "runs": {
+            name: {"seconds": round(s, 2), "speedup_over_local": round(base / s, 3), "same_results_as_local": same(r)}
+            for name, (s, r) in runs.items()
+        },  # fmt: skip
     }
     print(json.dumps(out, indent=2))
     return 0 if all(v["same_results_as_local"] for v in out["runs"].values()) else 1

@@ -30,8 +30,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from sparsepose.codegen import budget, build, golden
 
+from sparsepose.codegen import budget, build, golden
 from sparsepose.core import kinematics
 from sparsepose.core.body import SEGMENT_INDEX, sensor_configuration
 
@@ -88,22 +88,35 @@ def emlearn_measure(model, work: Path) -> dict:
     for name in ("upper", "lower"):
         layers = model.halves[name].layers
         acts = ["relu" if layer.hidden else "identity" for layer in layers]
-        code = en.c_generate_net_loadable(acts, [layer.weight.T.astype(np.float32) for layer in layers],
-                                          [layer.bias.astype(np.float32) for layer in layers], name)
+        code = en.c_generate_net_loadable(
+            acts,
+            [layer.weight.T.astype(np.float32) for layer in layers],
+            [layer.bias.astype(np.float32) for layer in layers],
+            name,
+        )
         parts.append(f"#define EMB_{name.upper()}_IN {layers[0].weight.shape[1]}")
         parts.append(f"#define EMB_{name.upper()}_OUT {layers[-1].weight.shape[0]}")
         parts.append(code)
     parts.append("#endif")
     (work / "eml").mkdir(parents=True, exist_ok=True)
     (work / "eml" / "emlearn_model.h").write_text("\n".join(parts))
-    elf = build.make("mps2-an386", "emlearn_bench", work / "eml_build", None,
-                     {"EMLEARN_DIR": work / "eml", "EMLEARN_INCLUDE": emlearn.includedir})
+    elf = build.make(
+        "mps2-an386",
+        "emlearn_bench",
+        work / "eml_build",
+        None,
+        {"EMLEARN_DIR": work / "eml", "EMLEARN_INCLUDE": emlearn.includedir},
+    )
     rc, out = build.run("mps2-an386", elf)
     if rc != 0:
         raise SystemExit(f"emlearn benchmark failed:\n{out}")
     m = budget._parse(out.replace("infer index", "infer index"), elf, work / "eml_build", simd=False)
-    return {"instructions_per_inference": m.instructions, "flash_bytes": m.flash_bytes,
-            "ram_bytes": sum(m.ram.values()), "ram": m.ram}
+    return {
+        "instructions_per_inference": m.instructions,
+        "flash_bytes": m.flash_bytes,
+        "ram_bytes": sum(m.ram.values()),
+        "ram": m.ram,
+    }
 
 
 PER_CORE_BOARDS = ("nrf51822", "mps2-an385", "mps2-an386", "stm32f405", "mps2-an500", "mps2-an505")
@@ -112,11 +125,12 @@ PER_CORE_BOARDS = ("nrf51822", "mps2-an385", "mps2-an386", "stm32f405", "mps2-an
 def per_core(out: str | None) -> int:
     """Measure the configuration-D MLP and a 1024-prototype NNS on every core's board; print a table."""
     from sparsepose.codegen import synthetic
-
     from sparsepose.core.errors import SparseposeError
 
-    models = {"mlp": synthetic.random_pose_model("mlp", config="D", hidden=(250, 100), seed=1),
-              "nns": synthetic.random_pose_model("nns", config="D", n_prototypes=1024, k=500, seed=2)}
+    models = {
+        "mlp": synthetic.random_pose_model("mlp", config="D", hidden=(250, 100), seed=1),
+        "nns": synthetic.random_pose_model("nns", config="D", n_prototypes=1024, k=500, seed=2),
+    }
     rows = []
     for board in PER_CORE_BOARDS:
         info = build.board_info(board)
@@ -128,9 +142,15 @@ def per_core(out: str | None) -> int:
                 row["error"] = str(exc).splitlines()[0]
             else:
                 macs = golden.integer_model(model).macs
-                row.update(instructions=m.instructions, macs=macs, instructions_per_mac=round(m.instructions / macs, 3),
-                           flash_bytes=m.flash_bytes, ram_bytes=sum(m.ram.values()), stack_bytes=m.ram["stack"],
-                           kernel="simd" if m.simd else "portable C")
+                row.update(
+                    instructions=m.instructions,
+                    macs=macs,
+                    instructions_per_mac=round(m.instructions / macs, 3),
+                    flash_bytes=m.flash_bytes,
+                    ram_bytes=sum(m.ram.values()),
+                    stack_bytes=m.ram["stack"],
+                    kernel="simd" if m.simd else "portable C",
+                )
             rows.append(row)
             print(json.dumps(row), flush=True)
     print("\n| core | board | learner | kernel | instructions | instr/MAC | flash B | RAM B |")
@@ -139,11 +159,14 @@ def per_core(out: str | None) -> int:
         if "error" in r:
             print(f"| {r['core']} | {r['board']} | {r['model']} | - | does not fit: {r['error']} | | | |")
         else:
-            print(f"| {r['core']} | {r['board']} | {r['model']} | {r['kernel']} | {r['instructions']} | "
-                  f"{r['instructions_per_mac']} | {r['flash_bytes']} | {r['ram_bytes']} |")
+            print(
+                f"| {r['core']} | {r['board']} | {r['model']} | {r['kernel']} | {r['instructions']} | "
+                f"{r['instructions_per_mac']} | {r['flash_bytes']} | {r['ram_bytes']} |"
+            )
     if out:
-        Path(out).write_text(json.dumps({"command": "python bench/bench_firmware.py --per-core", "rows": rows},
-                                        indent=2))
+        Path(out).write_text(
+            json.dumps({"command": "python bench/bench_firmware.py --per-core", "rows": rows}, indent=2)
+        )
     return 0
 
 
@@ -169,14 +192,24 @@ def main(argv: list[str] | None = None) -> int:
     test = len(ds.subjects) - 1
     frames, test_name = split(ds, test)
     cfg = sensor_configuration("D")
-    results: dict = {"command": "python bench/bench_firmware.py " + " ".join(argv or sys.argv[1:]),
-                     "data": args.data or f"synthetic: {args.subjects} subjects x {args.minutes} min at 60 Hz",
-                     "held_out_subject": test_name, "models": {}}
+    results: dict = {
+        "command": "python bench/bench_firmware.py " + " ".join(argv or sys.argv[1:]),
+        "data": args.data or f"synthetic: {args.subjects} subjects x {args.minutes} min at 60 Hz",
+        "held_out_subject": test_name,
+        "models": {},
+    }
     models = {
-        "mlp": tr.TrainOptions(kind="mlp", hidden=(250, 100), pelvis_inclination=True, exclude_subjects=(test_name,),
-                               max_seconds=args.max_seconds, seed=args.seed),
-        "nns": tr.TrainOptions(kind="nns", prototypes=1024, pelvis_inclination=True, exclude_subjects=(test_name,),
-                               seed=args.seed),
+        "mlp": tr.TrainOptions(
+            kind="mlp",
+            hidden=(250, 100),
+            pelvis_inclination=True,
+            exclude_subjects=(test_name,),
+            max_seconds=args.max_seconds,
+            seed=args.seed,
+        ),
+        "nns": tr.TrainOptions(
+            kind="nns", prototypes=1024, pelvis_inclination=True, exclude_subjects=(test_name,), seed=args.seed
+        ),
     }
     target = budget.get_target("cortex-m4-64mhz")
     trained = {}

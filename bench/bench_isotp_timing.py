@@ -69,7 +69,7 @@ def _request(bus: can.BusABC, seq: int, cf_delay: float = 0.0) -> int:
     time.sleep(cf_delay)
     off, sn = 6, 1
     while off < len(raw):
-        _send(bus, bytes([0x20 | sn]) + raw[off:off + 7])
+        _send(bus, bytes([0x20 | sn]) + raw[off : off + 7])
         off, sn = off + 7, (sn + 1) & 0xF
     return len(raw)
 
@@ -127,13 +127,20 @@ def measure(serial_url: str, stmins: list[int], delta_ms: float) -> dict:
                 means.append(sum(one) / len(one))  # first to last CF: robust to batched reads
                 seq += 1
             s = sorted(gaps)
-            out["stmin"][st] = {"n": len(s), "mean_per_reply_ms": [round(m, 3) for m in means],
-                                "median_ms": round(statistics.median(s), 3),
-                                "p10_ms": round(s[len(s) // 10], 3), "p90_ms": round(s[(9 * len(s)) // 10], 3),
-                                "min_ms": round(s[0], 3), "max_ms": round(s[-1], 3)}
+            out["stmin"][st] = {
+                "n": len(s),
+                "mean_per_reply_ms": [round(m, 3) for m in means],
+                "median_ms": round(statistics.median(s), 3),
+                "p10_ms": round(s[len(s) // 10], 3),
+                "p90_ms": round(s[(9 * len(s)) // 10], 3),
+                "min_ms": round(s[0], 3),
+                "max_ms": round(s[-1], 3),
+            }
         for name, fn in (("n_bs", n_bs_answered), ("n_cr", n_cr_answered)):
-            out[name] = {"answered_at_%g_ms" % (TIMEOUT_MS - delta_ms): fn(bus, TIMEOUT_MS - delta_ms, seq),
-                         "answered_at_%g_ms" % (TIMEOUT_MS + delta_ms): fn(bus, TIMEOUT_MS + delta_ms, seq + 1)}
+            out[name] = {
+                "answered_at_%g_ms" % (TIMEOUT_MS - delta_ms): fn(bus, TIMEOUT_MS - delta_ms, seq),
+                "answered_at_%g_ms" % (TIMEOUT_MS + delta_ms): fn(bus, TIMEOUT_MS + delta_ms, seq + 1),
+            }
             seq += 2
         return out
     finally:
@@ -142,6 +149,7 @@ def measure(serial_url: str, stmins: list[int], delta_ms: float) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     import link_fixtures as testing
+
     from sparsepose.host import emulator
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -22,13 +22,22 @@ from pathlib import Path
 
 from sparsepose.codegen import budget, build, codegen, golden, synthetic
 
-VARIANTS = (("cortex-m4", "mps2-an386", {}, "asm"), ("cortex-m4", "mps2-an386", {"NO_ASM": 1}, "intrinsics"),
-            ("cortex-m4", "mps2-an386", {"PORTABLE": 1}, "portable"), ("cortex-m0", "nrf51822", {}, "portable"))
+VARIANTS = (
+    ("cortex-m4", "mps2-an386", {}, "asm"),
+    ("cortex-m4", "mps2-an386", {"NO_ASM": 1}, "intrinsics"),
+    ("cortex-m4", "mps2-an386", {"PORTABLE": 1}, "portable"),
+    ("cortex-m0", "nrf51822", {}, "portable"),
+)
 #: instructions per inference before issue 15 (this command at commit e61a59d)
-PREVIOUS = {("mlp", "cortex-m4", "asm"): 99390, ("mlp", "cortex-m4", "intrinsics"): 136506,
-            ("mlp", "cortex-m4", "portable"): 297970, ("mlp", "cortex-m0", "portable"): 609875,
-            ("nns", "cortex-m4", "asm"): 715408, ("nns", "cortex-m4", "portable"): 755364,
-            ("nns", "cortex-m0", "portable"): 1411562}
+PREVIOUS = {
+    ("mlp", "cortex-m4", "asm"): 99390,
+    ("mlp", "cortex-m4", "intrinsics"): 136506,
+    ("mlp", "cortex-m4", "portable"): 297970,
+    ("mlp", "cortex-m0", "portable"): 609875,
+    ("nns", "cortex-m4", "asm"): 715408,
+    ("nns", "cortex-m4", "portable"): 755364,
+    ("nns", "cortex-m0", "portable"): 1411562,
+}
 EMLEARN_MLP = 459194  # docs/firmware.md: emlearn 0.23.2 float MLP, same shape, Cortex-M4 with FPU
 
 
@@ -48,8 +57,12 @@ def _run(board: str, mdir: Path, options: dict, build_dir: Path) -> dict:
     if rc != 0:
         raise SystemExit(f"error: the measurement firmware failed on {board} {options} (exit {rc}):\n{out}")
     m = budget._parse(out, elf, build_dir, simd=not options)
-    return {"instructions": m.instructions, "halves": m.half_instructions,
-            "flash_bytes": m.flash_bytes, "ram_bytes": m.ram["bss"] + m.ram["data"] + m.ram["stack"]}
+    return {
+        "instructions": m.instructions,
+        "halves": m.half_instructions,
+        "flash_bytes": m.flash_bytes,
+        "ram_bytes": m.ram["bss"] + m.ram["data"] + m.ram["stack"],
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -59,8 +72,10 @@ def main(argv: list[str] | None = None) -> int:
     if not build.have_arm_toolchain():
         print("error: needs arm-none-eabi-gcc and qemu-system-arm", file=sys.stderr)
         return 2
-    models = {"mlp": synthetic.random_pose_model("mlp", hidden=(250, 100), seed=1),
-              "nns": synthetic.random_pose_model("nns", n_prototypes=1024, k=500, seed=2)}
+    models = {
+        "mlp": synthetic.random_pose_model("mlp", hidden=(250, 100), seed=1),
+        "nns": synthetic.random_pose_model("nns", n_prototypes=1024, k=500, seed=2),
+    }
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-kernels-") as tmp:
         root = Path(tmp)
@@ -72,18 +87,31 @@ def main(argv: list[str] | None = None) -> int:
                     continue  # the NNS has no separate intrinsics loop
                 r = _run(board, mdir, options, root / f"{kind}_{board}_{variant}")
                 prev = PREVIOUS.get((kind, core, variant))
-                rows.append({"model": kind, "core": core, "board": board, "variant": variant,
-                             "instructions": r["instructions"], "previous": prev,
-                             "per_mac": round(r["instructions"] / im.macs, 3) if kind == "mlp" else None,
-                             "per_prototype": round(r["instructions"] / protos, 1) if kind == "nns" else None,
-                             "emlearn": EMLEARN_MLP if kind == "mlp" and core == "cortex-m4" else None,
-                             "flash_bytes": r["flash_bytes"], "ram_bytes": r["ram_bytes"]})
-    print(f"{'model':6}{'core':11}{'variant':12}{'instr':>10}{'before':>10}{'/MAC':>8}{'/proto':>8}"
-          f"{'emlearn':>10}{'flash':>9}{'RAM':>7}")
+                rows.append(
+                    {
+                        "model": kind,
+                        "core": core,
+                        "board": board,
+                        "variant": variant,
+                        "instructions": r["instructions"],
+                        "previous": prev,
+                        "per_mac": round(r["instructions"] / im.macs, 3) if kind == "mlp" else None,
+                        "per_prototype": round(r["instructions"] / protos, 1) if kind == "nns" else None,
+                        "emlearn": EMLEARN_MLP if kind == "mlp" and core == "cortex-m4" else None,
+                        "flash_bytes": r["flash_bytes"],
+                        "ram_bytes": r["ram_bytes"],
+                    }
+                )
+    print(
+        f"{'model':6}{'core':11}{'variant':12}{'instr':>10}{'before':>10}{'/MAC':>8}{'/proto':>8}"
+        f"{'emlearn':>10}{'flash':>9}{'RAM':>7}"
+    )
     for r in rows:
-        print(f"{r['model']:6}{r['core']:11}{r['variant']:12}{r['instructions']:>10}{r['previous'] or '-':>10}"
-              f"{r['per_mac'] or '-':>8}{r['per_prototype'] or '-':>8}{r['emlearn'] or '-':>10}"
-              f"{r['flash_bytes']:>9}{r['ram_bytes']:>7}")
+        print(
+            f"{r['model']:6}{r['core']:11}{r['variant']:12}{r['instructions']:>10}{r['previous'] or '-':>10}"
+            f"{r['per_mac'] or '-':>8}{r['per_prototype'] or '-':>8}{r['emlearn'] or '-':>10}"
+            f"{r['flash_bytes']:>9}{r['ram_bytes']:>7}"
+        )
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+
 from sparsepose.host import emulator
 from sparsepose.host.client import DeviceClient
 from sparsepose.host.transports import open_transport
@@ -28,15 +29,15 @@ from sparsepose.host.transports.inproc import InprocDevice, InprocTransport, lib
 
 
 def tiny_model(folder: Path) -> Path:
-    from sparsepose.trainer.models import train
-
     from sparsepose.core import toy
     from sparsepose.core.body import sensor_configuration
     from sparsepose.core.modelfile import save_model
+    from sparsepose.trainer.models import train
 
     ds = toy.generate(subjects=2, frames_per_subject=200, seed=3)
-    model = train.train(ds, sensor_configuration("D"), train.TrainOptions(hidden=(250, 100), max_epochs=3,
-                                                                         qat_epochs=1))
+    model = train.train(
+        ds, sensor_configuration("D"), train.TrainOptions(hidden=(250, 100), max_epochs=3, qat_epochs=1)
+    )
     return save_model(model, folder / "bench.spz", overwrite=True)
 
 
@@ -57,9 +58,17 @@ def measure(client: DeviceClient, n: int) -> dict:
         cyc.append(pose.cycles)
     wall = time.perf_counter() - t0
     ms = lambda x, p: float(np.percentile(x, p) * 1e3)  # noqa: E731
-    return {"ping_p50_ms": ms(ping, 50), "ping_p99_ms": ms(ping, 99), "infer_p50_ms": ms(rtt, 50),
-            "infer_p99_ms": ms(rtt, 99), "infer_per_s": n / wall, "device_cycles": float(np.median(cyc)),
-            "cycle_unit": info.cycle_unit, "retries": client.counters.retries, "timeouts": client.counters.timeouts}
+    return {
+        "ping_p50_ms": ms(ping, 50),
+        "ping_p99_ms": ms(ping, 99),
+        "infer_p50_ms": ms(rtt, 50),
+        "infer_p99_ms": ms(rtt, 99),
+        "infer_per_s": n / wall,
+        "device_cycles": float(np.median(cyc)),
+        "cycle_unit": info.cycle_unit,
+        "retries": client.counters.retries,
+        "timeouts": client.counters.timeouts,
+    }
 
 
 def main() -> None:
@@ -71,8 +80,12 @@ def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="sparsepose-bench-"))
     model = Path(args.model) if args.model else tiny_model(work)
     # (target, link, tcp, variant): variant "stock" = python-can's own slcanBus
-    runs = [("host", "serial", False, ""), ("host", "serial", True, ""), ("host", "can", True, "stock"),
-            ("host", "can", True, "")]
+    runs = [
+        ("host", "serial", False, ""),
+        ("host", "serial", True, ""),
+        ("host", "can", True, "stock"),
+        ("host", "can", True, ""),
+    ]
     if shutil.which("qemu-system-arm") and shutil.which("arm-none-eabi-gcc"):
         runs += [("mps2-an386", "serial", True, ""), ("mps2-an386", "can", True, "")]
     results = []
@@ -102,8 +115,10 @@ def main() -> None:
     print("| link | PING p50 / p99 ms | INFER p50 / p99 ms | INFER/s | device cycles (median) |")
     print("|---|---|---|---|---|")
     for r in results:
-        print(f"| {r['link']} | {r['ping_p50_ms']:.3f} / {r['ping_p99_ms']:.3f} | {r['infer_p50_ms']:.3f} / "
-              f"{r['infer_p99_ms']:.3f} | {r['infer_per_s']:.0f} | {r['device_cycles']:.0f} {r['cycle_unit']} |")
+        print(
+            f"| {r['link']} | {r['ping_p50_ms']:.3f} / {r['ping_p99_ms']:.3f} | {r['infer_p50_ms']:.3f} / "
+            f"{r['infer_p99_ms']:.3f} | {r['infer_per_s']:.0f} | {r['device_cycles']:.0f} {r['cycle_unit']} |"
+        )
 
 
 if __name__ == "__main__":

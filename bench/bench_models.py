@@ -28,12 +28,12 @@ import argparse  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
-from sparsepose.trainer.models import nns  # noqa: E402
 
 from sparsepose.core import quaternion as qt  # noqa: E402
 from sparsepose.core.body import sensor_configuration  # noqa: E402
 from sparsepose.core.features import HalfLayout  # noqa: E402
 from sparsepose.core.model import DenseLayer, HalfModel, mlp_forward  # noqa: E402
+from sparsepose.trainer.models import nns  # noqa: E402
 
 
 def naive_query(query: np.ndarray, feats: np.ndarray, outputs: np.ndarray, k: int) -> np.ndarray:
@@ -64,9 +64,8 @@ def _time(fn, repeat: int) -> float:
 def synthetic_features(n: int, queries: int, incl: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Config A upper-half features and outputs of the synthetic default database (6 subjects at
     24 Hz); the database is the first ``n`` frames, the queries come from the frames after it."""
-    from sparsepose.trainer.data import synth
-
     from sparsepose.core.features import input_quaternions, mean_pose, output_quaternions, to_reference
+    from sparsepose.trainer.data import synth
 
     minutes = (n + 20 * queries) / 6 / 60 / 24 * 1.02
     ds = synth.generate(subjects=6, minutes=minutes, rate=24.0, seed=0)
@@ -120,9 +119,16 @@ def bench_nns(n: int, k: int, incl: bool, queries: int) -> dict:
         same += int(len(set(idx[0]) & set(_naive_neighbours(qs[i], feats, k))))
     t_fast, t_slow = _alternating(fast, slow, queries)
     t_batch = _time(lambda: nns.predict(qs[:64], db, outs, k), 3) / min(64, queries)
-    return {"S": s, "fast_ms": t_fast * 1e3, "naive_ms": t_slow * 1e3, "ratio": t_slow / t_fast,
-            "batched_ms": t_batch * 1e3, "max_diff": diff, "same_neighbours": same / (min(queries, 20) * k),
-            "build_s": t_build}
+    return {
+        "S": s,
+        "fast_ms": t_fast * 1e3,
+        "naive_ms": t_slow * 1e3,
+        "ratio": t_slow / t_fast,
+        "batched_ms": t_batch * 1e3,
+        "max_diff": diff,
+        "same_neighbours": same / (min(queries, 20) * k),
+        "build_s": t_build,
+    }
 
 
 def _naive_neighbours(query: np.ndarray, feats: np.ndarray, k: int) -> np.ndarray:
@@ -135,9 +141,14 @@ def _naive_neighbours(query: np.ndarray, feats: np.ndarray, k: int) -> np.ndarra
 def _mlp_half(rng: np.random.Generator) -> HalfModel:
     layout = HalfLayout.of(sensor_configuration("A"), "upper", False)
     sizes = (layout.n_features * 4, 250, 100, len(layout.outputs) * 4)
-    layers = [DenseLayer((rng.normal(size=(b, a)) / np.sqrt(a)).astype(np.float32),
-                         (0.1 * rng.normal(size=b)).astype(np.float32), i < len(sizes) - 2)
-              for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True))]
+    layers = [
+        DenseLayer(
+            (rng.normal(size=(b, a)) / np.sqrt(a)).astype(np.float32),
+            (0.1 * rng.normal(size=b)).astype(np.float32),
+            i < len(sizes) - 2,
+        )
+        for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True))
+    ]
     ident = np.tile(qt.IDENTITY, (layout.n_features, 1)).astype(np.float32)
     return HalfModel(layout, ident, np.tile(qt.IDENTITY, (len(layout.outputs), 1)).astype(np.float32), layers)
 
@@ -157,9 +168,11 @@ def bench_mlp(rng: np.random.Generator) -> dict:
                 np.clip(x, -1.0, 1.0, out=x)
         return x
 
-    out = {"numpy64_1_us": _time(lambda: mlp_forward(hm.layers, x1), 2000) * 1e6,
-           "numpy32_1_us": _time(lambda: np32(x1), 2000) * 1e6,
-           "numpy32_batch_us": _time(lambda: np32(xb), 50) / 1024 * 1e6}
+    out = {
+        "numpy64_1_us": _time(lambda: mlp_forward(hm.layers, x1), 2000) * 1e6,
+        "numpy32_1_us": _time(lambda: np32(x1), 2000) * 1e6,
+        "numpy32_batch_us": _time(lambda: np32(xb), 50) / 1024 * 1e6,
+    }
     try:
         import onnxruntime as ort
     except ImportError:
@@ -167,8 +180,7 @@ def bench_mlp(rng: np.random.Generator) -> dict:
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = 1
     opts.inter_op_num_threads = 1
-    sess = ort.InferenceSession(half_graph(hm, "upper").SerializeToString(), opts,
-                                providers=["CPUExecutionProvider"])
+    sess = ort.InferenceSession(half_graph(hm, "upper").SerializeToString(), opts, providers=["CPUExecutionProvider"])
     out["onnxruntime_1_us"] = _time(lambda: sess.run(["raw"], {"features": x1}), 2000) * 1e6
     out["onnxruntime_batch_us"] = _time(lambda: sess.run(["raw"], {"features": xb}), 50) / 1024 * 1e6
     return out
@@ -207,8 +219,14 @@ def _pose_errors(model, ds, frames: np.ndarray) -> tuple[float, float]:
 PRUNING_METHODS = (("kmeans", "mean"), ("kmeans", "medoid"), ("fps", "medoid"))
 
 
-def bench_pruning(subjects: int, minutes: float, sizes: tuple[int, ...], ks: tuple[int, ...],
-                  full_ks: tuple[int, ...] = (20, 500), methods=PRUNING_METHODS) -> list[dict]:
+def bench_pruning(
+    subjects: int,
+    minutes: float,
+    sizes: tuple[int, ...],
+    ks: tuple[int, ...],
+    full_ks: tuple[int, ...] = (20, 500),
+    methods=PRUNING_METHODS,
+) -> list[dict]:
     """Error against P and bytes: train NNS on all but the last synthetic subject, test on it."""
     from sparsepose.trainer.data import synth
     from sparsepose.trainer.models.samples import select_frames
@@ -222,20 +240,44 @@ def bench_pruning(subjects: int, minutes: float, sizes: tuple[int, ...], ks: tup
 
     def run(label: str, p: int | None, method: str, output: str, ks: tuple[int, ...]) -> None:
         t0 = time.perf_counter()
-        model = train(ds, config, TrainOptions(kind="nns", exclude_subjects=(test_subject,), prototypes=p,
-                                               prototype_method=method, prototype_output=output, k=max(ks)))
+        model = train(
+            ds,
+            config,
+            TrainOptions(
+                kind="nns",
+                exclude_subjects=(test_subject,),
+                prototypes=p,
+                prototype_method=method,
+                prototype_output=output,
+                k=max(ks),
+            ),
+        )
         seconds = time.perf_counter() - t0
         n_proto = sum(len(h.prototype_inputs) for h in model.halves.values() if h.prototype_inputs is not None)
-        q14 = sum(2 * h.prototype_inputs.size + 2 * h.prototype_outputs.size for h in model.halves.values()
-                  if h.prototype_inputs is not None)
+        q14 = sum(
+            2 * h.prototype_inputs.size + 2 * h.prototype_outputs.size
+            for h in model.halves.values()
+            if h.prototype_inputs is not None
+        )
         for k in ks:
             for h in model.halves.values():
                 if h.prototype_inputs is not None:
                     h.k = min(k, len(h.prototype_inputs))
             ang, cm = _pose_errors(model, ds, test)
-            rows.append({"model": label, "P": p, "k": k, "bytes_q14": q14, "train_s": seconds,
-                         "angle_deg": ang, "position_cm": cm, "prototypes_both_halves": n_proto,
-                         "train_frames": model.meta["training_frames"], "test_frames": int(len(test))})
+            rows.append(
+                {
+                    "model": label,
+                    "P": p,
+                    "k": k,
+                    "bytes_q14": q14,
+                    "train_s": seconds,
+                    "angle_deg": ang,
+                    "position_cm": cm,
+                    "prototypes_both_halves": n_proto,
+                    "train_frames": model.meta["training_frames"],
+                    "test_frames": int(len(test)),
+                }
+            )
 
     run("full database", None, "kmeans", "mean", full_ks)
     for p in sizes:
@@ -246,13 +288,17 @@ def bench_pruning(subjects: int, minutes: float, sizes: tuple[int, ...], ks: tup
 
 def print_pruning(rows: list[dict]) -> None:
     first = rows[0]
-    print(f"NNS prototype pruning, configuration A, synthetic data: train {first['train_frames']} frames, "
-          f"test {first['test_frames']} frames (last subject)")
+    print(
+        f"NNS prototype pruning, configuration A, synthetic data: train {first['train_frames']} frames, "
+        f"test {first['test_frames']} frames (last subject)"
+    )
     print(f"  {'model':<16} {'P':>6} {'bytes Q14':>11} {'train s':>8} {'k':>4} {'angle deg':>10} {'joint cm':>9}")
     for r in rows:
         p = "all" if r["P"] is None else str(r["P"])
-        print(f"  {r['model']:<16} {p:>6} {r['bytes_q14']:>11,} {r['train_s']:>8.1f} {r['k']:>4} "
-              f"{r['angle_deg']:>10.2f} {r['position_cm']:>9.2f}")
+        print(
+            f"  {r['model']:<16} {p:>6} {r['bytes_q14']:>11,} {r['train_s']:>8.1f} {r['k']:>4} "
+            f"{r['angle_deg']:>10.2f} {r['position_cm']:>9.2f}"
+        )
 
 
 def main() -> None:
@@ -260,8 +306,9 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=124_000)
     ap.add_argument("--k", type=int, default=500)
     ap.add_argument("--queries", type=int, default=200)
-    ap.add_argument("--pruning", action="store_true",
-                    help="instead: NNS error against the number of prototypes P and bytes")
+    ap.add_argument(
+        "--pruning", action="store_true", help="instead: NNS error against the number of prototypes P and bytes"
+    )
     ap.add_argument("--subjects", type=int, default=4, help="--pruning: synthetic subjects (the last one tests)")
     ap.add_argument("--minutes", type=float, default=8.0, help="--pruning: minutes per subject at 24 Hz")
     args = ap.parse_args()
@@ -271,13 +318,17 @@ def main() -> None:
     rng = np.random.default_rng(0)
     print(f"NNS, one query, N={args.n}, k={args.k}, one core (median); synthetic data, config A upper half,")
     print("S = 2 features (upper arms) or 3 (with the pelvis inclination)")
-    print(f"{'S':>3} {'fast ms':>9} {'naive ms':>9} {'ratio':>7} {'batched ms/q':>13} {'max |diff|':>11} "
-          f"{'same nbrs':>10} {'index s':>8}")
+    print(
+        f"{'S':>3} {'fast ms':>9} {'naive ms':>9} {'ratio':>7} {'batched ms/q':>13} {'max |diff|':>11} "
+        f"{'same nbrs':>10} {'index s':>8}"
+    )
     for incl in (False, True):
         r = bench_nns(args.n, args.k, incl, args.queries)
-        print(f"{r['S']:>3} {r['fast_ms']:>9.3f} {r['naive_ms']:>9.3f} {r['ratio']:>6.1f}x "
-              f"{r['batched_ms']:>13.3f} {r['max_diff']:>11.2e} {100 * r['same_neighbours']:>9.2f}% "
-              f"{r['build_s']:>8.2f}")
+        print(
+            f"{r['S']:>3} {r['fast_ms']:>9.3f} {r['naive_ms']:>9.3f} {r['ratio']:>6.1f}x "
+            f"{r['batched_ms']:>13.3f} {r['max_diff']:>11.2e} {100 * r['same_neighbours']:>9.2f}% "
+            f"{r['build_s']:>8.2f}"
+        )
     print("\nMLP (250, 100), config A upper half, one core (median, microseconds per sample)")
     for key, val in bench_mlp(rng).items():
         print(f"  {key:<22} {val:>9.1f}")

@@ -19,7 +19,6 @@ import tempfile
 from pathlib import Path
 
 from sparsepose.codegen import build, golden, image
-
 from sparsepose.core.errors import SparseposeError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -46,8 +45,11 @@ def write_vector(folder: Path) -> None:
         return f"static const uint8_t {name}[{len(b)}] = {{{', '.join(str(x) for x in b)}}};\n"
 
     (folder / "sp_sig_vector.h").write_text(
-        "#include <stdint.h>\n" + arr("sp_sig_msg", data[:image.SIGNED_LEN]) + arr("sp_sig_sig", h.signature)
-        + arr("sp_sig_pk", pk))
+        "#include <stdint.h>\n"
+        + arr("sp_sig_msg", data[: image.SIGNED_LEN])
+        + arr("sp_sig_sig", h.signature)
+        + arr("sp_sig_pk", pk)
+    )
 
 
 def object_sizes(build_dir: Path, target: str) -> dict[str, int]:
@@ -69,7 +71,7 @@ def object_sizes(build_dir: Path, target: str) -> dict[str, int]:
                         ram += int(parts[1])
         return {"flash_bytes": flash, "ram_bytes": ram}
     text = (build_dir / "sigbench.map").read_text()
-    text = text[text.index("Linker script and memory map"):]
+    text = text[text.index("Linker script and memory map") :]
     section = ""
     for line in text.splitlines():
         parts = line.split()

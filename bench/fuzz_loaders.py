@@ -59,18 +59,26 @@ Frame Time: 0.0333333
 
 def mvnx_seed() -> str:
     """A small MVNX: two segments with points, a calibration frame and two normal frames."""
-    seg = ('<segment label="Pelvis" id="1"><points><point label="pHipOrigin"><pos_b>0 0 0</pos_b></point>'
-           '<point label="jL5S1"><pos_b>0 0 0.1</pos_b></point></points></segment>'
-           '<segment label="L5" id="2"><points><point label="jL4L3"><pos_b>0 0 0.1</pos_b></point></points></segment>')
-    frames = ['<frame time="0" type="npose"><orientation>1 0 0 0 1 0 0 0</orientation>'
-              '<position>0 0 0 0 0 0.1</position></frame>']
+    seg = (
+        '<segment label="Pelvis" id="1"><points><point label="pHipOrigin"><pos_b>0 0 0</pos_b></point>'
+        '<point label="jL5S1"><pos_b>0 0 0.1</pos_b></point></points></segment>'
+        '<segment label="L5" id="2"><points><point label="jL4L3"><pos_b>0 0 0.1</pos_b></point></points></segment>'
+    )
+    frames = [
+        '<frame time="0" type="npose"><orientation>1 0 0 0 1 0 0 0</orientation>'
+        "<position>0 0 0 0 0 0.1</position></frame>"
+    ]
     for i in range(2):
-        frames.append(f'<frame time="{i}" index="{i}" type="normal"><orientation>1 0 0 0 0.7071068 0 0.7071068 0'
-                      f'</orientation><position>0 0 {0.9 + i / 10} 0 0 1</position></frame>')
-    return ('<?xml version="1.0" encoding="UTF-8"?>\n<mvnx version="4"><mvn version="2019.0.0"/>'
-            '<subject label="s" frameRate="60" segmentCount="2"><comment>seed</comment>'
-            f"<segments>{seg}</segments><sensors><sensor label=\"Pelvis\"/></sensors>"
-            f"<frames segmentCount=\"2\">{''.join(frames)}</frames></subject></mvnx>\n")
+        frames.append(
+            f'<frame time="{i}" index="{i}" type="normal"><orientation>1 0 0 0 0.7071068 0 0.7071068 0'
+            f"</orientation><position>0 0 {0.9 + i / 10} 0 0 1</position></frame>"
+        )
+    return (
+        '<?xml version="1.0" encoding="UTF-8"?>\n<mvnx version="4"><mvn version="2019.0.0"/>'
+        '<subject label="s" frameRate="60" segmentCount="2"><comment>seed</comment>'
+        f'<segments>{seg}</segments><sensors><sensor label="Pelvis"/></sensors>'
+        f'<frames segmentCount="2">{"".join(frames)}</frames></subject></mvnx>\n'
+    )
 
 
 def make_seeds(folder: Path, loader: str) -> list[Path]:
@@ -86,7 +94,6 @@ def make_seeds(folder: Path, loader: str) -> list[Path]:
         paths.append(p)
     elif loader == "spz":
         from sparsepose.codegen import synthetic
-
         from sparsepose.core.modelfile import save_model
 
         for kind, extra in (("mlp", {"hidden": (4,)}), ("nns", {"n_prototypes": 6, "k": 2})):
@@ -187,11 +194,23 @@ def run_mutate(loader: str, seeds: list[Path], work: Path, seconds: float, runs:
         except Exception as exc:  # any other exception is a finding
             crash = work / f"crash-{loader}-{count}.bin"
             crash.write_bytes(data)
-            return {"loader": loader, "engine": "mutate", "inputs": count, "seconds": time.perf_counter() - t0,
-                    "crash": str(crash), "error": f"{type(exc).__name__}: {exc}"[:500]}
+            return {
+                "loader": loader,
+                "engine": "mutate",
+                "inputs": count,
+                "seconds": time.perf_counter() - t0,
+                "crash": str(crash),
+                "error": f"{type(exc).__name__}: {exc}"[:500],
+            }
     elapsed = time.perf_counter() - t0
-    return {"loader": loader, "engine": "mutate", "inputs": count, "seconds": elapsed,
-            "inputs_per_second": count / elapsed if elapsed else 0.0, "crash": None}
+    return {
+        "loader": loader,
+        "engine": "mutate",
+        "inputs": count,
+        "seconds": elapsed,
+        "inputs_per_second": count / elapsed if elapsed else 0.0,
+        "crash": None,
+    }
 
 
 def run_atheris(loader: str, seeds: list[Path], work: Path, seconds: float, runs: int) -> None:
@@ -204,8 +223,17 @@ def run_atheris(loader: str, seeds: list[Path], work: Path, seconds: float, runs
     corpus.mkdir(exist_ok=True)
     for p in seeds:
         (corpus / p.name).write_bytes(p.read_bytes())
-    args = [sys.argv[0], f"-max_total_time={int(seconds)}", f"-runs={runs}", "-print_final_stats=1",
-            "-timeout=10", "-rss_limit_mb=3072", "-max_len=65536", f"-artifact_prefix={work}/", str(corpus)]
+    args = [
+        sys.argv[0],
+        f"-max_total_time={int(seconds)}",
+        f"-runs={runs}",
+        "-print_final_stats=1",
+        "-timeout=10",
+        "-rss_limit_mb=3072",
+        "-max_len=65536",
+        f"-artifact_prefix={work}/",
+        str(corpus),
+    ]
     atheris.Setup(args, one)
     atheris.Fuzz()
 
@@ -215,8 +243,21 @@ _STATS = re.compile(r"stat::(number_of_executed_units|average_exec_per_sec):\s+(
 
 def child(loader: str, engine: str, seconds: float, runs: int, work: Path) -> dict:
     """Run one loader's fuzz in a subprocess and collect its result."""
-    cmd = [sys.executable, __file__, "--loader", loader, "--engine", engine, "--seconds", str(seconds),
-           "--runs", str(runs), "--work", str(work), "--single"]
+    cmd = [
+        sys.executable,
+        __file__,
+        "--loader",
+        loader,
+        "--engine",
+        engine,
+        "--seconds",
+        str(seconds),
+        "--runs",
+        str(runs),
+        "--work",
+        str(work),
+        "--single",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds * 2 + 300)
     if engine == "mutate":
         try:
@@ -230,8 +271,15 @@ def child(loader: str, engine: str, seconds: float, runs: int, work: Path) -> di
     rate = int(stats.get("average_exec_per_sec", 0))
     found = proc.returncode != 0 or bool(crashes)
     crash = crashes[0] if crashes else (f"exit status {proc.returncode}" if found else None)
-    return {"loader": loader, "engine": "atheris", "inputs": n, "seconds": n / rate if rate else None,
-            "inputs_per_second": rate, "crash": crash, "error": proc.stderr[-3000:] if found else None}
+    return {
+        "loader": loader,
+        "engine": "atheris",
+        "inputs": n,
+        "seconds": n / rate if rate else None,
+        "inputs_per_second": rate,
+        "crash": crash,
+        "error": proc.stderr[-3000:] if found else None,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -252,8 +300,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not (args.seconds > 0 and args.runs > 0):
         ap.error("--seconds and --runs must be positive")
-    work = args.work or Path(tempfile.mkdtemp(prefix="sparsepose-fuzz-loaders-", dir="/dev/shm"
-                                              if os.path.isdir("/dev/shm") else None))
+    work = args.work or Path(
+        tempfile.mkdtemp(prefix="sparsepose-fuzz-loaders-", dir="/dev/shm" if os.path.isdir("/dev/shm") else None)
+    )
     work.mkdir(parents=True, exist_ok=True)
     if args.single:
         seeds = make_seeds(work / "seeds", args.loader)
@@ -274,8 +323,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{'loader':<8} {'engine':<8} {'inputs':>10} {'seconds':>8} {'inputs/s':>9}  finding")
         for r in results:
             secs = f"{r['seconds']:.0f}" if r.get("seconds") else "-"
-            print(f"{r['loader']:<8} {r['engine']:<8} {r.get('inputs', 0):>10} {secs:>8} "
-                  f"{r.get('inputs_per_second', 0):>9.0f}  {r.get('crash') or 'none'}")
+            print(
+                f"{r['loader']:<8} {r['engine']:<8} {r.get('inputs', 0):>10} {secs:>8} "
+                f"{r.get('inputs_per_second', 0):>9.0f}  {r.get('crash') or 'none'}"
+            )
         print(f"work folder: {work}")
     for r in results:
         if r.get("crash"):

@@ -34,8 +34,10 @@ from . import build, codegen, golden, synthetic
 
 TARGETS_DIR = Path(__file__).resolve().parent / "targets"
 DEFAULT_BOARD = "mps2-an386"
-NOTE = ("qemu counts instructions, not cycles: latency_ms = instructions x the target's assumed "
-        "cycles_per_instruction / clock_hz")
+NOTE = (
+    "qemu counts instructions, not cycles: latency_ms = instructions x the target's assumed "
+    "cycles_per_instruction / clock_hz"
+)
 FLASH_SECTIONS = (".text", ".rodata", ".ARM.exidx", ".data")
 
 
@@ -81,13 +83,15 @@ def _field(data: dict, key: str, where: str) -> object:
     value = data[key]
     # bool is an int to Python; an int is a fine float (JSON writes 60 for 60.0); nothing else converts
     ok = (isinstance(value, kind) and not (kind is int and isinstance(value, bool))) or (
-        kind is float and isinstance(value, int) and not isinstance(value, bool))
+        kind is float and isinstance(value, int) and not isinstance(value, bool)
+    )
     if not ok:
         raise SparseposeError(f"{where}: field {key!r} must be {_KIND_WORDS[kind]}, not {json.dumps(value)[:60]}")
     if kind is str:
         if not value.strip() or len(value) > MAX_TEXT or not value.isprintable():
-            raise SparseposeError(f"{where}: field {key!r} must be a non-empty printable text of at most "
-                                  f"{MAX_TEXT} characters")
+            raise SparseposeError(
+                f"{where}: field {key!r} must be a non-empty printable text of at most {MAX_TEXT} characters"
+            )
         return value
     if kind is float:
         value = float(value)
@@ -116,12 +120,15 @@ def _target_from(data: object, where: str) -> Target:
         raise SparseposeError(f"{where}: each target must be a JSON object, not {type(data).__name__}")
     unknown = sorted(set(data) - set(TARGET_FIELDS))
     if unknown:
-        raise SparseposeError(f"{where}: unknown target field {unknown[0][:60]!r} (it would be ignored); the "
-                              f"fields are: {', '.join(TARGET_FIELDS)}")
+        raise SparseposeError(
+            f"{where}: unknown target field {unknown[0][:60]!r} (it would be ignored); the "
+            f"fields are: {', '.join(TARGET_FIELDS)}"
+        )
     missing = [k for k, (_, _, _, required) in TARGET_FIELDS.items() if required and k not in data]
     if missing:
-        raise SparseposeError(f"{where}: a target needs name, clock_hz, flash_bytes, ram_bytes "
-                              f"(missing {', '.join(missing)})")
+        raise SparseposeError(
+            f"{where}: a target needs name, clock_hz, flash_bytes, ram_bytes (missing {', '.join(missing)})"
+        )
     where = f"{where}: target {data['name']!r}" if isinstance(data["name"], str) else where
     values = {k: _field(data, k, where) for k in TARGET_FIELDS if k in data}
     values.pop("cpi_note", None)
@@ -130,8 +137,10 @@ def _target_from(data: object, where: str) -> Target:
     if t.core not in KNOWN_CORES:
         raise SparseposeError(f"{where}: unknown core {t.core!r} (cores: {', '.join(KNOWN_CORES)})")
     if t.measure_board not in build.boards() or t.measure_board == "host":
-        raise SparseposeError(f"{where} is measured on unknown board {t.measure_board!r} (boards: "
-                              f"{', '.join(b for b in build.boards() if b != 'host')})")
+        raise SparseposeError(
+            f"{where} is measured on unknown board {t.measure_board!r} (boards: "
+            f"{', '.join(b for b in build.boards() if b != 'host')})"
+        )
     return t
 
 
@@ -161,10 +170,12 @@ def read_targets_file(path: str | Path) -> list[Target]:
         if not path.is_file():
             raise SparseposeError(f"targets file {path} is not a file")
         if size > MAX_TARGETS_FILE_BYTES:
-            raise SparseposeError(f"targets file {path} is {size} bytes; a targets file is at most "
-                                  f"{MAX_TARGETS_FILE_BYTES} bytes")
-        data = json.loads(path.read_bytes().decode("utf-8"), parse_constant=_no_constant,
-                          object_pairs_hook=_no_duplicates)
+            raise SparseposeError(
+                f"targets file {path} is {size} bytes; a targets file is at most {MAX_TARGETS_FILE_BYTES} bytes"
+            )
+        data = json.loads(
+            path.read_bytes().decode("utf-8"), parse_constant=_no_constant, object_pairs_hook=_no_duplicates
+        )
     except FileNotFoundError:
         raise SparseposeError(f"targets file {path} does not exist") from None
     except OSError as exc:
@@ -187,8 +198,10 @@ def read_targets_file(path: str | Path) -> list[Target]:
 def measured_on(board: str) -> str:
     """What a measurement on ``board`` is: the qemu machine, its core, and that it counts instructions."""
     b = build.board_info(board)
-    return (f"qemu-system-arm -M {b.qemu_machine} -icount shift=0 ({b.core}, board {b.name}; "
-            "instructions counted, not cycles)")
+    return (
+        f"qemu-system-arm -M {b.qemu_machine} -icount shift=0 ({b.core}, board {b.name}; "
+        "instructions counted, not cycles)"
+    )
 
 
 def load_targets(targets_file: str | Path | None = None) -> dict[str, Target]:
@@ -209,8 +222,10 @@ def get_target(name: str, targets_file: str | Path | None = None) -> Target:
     if name.endswith(".json"):
         found = read_targets_file(name)
         if len(found) != 1:
-            raise SparseposeError(f"--target {name} holds {len(found)} targets; give one, or pass the file as "
-                                  f"--targets-file and the name as --target")
+            raise SparseposeError(
+                f"--target {name} holds {len(found)} targets; give one, or pass the file as "
+                f"--targets-file and the name as --target"
+            )
         return found[0]
     targets = load_targets(targets_file)
     if name not in targets:
@@ -232,8 +247,9 @@ def section_sizes(elf: Path) -> dict[str, int]:
 
 
 def symbol_sizes(elf: Path) -> dict[str, int]:
-    out = subprocess.run(["arm-none-eabi-nm", "-S", "--size-sort", str(elf)], capture_output=True, text=True,
-                         check=True).stdout
+    out = subprocess.run(
+        ["arm-none-eabi-nm", "-S", "--size-sort", str(elf)], capture_output=True, text=True, check=True
+    ).stdout
     sizes = {}
     for line in out.splitlines():
         parts = line.split()
@@ -275,13 +291,22 @@ class Measurement:
     board: str = DEFAULT_BOARD
 
 
-def measure(model, simd: bool = True, frames: int = 4, seed: int = 0, work_dir: str | Path | None = None,
-            k_max: int = golden.K_MAX_DEFAULT, board: str = DEFAULT_BOARD) -> Measurement:
+def measure(
+    model,
+    simd: bool = True,
+    frames: int = 4,
+    seed: int = 0,
+    work_dir: str | Path | None = None,
+    k_max: int = golden.K_MAX_DEFAULT,
+    board: str = DEFAULT_BOARD,
+) -> Measurement:
     """Build APP=cycles for ``board``, run it under its qemu machine, read sizes; needs the ARM
     toolchain + qemu. ``simd=False`` builds the portable C kernels (PORTABLE=1)."""
     if not build.have_arm_toolchain():
-        raise SparseposeError("budget needs arm-none-eabi-gcc and qemu-system-arm "
-                              "(apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm)")
+        raise SparseposeError(
+            "budget needs arm-none-eabi-gcc and qemu-system-arm "
+            "(apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm)"
+        )
     im = golden.integer_model(model, k_max=k_max)
     tmp = tempfile.TemporaryDirectory(prefix="sparsepose-budget-") if work_dir is None else None
     root = Path(tmp.name) if tmp is not None else Path(str(work_dir))
@@ -295,8 +320,10 @@ def measure(model, simd: bool = True, frames: int = 4, seed: int = 0, work_dir: 
             elf = build.make(board, "cycles", build_dir, model_dir, {} if simd else {"PORTABLE": 1})
         except SparseposeError as exc:
             if "will not fit in region" in str(exc) or "overflowed by" in str(exc):
-                raise SparseposeError(f"the model's measurement firmware does not fit the flash/RAM of board {board} "
-                                      f"(the emulated {build.board_info(board).core} budget targets run on)") from None
+                raise SparseposeError(
+                    f"the model's measurement firmware does not fit the flash/RAM of board {board} "
+                    f"(the emulated {build.board_info(board).core} budget targets run on)"
+                ) from None
             raise
         rc, out = build.run(board, elf)
         if rc != 0:
@@ -425,8 +452,9 @@ def format_report(r: dict) -> str:
     ]
     for name, e in list(r["learners"].items()) + [("total", r["total"])]:
         ipm = "-" if e["instructions_per_mac"] is None else f"{e['instructions_per_mac']:.3f}"
-        lines.append(f"{name:8}{e['flash_bytes']:>10}{e['ram_bytes']:>9}{e['macs']:>9}"
-                     f"{e['instructions_per_inference']:>10}{ipm:>10}{e['latency_ms']:>9.3f}ms  "
-                     f"{'yes' if e['fits'] else 'NO'}")
+        lines.append(
+            f"{name:8}{e['flash_bytes']:>10}{e['ram_bytes']:>9}{e['macs']:>9}"
+            f"{e['instructions_per_inference']:>10}{ipm:>10}{e['latency_ms']:>9.3f}ms  "
+            f"{'yes' if e['fits'] else 'NO'}"
+        )
     return "\n".join(lines)
-

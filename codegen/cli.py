@@ -50,19 +50,29 @@ def _budget(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this area's subcommands to the ``sparsepose`` parser."""
-    p = sub.add_parser("codegen", help="emit the firmware's C headers for a model",
-                       description="Quantise MODEL and write sp_model.h plus sp_mlp.h or sp_nns.h into --out.")
+    p = sub.add_parser(
+        "codegen",
+        help="emit the firmware's C headers for a model",
+        description="Quantise MODEL and write sp_model.h plus sp_mlp.h or sp_nns.h into --out.",
+    )
     p.add_argument("model", metavar="MODEL", help="model file (.spz)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder for the headers")
     p.add_argument("--force", action="store_true", help="overwrite existing headers")
     p.add_argument("--key", metavar="KEY", help="sign model.img with this Ed25519 private key (docs/hub.md)")
-    p.add_argument("--k-max", type=cliargs.positive_int(), default=golden.K_MAX_DEFAULT,
-                   help=f"largest NNS k the firmware accepts (default {golden.K_MAX_DEFAULT})")
+    p.add_argument(
+        "--k-max",
+        type=cliargs.positive_int(),
+        default=golden.K_MAX_DEFAULT,
+        help=f"largest NNS k the firmware accepts (default {golden.K_MAX_DEFAULT})",
+    )
     p.set_defaults(func=_codegen)
 
-    b = sub.add_parser("budget", help="flash, RAM and instructions of a model's firmware on a target",
-                       description="Build the Cortex-M4 firmware for MODEL, measure it under qemu "
-                       "(instructions, not cycles) and compare with a target's flash, RAM and 60 Hz frame.")
+    b = sub.add_parser(
+        "budget",
+        help="flash, RAM and instructions of a model's firmware on a target",
+        description="Build the Cortex-M4 firmware for MODEL, measure it under qemu "
+        "(instructions, not cycles) and compare with a target's flash, RAM and 60 Hz frame.",
+    )
     b.add_argument("model", metavar="MODEL", help="model file (.spz)")
     b.add_argument("--target", required=True, metavar="NAME", help="target name (built-in or from --targets-file)")
     b.add_argument("--targets-file", metavar="F", help="JSON file with more targets (one object or a list)")

@@ -236,8 +236,9 @@ def render(im: IntegerModel, command: str) -> dict[str, str]:
     }
 
 
-def generate(model, out_dir: str | Path, overwrite: bool = False, command: str | None = None,
-             k_max: int = golden.K_MAX_DEFAULT) -> list[Path]:
+def generate(
+    model, out_dir: str | Path, overwrite: bool = False, command: str | None = None, k_max: int = golden.K_MAX_DEFAULT
+) -> list[Path]:
     """Quantise ``model``, refuse what would overflow, and write its headers into ``out_dir``."""
     im = golden.integer_model(model, k_max=k_max)
     files = render(im, command or f"{GENERATOR} MODEL --out DIR")

@@ -195,8 +195,11 @@ def validate(sensors: np.ndarray) -> np.ndarray:
     not_unit = np.abs(n2 - PRODUCT_ONE) > UNIT_TOL_Q28
     code = np.zeros(s.shape[0], dtype=np.int64)
     # Per frame the sensors are checked in order; per sensor nan-like, then range, then unit.
-    per_sensor = np.where(nan_like, SP_ERR_INPUT_NAN_LIKE, np.where(rng, SP_ERR_INPUT_RANGE,
-                          np.where(not_unit, SP_ERR_INPUT_NOT_UNIT, SP_OK)))
+    per_sensor = np.where(
+        nan_like,
+        SP_ERR_INPUT_NAN_LIKE,
+        np.where(rng, SP_ERR_INPUT_RANGE, np.where(not_unit, SP_ERR_INPUT_NOT_UNIT, SP_OK)),
+    )
     for i in range(s.shape[1] - 1, -1, -1):
         code = np.where(per_sensor[:, i] != SP_OK, per_sensor[:, i], code)
     return code
@@ -252,8 +255,15 @@ def angle_q13(abs_dot_q28: np.ndarray, table: np.ndarray = ANGLE_TABLE) -> np.nd
 
 def angle_error_bound() -> float:
     """Measured max |angle_q13 - exact| in radians over a dense sweep of |dot| (documented)."""
-    t = np.unique(np.concatenate([np.arange(0, 1 << 16), np.geomspace(1, PRODUCT_ONE, 200_000).astype(np.int64),
-                                  np.linspace(0, PRODUCT_ONE, 200_000).astype(np.int64)]))
+    t = np.unique(
+        np.concatenate(
+            [
+                np.arange(0, 1 << 16),
+                np.geomspace(1, PRODUCT_ONE, 200_000).astype(np.int64),
+                np.linspace(0, PRODUCT_ONE, 200_000).astype(np.int64),
+            ]
+        )
+    )
     approx = angle_q13(PRODUCT_ONE - t).astype(np.float64) / (1 << ANGLE_FRAC_BITS)
     return float(np.max(np.abs(approx - _angle_of_t(t))))
 

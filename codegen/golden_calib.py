@@ -133,8 +133,11 @@ def golden_calibrate(window: np.ndarray, max_motion_q14: int, reference: np.ndar
     bad = window_check(w)
     if bad is not None:
         code, detail = bad
-        what = f"sensor {detail} is missing (a NaN-like reading)" if code == SENSOR_MISSING else \
-            f"a reading was refused by the input checks (sp_infer code {detail})"
+        what = (
+            f"sensor {detail} is missing (a NaN-like reading)"
+            if code == SENSOR_MISSING
+            else f"a reading was refused by the input checks (sp_infer code {detail})"
+        )
         raise CalibrationRefused(code, detail, what)
     motion = motion_q14(w)
     if motion > int(max_motion_q14):

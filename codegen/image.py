@@ -129,8 +129,21 @@ def selftest_inputs(im: IntegerModel, n: int = SELFTEST_VECTORS) -> np.ndarray:
 
 def _half_sections(i: int, h: IntegerHalf) -> Iterator[Section]:
     n_protos = int(h.proto_in.shape[0]) if h.proto_in is not None else 0
-    yield Section(T_HALF, i, struct.pack("<6BHH", len(h.input_sensors), h.n_features, int(h.inclination),
-                                         h.n_outputs, len(h.layers), 0, n_protos, h.k))
+    yield Section(
+        T_HALF,
+        i,
+        struct.pack(
+            "<6BHH",
+            len(h.input_sensors),
+            h.n_features,
+            int(h.inclination),
+            h.n_outputs,
+            len(h.layers),
+            0,
+            n_protos,
+            h.k,
+        ),
+    )
     yield Section(T_INPUT_SENSORS, i, bytes(h.input_sensors))
     yield Section(T_INPUT_SEGMENTS, i, bytes(h.input_segments))
     yield Section(T_OUTPUT_SEGMENTS, i, bytes(h.output_segments))
@@ -145,8 +158,9 @@ def _half_sections(i: int, h: IntegerHalf) -> Iterator[Section]:
         mult[:n_out] = layer.multiplier
         shift = np.full(op, PAD_SHIFT, dtype=np.int64)
         shift[:n_out] = layer.shift
-        yield Section(T_LAYER, i, struct.pack("<4H4B", n_in, n_out, pad4(n_in), op, int(layer.hidden),
-                                              int(shift.min()), 0, 0))
+        yield Section(
+            T_LAYER, i, struct.pack("<4H4B", n_in, n_out, pad4(n_in), op, int(layer.hidden), int(shift.min()), 0, 0)
+        )
         yield Section(T_WEIGHT, i, _arr(interleave_weights(layer.weight), "i1"))
         yield Section(T_BIAS, i, _arr(bias, "i4"))
         yield Section(T_MULT, i, _arr(mult, "i4"))
@@ -160,11 +174,21 @@ def sections(im: IntegerModel, n_selftest: int = SELFTEST_VECTORS) -> list[Secti
     """The payload's sections for ``im``, self-test vectors from the golden model last."""
     ws = workspace_sizes(im)
     out = [
-        Section(T_MODEL, ANY_HALF, struct.pack("<BBH", len(im.sensor_segments), int(im.pelvis_inclination),
-                                               im.k_max) + im.config.encode() + b"\0"),
+        Section(
+            T_MODEL,
+            ANY_HALF,
+            struct.pack("<BBH", len(im.sensor_segments), int(im.pelvis_inclination), im.k_max)
+            + im.config.encode()
+            + b"\0",
+        ),
         Section(T_SENSOR_SEGMENTS, ANY_HALF, bytes(im.sensor_segments)),
-        Section(T_WORKSPACE, ANY_HALF, struct.pack("<6I", ws["act_len"], ws["max_inputs"], ws["max_outputs"],
-                                                   ws["k_max"], ws["max_protos"], ws["hist_len"])),
+        Section(
+            T_WORKSPACE,
+            ANY_HALF,
+            struct.pack(
+                "<6I", ws["act_len"], ws["max_inputs"], ws["max_outputs"], ws["k_max"], ws["max_protos"], ws["hist_len"]
+            ),
+        ),
     ]
     for i, h in enumerate(im.halves):
         out.extend(_half_sections(i, h))
@@ -186,22 +210,52 @@ def pack_sections(secs: list[Section]) -> bytes:
 
 
 def _signed_bytes(h: ImageHeader) -> bytes:
-    return _HEADER.pack(MAGIC, h.version, h.header_size, h.kind, h.abi, h.flags, h.core.encode().ljust(16, b"\0"),
-                        h.board.encode().ljust(16, b"\0"), h.payload_len, h.n_sections, h.n_selftest, 0,
-                        h.model_hash, h.payload_sha512)
+    return _HEADER.pack(
+        MAGIC,
+        h.version,
+        h.header_size,
+        h.kind,
+        h.abi,
+        h.flags,
+        h.core.encode().ljust(16, b"\0"),
+        h.board.encode().ljust(16, b"\0"),
+        h.payload_len,
+        h.n_sections,
+        h.n_selftest,
+        0,
+        h.model_hash,
+        h.payload_sha512,
+    )
 
 
-def build_image(im: IntegerModel, core: str = "any", board: str = "", private_key: object | None = None,
-                n_selftest: int = SELFTEST_VECTORS) -> bytes:
+def build_image(
+    im: IntegerModel,
+    core: str = "any",
+    board: str = "",
+    private_key: object | None = None,
+    n_selftest: int = SELFTEST_VECTORS,
+) -> bytes:
     """The image bytes of ``im``; signed with ``private_key`` (an Ed25519 private key of the
     ``cryptography`` package, :mod:`sparsepose.core.keys`) when given."""
     if len(core.encode()) > 15 or len(board.encode()) > 15:
         raise SparseposeError("image core and board names are at most 15 bytes")
     secs = sections(im, n_selftest)
     payload = pack_sections(secs)
-    h = ImageHeader(FORMAT_VERSION, HEADER_SIZE, MODEL_KIND_IDS[im.kind], ABI_VERSION,
-                    FLAG_SIGNED if private_key is not None else 0, core, board, len(payload), len(secs),
-                    n_selftest, hash_bytes(im.content_hash), hashlib.sha512(payload).digest(), b"\0" * SIG_LEN)
+    h = ImageHeader(
+        FORMAT_VERSION,
+        HEADER_SIZE,
+        MODEL_KIND_IDS[im.kind],
+        ABI_VERSION,
+        FLAG_SIGNED if private_key is not None else 0,
+        core,
+        board,
+        len(payload),
+        len(secs),
+        n_selftest,
+        hash_bytes(im.content_hash),
+        hashlib.sha512(payload).digest(),
+        b"\0" * SIG_LEN,
+    )
     signed = _signed_bytes(h)
     sig = private_key.sign(signed) if private_key is not None else b"\0" * SIG_LEN  # type: ignore[attr-defined]
     header = signed + sig
@@ -215,12 +269,26 @@ def parse_header(data: bytes) -> ImageHeader:
     f = _HEADER.unpack_from(data)
     if f[0] != MAGIC:
         raise SparseposeError(f"not a sparsepose model image (magic {f[0]!r}, expected {MAGIC!r})")
-    h = ImageHeader(f[1], f[2], f[3], f[4], f[5], f[6].rstrip(b"\0").decode(errors="replace"),
-                    f[7].rstrip(b"\0").decode(errors="replace"), f[8], f[9], f[10], f[12], f[13],
-                    bytes(data[SIG_OFFSET:SIG_OFFSET + SIG_LEN]))
+    h = ImageHeader(
+        f[1],
+        f[2],
+        f[3],
+        f[4],
+        f[5],
+        f[6].rstrip(b"\0").decode(errors="replace"),
+        f[7].rstrip(b"\0").decode(errors="replace"),
+        f[8],
+        f[9],
+        f[10],
+        f[12],
+        f[13],
+        bytes(data[SIG_OFFSET : SIG_OFFSET + SIG_LEN]),
+    )
     if h.version != FORMAT_VERSION or h.header_size != HEADER_SIZE:
-        raise SparseposeError(f"model image format version {h.version} / header size {h.header_size}; "
-                              f"this tool reads version {FORMAT_VERSION} with a {HEADER_SIZE}-byte header")
+        raise SparseposeError(
+            f"model image format version {h.version} / header size {h.header_size}; "
+            f"this tool reads version {FORMAT_VERSION} with a {HEADER_SIZE}-byte header"
+        )
     return h
 
 
@@ -254,13 +322,19 @@ def read_sections(data: bytes) -> list[Section]:
         tag, half, length = struct.unpack_from("<HHI", data, pos)
         if pos + 8 + length > end:
             raise SparseposeError(f"model image section {tag} at byte {pos} runs past the payload")
-        out.append(Section(tag, half, bytes(data[pos + 8:pos + 8 + length])))
+        out.append(Section(tag, half, bytes(data[pos + 8 : pos + 8 + length])))
         pos += 8 + length + (-length) % 8
     return out
 
 
-def write_image(im: IntegerModel, out_dir: str | Path, private_key: object | None = None, core: str = "any",
-                board: str = "", overwrite: bool = False) -> Path:
+def write_image(
+    im: IntegerModel,
+    out_dir: str | Path,
+    private_key: object | None = None,
+    core: str = "any",
+    board: str = "",
+    overwrite: bool = False,
+) -> Path:
     """``out_dir/model.img`` (atomically; refuses to overwrite unless ``overwrite``)."""
     from sparsepose.core.fileio import atomic_path
 
@@ -270,8 +344,13 @@ def write_image(im: IntegerModel, out_dir: str | Path, private_key: object | Non
     return path
 
 
-def write_model_image(model, out_dir: str | Path, key: str | Path | None = None, k_max: int = golden.K_MAX_DEFAULT,
-                      overwrite: bool = False) -> Path:
+def write_model_image(
+    model,
+    out_dir: str | Path,
+    key: str | Path | None = None,
+    k_max: int = golden.K_MAX_DEFAULT,
+    overwrite: bool = False,
+) -> Path:
     """``sparsepose codegen``'s ``model.img`` for a ``PoseModel``, signed with the private key file ``key``."""
     private = None
     if key is not None:

@@ -22,12 +22,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import jinja2
-from sparsepose.host import protocol as proto
 
 from sparsepose.core import quantisation as q
 from sparsepose.core.body import NUM_SEGMENTS
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.fileio import atomic_path
+from sparsepose.host import protocol as proto
 
 TEMPLATE_DIR = Path(__file__).resolve().parent / "templates"
 HEADER_NAME = "sp_scheme.h"
@@ -142,8 +142,14 @@ def macros() -> dict[str, int]:
 
 def render() -> str:
     """The text of ``sp_scheme.h`` (deterministic)."""
-    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATE_DIR)), undefined=jinja2.StrictUndefined,
-                             keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True, autoescape=False)
+    env = jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(TEMPLATE_DIR)),
+        undefined=jinja2.StrictUndefined,
+        keep_trailing_newline=True,
+        trim_blocks=True,
+        lstrip_blocks=True,
+        autoescape=False,
+    )
     groups = scheme_groups()
     width = max(len(m.name) for _, group in groups for m in group)
     return env.get_template("sp_scheme.h.j2").render(source=SOURCE, groups=groups, width=width)
@@ -164,8 +170,10 @@ def write(path: str | Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python3 -m sparsepose.codegen.scheme",
-                                     description="Write sp_scheme.h from sparsepose/core/quantisation.py")
+    parser = argparse.ArgumentParser(
+        prog="python3 -m sparsepose.codegen.scheme",
+        description="Write sp_scheme.h from sparsepose/core/quantisation.py",
+    )
     parser.add_argument("--out", required=True, help="the header file to write (its folder must exist)")
     args = parser.parse_args(argv)
     try:

@@ -22,9 +22,16 @@ def _unit(rng: np.random.Generator, shape: tuple[int, ...], spread: float) -> np
     return qt.canonical(qt.normalize(q)).astype(np.float32)
 
 
-def random_pose_model(kind: str = "mlp", config: str = "D", hidden: tuple[int, ...] = (250, 100),
-                      n_prototypes: int = 256, k: int = 8, pelvis_inclination: bool = True,
-                      seed: int = 0, weight_gain: float = 1.0) -> PoseModel:
+def random_pose_model(
+    kind: str = "mlp",
+    config: str = "D",
+    hidden: tuple[int, ...] = (250, 100),
+    n_prototypes: int = 256,
+    k: int = 8,
+    pelvis_inclination: bool = True,
+    seed: int = 0,
+    weight_gain: float = 1.0,
+) -> PoseModel:
     rng = np.random.default_rng(seed)
     cfg = sensor_configuration(config)
     halves = {}
@@ -58,8 +65,10 @@ def random_world(config: str, n: int, seed: int = 0, spread: float = 0.7) -> np.
     """(n, n_sensors, 4) float world orientations of the configuration's sensors (pelvis first)."""
     rng = np.random.default_rng(seed)
     cfg = sensor_configuration(config)
-    pelvis = qt.multiply(qt.from_axis_angle(np.array([0.0, 0.0, 1.0]), rng.uniform(-np.pi, np.pi, n)),
-                         qt.from_rotvec(rng.normal(scale=0.15, size=(n, 3))))
+    pelvis = qt.multiply(
+        qt.from_axis_angle(np.array([0.0, 0.0, 1.0]), rng.uniform(-np.pi, np.pi, n)),
+        qt.from_rotvec(rng.normal(scale=0.15, size=(n, 3))),
+    )
     rel = qt.from_rotvec(rng.normal(scale=spread, size=(n, len(cfg.segments) - 1, 3)))
     others = qt.multiply(pelvis[:, None], rel)
     return np.concatenate([pelvis[:, None], others], axis=1)

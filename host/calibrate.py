@@ -19,9 +19,9 @@ import struct
 from dataclasses import dataclass
 
 import numpy as np
+
 from sparsepose.codegen import golden
 from sparsepose.codegen import golden_calib as gc
-
 from sparsepose.core import quaternion as qt
 from sparsepose.core import sensors as S
 from sparsepose.core.errors import SparseposeError
@@ -67,10 +67,17 @@ class CalibrationState:
 
     def to_json(self) -> dict:
         return {
-            "state": self.state, "persistent": self.persistent, "store": self.store, "raw_can": self.raw_can,
-            "frames_received": self.frames_received, "frames": self.frames, "motion_q14": self.motion_q14,
-            "motion_deg": round(gc.deg_of_motion_q14(self.motion_q14), 3), "max_motion_q14": self.max_motion_q14,
-            "record_seq": self.seq, "mounts_q14": self.mounts.astype(int).tolist(),
+            "state": self.state,
+            "persistent": self.persistent,
+            "store": self.store,
+            "raw_can": self.raw_can,
+            "frames_received": self.frames_received,
+            "frames": self.frames,
+            "motion_q14": self.motion_q14,
+            "motion_deg": round(gc.deg_of_motion_q14(self.motion_q14), 3),
+            "max_motion_q14": self.max_motion_q14,
+            "record_seq": self.seq,
+            "mounts_q14": self.mounts.astype(int).tolist(),
         }
 
 
@@ -91,13 +98,25 @@ def pack_samples(frames_q14: np.ndarray) -> bytes:
 
 def unpack_calibrated(payload: bytes, n_sensors: int) -> CalibrationState:
     if len(payload) != REPLY_HEADER + 8 * n_sensors:
-        raise P.FrameError(P.ErrorCode.BAD_LENGTH, f"CALIBRATED payload of {len(payload)} bytes, "
-                           f"expected {REPLY_HEADER + 8 * n_sensors}")
+        raise P.FrameError(
+            P.ErrorCode.BAD_LENGTH,
+            f"CALIBRATED payload of {len(payload)} bytes, expected {REPLY_HEADER + 8 * n_sensors}",
+        )
     state, flags, ns, _, got, frames, motion, limit, seq = struct.unpack_from("<BBBBHHHHI", payload)
     if ns != n_sensors:
         raise P.FrameError(P.ErrorCode.BAD_LENGTH, f"CALIBRATED for {ns} sensors, the device has {n_sensors}")
-    return CalibrationState(STATES.get(state, f"unknown({state})"), bool(flags & 1), bool(flags & 2), bool(flags & 4),
-                            got, frames, motion, limit, seq, P.unpack_quats(payload[REPLY_HEADER:], ns))
+    return CalibrationState(
+        STATES.get(state, f"unknown({state})"),
+        bool(flags & 1),
+        bool(flags & 2),
+        bool(flags & 4),
+        got,
+        frames,
+        motion,
+        limit,
+        seq,
+        P.unpack_quats(payload[REPLY_HEADER:], ns),
+    )
 
 
 def frames_per_message(n_sensors: int) -> int:
@@ -130,8 +149,9 @@ def describe_refusal(exc: DeviceRejected) -> str:
     return e.describe()
 
 
-def calibrate(client: DeviceClient, window_q14: np.ndarray, max_motion_q14: int,
-              reference: np.ndarray | None = None) -> CalibrationState:
+def calibrate(
+    client: DeviceClient, window_q14: np.ndarray, max_motion_q14: int, reference: np.ndarray | None = None
+) -> CalibrationState:
     """Send an N-pose window (W, S, 4) Q14; the device's final state, checked against the golden model.
 
     Raises SparseposeError naming the refusal (the device's calibration in use stays as it was)."""
@@ -143,7 +163,7 @@ def calibrate(client: DeviceClient, window_q14: np.ndarray, max_motion_q14: int,
     try:
         state = _request(client, pack_begin(w.shape[0], max_motion_q14, reference))
         for i in range(0, w.shape[0], step):
-            state = _request(client, pack_samples(w[i:i + step]))
+            state = _request(client, pack_samples(w[i : i + step]))
     except DeviceRejected as exc:
         raise SparseposeError(f"device at {client.url} refused the calibration: {describe_refusal(exc)}") from exc
     want = gc.golden_calibrate(w, max_motion_q14, reference)
@@ -175,15 +195,20 @@ def _q14(q: np.ndarray) -> np.ndarray:
     return quantize_q14(qt.normalize(q)).astype(np.int16)
 
 
-def raw_inputs(segments: np.ndarray, npose_segments: np.ndarray, noise: S.NoiseModel, seed: int,
-               max_mount_deg: float = DEFAULT_MOUNT_DEG) -> RawInputs:
+def raw_inputs(
+    segments: np.ndarray,
+    npose_segments: np.ndarray,
+    noise: S.NoiseModel,
+    seed: int,
+    max_mount_deg: float = DEFAULT_MOUNT_DEG,
+) -> RawInputs:
     """Readings of sensors on ``segments`` (N, S, 4) and of a still window ``npose_segments`` (W, S, 4):
     one seeded set of random mounts for both, independent noise per frame."""
     seg = np.asarray(segments, dtype=np.float64)
     npose = np.asarray(npose_segments, dtype=np.float64)
     both = np.concatenate([npose, seg], axis=0)
     readings, mounts = S.simulate_raw(both, max_mount_deg, noise, seed)
-    window, check = readings[: len(npose)], readings[len(npose):]
+    window, check = readings[: len(npose)], readings[len(npose) :]
     float_mounts = S.calibrate_mounts(S.npose_mean(window))
     return RawInputs(_q14(window), _q14(check), check, float_mounts, mounts, noise, seed)
 
@@ -200,9 +225,10 @@ def npose_window(ds, subject: int, frames: int, trial: int | None = None, start:
         raise SparseposeError(f"--npose-trial {trial}: the data has trials 0..{len(ds.trials) - 1}")
     tr = ds.trials[trial]
     if start < 0 or tr.start + start + frames > tr.stop:
-        raise SparseposeError(f"--npose-start {start} + {frames} frames runs past trial {trial} "
-                              f"({tr.stop - tr.start} frames)")
-    return np.asarray(ds.quat[tr.start + start: tr.start + start + frames], dtype=np.float64)
+        raise SparseposeError(
+            f"--npose-start {start} + {frames} frames runs past trial {trial} ({tr.stop - tr.start} frames)"
+        )
+    return np.asarray(ds.quat[tr.start + start : tr.start + start + frames], dtype=np.float64)
 
 
 def prepare_raw(model, raw: RawInputs, mounts_q14: np.ndarray):

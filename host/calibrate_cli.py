@@ -14,8 +14,8 @@ import argparse
 import json
 
 import numpy as np
-from sparsepose.codegen import golden_calib as gc
 
+from sparsepose.codegen import golden_calib as gc
 from sparsepose.core import cliargs
 from sparsepose.core import sensors as S
 from sparsepose.core.body import SEGMENT_INDEX
@@ -29,22 +29,46 @@ NOISES = ("paper", "none")
 def add_raw_args(p: argparse.ArgumentParser, with_switch: bool = True) -> None:
     """The options of the simulated sensors and their N-pose window."""
     if with_switch:
-        p.add_argument("--raw-sensors", action="store_true",
-                       help="send simulated raw sensor readings (random mounts + noise) after calibrating the "
-                            "device with their N-pose window (docs/hub.md)")
-    p.add_argument("--seed", type=cliargs.non_negative_int(), default=0,
-                   help="seed of the mounts and noise (default 0)")
-    p.add_argument("--noise", choices=NOISES, default="paper",
-                   help="sensor noise: the paper's measured MTx noise (heading 4.51, tilt 0.49 deg) or none")
-    p.add_argument("--mount-deg", type=cliargs.real(0.0, 180.0), default=C.DEFAULT_MOUNT_DEG,
-                   help=f"largest random mounting offset in degrees (default {C.DEFAULT_MOUNT_DEG:g})")
-    p.add_argument("--npose-frames", type=cliargs.integer(1, gc.MAX_WINDOW), default=C.DEFAULT_WINDOW,
-                   help=f"frames of the still N-pose window (default {C.DEFAULT_WINDOW})")
-    p.add_argument("--npose-trial", type=cliargs.non_negative_int(), default=None,
-                   help="take the window from this trial of --data (default: the subject's N-pose held still)")
+        p.add_argument(
+            "--raw-sensors",
+            action="store_true",
+            help="send simulated raw sensor readings (random mounts + noise) after calibrating the "
+            "device with their N-pose window (docs/hub.md)",
+        )
+    p.add_argument(
+        "--seed", type=cliargs.non_negative_int(), default=0, help="seed of the mounts and noise (default 0)"
+    )
+    p.add_argument(
+        "--noise",
+        choices=NOISES,
+        default="paper",
+        help="sensor noise: the paper's measured MTx noise (heading 4.51, tilt 0.49 deg) or none",
+    )
+    p.add_argument(
+        "--mount-deg",
+        type=cliargs.real(0.0, 180.0),
+        default=C.DEFAULT_MOUNT_DEG,
+        help=f"largest random mounting offset in degrees (default {C.DEFAULT_MOUNT_DEG:g})",
+    )
+    p.add_argument(
+        "--npose-frames",
+        type=cliargs.integer(1, gc.MAX_WINDOW),
+        default=C.DEFAULT_WINDOW,
+        help=f"frames of the still N-pose window (default {C.DEFAULT_WINDOW})",
+    )
+    p.add_argument(
+        "--npose-trial",
+        type=cliargs.non_negative_int(),
+        default=None,
+        help="take the window from this trial of --data (default: the subject's N-pose held still)",
+    )
     p.add_argument("--npose-start", type=cliargs.non_negative_int(), default=0, help="first frame of it in the trial")
-    p.add_argument("--still-deg", type=cliargs.real(0.0, 180.0), default=C.DEFAULT_STILL_DEG,
-                   help=f"the device refuses a window that rotated more (default {C.DEFAULT_STILL_DEG:g} deg)")
+    p.add_argument(
+        "--still-deg",
+        type=cliargs.real(0.0, 180.0),
+        default=C.DEFAULT_STILL_DEG,
+        help=f"the device refuses a window that rotated more (default {C.DEFAULT_STILL_DEG:g} deg)",
+    )
 
 
 def _noise(args: argparse.Namespace) -> S.NoiseModel:
@@ -64,8 +88,9 @@ def _window_world(args: argparse.Namespace, subject: int = 0) -> np.ndarray:
     return ident  # the ideal N-pose
 
 
-def calibrate_from_args(args: argparse.Namespace, client, world: np.ndarray | None = None,
-                        subject: int = 0) -> tuple[C.RawInputs, C.CalibrationState]:
+def calibrate_from_args(
+    args: argparse.Namespace, client, world: np.ndarray | None = None, subject: int = 0
+) -> tuple[C.RawInputs, C.CalibrationState]:
     """Simulate the sensors (window + ``world`` frames), calibrate the device, return both."""
     info = client.hello()
     idx = [SEGMENT_INDEX[s] for s in info.sensor_segments]
@@ -80,8 +105,9 @@ def _print_state(url: str, st: C.CalibrationState, as_json: bool, extra: dict | 
     if as_json:
         print(json.dumps({**st.to_json(), **(extra or {}), "url": url}, indent=1))
         return
-    where = "stored in flash" if st.persistent else ("not stored: the board has no store" if not st.store else
-                                                      "not stored")
+    where = (
+        "stored in flash" if st.persistent else ("not stored: the board has no store" if not st.store else "not stored")
+    )
     print(f"device at {url}: {st.state}" + (f", {where} (record {st.seq})" if st.calibrated else ""))
     if st.calibrated:
         print(f"  window {st.frames} frames, moved {gc.deg_of_motion_q14(st.motion_q14):.2f} deg")
@@ -100,8 +126,10 @@ def cmd_calibrate(args: argparse.Namespace, open_client) -> int:
             _print_state(client.url, st, args.json)
             return 0
         raw, st = calibrate_from_args(args, client)
-        extra = {"true_mount_error_deg": round(C.mounts_deg(st.mounts, raw.true_mounts), 3),
-                 "float_mount_difference_deg": round(C.mounts_deg(st.mounts, raw.float_mounts), 4)}
+        extra = {
+            "true_mount_error_deg": round(C.mounts_deg(st.mounts, raw.true_mounts), 3),
+            "float_mount_difference_deg": round(C.mounts_deg(st.mounts, raw.float_mounts), 4),
+        }
         _print_state(client.url, st, args.json, extra)
         return 0
     finally:

@@ -24,14 +24,17 @@ def _link_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("url", nargs="?", help="device URL: /dev/pts/N, socket://127.0.0.1:PORT, can://slcan/CHANNEL")
     p.add_argument("--can-interface", help="python-can interface (slcan, socketcan, pcan, ...)")
     p.add_argument("--can-channel", help="python-can channel (for slcan: a serial port, pty or socket:// URL)")
-    p.add_argument("--can-bitrate", type=cliargs.positive_int(10_000_000), default=500000,
-                   help="CAN bit rate (default 500000)")
+    p.add_argument(
+        "--can-bitrate", type=cliargs.positive_int(10_000_000), default=500000, help="CAN bit rate (default 500000)"
+    )
     p.add_argument("--can-tx-id", type=_int_id, default=None, help="ISO-TP id host -> device (default 0x6A0)")
     p.add_argument("--can-rx-id", type=_int_id, default=None, help="ISO-TP id device -> host (default 0x6A8)")
-    p.add_argument("--timeout", type=cliargs.positive(3600.0), default=1.0,
-                   help="seconds to wait for each reply (default 1)")
-    p.add_argument("--retries", type=cliargs.non_negative_int(100), default=2,
-                   help="retries of an unanswered request (default 2)")
+    p.add_argument(
+        "--timeout", type=cliargs.positive(3600.0), default=1.0, help="seconds to wait for each reply (default 1)"
+    )
+    p.add_argument(
+        "--retries", type=cliargs.non_negative_int(100), default=2, help="retries of an unanswered request (default 2)"
+    )
 
 
 def open_client(args: argparse.Namespace):
@@ -40,8 +43,14 @@ def open_client(args: argparse.Namespace):
 
     if args.timeout <= 0 or args.retries < 0:
         raise SparseposeError("--timeout must be > 0 and --retries >= 0")
-    transport = open_transport(args.url, can_interface=args.can_interface, can_channel=args.can_channel,
-                               can_bitrate=args.can_bitrate, can_tx_id=args.can_tx_id, can_rx_id=args.can_rx_id)
+    transport = open_transport(
+        args.url,
+        can_interface=args.can_interface,
+        can_channel=args.can_channel,
+        can_bitrate=args.can_bitrate,
+        can_tx_id=args.can_tx_id,
+        can_rx_id=args.can_rx_id,
+    )
     return DeviceClient(transport, timeout=args.timeout, retries=args.retries)
 
 
@@ -65,13 +74,16 @@ def _cmd_start(args: argparse.Namespace) -> int:
         binary = Path(last.read_text().strip())
     else:
         raise SparseposeError(f"no device built yet for {args.target}; pass --model MODEL.spz")
-    dev = emulator.start_device(binary, args.target, args.link, tcp=args.tcp, port=args.port,
-                                can_rx_id=args.can_rx_id, can_tx_id=args.can_tx_id)
+    dev = emulator.start_device(
+        binary, args.target, args.link, tcp=args.tcp, port=args.port, can_rx_id=args.can_rx_id, can_tx_id=args.can_tx_id
+    )
     print(dev.url, flush=True)
     ids = ""
     if args.link == "can" and (args.can_rx_id is not None or args.can_tx_id is not None):
-        ids = (f"; connect with --can-tx-id 0x{0x6A0 if args.can_rx_id is None else args.can_rx_id:03X} "
-               f"--can-rx-id 0x{0x6A8 if args.can_tx_id is None else args.can_tx_id:03X}")
+        ids = (
+            f"; connect with --can-tx-id 0x{0x6A0 if args.can_rx_id is None else args.can_rx_id:03X} "
+            f"--can-rx-id 0x{0x6A8 if args.can_tx_id is None else args.can_tx_id:03X}"
+        )
     print(f"device {args.target} ({args.link}) running{ids}; Ctrl-C stops it", file=sys.stderr, flush=True)
     stop = {"now": False}
 
@@ -104,14 +116,18 @@ def _cmd_info(args: argparse.Namespace) -> int:
         print(json.dumps(info.to_json(), indent=1))
         return 0
     j = info.to_json()
-    print(f"device at {client.url}: protocol {j['protocol_version']}, firmware {j['firmware_version']}, "
-          f"target {j['build_target']}")
+    print(
+        f"device at {client.url}: protocol {j['protocol_version']}, firmware {j['firmware_version']}, "
+        f"target {j['build_target']}"
+    )
     print(f"  model {j['model_hash']} ({j['kind']}), sensors {j['sensor_config']}: {', '.join(j['sensor_segments'])}")
     for half, h in j["halves"].items():
         shape = "-".join(map(str, h["dims"])) if h["dims"] else f"{h['n_prototypes']} prototypes, k={h['k']}"
         print(f"  {half}: {h['n_features']} feature and {h['n_outputs']} output quaternions, {shape}")
-    print(f"  Q{j['q_frac_bits']}, pelvis inclination {'on' if j['pelvis_inclination'] else 'off'}, "
-          f"cycles in {j['cycle_unit']}" + (f" at {j['cpu_hz']} Hz" if j["cpu_hz"] else ""))
+    print(
+        f"  Q{j['q_frac_bits']}, pelvis inclination {'on' if j['pelvis_inclination'] else 'off'}, "
+        f"cycles in {j['cycle_unit']}" + (f" at {j['cpu_hz']} Hz" if j["cpu_hz"] else "")
+    )
     return 0
 
 
@@ -134,8 +150,14 @@ def _cmd_verify(args: argparse.Namespace) -> int:
         from .calibrate_cli import verify_prepare
 
         prepare = verify_prepare(args, client, model, frames) if args.raw_sensors else None
-        result = V.verify(client, model, frames, tolerance_deg=args.tolerance_deg,
-                          progress=not args.json and sys.stderr.isatty(), prepare=prepare)
+        result = V.verify(
+            client,
+            model,
+            frames,
+            tolerance_deg=args.tolerance_deg,
+            progress=not args.json and sys.stderr.isatty(),
+            prepare=prepare,
+        )
     finally:
         client.close()
     if args.junit:
@@ -156,8 +178,8 @@ def _cmd_stream(args: argparse.Namespace) -> int:
 
 def _stream(args: argparse.Namespace, closing) -> int:
     import numpy as np
-    from sparsepose.codegen import golden
 
+    from sparsepose.codegen import golden
     from sparsepose.core.dataset import load
     from sparsepose.core.fileio import atomic_path, check_writable
     from sparsepose.core.quaternion import relative
@@ -171,7 +193,7 @@ def _stream(args: argparse.Namespace, closing) -> int:
         raise SparseposeError(f"--trial {args.trial}: {args.data} has trials 0..{len(ds.trials) - 1}")
     tr = ds.trials[args.trial]
     stop = tr.stop if args.frames is None else min(tr.stop, tr.start + args.frames)
-    world = np.asarray(ds.quat[tr.start:stop], dtype=np.float64)
+    world = np.asarray(ds.quat[tr.start : stop], dtype=np.float64)
     view = None
     if args.view:  # served before the device is touched: a port in use fails here
         from .view.streamview import StreamView
@@ -192,10 +214,20 @@ def _stream(args: argparse.Namespace, closing) -> int:
 
             sensors = stream_sensors(args, client, world)
         reference = relative(world[:, :1], world)
-        print(f"streaming trial {args.trial} ({tr.name}, {len(world)} frames) at {args.rate} Hz to {client.url}",
-              file=sys.stderr)
-        res = run_stream(client, sensors, args.rate, reference=reference, display=not args.json, raw=args.raw,
-                         window=args.window, on_pose=None if view is None else view.on_pose)
+        print(
+            f"streaming trial {args.trial} ({tr.name}, {len(world)} frames) at {args.rate} Hz to {client.url}",
+            file=sys.stderr,
+        )
+        res = run_stream(
+            client,
+            sensors,
+            args.rate,
+            reference=reference,
+            display=not args.json,
+            raw=args.raw,
+            window=args.window,
+            on_pose=None if view is None else view.on_pose,
+        )
     finally:
         client.close()
     if args.out:
@@ -203,10 +235,14 @@ def _stream(args: argparse.Namespace, closing) -> int:
             with open(tmp, "wb") as fh:
                 np.savez(fh, poses=res.poses.astype(np.float32), reference=reference.astype(np.float32))
     report = res.to_json()
-    print(json.dumps(report, indent=1) if args.json else
-          f"sent {res.sent}, answered {res.answered}, late {res.late}, lost {res.lost}, restarts {res.restarts}; "
-          f"mean error vs recording {res.mean_angle_deg:.2f} deg; latency p50 {res.latency_ms_p50:.2f} ms, "
-          f"p99 {res.latency_ms_p99:.2f} ms; device {res.device_stats}", flush=True)
+    print(
+        json.dumps(report, indent=1)
+        if args.json
+        else f"sent {res.sent}, answered {res.answered}, late {res.late}, lost {res.lost}, restarts {res.restarts}; "
+        f"mean error vs recording {res.mean_angle_deg:.2f} deg; latency p50 {res.latency_ms_p50:.2f} ms, "
+        f"p99 {res.latency_ms_p99:.2f} ms; device {res.device_stats}",
+        flush=True,
+    )
     status = 0 if res.lost == 0 and res.answered == res.sent else 1
     if view is not None:
         view.finished(res)
@@ -227,13 +263,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     start.add_argument("--tcp", action="store_true", help="host target: listen on TCP instead of a pty")
     start.add_argument("--port", type=cliargs.integer(1, 65535), default=None, help="TCP port (default: any free one)")
     start.add_argument("--build-dir", help="where builds go (default $TMPDIR/sparsepose-device)")
-    start.add_argument("--can-rx-id", type=_int_id, default=None,
-                       help="--link can, host target: ISO-TP id the device receives on (default 0x6A0)")
-    start.add_argument("--can-tx-id", type=_int_id, default=None,
-                       help="--link can, host target: ISO-TP id the device sends on (default 0x6A8)")
-    start.add_argument("--empty", action="store_true",
-                       help="emulated board: start halted with nothing in flash; prints its gdb:// and UART URLs "
-                            "(then `sparsepose flash`)")
+    start.add_argument(
+        "--can-rx-id",
+        type=_int_id,
+        default=None,
+        help="--link can, host target: ISO-TP id the device receives on (default 0x6A0)",
+    )
+    start.add_argument(
+        "--can-tx-id",
+        type=_int_id,
+        default=None,
+        help="--link can, host target: ISO-TP id the device sends on (default 0x6A8)",
+    )
+    start.add_argument(
+        "--empty",
+        action="store_true",
+        help="emulated board: start halted with nothing in flash; prints its gdb:// and UART URLs "
+        "(then `sparsepose flash`)",
+    )
     start.set_defaults(func=_cmd_start)
     info = dsub.add_parser("info", help="ask a device for its INFO (firmware, model signature)")
     _link_args(info)
@@ -249,8 +296,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     ver.add_argument("--model", required=True, help="model file (.spz)")
     ver.add_argument("--data", help="dataset (.spd) to take held-out test frames from")
     ver.add_argument("--frames", type=cliargs.positive_int(), default=200, help="number of test frames (default 200)")
-    ver.add_argument("--tolerance-deg", type=cliargs.real(0.0, 180.0), default=5.0,
-                     help="max angle to the float model in degrees, 0..180 (default 5)")
+    ver.add_argument(
+        "--tolerance-deg",
+        type=cliargs.real(0.0, 180.0),
+        default=5.0,
+        help="max angle to the float model in degrees, 0..180 (default 5)",
+    )
     ver.add_argument("--json", action="store_true", help="print one JSON object (docs/protocol.md 6.1)")
     ver.add_argument("--junit", help="also write a JUnit XML report")
     ver.add_argument("--force", action="store_true", help="overwrite an existing --junit file")
@@ -268,11 +319,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     st.add_argument("--raw", action="store_true", help="CAN links: raw streaming mode (docs/protocol.md 5.3)")
     st.add_argument("--window", type=cliargs.positive_int(1024), default=2, help="most frames in flight (default 2)")
-    st.add_argument("--view", action="store_true",
-                    help="watch the stream in the browser: device beside the truth (docs/view.md); the page "
-                         "stays up after the report until Ctrl-C")
-    st.add_argument("--model", help="with --view: also show this model's float and fake-quantised estimates "
-                                    "(the device must run it)")
+    st.add_argument(
+        "--view",
+        action="store_true",
+        help="watch the stream in the browser: device beside the truth (docs/view.md); the page "
+        "stays up after the report until Ctrl-C",
+    )
+    st.add_argument(
+        "--model",
+        help="with --view: also show this model's float and fake-quantised estimates (the device must run it)",
+    )
     from .view.cli import add_view_args
 
     add_view_args(st)

@@ -52,9 +52,11 @@ class DeviceBusy(DeviceRejected):
 
     def __init__(self, url: str, error: P.DeviceError) -> None:
         super().__init__(url, error)
-        self.args = (f"device at {url} is busy streaming (it answered ERROR {error.describe()}): another "
-                     f"client's stream is running, or was left running by a client that was killed; end "
-                     f"that client, or run `sparsepose verify`, which stops a stream left running",)
+        self.args = (
+            f"device at {url} is busy streaming (it answered ERROR {error.describe()}): another "
+            f"client's stream is running, or was left running by a client that was killed; end "
+            f"that client, or run `sparsepose verify`, which stops a stream left running",
+        )
 
 
 class Terminated(KeyboardInterrupt):
@@ -153,8 +155,14 @@ class DeviceClient:
         return self._seq
 
     # -- core ------------------------------------------------------------------------------
-    def request(self, msg_type: P.MsgType, payload: bytes = b"", timeout: float | None = None,
-                retries: int | None = None, answers: frozenset[int] = frozenset()) -> P.Frame:
+    def request(
+        self,
+        msg_type: P.MsgType,
+        payload: bytes = b"",
+        timeout: float | None = None,
+        retries: int | None = None,
+        answers: frozenset[int] = frozenset(),
+    ) -> P.Frame:
         """Send a request and return its reply frame (raises DeviceRejected on an ERROR reply).
 
         ``answers``: error codes that are an answer here, not a device error (NOT_STREAMING to a
@@ -260,8 +268,7 @@ class DeviceClient:
         info = self._decode(self.request(P.MsgType.HELLO), P.unpack_info, "INFO")
         if info.protocol_version != P.PROTOCOL_VERSION:
             raise SparseposeError(
-                f"device at {self.url} speaks protocol version {info.protocol_version}, this host "
-                f"{P.PROTOCOL_VERSION}"
+                f"device at {self.url} speaks protocol version {info.protocol_version}, this host {P.PROTOCOL_VERSION}"
             )
         self.info = info
         return info
@@ -292,8 +299,9 @@ class DeviceClient:
         if frame.payload != P.pack_stream_start(rate_hz, raw_can):
             raise SparseposeError(f"device at {self.url} acknowledged another stream than it was asked for")
 
-    def stream_stop(self, timeout: float | None = None, retries: int | None = None,
-                    answers: frozenset[int] = frozenset()) -> dict[str, int]:
+    def stream_stop(
+        self, timeout: float | None = None, retries: int | None = None, answers: frozenset[int] = frozenset()
+    ) -> dict[str, int]:
         frame = self.request(P.MsgType.STREAM_STOP, timeout=timeout, retries=retries, answers=answers)
         return self._decode(frame, P.unpack_stream_stats, "STREAM_STATS")
 
@@ -328,9 +336,11 @@ class DeviceClient:
                 return None
             raise
         say = note or (lambda text: print(text, file=sys.stderr, flush=True))
-        say(f"note: the device at {self.url} was streaming (a stream left running by another or a killed "
+        say(
+            f"note: the device at {self.url} was streaming (a stream left running by another or a killed "
             f"client: {stats.get('received', 0)} frames received, last index {stats.get('last_index', 0)}); "
-            f"stopped that stream first")
+            f"stopped that stream first"
+        )
         return stats
 
     def reset(self) -> int:

@@ -39,15 +39,16 @@ RESET_COMMANDS = {
 
 def parse_gdb_address(text: str) -> tuple[str, int]:
     """``HOST:PORT`` or ``gdb://HOST:PORT`` -> (host, port)."""
-    addr = text[len("gdb://"):] if text.startswith("gdb://") else text
+    addr = text[len("gdb://") :] if text.startswith("gdb://") else text
     host, sep, port = addr.rpartition(":")
     if not sep or not port.isdigit() or not 0 < int(port) < 65536:
         raise SparseposeError(f"--gdb {text!r}: expected HOST:PORT (e.g. 127.0.0.1:3333)")
     return host or "127.0.0.1", int(port)
 
 
-def gdb_commands(image: Image, elf: bool, server: str, readback: list[tuple[Path, int, int]],
-                 segment_files: list[tuple[Path, int]]) -> list[str]:
+def gdb_commands(
+    image: Image, elf: bool, server: str, readback: list[tuple[Path, int, int]], segment_files: list[tuple[Path, int]]
+) -> list[str]:
     """The gdb -batch command list: connect, write, compare, read back, reset, detach."""
     cmds = ["set confirm off", "set pagination off"]
     if elf:
@@ -59,8 +60,9 @@ def gdb_commands(image: Image, elf: bool, server: str, readback: list[tuple[Path
     return cmds
 
 
-def flash_gdb(image: Image, address: str, server: str = "qemu", timeout: float = 120.0,
-              dry_run: bool = False) -> list[str]:
+def flash_gdb(
+    image: Image, address: str, server: str = "qemu", timeout: float = 120.0, dry_run: bool = False
+) -> list[str]:
     """Write ``image`` through the GDB server at ``address``; returns the log lines."""
     if server not in RESET_COMMANDS:
         raise SparseposeError(f"--gdb-server {server!r}: use one of {', '.join(RESET_COMMANDS)}")
@@ -87,8 +89,9 @@ def flash_gdb(image: Image, address: str, server: str = "qemu", timeout: float =
         try:
             res = subprocess.run(argv, capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL)
         except subprocess.TimeoutExpired:
-            raise SparseposeError(f"{GDB} did not finish within {timeout:g} s (is a GDB server at {host}:{port}?)") \
-                from None
+            raise SparseposeError(
+                f"{GDB} did not finish within {timeout:g} s (is a GDB server at {host}:{port}?)"
+            ) from None
         out = (res.stdout + res.stderr).strip()
         if res.returncode != 0 or "Connection refused" in out or "Connection timed out" in out:
             raise SparseposeError(f"flashing through the GDB server at {host}:{port} failed:\n{out[-2000:]}")
@@ -99,20 +102,28 @@ def flash_gdb(image: Image, address: str, server: str = "qemu", timeout: float =
             if back != data:
                 pairs = enumerate(zip(back, data, strict=False))
                 bad = next((i for i, (a, b) in pairs if a != b), min(len(back), len(data)))
-                raise SparseposeError(f"read-back of 0x{start:08x}..0x{end:08x} differs from {image.path} at "
-                                      f"0x{start + bad:08x} (flash not written?)")
+                raise SparseposeError(
+                    f"read-back of 0x{start:08x}..0x{end:08x} differs from {image.path} at "
+                    f"0x{start + bad:08x} (flash not written?)"
+                )
     return [line for line in out.splitlines() if line.strip()] + [
-        f"read back {image.size} bytes in {len(image.segments)} segment(s): identical"]
+        f"read back {image.size} bytes in {len(image.segments)} segment(s): identical"
+    ]
 
 
-def flash_probe(image: Image, probe_target: str, board_name: str, dry_run: bool = False,
-                unique_id: str | None = None) -> list[str]:
+def flash_probe(
+    image: Image, probe_target: str, board_name: str, dry_run: bool = False, unique_id: str | None = None
+) -> list[str]:
     """Erase, program, read back and reset through a debug probe (pyocd)."""
     if not probe_target:
-        raise SparseposeError(f"board {board_name} names no debug-probe target (BOARD_PROBE_TARGET in its "
-                              "board.mk); it is flashed through --gdb only")
-    plan = [f"pyocd: target {probe_target}: erase the sectors of 0x{image.start:08x}..0x{image.end:08x}, "
-            f"program {image.size} bytes, read back, reset"]
+        raise SparseposeError(
+            f"board {board_name} names no debug-probe target (BOARD_PROBE_TARGET in its "
+            "board.mk); it is flashed through --gdb only"
+        )
+    plan = [
+        f"pyocd: target {probe_target}: erase the sectors of 0x{image.start:08x}..0x{image.end:08x}, "
+        f"program {image.size} bytes, read back, reset"
+    ]
     if dry_run:
         return ["would run: " + plan[0]]
     try:
@@ -122,14 +133,18 @@ def flash_probe(image: Image, probe_target: str, board_name: str, dry_run: bool 
         raise SparseposeError("--probe needs pyocd (pip install pyocd)") from None
     probes = ConnectHelper.get_all_connected_probes(blocking=False, unique_id=unique_id)
     if not probes:
-        raise SparseposeError("no debug probe found: pyocd searched USB for CMSIS-DAP (v1 HID and v2 bulk), "
-                              "ST-Link and J-Link probes" + (f" with id {unique_id}" if unique_id else "") +
-                              "; connect one (check permissions: udev rules) or use --gdb HOST:PORT")
+        raise SparseposeError(
+            "no debug probe found: pyocd searched USB for CMSIS-DAP (v1 HID and v2 bulk), "
+            "ST-Link and J-Link probes"
+            + (f" with id {unique_id}" if unique_id else "")
+            + "; connect one (check permissions: udev rules) or use --gdb HOST:PORT"
+        )
     if len(probes) > 1 and unique_id is None:
         ids = ", ".join(p.unique_id for p in probes)
         raise SparseposeError(f"{len(probes)} debug probes attached ({ids}); pick one with --probe-id")
-    session = ConnectHelper.session_with_chosen_probe(unique_id=probes[0].unique_id, target_override=probe_target,
-                                                      blocking=False, options={"frequency": 4000000})
+    session = ConnectHelper.session_with_chosen_probe(
+        unique_id=probes[0].unique_id, target_override=probe_target, blocking=False, options={"frequency": 4000000}
+    )
     if session is None:
         raise SparseposeError(f"could not open the debug probe {probes[0].unique_id}")
     log = list(plan)
@@ -152,8 +167,11 @@ def _board(name: str | None):
     from sparsepose.codegen import build
 
     if not name:
-        raise SparseposeError("--board is required (the board the image is for: " +
-                              ", ".join(b for b in build.boards() if b != "host") + ")")
+        raise SparseposeError(
+            "--board is required (the board the image is for: "
+            + ", ".join(b for b in build.boards() if b != "host")
+            + ")"
+        )
     return build.board_info(name)
 
 
@@ -168,8 +186,16 @@ def _verify_after(args: argparse.Namespace, model_path: str | None) -> int:
     if not model_path:
         raise SparseposeError("--verify needs --model (the model the device must carry)")
     model = load_model(model_path)
-    argv = ["verify", args.verify, "--model", str(model_path), "--frames", str(args.frames),
-            "--timeout", str(args.timeout)] + (["--data", str(args.data)] if args.data else [])
+    argv = [
+        "verify",
+        args.verify,
+        "--model",
+        str(model_path),
+        "--frames",
+        str(args.frames),
+        "--timeout",
+        str(args.timeout),
+    ] + (["--data", str(args.data)] if args.data else [])
     vargs = build_parser().parse_args(argv)
     client = open_client(vargs)
     try:
@@ -177,8 +203,10 @@ def _verify_after(args: argparse.Namespace, model_path: str | None) -> int:
     finally:
         client.close()
     if info["model_hash"] != model.content_hash:
-        raise SparseposeError(f"the device at {args.verify} carries model {info['model_hash'][:16]}, not "
-                              f"{model.content_hash[:16]} ({model_path})")
+        raise SparseposeError(
+            f"the device at {args.verify} carries model {info['model_hash'][:16]}, not "
+            f"{model.content_hash[:16]} ({model_path})"
+        )
     print(f"device at {args.verify}: {info['build_target']}, model {info['model_hash'][:16]} (matches)")
     return int(vargs.func(vargs) or 0)
 
@@ -198,9 +226,12 @@ def cmd_flash(args: argparse.Namespace) -> int:
         image_path = Path(args.image)
     address = int(args.address, 0) if args.address else None
     image = load_image(image_path, board, fmt=args.format, address=address)
-    print(f"image {image.path}: {image.format}, {image.size} bytes in {len(image.segments)} segment(s) at "
-          f"0x{image.start:08x}..0x{image.end:08x}" + (f", {image.arch}" if image.arch else "") +
-          f"; fits board {board.name} (flash {board.flash_size // 1024} KB at 0x{board.flash_origin:08x})")
+    print(
+        f"image {image.path}: {image.format}, {image.size} bytes in {len(image.segments)} segment(s) at "
+        f"0x{image.start:08x}..0x{image.end:08x}"
+        + (f", {image.arch}" if image.arch else "")
+        + f"; fits board {board.name} (flash {board.flash_size // 1024} KB at 0x{board.flash_origin:08x})"
+    )
     if args.gdb:
         log = flash_gdb(image, args.gdb, args.gdb_server, dry_run=args.dry_run)
     else:
@@ -224,14 +255,20 @@ def cmd_start_empty(args: argparse.Namespace) -> int:
     from . import emulator
 
     if args.model:
-        raise SparseposeError("--empty starts the board with nothing in flash; flash the model's firmware with "
-                              "`sparsepose flash --model M --board B --gdb ...` instead of --model here")
+        raise SparseposeError(
+            "--empty starts the board with nothing in flash; flash the model's firmware with "
+            "`sparsepose flash --model M --board B --gdb ...` instead of --model here"
+        )
     dev = emulator.start_empty(args.target, port=args.port)
     gdb_url = dev.gdb_url or ""
     print(gdb_url, flush=True)
     print(dev.url, flush=True)
-    print(f"board {args.target} halted with empty flash; flash it with `sparsepose flash IMAGE --board "
-          f"{args.target} --gdb {gdb_url[len('gdb://'):]}`; Ctrl-C stops it", file=sys.stderr, flush=True)
+    print(
+        f"board {args.target} halted with empty flash; flash it with `sparsepose flash IMAGE --board "
+        f"{args.target} --gdb {gdb_url[len('gdb://') :]}`; Ctrl-C stops it",
+        file=sys.stderr,
+        flush=True,
+    )
     stop = {"now": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
     try:
@@ -258,8 +295,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--board", help="the board (firmware/ports/<board>/board.mk)")
     f.add_argument("--model", help="build the device firmware for this model (.spz) and the board, then flash it")
     f.add_argument("--gdb", metavar="HOST:PORT", help="through a GDB server (qemu -gdb, OpenOCD, pyocd, J-Link)")
-    f.add_argument("--gdb-server", choices=sorted(RESET_COMMANDS), default="qemu",
-                   help="the GDB server's kind, for its reset command (default qemu)")
+    f.add_argument(
+        "--gdb-server",
+        choices=sorted(RESET_COMMANDS),
+        default="qemu",
+        help="the GDB server's kind, for its reset command (default qemu)",
+    )
     f.add_argument("--probe", action="store_true", help="through a debug probe with pyocd (CMSIS-DAP, ST-Link, J-Link)")
     f.add_argument("--probe-id", help="--probe: the probe's unique id when several are attached")
     f.add_argument("--format", choices=("elf", "hex", "bin"), help="image format (default: from the content)")

@@ -21,15 +21,20 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sparsepose.codegen.build import Board
-
 from sparsepose.core.errors import SparseposeError
 
 FORMATS = ("elf", "hex", "bin")
 
 # Tag_CPU_arch (ARM ELF attributes) -> rank of the M-profile architecture it needs
 _ARCH_RANK = {11: 0, 12: 0, 10: 1, 13: 2, 16: 1, 17: 3}  # v6-M, v6S-M, v7 (-M), v7E-M, v8-M.base, v8-M.main
-_ARCH_NAME = {11: "ARMv6-M", 12: "ARMv6S-M", 10: "ARMv7-M", 13: "ARMv7E-M", 16: "ARMv8-M baseline",
-              17: "ARMv8-M mainline"}
+_ARCH_NAME = {
+    11: "ARMv6-M",
+    12: "ARMv6S-M",
+    10: "ARMv7-M",
+    13: "ARMv7E-M",
+    16: "ARMv8-M baseline",
+    17: "ARMv8-M mainline",
+}
 _BOARD_RANK = {"armv6m": 0, "armv7m": 1, "armv7em": 2, "armv8m.main": 3}
 EF_ARM_ABI_FLOAT_HARD = 0x400
 
@@ -108,16 +113,18 @@ def _load_elf(p: Path, board: Board) -> Image:
             machine, eclass, flags, entry = elf["e_machine"], elf.elfclass, elf["e_flags"], elf["e_entry"]
             if machine != "EM_ARM" or eclass != 32:
                 what = "a host build?" if machine in ("EM_X86_64", "EM_386", "EM_AARCH64") else "not for a Cortex-M"
-                raise SparseposeError(f"image {p} is a {eclass}-bit {machine} ELF ({what}), not a 32-bit ARM one "
-                                      f"for board {board.name}")
+                raise SparseposeError(
+                    f"image {p} is a {eclass}-bit {machine} ELF ({what}), not a 32-bit ARM one for board {board.name}"
+                )
             segments = []
             for seg in elf.iter_segments():
                 if seg["p_type"] != "PT_LOAD" or seg["p_filesz"] == 0:
                     continue
                 data = seg.data()
                 if len(data) != seg["p_filesz"]:
-                    raise SparseposeError(f"image {p} is truncated (a segment has {len(data)} of "
-                                          f"{seg['p_filesz']} bytes)")
+                    raise SparseposeError(
+                        f"image {p} is truncated (a segment has {len(data)} of {seg['p_filesz']} bytes)"
+                    )
                 segments.append((int(seg["p_paddr"]), data))
             arch = _elf_arch(elf)
     except (ELFError, OSError, ValueError, KeyError, AssertionError) as exc:
@@ -129,8 +136,9 @@ def _load_elf(p: Path, board: Board) -> Image:
     if arch is not None:
         need, have = _ARCH_RANK.get(arch), _BOARD_RANK.get(board.isa)
         if need is not None and have is not None and need > have:
-            raise SparseposeError(f"image {p} is {_ARCH_NAME[arch]} code; board {board.name}'s {board.core} "
-                                  f"({board.isa}) cannot run it")
+            raise SparseposeError(
+                f"image {p} is {_ARCH_NAME[arch]} code; board {board.name}'s {board.core} ({board.isa}) cannot run it"
+            )
     return Image(p, "elf", segments, entry=int(entry), arch=_ARCH_NAME.get(arch, "") if arch is not None else "")
 
 
@@ -172,16 +180,21 @@ def check_image(image: Image, board: Board) -> None:
         if addr < lo or addr + len(data) > hi:
             raise SparseposeError(
                 f"image {image.path} loads 0x{addr:08x}..0x{addr + len(data):08x}, outside board {board.name}'s "
-                f"flash 0x{lo:08x}..0x{hi:08x} (a build for another board?)")
+                f"flash 0x{lo:08x}..0x{hi:08x} (a build for another board?)"
+            )
     if image.size > board.flash_size:
-        raise SparseposeError(f"image {image.path} is {image.size} bytes, more than board {board.name}'s "
-                              f"{board.flash_size} bytes of flash")
+        raise SparseposeError(
+            f"image {image.path} is {image.size} bytes, more than board {board.name}'s "
+            f"{board.flash_size} bytes of flash"
+        )
     vec = image.read(lo, 8)
     if vec is None:
         raise SparseposeError(f"image {image.path} has no vector table at the start of flash (0x{lo:08x})")
     sp, reset = int.from_bytes(vec[:4], "little"), int.from_bytes(vec[4:], "little")
     if not board.ram_origin < sp <= board.ram_origin + board.ram_size:
-        raise SparseposeError(f"image {image.path}: initial stack pointer 0x{sp:08x} is outside board "
-                              f"{board.name}'s RAM 0x{board.ram_origin:08x}..0x{board.ram_origin + board.ram_size:08x}")
+        raise SparseposeError(
+            f"image {image.path}: initial stack pointer 0x{sp:08x} is outside board "
+            f"{board.name}'s RAM 0x{board.ram_origin:08x}..0x{board.ram_origin + board.ram_size:08x}"
+        )
     if not reset & 1 or not image.start <= (reset & ~1) < image.end:
         raise SparseposeError(f"image {image.path}: reset vector 0x{reset:08x} is not Thumb code inside the image")

@@ -16,8 +16,9 @@ def _generate(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """``sparsepose keys generate --out KEY``."""
-    p = sub.add_parser("keys", help="Ed25519 keys that sign model images",
-                       description="Keys for signed model updates (docs/hub.md).")
+    p = sub.add_parser(
+        "keys", help="Ed25519 keys that sign model images", description="Keys for signed model updates (docs/hub.md)."
+    )
     ksub = p.add_subparsers(dest="keys_command", metavar="ACTION", required=True)
     g = ksub.add_parser("generate", help="write a new private key (mode 0600) and KEY.pub")
     g.add_argument("--out", required=True, metavar="KEY", help="private key file; the public key goes to KEY.pub")

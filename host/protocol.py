@@ -298,8 +298,13 @@ class HalfShape:
     dims: tuple[int, ...]  # layer widths, input first (MLP); empty for NNS
 
     def to_json(self) -> dict:
-        return {"n_features": self.n_features, "n_outputs": self.n_outputs, "k": self.k,
-                "n_prototypes": self.n_prototypes, "dims": list(self.dims)}
+        return {
+            "n_features": self.n_features,
+            "n_outputs": self.n_outputs,
+            "k": self.k,
+            "n_prototypes": self.n_prototypes,
+            "dims": list(self.dims),
+        }
 
 
 @dataclass(frozen=True)
@@ -384,11 +389,17 @@ class DeviceInfo:
 
     def to_json(self) -> dict:
         return {
-            "protocol_version": self.protocol_version, "max_payload": self.max_payload,
-            "firmware_version": self.firmware_version, "build_target": self.build_target,
-            "model_hash": self.model_hash, "kind": self.kind, "q_frac_bits": self.q_frac_bits,
-            "pelvis_inclination": self.pelvis_inclination, "cycle_unit": self.cycle_unit,
-            "cpu_hz": self.cpu_hz, "sensor_config": self.config_name,
+            "protocol_version": self.protocol_version,
+            "max_payload": self.max_payload,
+            "firmware_version": self.firmware_version,
+            "build_target": self.build_target,
+            "model_hash": self.model_hash,
+            "kind": self.kind,
+            "q_frac_bits": self.q_frac_bits,
+            "pelvis_inclination": self.pelvis_inclination,
+            "cycle_unit": self.cycle_unit,
+            "cpu_hz": self.cpu_hz,
+            "sensor_config": self.config_name,
             "sensor_segments": list(self.sensor_segments),
             "halves": {k: v.to_json() for k, v in self.halves.items()},
         }
@@ -409,13 +420,22 @@ def pack_info(info: DeviceInfo) -> bytes:
         dims = list(h.dims) + [0] * (INFO_MAX_DIMS - len(h.dims))
         halves[half] = _HALF.pack(h.n_features, h.n_outputs, len(h.dims), h.k, h.n_prototypes, *dims)
     values = {
-        "protocol_version": info.protocol_version, "flags": info.flags, "max_payload": info.max_payload,
-        "cpu_hz": info.cpu_hz, "firmware_version": info.firmware_version.encode()[:16],
-        "build_target": info.build_target.encode()[:16], "model_hash": bytes.fromhex(info.model_hash),
-        "kind": kinds[info.kind], "q_frac_bits": info.q_frac_bits, "n_sensors": len(idx),
-        "pelvis_inclination": int(info.pelvis_inclination), "cycle_unit": units[info.cycle_unit], "reserved": 0,
+        "protocol_version": info.protocol_version,
+        "flags": info.flags,
+        "max_payload": info.max_payload,
+        "cpu_hz": info.cpu_hz,
+        "firmware_version": info.firmware_version.encode()[:16],
+        "build_target": info.build_target.encode()[:16],
+        "model_hash": bytes.fromhex(info.model_hash),
+        "kind": kinds[info.kind],
+        "q_frac_bits": info.q_frac_bits,
+        "n_sensors": len(idx),
+        "pelvis_inclination": int(info.pelvis_inclination),
+        "cycle_unit": units[info.cycle_unit],
+        "reserved": 0,
         "sensor_segments": bytes(idx + [0xFF] * (INFO_SEGMENT_SLOTS - len(idx))),
-        "config_name": info.config_name.encode()[:16], **halves,
+        "config_name": info.config_name.encode()[:16],
+        **halves,
     }
     return _INFO.pack(*(values[name] for name, _ in INFO_FIELDS))
 
@@ -433,13 +453,20 @@ def unpack_info(payload: bytes) -> DeviceInfo:
         halves[half] = HalfShape(nf, no, k, npro, tuple(dims[: min(nd, INFO_MAX_DIMS)]))
     kind, unit = v["kind"], v["cycle_unit"]
     return DeviceInfo(
-        protocol_version=v["protocol_version"], max_payload=v["max_payload"],
-        firmware_version=_cstr(v["firmware_version"]), build_target=_cstr(v["build_target"]),
-        model_hash=v["model_hash"].hex(), kind=KIND_NAMES.get(kind, f"unknown({kind})"),
-        q_frac_bits=v["q_frac_bits"], pelvis_inclination=bool(v["pelvis_inclination"]),
-        cycle_unit=CYCLE_UNITS.get(unit, f"unknown({unit})"), cpu_hz=v["cpu_hz"],
-        sensor_segments=tuple(SEGMENTS[i] for i in seg_idx[:n_sensors]), config_name=_cstr(v["config_name"]),
-        halves=halves, flags=v["flags"],
+        protocol_version=v["protocol_version"],
+        max_payload=v["max_payload"],
+        firmware_version=_cstr(v["firmware_version"]),
+        build_target=_cstr(v["build_target"]),
+        model_hash=v["model_hash"].hex(),
+        kind=KIND_NAMES.get(kind, f"unknown({kind})"),
+        q_frac_bits=v["q_frac_bits"],
+        pelvis_inclination=bool(v["pelvis_inclination"]),
+        cycle_unit=CYCLE_UNITS.get(unit, f"unknown({unit})"),
+        cpu_hz=v["cpu_hz"],
+        sensor_segments=tuple(SEGMENTS[i] for i in seg_idx[:n_sensors]),
+        config_name=_cstr(v["config_name"]),
+        halves=halves,
+        flags=v["flags"],
     )
 
 
@@ -505,8 +532,18 @@ def unpack_stream_stats(payload: bytes) -> dict[str, int]:
 
 _LINK_STATS = struct.Struct("<" + "I" * 12)
 LINK_STATS_FIELDS = (
-    "frames_ok", "crc_errors", "bad_frames", "bad_length", "unknown_type", "overruns", "wrong_version",
-    "bad_input", "inferences", "resets", "isotp_errors", "slcan_errors",
+    "frames_ok",
+    "crc_errors",
+    "bad_frames",
+    "bad_length",
+    "unknown_type",
+    "overruns",
+    "wrong_version",
+    "bad_input",
+    "inferences",
+    "resets",
+    "isotp_errors",
+    "slcan_errors",
 )
 
 
@@ -538,8 +575,10 @@ class DeviceError:
         elif self.code == ErrorCode.BAD_INPUT and self.detail in INFER_ERROR_TEXT:
             what += f": {INFER_ERROR_TEXT[self.detail]}"
         elif self.code == ErrorCode.BAD_LENGTH and self.request_type != 0:
-            what += (f": the device expects a {self.detail}-byte payload for this type (or, when the header's "
-                     f"length field disagreed with the frame, {self.detail} bytes arrived)")
+            what += (
+                f": the device expects a {self.detail}-byte payload for this type (or, when the header's "
+                f"length field disagreed with the frame, {self.detail} bytes arrived)"
+            )
         elif self.code == ErrorCode.WRONG_VERSION:
             what += f": the device speaks protocol version {self.detail}"
         return what

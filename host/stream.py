@@ -63,10 +63,19 @@ class StreamResult:
         return self.counters.device_errors
 
     def to_json(self) -> dict:
-        return {"sent": self.sent, "answered": self.answered, "late": self.late, "lost": self.lost,
-                "restarts": self.restarts, "device_errors": self.device_errors, "device_stats": self.device_stats,
-                "mean_angle_deg": self.mean_angle_deg, "latency_ms_p50": self.latency_ms_p50,
-                "latency_ms_p99": self.latency_ms_p99, "link": self.counters.to_json()}
+        return {
+            "sent": self.sent,
+            "answered": self.answered,
+            "late": self.late,
+            "lost": self.lost,
+            "restarts": self.restarts,
+            "device_errors": self.device_errors,
+            "device_stats": self.device_stats,
+            "mean_angle_deg": self.mean_angle_deg,
+            "latency_ms_p50": self.latency_ms_p50,
+            "latency_ms_p99": self.latency_ms_p99,
+            "link": self.counters.to_json(),
+        }
 
 
 #: ``on_pose(frame index, unit pose (23, 4), round trip s, the stream's result so far)``
@@ -123,8 +132,10 @@ class RawCanFrames:
         from .transports.can import RAW_ERROR_ID, RAW_IN_BASE, RAW_OUT_BASE, RAW_STATUS_ID, CanTransport
 
         if not isinstance(transport, CanTransport):
-            raise SparseposeError(f"raw CAN streaming needs a CAN link (can://INTERFACE/CHANNEL), not "
-                                  f"{getattr(transport, 'url', transport)}")
+            raise SparseposeError(
+                f"raw CAN streaming needs a CAN link (can://INTERFACE/CHANNEL), not "
+                f"{getattr(transport, 'url', transport)}"
+            )
         self.transport = transport
         self.ids = (RAW_IN_BASE, RAW_OUT_BASE, RAW_STATUS_ID, RAW_ERROR_ID)
         self.n_segments = n_segments
@@ -161,9 +172,17 @@ class RawCanFrames:
                         out.append(Reply(index, error=int.from_bytes(data[:2], "little", signed=True)))
 
 
-def run_stream(client: DeviceClient, sensors_q14: np.ndarray, rate_hz: float, reference: np.ndarray | None = None,
-               display: bool = False, reply_timeout: float = 1.0, raw: bool = False,
-               window: int = 2, on_pose: PoseHook | None = None) -> StreamResult:
+def run_stream(
+    client: DeviceClient,
+    sensors_q14: np.ndarray,
+    rate_hz: float,
+    reference: np.ndarray | None = None,
+    display: bool = False,
+    reply_timeout: float = 1.0,
+    raw: bool = False,
+    window: int = 2,
+    on_pose: PoseHook | None = None,
+) -> StreamResult:
     """Stream (N, n_sensors, 4) Q14 frames; ``reference`` (N, 23, 4) pelvis-relative poses for the error display.
 
     ``raw``: raw CAN mode (CAN links only); ``window``: most frames in flight (>= 1). ``on_pose(index,
@@ -217,8 +236,10 @@ def run_stream(client: DeviceClient, sensors_q14: np.ndarray, rate_hz: float, re
                     cnt.note_device_error(r.error)
                     if r.error == P.ErrorCode.NOT_STREAMING and not raw:  # the device was reset: start again
                         cnt.restarts += 1
-                        print(f"device stopped streaming at frame {r.index} (reset?); restarting the stream",
-                              file=sys.stderr)
+                        print(
+                            f"device stopped streaming at frame {r.index} (reset?); restarting the stream",
+                            file=sys.stderr,
+                        )
                         client.stream_start(rate)
                     continue
                 assert r.pose is not None
@@ -239,8 +260,12 @@ def run_stream(client: DeviceClient, sensors_q14: np.ndarray, rate_hz: float, re
             if display and now - last_print > 0.25:
                 last_print = now
                 e = f", error {np.mean(errs[-50:]):6.2f} deg" if errs else ""
-                print(f"\rframe {i}/{n}: answered {cnt.answered}, late {cnt.late}, lost {cnt.timeouts}{e}   ",
-                      end="", file=sys.stderr, flush=True)
+                print(
+                    f"\rframe {i}/{n}: answered {cnt.answered}, late {cnt.late}, lost {cnt.timeouts}{e}   ",
+                    end="",
+                    file=sys.stderr,
+                    flush=True,
+                )
     except BaseException as exc:  # an error, Ctrl-C or SIGTERM: stop the device's stream, bounded, then go on
         if display:
             print(file=sys.stderr)

@@ -65,14 +65,20 @@ def load_check_frames(model, data: str | None, frames: int, seed: int = 0) -> Ch
         if len(idx) == 0:
             raise SparseposeError(f"{data} has no frames")
         pick = idx[np.linspace(0, len(idx) - 1, min(frames, len(idx))).round().astype(int)]
-        return CheckFrames(np.asarray(ds.quat[pick], dtype=np.float64), np.asarray(ds.offsets[subj[pick]]),
-                          f"{data} ({what}, {len(pick)} frames)")
+        return CheckFrames(
+            np.asarray(ds.quat[pick], dtype=np.float64),
+            np.asarray(ds.offsets[subj[pick]]),
+            f"{data} ({what}, {len(pick)} frames)",
+        )
     from sparsepose.core import toy
 
     ds = toy.generate(subjects=1, frames_per_subject=max(frames, 2), seed=1000 + seed)
     pick = np.arange(min(frames, ds.frames))
-    return CheckFrames(np.asarray(ds.quat[pick], dtype=np.float64), np.asarray(ds.offsets[ds.frame_subject()[pick]]),
-                      f"generated movement (toy generator, seed {1000 + seed}, {len(pick)} frames)")
+    return CheckFrames(
+        np.asarray(ds.quat[pick], dtype=np.float64),
+        np.asarray(ds.offsets[ds.frame_subject()[pick]]),
+        f"generated movement (toy generator, seed {1000 + seed}, {len(pick)} frames)",
+    )
 
 
 def _code_name(code: int) -> str:
@@ -86,12 +92,18 @@ def _pct(x: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(x) * 1e3, q)) if x else float("nan")
 
 
-def verify(client: DeviceClient, model, frames: CheckFrames, tolerance_deg: float = DEFAULT_TOLERANCE_DEG,
-           pings: int = 20, progress: bool = False, prepare=None) -> dict:
+def verify(
+    client: DeviceClient,
+    model,
+    frames: CheckFrames,
+    tolerance_deg: float = DEFAULT_TOLERANCE_DEG,
+    pings: int = 20,
+    progress: bool = False,
+    prepare=None,
+) -> dict:
     """``prepare(im) -> (inputs Q14, golden poses, float poses, kept frame indices)`` replaces the
     calibrated-segment inputs (``--raw-sensors``: host/calibrate.py prepare_raw)."""
     from sparsepose.codegen import golden
-
     from sparsepose.core.kinematics import joint_positions
     from sparsepose.core.quaternion import angle_between
 
@@ -102,7 +114,8 @@ def verify(client: DeviceClient, model, frames: CheckFrames, tolerance_deg: floa
     if diffs:
         raise SparseposeError(
             f"the device at {client.url} runs another model than {model.meta.get('path', 'the model file')}: "
-            + "; ".join(diffs) + " — flash/start the device with this model"
+            + "; ".join(diffs)
+            + " — flash/start the device with this model"
         )
     # A stream left running (a killed `sparsepose stream`) makes every INFER an ERROR BUSY: stop it
     # first and say so, rather than compare unanswered frames with the golden model.
@@ -140,8 +153,9 @@ def verify(client: DeviceClient, model, frames: CheckFrames, tolerance_deg: floa
         try:
             pose = client.infer(sensors[i])
         except DeviceBusy as exc:  # another client started a stream during the check
-            raise SparseposeError(f"{exc} (at test frame {i} of {n}, after {i} answered; nothing was "
-                                  "compared)") from exc
+            raise SparseposeError(
+                f"{exc} (at test frame {i} of {n}, after {i} answered; nothing was compared)"
+            ) from exc
         except DeviceRejected as exc:
             device_errors += 1
             rejected.append((i, exc))
@@ -154,9 +168,11 @@ def verify(client: DeviceClient, model, frames: CheckFrames, tolerance_deg: floa
 
     if rejected:  # the cause is the device's error replies: never counted as pose mismatches
         replies = Counter(_code_name(exc.error.code) for _, exc in rejected)
-        failures.append(f"{len(rejected)} of {n} INFER requests got an ERROR reply ("
-                        + ", ".join(f"{k} x{v}" for k, v in sorted(replies.items()))
-                        + f"; first: frame {rejected[0][0]}: {rejected[0][1]}); those frames were not compared")
+        failures.append(
+            f"{len(rejected)} of {n} INFER requests got an ERROR reply ("
+            + ", ".join(f"{k} x{v}" for k, v in sorted(replies.items()))
+            + f"; first: frame {rejected[0][0]}: {rejected[0][1]}); those frames were not compared"
+        )
     # Compared: the answered frames only. Nothing answered proves nothing: not bit-exact, NaN angles.
     mismatch = np.any(device != expected, axis=(1, 2)) & answered
     bit_exact = bool(answered.any()) and not bool(np.any(mismatch))
@@ -189,8 +205,11 @@ def verify(client: DeviceClient, model, frames: CheckFrames, tolerance_deg: floa
         "latency_ms": {"p50": _pct(rtt, 50), "p99": _pct(rtt, 99), "max": _pct(rtt, 100)},
         "ping_latency_ms": {"p50": _pct(ping_rtt, 50), "p99": _pct(ping_rtt, 99)},
         "throughput_hz": float(len(rtt) / elapsed) if elapsed > 0 else 0.0,
-        "device_cycles": {"mean": float(np.mean(cycles)) if cycles else 0.0,
-                          "max": int(max(cycles)) if cycles else 0, "unit": unit},
+        "device_cycles": {
+            "mean": float(np.mean(cycles)) if cycles else 0.0,
+            "max": int(max(cycles)) if cycles else 0,
+            "unit": unit,
+        },
         "crc_errors": int(c.crc_errors),
         "timeouts": int(c.timeouts),
         "retries": int(c.retries),
@@ -210,12 +229,22 @@ def write_junit(result: dict, path: str | Path, overwrite: bool = True) -> Path:
 
     cases = [
         ("model_signature", None),
-        ("bit_exact_vs_golden", None if result["bit_exact"] else
-         f"{result['mismatched_frames']} of {result['frames']} frames differ"),
-        ("float_tolerance", None if result["max_quat_angle_deg"] <= result["tolerance_deg"] else
-         f"max angle {result['max_quat_angle_deg']:.3f} deg > {result['tolerance_deg']} deg"),
-        ("link_health", None if result["timeouts"] == 0 and result["device_errors"] == 0 else
-         f"{result['timeouts']} timeouts, {result['device_errors']} device errors"),
+        (
+            "bit_exact_vs_golden",
+            None if result["bit_exact"] else f"{result['mismatched_frames']} of {result['frames']} frames differ",
+        ),
+        (
+            "float_tolerance",
+            None
+            if result["max_quat_angle_deg"] <= result["tolerance_deg"]
+            else f"max angle {result['max_quat_angle_deg']:.3f} deg > {result['tolerance_deg']} deg",
+        ),
+        (
+            "link_health",
+            None
+            if result["timeouts"] == 0 and result["device_errors"] == 0
+            else f"{result['timeouts']} timeouts, {result['device_errors']} device errors",
+        ),
     ]
     failures = sum(1 for _, f in cases if f)
     suite = ET.Element("testsuite", name="sparsepose.verify", tests=str(len(cases)), failures=str(failures))

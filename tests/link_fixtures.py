@@ -40,19 +40,19 @@ def tiny_model(folder: str | Path, kind: str = "mlp", config: str = "D") -> Path
     ``mlp``: hidden layers 16-8, 3 epochs + 1 QAT epoch; ``nns``: 64 k-means prototypes, k = 8.
     Saved as ``folder/tiny-<kind>-<config>.spz``.
     """
-    from sparsepose.trainer.models import train
-
     from sparsepose.core.body import sensor_configuration
     from sparsepose.core.dataset import load
     from sparsepose.core.modelfile import save_model
+    from sparsepose.trainer.models import train
 
     path = Path(folder) / f"tiny-{kind}-{config}.spz"
     if path.exists():
         return path
     ds = load(tiny_dataset(folder))
     if kind == "mlp":
-        opts = train.TrainOptions(kind="mlp", hidden=(16, 8), max_epochs=3, qat_epochs=1, seed=1,
-                                  exclude_subjects=HELD_OUT)
+        opts = train.TrainOptions(
+            kind="mlp", hidden=(16, 8), max_epochs=3, qat_epochs=1, seed=1, exclude_subjects=HELD_OUT
+        )
     elif kind == "nns":
         opts = train.TrainOptions(kind="nns", prototypes=64, k=8, seed=1, exclude_subjects=HELD_OUT)
     else:

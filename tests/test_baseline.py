@@ -9,15 +9,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sparsepose.trainer.data import synth
-from sparsepose.trainer.evaluate.baseline import MeanPoseModel, for_model
-from sparsepose.trainer.evaluate.runner import evaluate, gather
-from sparsepose.trainer.models.train import TrainOptions, train
 
 from sparsepose.cli import main
 from sparsepose.core import dataset
 from sparsepose.core.body import sensor_configuration
 from sparsepose.core.modelfile import MANIFEST, hash_content, load_model, save_model
+from sparsepose.trainer.data import synth
+from sparsepose.trainer.evaluate.baseline import MeanPoseModel, for_model
+from sparsepose.trainer.evaluate.runner import evaluate, gather
+from sparsepose.trainer.models.train import TrainOptions, train
 
 
 @pytest.fixture(scope="module")
@@ -67,8 +67,9 @@ def test_model_stores_the_mean_pose_of_its_training_frames(synth_ds: dataset.Dat
     assert np.allclose(model.baseline.rel[0], [1, 0, 0, 0])
 
 
-def test_eval_on_test_subjects_only_uses_the_models_baseline(synth_ds: dataset.Dataset, files: dict[str, Path],
-                                                             capsys: pytest.CaptureFixture[str]) -> None:
+def test_eval_on_test_subjects_only_uses_the_models_baseline(
+    synth_ds: dataset.Dataset, files: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
     """With only the test subject in --data, the old baseline was fitted on the test frames themselves."""
     assert main(["eval", str(files["model"]), "--data", str(files["test"]), "--json"]) == 0
     captured = capsys.readouterr()
@@ -91,8 +92,9 @@ def test_eval_on_test_subjects_only_uses_the_models_baseline(synth_ds: dataset.D
     assert full["baseline"]["joint_position_error_cm"]["mean"] == pytest.approx(got, abs=1e-9)
 
 
-def test_version_1_file_loads_and_falls_back_with_a_warning(files: dict[str, Path], tmp_path: Path,
-                                                            capsys: pytest.CaptureFixture[str]) -> None:
+def test_version_1_file_loads_and_falls_back_with_a_warning(
+    files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     old = _as_version_1(files["model"], tmp_path / "v1.spz")
     model = load_model(old)
     assert model.baseline is None
@@ -116,8 +118,9 @@ def test_for_model_names_its_source(synth_ds: dataset.Dataset, files: dict[str, 
     assert old.source == ["synth01", "synth02"] and len(old.warnings) == 1
 
 
-def test_bad_baseline_member_is_a_clear_error(files: dict[str, Path], tmp_path: Path,
-                                              capsys: pytest.CaptureFixture[str]) -> None:
+def test_bad_baseline_member_is_a_clear_error(
+    files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     with zipfile.ZipFile(files["model"]) as zf:
         members = {n: zf.read(n) for n in zf.namelist()}
     man = json.loads(members.pop(MANIFEST))

@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 import pytest
+
 from sparsepose.codegen import build
 from sparsepose.host import emulator
 
@@ -23,8 +24,9 @@ from sparsepose.host import emulator
 pytestmark = pytest.mark.slow
 
 BOARDS = [b for b in build.boards() if b not in ("host", "mps2-an386") and build.board_info(b).emulated]
-needs_arm = pytest.mark.skipif(not build.have_arm_toolchain() or shutil.which("make") is None,
-                               reason="arm-none-eabi-gcc / qemu-system-arm missing")
+needs_arm = pytest.mark.skipif(
+    not build.have_arm_toolchain() or shutil.which("make") is None, reason="arm-none-eabi-gcc / qemu-system-arm missing"
+)
 
 
 @pytest.fixture(scope="module")
@@ -32,13 +34,31 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> dict:
     import link_fixtures as testing
 
     root = testing.shared_folder(tmp_path_factory)
-    return {"root": root, "mlp": testing.tiny_model(root, "mlp"), "nns": testing.tiny_model(root, "nns"),
-            "data": testing.tiny_dataset(root)}
+    return {
+        "root": root,
+        "mlp": testing.tiny_model(root, "mlp"),
+        "nns": testing.tiny_model(root, "nns"),
+        "data": testing.tiny_dataset(root),
+    }
 
 
 def _verify(url: str, model: Path, data: Path, frames: int = 12) -> dict:
-    cmd = [sys.executable, "-m", "sparsepose.cli", "verify", url, "--model", str(model), "--data", str(data),
-           "--frames", str(frames), "--json", "--timeout", "5"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "sparsepose.cli",
+        "verify",
+        url,
+        "--model",
+        str(model),
+        "--data",
+        str(data),
+        "--frames",
+        str(frames),
+        "--json",
+        "--timeout",
+        "5",
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
     assert res.returncode == 0, res.stderr + res.stdout
     return json.loads(res.stdout)
@@ -61,9 +81,23 @@ def test_verify_is_bit_exact_on_board(tiny: dict, board: str, kind: str) -> None
 def test_device_start_cli_on_stm32f405(tiny: dict, tmp_path: Path) -> None:
     """The command a user runs: prints the UART URL, serves verify, stops on SIGTERM."""
     env = {**os.environ, "SPARSEPOSE_BUILD_DIR": str(tiny["root"] / "build")}
-    proc = subprocess.Popen([sys.executable, "-m", "sparsepose.cli", "device", "start", "--target", "stm32f405",
-                             "--model", str(tiny["mlp"])], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            env=env, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "sparsepose.cli",
+            "device",
+            "start",
+            "--target",
+            "stm32f405",
+            "--model",
+            str(tiny["mlp"]),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+        text=True,
+    )
     try:
         sel = selectors.DefaultSelector()
         assert proc.stdout is not None
@@ -86,10 +120,28 @@ def test_device_start_cli_on_stm32f405(tiny: dict, tmp_path: Path) -> None:
 
 def test_device_start_rejects_a_board_without_emulator(tmp_path: Path) -> None:
     """A board description without a qemu machine cannot be started (clear error, no traceback)."""
-    board = build.Board(name="real", description="", kind="cross", core="cortex-m4", isa="armv7em", cpu_flags="",
-                        float_abi="soft", fpu="", cycle_unit="cpu", cpu_hz=1, flash_origin=0, flash_size=1,
-                        ram_origin=0, ram_size=1, ldscript="", links=("uart",), uart="", qemu_machine="",
-                        qemu_args=(), probe_target="")
+    board = build.Board(
+        name="real",
+        description="",
+        kind="cross",
+        core="cortex-m4",
+        isa="armv7em",
+        cpu_flags="",
+        float_abi="soft",
+        fpu="",
+        cycle_unit="cpu",
+        cpu_hz=1,
+        flash_origin=0,
+        flash_size=1,
+        ram_origin=0,
+        ram_size=1,
+        ldscript="",
+        links=("uart",),
+        uart="",
+        qemu_machine="",
+        qemu_args=(),
+        probe_target="",
+    )
     from sparsepose.core.errors import SparseposeError
 
     with pytest.raises(SparseposeError, match="no qemu machine"):

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from sparsepose.trainer.data import bvh, retarget, rigs
 
 from sparsepose.cli import main
 from sparsepose.core import kinematics
 from sparsepose.core import quaternion as qt
 from sparsepose.core.body import PARENTS, SEGMENT_INDEX
 from sparsepose.core.errors import SparseposeError
+from sparsepose.trainer.data import bvh, retarget, rigs
 
 CHAIN = """HIERARCHY
 ROOT Hips

@@ -14,17 +14,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from sparsepose.codegen import golden_calib as gc
+from sparsepose.core import quaternion as qt
+from sparsepose.core import sensors as S
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.quantisation import INPUT_SENTINEL
 from sparsepose.host import calibrate as C
 from sparsepose.host import emulator
 from sparsepose.host import protocol as P
 from sparsepose.host.client import DeviceClient, DeviceRejected
 from sparsepose.host.transports import open_transport
-
-from sparsepose.core import quaternion as qt
-from sparsepose.core import sensors as S
-from sparsepose.core.errors import SparseposeError
-from sparsepose.core.quantisation import INPUT_SENTINEL
 
 # Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc for the host device")]
@@ -40,9 +40,13 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
 
 
 def _start(binary: Path, flash: Path, *extra: str) -> emulator.EmulatedDevice:
-    proc = subprocess.Popen([str(binary), "--link", "serial", "--exit-with-parent", "--pty", "--flash", str(flash),
-                             *extra], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        [str(binary), "--link", "serial", "--exit-with-parent", "--pty", "--flash", str(flash), *extra],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
     return emulator.EmulatedDevice(proc, emulator._read_url(proc, 10.0), "host", "serial")
 
 
@@ -114,7 +118,6 @@ def test_refusals_name_the_problem_and_keep_the_calibration(device) -> None:
 
 def test_calibrated_inference_takes_raw_readings(device, built) -> None:
     from sparsepose.codegen import golden
-
     from sparsepose.core.modelfile import load_model
 
     client, _ = device
@@ -128,9 +131,8 @@ def test_calibrated_inference_takes_raw_readings(device, built) -> None:
 
 
 def test_verify_raw_sensors_end_to_end_is_bit_exact(device, built) -> None:
-    from sparsepose.host import verify as V
-
     from sparsepose.core.modelfile import load_model
+    from sparsepose.host import verify as V
 
     client, _ = device
     model = load_model(built[1])

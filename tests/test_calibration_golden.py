@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from sparsepose.codegen import golden
 from sparsepose.codegen import golden_calib as gc
-
 from sparsepose.core import quaternion as qt
 from sparsepose.core import sensors
 from sparsepose.core.quantisation import INPUT_SENTINEL, SP_ERR_INPUT_NOT_UNIT, quantize_q14
@@ -96,8 +96,9 @@ def test_infer_raw_is_infer_of_the_calibrated_segments(tmp_path_factory: pytest.
     cal = gc.golden_calibrate(_q14(raw), gc.motion_q14_of_deg(30.0))
     segs = qt.normalize(np.random.default_rng(13).normal(size=(7, 5, 4)))
     readings = _q14(sensors.simulate(segs, cal.mounts / 16384.0))
-    np.testing.assert_array_equal(gc.infer_raw(im, cal.mounts, readings),
-                                  golden.infer(im, gc.apply_mounts(readings, cal.mounts)))
+    np.testing.assert_array_equal(
+        gc.infer_raw(im, cal.mounts, readings), golden.infer(im, gc.apply_mounts(readings, cal.mounts))
+    )
     bad = readings.copy()
     bad[2, 0] = INPUT_SENTINEL
     assert gc.raw_codes(bad, cal.mounts)[2] != 0

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sparsepose.codegen import codegen, golden, scheme, synthetic
 
 from sparsepose.cli import main
+from sparsepose.codegen import codegen, golden, scheme, synthetic
 from sparsepose.core import quaternion as qt
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.modelfile import save_model
@@ -25,17 +25,24 @@ def small_nns():
 @pytest.fixture(scope="module")
 def trained():
     """Tiny trained models (toy data, few epochs) for the float-tolerance checks."""
-    from sparsepose.trainer.models import train as tr
-
     from sparsepose.core import toy
     from sparsepose.core.body import sensor_configuration
+    from sparsepose.trainer.models import train as tr
 
     ds = toy.generate(subjects=2, frames_per_subject=400, seed=1)
     cfg = sensor_configuration("D")
     models = {}
     for kind in ("mlp", "nns"):
-        opts = tr.TrainOptions(kind=kind, hidden=(32, 16), max_epochs=8, qat_epochs=4, pelvis_inclination=True,
-                               k=16, prototypes=128, seed=0)
+        opts = tr.TrainOptions(
+            kind=kind,
+            hidden=(32, 16),
+            max_epochs=8,
+            qat_epochs=4,
+            pelvis_inclination=True,
+            k=16,
+            prototypes=128,
+            seed=0,
+        )
         models[kind] = tr.train(ds, cfg, opts)
     return ds, models
 
@@ -130,8 +137,12 @@ def test_validation_codes():
     bad[1, 3] = 0
     bad[2, 0] = [16384 + 400, 0, 0, 0]
     bad[3, 4] = [12000, 12000, 0, 0]
-    assert list(golden.validate(bad)) == [golden.SP_ERR_INPUT_NAN_LIKE, golden.SP_ERR_INPUT_NAN_LIKE,
-                                          golden.SP_ERR_INPUT_RANGE, golden.SP_ERR_INPUT_NOT_UNIT]
+    assert list(golden.validate(bad)) == [
+        golden.SP_ERR_INPUT_NAN_LIKE,
+        golden.SP_ERR_INPUT_NAN_LIKE,
+        golden.SP_ERR_INPUT_RANGE,
+        golden.SP_ERR_INPUT_NOT_UNIT,
+    ]
     im = golden.integer_model(synthetic.random_pose_model("mlp", hidden=(8,), seed=0))
     with pytest.raises(SparseposeError, match="frame 0"):
         golden.infer(im, bad)

@@ -6,12 +6,12 @@ import zipfile
 
 import numpy as np
 import pytest
-from sparsepose.trainer.data import preprocess, sensors
 
 from sparsepose.cli import main
 from sparsepose.core import body, dataset
 from sparsepose.core import quaternion as qt
 from sparsepose.core.errors import SparseposeError
+from sparsepose.trainer.data import preprocess, sensors
 
 
 def make_dataset(frames_per_trial: int = 50, rate: float = 240.0, seed: int = 0) -> dataset.Dataset:
@@ -29,8 +29,13 @@ def make_dataset(frames_per_trial: int = 50, rate: float = 240.0, seed: int = 0)
     offsets = np.stack([body.scaled_offsets(1.7), body.scaled_offsets(1.85)]).astype(np.float32)
     ends = np.stack([body.scaled_ends(1.7), body.scaled_ends(1.85)]).astype(np.float32)
     return dataset.Dataset(
-        quat=np.concatenate(quats), frame_rate=rate, subjects=["anna", "ben"], trials=trials,
-        offsets=offsets, ends=ends, position=rng.normal(size=(start, 3)).astype(np.float32),
+        quat=np.concatenate(quats),
+        frame_rate=rate,
+        subjects=["anna", "ben"],
+        trials=trials,
+        offsets=offsets,
+        ends=ends,
+        position=rng.normal(size=(start, 3)).astype(np.float32),
         meta={"source": "test"},
     )
 
@@ -117,8 +122,9 @@ def test_integer_downsampling_takes_every_nth_frame():
     assert small.frame_rate == pytest.approx(24.0)
     assert small.frames == 4 * 11
     for t_old, t_new in zip(ds.trials, small.trials, strict=True):
-        np.testing.assert_allclose(small.quat[t_new.start : t_new.stop], ds.quat[t_old.start : t_old.stop : 10],
-                                   atol=1e-7)
+        np.testing.assert_allclose(
+            small.quat[t_new.start : t_new.stop], ds.quat[t_old.start : t_old.stop : 10], atol=1e-7
+        )
 
 
 def test_slerp_resampling_interpolates_between_frames():

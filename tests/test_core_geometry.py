@@ -118,7 +118,7 @@ def test_fk_bent_knee_by_hand():
 def test_joint_angles_read_flexion_on_the_right_axis():
     q = np.tile(qt.IDENTITY, (body.NUM_SEGMENTS, 1))
     elbow_seg = body.SEGMENT_INDEX["LeftForeArm"]
-    q[elbow_seg:elbow_seg + 2] = qt.from_axis_angle([0, 1, 0], np.deg2rad(-70))
+    q[elbow_seg : elbow_seg + 2] = qt.from_axis_angle([0, 1, 0], np.deg2rad(-70))
     ang = np.rad2deg(kinematics.joint_angles(q))
     j = body.JOINTS.index("jLeftElbow")
     np.testing.assert_allclose(ang[j], [-70, 0, 0], atol=1e-9)

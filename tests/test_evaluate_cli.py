@@ -8,14 +8,14 @@ import sys
 from pathlib import Path
 
 import pytest
-from sparsepose.trainer.data import synth
-from sparsepose.trainer.models.train import TrainOptions, train
 
 from sparsepose.cli import main
 from sparsepose.core import dataset
 from sparsepose.core.body import sensor_configuration
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.modelfile import save_model
+from sparsepose.trainer.data import synth
+from sparsepose.trainer.models.train import TrainOptions, train
 
 # Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
 pytestmark = pytest.mark.slow
@@ -42,8 +42,9 @@ def _check_block(block: dict) -> None:
         assert len(block[key]["per_joint"]) == 22
 
 
-def test_eval_json_has_the_schema_and_beats_the_baseline(nns_model: Path, synth_file: Path,
-                                                         capsys: pytest.CaptureFixture[str]) -> None:
+def test_eval_json_has_the_schema_and_beats_the_baseline(
+    nns_model: Path, synth_file: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["eval", str(nns_model), "--data", str(synth_file), "--subject", "synth03", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     for key in HEADLINE:
@@ -57,8 +58,9 @@ def test_eval_json_has_the_schema_and_beats_the_baseline(nns_model: Path, synth_
     assert out["joint_position_error_cm"]["mean"] < out["baseline"]["joint_position_error_cm"]["mean"]
 
 
-def test_eval_errors_name_what_exists(nns_model: Path, synth_file: Path, capsys: pytest.CaptureFixture[str],
-                                      tmp_path: Path) -> None:
+def test_eval_errors_name_what_exists(
+    nns_model: Path, synth_file: Path, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
     assert main(["eval", str(nns_model), "--data", str(synth_file), "--subject", "nobody"]) == 2
     err = capsys.readouterr().err
     assert "error:" in err and "synth01" in err and "Traceback" not in err
@@ -157,8 +159,9 @@ NEW_AUG = "was renamed: use --augment-heading-deg"
         (["experiment", "beyond", "--augment-heading-deg", "-1"], "error: --augment-heading-deg: must be ≥ 0, not -1"),
     ],
 )
-def test_old_and_misplaced_options_are_named(args: list[str], message: str, tmp_path: Path,
-                                             capsys: pytest.CaptureFixture[str]) -> None:
+def test_old_and_misplaced_options_are_named(
+    args: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     common = ["--data", str(tmp_path / "d.spd")] + (["--out", str(tmp_path / "o")] if args[0] == "experiment" else [])
     assert main([*args, *common]) == 2
     err = capsys.readouterr().err
@@ -211,9 +214,13 @@ def test_model_cache_key_depends_on_data_settings_and_learner_code(synth_file: P
     key = model_key(ds, "nns", cfg, learn, "src")
     assert key == model_key(dataset.load(synth_file), "nns", cfg, LearnSettings(k=20), "src")
     other_data = ds.select_trials(list(range(len(ds.trials) - 1)))
-    changed = [model_key(other_data, "nns", cfg, learn, "src"), model_key(ds, "mlp", cfg, learn, "src"),
-               model_key(ds, "nns", sensor_configuration("A"), learn, "src"),
-               model_key(ds, "nns", cfg, learn.with_(k=21), "src"), model_key(ds, "nns", cfg, learn, "src2")]
+    changed = [
+        model_key(other_data, "nns", cfg, learn, "src"),
+        model_key(ds, "mlp", cfg, learn, "src"),
+        model_key(ds, "nns", sensor_configuration("A"), learn, "src"),
+        model_key(ds, "nns", cfg, learn.with_(k=21), "src"),
+        model_key(ds, "nns", cfg, learn, "src2"),
+    ]
     assert key not in changed and len(set(changed)) == len(changed)
     # The learner code in the key: the modules training imports, followed through their imports.
     from sparsepose.trainer.evaluate.cache import learner_sources

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sparsepose.trainer.evaluate import metrics
 
 from sparsepose.core import quaternion as qt
 from sparsepose.core.body import JOINTS, REFERENCE_ENDS, REFERENCE_OFFSETS, SEGMENT_INDEX
+from sparsepose.trainer.evaluate import metrics
 
 ELBOW = JOINTS.index("jRightElbow")
 WRIST = JOINTS.index("jRightWrist")
@@ -78,7 +78,7 @@ def test_joint_angle_difference_wraps_to_180() -> None:
     knee = JOINTS.index("jRightKnee")
     assert err[knee, 0] == pytest.approx(2.0, abs=1e-6)
     assert np.all(err <= 180.0)
-    assert metrics.wrap_deg(np.array([190.0, -190.0, 360.0]))  == pytest.approx([-170.0, 170.0, 0.0])
+    assert metrics.wrap_deg(np.array([190.0, -190.0, 360.0])) == pytest.approx([-170.0, 170.0, 0.0])
 
 
 def test_quaternion_angle_is_double_cover_aware() -> None:

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sparsepose.trainer.evaluate import metrics
-from sparsepose.trainer.evaluate.smoothing import OneEuroQuaternion, smooth_sequence
 
 from sparsepose.core import quaternion as qt
 from sparsepose.core.errors import SparseposeError
+from sparsepose.trainer.evaluate import metrics
+from sparsepose.trainer.evaluate.smoothing import OneEuroQuaternion, smooth_sequence
 
 Z = np.array([0.0, 0.0, 1.0])
 
@@ -44,8 +44,9 @@ def test_smoother_reduces_jitter_of_noisy_estimates() -> None:
     rng = np.random.default_rng(0)
     rate = 30.0
     t = np.arange(300) / rate
-    clean = qt.from_rotvec(np.stack([0.4 * np.sin(2 * np.pi * 0.5 * t), 0.2 * np.cos(2 * np.pi * 0.3 * t),
-                                     np.zeros_like(t)], axis=-1))[:, None, :]
+    clean = qt.from_rotvec(
+        np.stack([0.4 * np.sin(2 * np.pi * 0.5 * t), 0.2 * np.cos(2 * np.pi * 0.3 * t), np.zeros_like(t)], axis=-1)
+    )[:, None, :]
     noisy = qt.normalize(qt.multiply(clean, qt.from_rotvec(rng.normal(scale=0.03, size=clean.shape[:-1] + (3,)))))
     out = smooth_sequence(noisy, rate)
     arm = np.array([0.0, 0.0, -0.3])

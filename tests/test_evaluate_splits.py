@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sparsepose.trainer.data.preprocess import relative_to_pelvis
-from sparsepose.trainer.evaluate import splits
-from sparsepose.trainer.evaluate.baseline import MeanPoseModel
 
 from sparsepose.core import quaternion as qt
 from sparsepose.core.body import REFERENCE_ENDS, REFERENCE_OFFSETS, SEGMENT_INDEX, sensor_configuration
 from sparsepose.core.dataset import Dataset, Trial
 from sparsepose.core.errors import SparseposeError
+from sparsepose.trainer.data.preprocess import relative_to_pelvis
+from sparsepose.trainer.evaluate import splits
+from sparsepose.trainer.evaluate.baseline import MeanPoseModel
 
 ACTS = ("walk", "glass_walk", "jump", "lunge", "tray", "drink", "crawl")
 

@@ -19,14 +19,14 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+from sparsepose.cli import main
+from sparsepose.core import dataset
 from sparsepose.trainer.data import synth
 from sparsepose.trainer.evaluate.executors.base import Done
 from sparsepose.trainer.evaluate.executors.registry import make
 from sparsepose.trainer.evaluate.executors.serial import SerialExecutor
 from sparsepose.trainer.evaluate.experiments.driver import RUN_KEYS
-
-from sparsepose.cli import main
-from sparsepose.core import dataset
 
 # Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
 pytestmark = pytest.mark.slow
@@ -34,12 +34,26 @@ pytestmark = pytest.mark.slow
 distributed = pytest.importorskip("distributed")
 
 #: A small noise experiment: 1 fold x 2 learners (2 models) x 4 test conditions + 1 baseline = 11 tasks.
-EXPERIMENT = ["experiment", "noise", "--quick", "--quiet", "--max-folds", "1", "--epochs", "12",
-              "--max-train-frames", "800"]
+EXPERIMENT = [
+    "experiment",
+    "noise",
+    "--quick",
+    "--quiet",
+    "--max-folds",
+    "1",
+    "--epochs",
+    "12",
+    "--max-train-frames",
+    "800",
+]
 TASKS = 11
 #: The workers import this module (the flaky tasks below) from the tests folder.
-ENV = {**os.environ, "OMP_NUM_THREADS": "1", "SPARSEPOSE_TORCH_THREADS": "1",
-       "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")])}
+ENV = {
+    **os.environ,
+    "OMP_NUM_THREADS": "1",
+    "SPARSEPOSE_TORCH_THREADS": "1",
+    "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]),
+}
 
 
 @pytest.fixture(scope="module")

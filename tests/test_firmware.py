@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sparsepose.codegen import budget, build, codegen, golden, synthetic
 
 from sparsepose.cli import main
+from sparsepose.codegen import budget, build, codegen, golden, synthetic
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.modelfile import save_model
 
@@ -61,8 +61,9 @@ def models():
     return {
         "mlp": synthetic.random_pose_model("mlp", hidden=(40, 20), seed=5),
         "nns": synthetic.random_pose_model("nns", n_prototypes=200, k=9, seed=6),
-        "nns_k1": synthetic.random_pose_model("nns", config="A", n_prototypes=30, k=1, seed=7,
-                                              pelvis_inclination=False),
+        "nns_k1": synthetic.random_pose_model(
+            "nns", config="A", n_prototypes=30, k=1, seed=7, pelvis_inclination=False
+        ),
     }
 
 
@@ -124,7 +125,8 @@ SIMD_CORES = {"cortex-m4", "cortex-m7", "cortex-m33"}  # the DSP extension (SXTB
 def test_every_board_is_described():
     """Each port folder's board.mk reads back through make, with the fields the tools need."""
     assert {"host", "mps2-an386", "mps2-an385", "mps2-an500", "mps2-an505", "stm32f405", "nrf51822"} <= set(
-        build.boards())
+        build.boards()
+    )
     for name in build.boards():
         b = build.board_info(name)
         assert b.name == name and b.kind in ("host", "cross") and b.cycle_unit in ("us", "cpu")
@@ -160,7 +162,7 @@ def test_cortex_m4_exit_code_reports_mismatches(tmp_path, models):
     text = path.read_text()
     start = text.index("sp_gv_poses[SP_GV_COUNT * 23 * 4] = {")
     first = text.index("16384", start)  # pelvis identity of vector 0
-    path.write_text(text[:first] + "16383" + text[first + 5:])
+    path.write_text(text[:first] + "16383" + text[first + 5 :])
     elf = build.make("mps2-an386", "golden", tmp_path / "build", mdir)
     rc, out = build.run("mps2-an386", elf)
     assert rc == 1 and "mismatches=1" in out and "vector=0" in out, out
@@ -169,8 +171,14 @@ def test_cortex_m4_exit_code_reports_mismatches(tmp_path, models):
 def test_bad_inputs_are_expected_to_be_rejected(models):
     im = golden.integer_model(models["mlp"])
     codes = golden.validate(_vectors(im))
-    assert list(codes[1:7]) == [golden.SP_ERR_INPUT_NAN_LIKE, golden.SP_ERR_INPUT_NAN_LIKE,
-                                golden.SP_ERR_INPUT_RANGE, golden.SP_ERR_INPUT_NOT_UNIT, 0, 0]
+    assert list(codes[1:7]) == [
+        golden.SP_ERR_INPUT_NAN_LIKE,
+        golden.SP_ERR_INPUT_NAN_LIKE,
+        golden.SP_ERR_INPUT_RANGE,
+        golden.SP_ERR_INPUT_NOT_UNIT,
+        0,
+        0,
+    ]
 
 
 @needs_arm
@@ -180,16 +188,24 @@ def test_budget_json(tmp_path, models, capsys):
     rep = json.loads(capsys.readouterr().out)
     im = golden.integer_model(models["mlp"])
     for entry in [rep["total"], rep["learners"]["upper"], rep["learners"]["lower"]]:
-        assert set(entry) == {"flash_bytes", "ram_bytes", "macs", "instructions_per_inference",
-                              "instructions_per_mac", "latency_ms", "fits"}
+        assert set(entry) == {
+            "flash_bytes",
+            "ram_bytes",
+            "macs",
+            "instructions_per_inference",
+            "instructions_per_mac",
+            "latency_ms",
+            "fits",
+        }
         assert entry["fits"] is True and entry["instructions_per_inference"] > entry["macs"] > 0
     assert rep["total"]["macs"] == im.macs
     assert 39.0 < rep["instructions_per_tick"] < 41.0  # 25 MHz SysTick, 1 ns per instruction
     assert rep["flash_model_data_bytes"] > sum(layer.weight.size for h in im.halves for layer in h.layers)
     assert "instructions, not cycles" in rep["note"]
     # text output and a user target file
-    (tmp_path / "t.json").write_text(json.dumps({"name": "tiny", "clock_hz": 1000, "flash_bytes": 1024,
-                                                 "ram_bytes": 512, "simd": False}))
+    (tmp_path / "t.json").write_text(
+        json.dumps({"name": "tiny", "clock_hz": 1000, "flash_bytes": 1024, "ram_bytes": 512, "simd": False})
+    )
     assert main(["budget", str(path), "--target", "tiny", "--targets-file", str(tmp_path / "t.json")]) == 0
     text = capsys.readouterr().out
     assert "portable C" in text and "NO" in text and "qemu counts instructions, not cycles" in text
@@ -202,8 +218,9 @@ def test_budget_target_errors(tmp_path):
     with pytest.raises(SparseposeError, match="needs name, clock_hz"):
         budget.load_targets(tmp_path / "bad.json")
     assert {"cortex-m4-64mhz", "stm32l4", "cortex-m0plus-48mhz"} <= set(budget.load_targets())
-    (tmp_path / "bad_board.json").write_text(json.dumps({"name": "x", "clock_hz": 1, "flash_bytes": 1, "ram_bytes": 1,
-                                                         "measure_board": "nope"}))
+    (tmp_path / "bad_board.json").write_text(
+        json.dumps({"name": "x", "clock_hz": 1, "flash_bytes": 1, "ram_bytes": 1, "measure_board": "nope"})
+    )
     with pytest.raises(SparseposeError, match="unknown board 'nope'"):
         budget.load_targets(tmp_path / "bad_board.json")
 
@@ -223,7 +240,12 @@ def test_budget_targets_name_their_measuring_core():
         if not armv6m:
             assert board.core == t.core, t.name
     assert {build.board_info(t.measure_board).core for t in targets.values()} == {
-        "cortex-m0", "cortex-m3", "cortex-m4", "cortex-m7", "cortex-m33"}
+        "cortex-m0",
+        "cortex-m3",
+        "cortex-m4",
+        "cortex-m7",
+        "cortex-m33",
+    }
 
 
 @pytest.mark.slow

@@ -14,18 +14,19 @@ import sys
 from pathlib import Path
 
 import pytest
-from sparsepose.codegen import build
-from sparsepose.host import flash
-from sparsepose.host.image import load_image
 
 from sparsepose.cli import main
+from sparsepose.codegen import build
 from sparsepose.core.errors import SparseposeError
+from sparsepose.host import flash
+from sparsepose.host.image import load_image
 
 # Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
 pytestmark = pytest.mark.slow
 
-needs_arm = pytest.mark.skipif(not build.have_arm_toolchain() or shutil.which("make") is None,
-                               reason="arm-none-eabi-gcc / qemu-system-arm missing")
+needs_arm = pytest.mark.skipif(
+    not build.have_arm_toolchain() or shutil.which("make") is None, reason="arm-none-eabi-gcc / qemu-system-arm missing"
+)
 needs_gdb = pytest.mark.skipif(shutil.which("gdb-multiarch") is None, reason="gdb-multiarch missing (.ci/setup)")
 
 
@@ -41,8 +42,7 @@ def images(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "sparsepose.cli", *args], capture_output=True, text=True,
-                          timeout=300)
+    return subprocess.run([sys.executable, "-m", "sparsepose.cli", *args], capture_output=True, text=True, timeout=300)
 
 
 @needs_arm
@@ -117,13 +117,27 @@ def test_probe_missing_is_a_clear_error(images: dict[str, Path]) -> None:
 
 @needs_arm
 def test_dry_run_prints_the_gdb_steps(images: dict[str, Path]) -> None:
-    res = _cli("flash", str(images["stm32f405"]), "--board", "stm32f405", "--gdb", "127.0.0.1:9", "--gdb-server",
-               "openocd", "--dry-run")
+    res = _cli(
+        "flash",
+        str(images["stm32f405"]),
+        "--board",
+        "stm32f405",
+        "--gdb",
+        "127.0.0.1:9",
+        "--gdb-server",
+        "openocd",
+        "--dry-run",
+    )
     assert res.returncode == 0, res.stderr
     assert "would run: gdb-multiarch" in res.stdout and "target remote 127.0.0.1:9" in res.stdout
     assert "load" in res.stdout and "compare-sections" in res.stdout and "monitor reset run" in res.stdout
-    hexed = flash.gdb_commands(load_image(images["stm32f405"].with_suffix(".hex"), build.board_info("stm32f405")),
-                               False, "qemu", [], [(Path("s.bin"), 0x08000000)])
+    hexed = flash.gdb_commands(
+        load_image(images["stm32f405"].with_suffix(".hex"), build.board_info("stm32f405")),
+        False,
+        "qemu",
+        [],
+        [(Path("s.bin"), 0x08000000)],
+    )
     assert "restore s.bin binary 0x8000000" in hexed and "monitor system_reset" in hexed
 
 
@@ -131,8 +145,12 @@ class _EmptyBoard:
     """``sparsepose device start --target BOARD --empty`` in the background: (gdb address, UART URL)."""
 
     def __init__(self, board: str) -> None:
-        self.proc = subprocess.Popen([sys.executable, "-m", "sparsepose.cli", "device", "start", "--target", board,
-                                      "--empty"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "sparsepose.cli", "device", "start", "--target", board, "--empty"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         sel = selectors.DefaultSelector()
         assert self.proc.stdout is not None
         sel.register(self.proc.stdout, selectors.EVENT_READ)
@@ -162,9 +180,23 @@ def test_emulated_board_empty_flash_then_verify(tmp_path: Path, tmp_path_factory
     model, data = testing.tiny_model(root, "mlp"), testing.tiny_dataset(root)
     empty = _EmptyBoard("stm32f405")
     try:
-        res = _cli("flash", "--model", str(model), "--board", "stm32f405", "--gdb", empty.gdb_url,
-                   "--build-dir", str(root / "build"), "--verify", empty.uart_url, "--data", str(data),
-                   "--frames", "10")
+        res = _cli(
+            "flash",
+            "--model",
+            str(model),
+            "--board",
+            "stm32f405",
+            "--gdb",
+            empty.gdb_url,
+            "--build-dir",
+            str(root / "build"),
+            "--verify",
+            empty.uart_url,
+            "--data",
+            str(data),
+            "--frames",
+            "10",
+        )
         assert res.returncode == 0, res.stdout + res.stderr
         assert "matched." in res.stdout and "read back" in res.stdout and "flashed stm32f405" in res.stdout
         assert "(matches)" in res.stdout and "PASSED: 10 frames" in res.stdout
@@ -185,6 +217,7 @@ def test_emulated_board_empty_flash_then_verify(tmp_path: Path, tmp_path_factory
 def test_flash_intel_hex_onto_empty_nrf51822(tmp_path_factory: pytest.TempPathFactory) -> None:
     """The Cortex-M0 board, flashed from the build's .hex (restore + read back, no ELF sections)."""
     import link_fixtures as testing
+
     from sparsepose.host import emulator
 
     root = testing.shared_folder(tmp_path_factory)
@@ -198,4 +231,3 @@ def test_flash_intel_hex_onto_empty_nrf51822(tmp_path_factory: pytest.TempPathFa
         assert res.returncode == 0 and out["bit_exact"] and out["device"]["build_target"] == "nrf51822"
     finally:
         empty.close()
-

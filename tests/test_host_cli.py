@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from sparsepose.host import emulator
 from sparsepose.host.client import DeviceClient
 from sparsepose.host.transports import open_transport
@@ -24,9 +25,21 @@ from sparsepose.host.transports import open_transport
 pytestmark = pytest.mark.slow
 
 CLI = [sys.executable, "-m", "sparsepose.cli"]
-INFO_KEYS = {"protocol_version", "max_payload", "firmware_version", "build_target", "model_hash", "kind",
-             "q_frac_bits", "pelvis_inclination", "cycle_unit", "cpu_hz", "sensor_config", "sensor_segments",
-             "halves"}
+INFO_KEYS = {
+    "protocol_version",
+    "max_payload",
+    "firmware_version",
+    "build_target",
+    "model_hash",
+    "kind",
+    "q_frac_bits",
+    "pelvis_inclination",
+    "cycle_unit",
+    "cpu_hz",
+    "sensor_config",
+    "sensor_segments",
+    "halves",
+}
 HALF_KEYS = {"n_features", "n_outputs", "k", "n_prototypes", "dims"}
 
 
@@ -39,8 +52,12 @@ def shared(tmp_path_factory: pytest.TempPathFactory) -> dict:
 
     root = testing.shared_folder(tmp_path_factory)
     model = testing.tiny_model(root, "nns")
-    return {"root": root, "model": model, "data": testing.tiny_dataset(root),
-            "binary": testing.built_device(model, "host", root)}
+    return {
+        "root": root,
+        "model": model,
+        "data": testing.tiny_dataset(root),
+        "binary": testing.built_device(model, "host", root),
+    }
 
 
 def run_cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
@@ -50,7 +67,6 @@ def run_cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
 # ------------------------------------------------------------------------------------------ stream
 def test_stream_to_file_end_to_end_and_no_overwrite(shared: dict, tmp_path: Path) -> None:
     from sparsepose.codegen import golden
-
     from sparsepose.core.dataset import load
     from sparsepose.core.modelfile import load_model
     from sparsepose.core.quaternion import relative
@@ -58,8 +74,19 @@ def test_stream_to_file_end_to_end_and_no_overwrite(shared: dict, tmp_path: Path
     out = tmp_path / "poses.npz"
     frames, trial = 30, 1
     with emulator.start_device(shared["binary"], "host", "serial") as dev:
-        args = [dev.url, "--data", str(shared["data"]), "--trial", str(trial), "--rate", "200",
-                "--frames", str(frames), "--out", str(out)]
+        args = [
+            dev.url,
+            "--data",
+            str(shared["data"]),
+            "--trial",
+            str(trial),
+            "--rate",
+            "200",
+            "--frames",
+            str(frames),
+            "--out",
+            str(out),
+        ]
         res = run_cli("stream", *args, "--json")
         assert res.returncode == 0, res.stderr
         report = json.loads(res.stdout)
@@ -96,8 +123,9 @@ def test_stream_to_file_end_to_end_and_no_overwrite(shared: dict, tmp_path: Path
 
 def test_stream_refuses_a_bad_trial(shared: dict, tmp_path: Path) -> None:
     with emulator.start_device(shared["binary"], "host", "serial") as dev:
-        res = run_cli("stream", dev.url, "--data", str(shared["data"]), "--trial", "99", "--out",
-                      str(tmp_path / "p.npz"))
+        res = run_cli(
+            "stream", dev.url, "--data", str(shared["data"]), "--trial", "99", "--out", str(tmp_path / "p.npz")
+        )
     assert res.returncode == 2 and "error: --trial 99" in res.stderr and "Traceback" not in res.stderr
     assert not (tmp_path / "p.npz").exists()
 
@@ -142,9 +170,13 @@ def test_device_start_prints_url_and_stops_cleanly(shared: dict, how: str) -> No
     from sparsepose.core.modelfile import load_model
 
     # its own session, like a shell job: Ctrl-C in a terminal signals the foreground process group
-    proc = subprocess.Popen([*CLI, "device", "start", "--model", str(shared["model"]), "--build-dir",
-                             str(shared["root"] / "build")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            stdin=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen(
+        [*CLI, "device", "start", "--model", str(shared["model"]), "--build-dir", str(shared["root"] / "build")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     try:
         url = _read_line(proc, 60)
         assert url.startswith("/dev/"), (url, proc.poll())

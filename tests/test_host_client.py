@@ -25,14 +25,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from sparsepose.core.errors import SparseposeError
 from sparsepose.host import emulator
 from sparsepose.host import protocol as P
 from sparsepose.host.client import DeviceClient, DeviceRejected
 from sparsepose.host.transports import open_transport
 from sparsepose.host.transports.inproc import InprocDevice, InprocTransport
 from sparsepose.host.transports.serial import SerialTransport
-
-from sparsepose.core.errors import SparseposeError
 
 Fault = Callable[[bytes], bytes]  # encoded frame (no delimiter) -> bytes to forward (b"" = drop)
 
@@ -145,8 +145,7 @@ def library(shared: dict) -> Path:
 @pytest.fixture()
 def device(library: Path, shared: dict) -> Iterator[DeviceClient]:
     """A client on a fresh in-process device."""
-    c = DeviceClient(InprocTransport(InprocDevice(library), url=f"inproc://{shared['model']}"), timeout=1.0,
-                     retries=2)
+    c = DeviceClient(InprocTransport(InprocDevice(library), url=f"inproc://{shared['model']}"), timeout=1.0, retries=2)
     yield c
     c.close()
 
@@ -311,21 +310,28 @@ def test_reply_in_another_protocol_version_is_a_clear_error(proxied) -> None:
         c.hello()
 
 
-@pytest.mark.parametrize(("request_name", "reply_fix", "message"), [
-    ("hello", rewrite(payload=lambda p: p[:-1]), "malformed INFO"),
-    ("infer", rewrite(payload=lambda p: p[:100]), "malformed POSE"),
-    ("stats", rewrite(payload=lambda p: p + b"\x00"), "malformed LINK_STATS"),
-    ("reset", rewrite(payload=b""), "malformed RESET_ACK"),
-    ("bad_infer", rewrite(payload=lambda p: p[:3]), "malformed ERROR"),
-])
-def test_malformed_reply_payloads_are_clear_errors(proxied, request_name: str, reply_fix: Fault,
-                                                   message: str) -> None:
+@pytest.mark.parametrize(
+    ("request_name", "reply_fix", "message"),
+    [
+        ("hello", rewrite(payload=lambda p: p[:-1]), "malformed INFO"),
+        ("infer", rewrite(payload=lambda p: p[:100]), "malformed POSE"),
+        ("stats", rewrite(payload=lambda p: p + b"\x00"), "malformed LINK_STATS"),
+        ("reset", rewrite(payload=b""), "malformed RESET_ACK"),
+        ("bad_infer", rewrite(payload=lambda p: p[:3]), "malformed ERROR"),
+    ],
+)
+def test_malformed_reply_payloads_are_clear_errors(proxied, request_name: str, reply_fix: Fault, message: str) -> None:
     link, c = proxied
     n = c.hello().n_sensors
     bad = identity(n)
     bad[0, 1] = -32768
-    call = {"hello": c.hello, "infer": lambda: c.infer(identity(n)), "stats": c.stats, "reset": c.reset,
-            "bad_infer": lambda: c.infer(bad)}[request_name]
+    call = {
+        "hello": c.hello,
+        "infer": lambda: c.infer(identity(n)),
+        "stats": c.stats,
+        "reset": c.reset,
+        "bad_infer": lambda: c.infer(bad),
+    }[request_name]
     link.faults["to_host"].append(reply_fix)
     with pytest.raises(SparseposeError, match=message):
         call()

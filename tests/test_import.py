@@ -6,12 +6,12 @@ import json
 
 import numpy as np
 import pytest
-from sparsepose.trainer.data import bvh, importer, retarget, rigs
 from test_bvh import human_bvh, human_frames
 
 from sparsepose.cli import main
 from sparsepose.core import dataset, kinematics
 from sparsepose.core.errors import SparseposeError
+from sparsepose.trainer.data import bvh, importer, retarget, rigs
 
 
 def _tree(tmp_path):

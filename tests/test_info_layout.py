@@ -14,19 +14,19 @@ import shutil
 from pathlib import Path
 
 import pytest
-from sparsepose.codegen import codegen, golden, synthetic
-from sparsepose.host import protocol as P
 
+from sparsepose.codegen import codegen, golden, synthetic
 from sparsepose.core.body import SEGMENTS
 from sparsepose.core.modelfile import save_model
 from sparsepose.core.quantisation import MODEL_KIND_IDS, Q_FRAC_BITS
+from sparsepose.host import protocol as P
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _doc_rows(table_heading: str) -> list[tuple[int, int]]:
     text = (ROOT / "docs" / "protocol.md").read_text()
-    section = text[text.index(table_heading):]
+    section = text[text.index(table_heading) :]
     section = section[: section.index("\n\n", section.index("| offset |"))]
     return [(int(m.group(1)), int(m.group(2))) for m in re.finditer(r"^\| (\d+) \| (\d+) \|", section, re.M)]
 
@@ -41,10 +41,22 @@ def test_table_matches_the_specification() -> None:
 
 
 def _info(**change) -> P.DeviceInfo:
-    base = dict(protocol_version=1, max_payload=512, firmware_version="0.1.0", build_target="host",
-                model_hash="ab" * 32, kind="mlp", q_frac_bits=14, pelvis_inclination=False, cycle_unit="us",
-                cpu_hz=0, sensor_segments=("Pelvis",), config_name="A",
-                halves={"upper": P.HalfShape(1, 2, 0, 0, ()), "lower": P.HalfShape(1, 2, 0, 0, ())}, flags=0)
+    base = dict(
+        protocol_version=1,
+        max_payload=512,
+        firmware_version="0.1.0",
+        build_target="host",
+        model_hash="ab" * 32,
+        kind="mlp",
+        q_frac_bits=14,
+        pelvis_inclination=False,
+        cycle_unit="us",
+        cpu_hz=0,
+        sensor_segments=("Pelvis",),
+        config_name="A",
+        halves={"upper": P.HalfShape(1, 2, 0, 0, ()), "lower": P.HalfShape(1, 2, 0, 0, ())},
+        flags=0,
+    )
     base.update(change)
     return P.DeviceInfo(**base)  # type: ignore[arg-type]
 
@@ -66,8 +78,10 @@ POKES = {
     "sensor_segments": (dict(sensor_segments=("Head",)), bytes([SEGMENTS.index("Head")])),
     "config_name": (dict(config_name="custom"), b"custom"),
     "upper": (dict(halves={"upper": P.HalfShape(3, 2, 0, 0, ()), "lower": P.HalfShape(1, 2, 0, 0, ())}), b"\x03"),
-    "lower": (dict(halves={"upper": P.HalfShape(1, 2, 0, 0, ()), "lower": P.HalfShape(1, 2, 9, 0, ())}),
-              b"\x01\x02\x00\x09"),
+    "lower": (
+        dict(halves={"upper": P.HalfShape(1, 2, 0, 0, ()), "lower": P.HalfShape(1, 2, 9, 0, ())}),
+        b"\x01\x02\x00\x09",
+    ),
 }
 
 
@@ -90,6 +104,7 @@ def test_every_field_lands_at_its_offset() -> None:
 
 # ------------------------------------------------------------------------------- C writes
 
+
 def _firmware_version() -> str:
     text = (ROOT / "firmware" / "include" / "sp_protocol_device.h").read_text()
     m = re.search(r'#define SP_FIRMWARE_VERSION "([^"]+)"', text)
@@ -110,8 +125,7 @@ def device_info(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPat
     if request.param == "mlp":
         model = synthetic.random_pose_model("mlp", config="D", hidden=(20, 12), seed=11)
     else:
-        model = synthetic.random_pose_model("nns", config="A", n_prototypes=40, k=5, pelvis_inclination=False,
-                                            seed=12)
+        model = synthetic.random_pose_model("nns", config="A", n_prototypes=40, k=5, pelvis_inclination=False, seed=12)
     path = save_model(model, tmp / f"{request.param}.spz")
     binary = emulator.build_device(path, "host", tmp / "build")
     with emulator.start_device(binary, "host", "serial", tcp=True) as dev:
@@ -131,11 +145,20 @@ def test_device_writes_every_field(device_info: tuple) -> None:
     values = dict(zip((n for n, _ in P.INFO_FIELDS), P._INFO.unpack(raw), strict=True))
     segs = [SEGMENTS.index(s) for s in model.config.segments]
     expect = {
-        "protocol_version": P.PROTOCOL_VERSION, "flags": 0, "max_payload": P.MAX_PAYLOAD, "cpu_hz": 0,
-        "firmware_version": _firmware_version().encode().ljust(16, b"\0"), "build_target": b"host".ljust(16, b"\0"),
-        "model_hash": bytes.fromhex(model.content_hash), "kind": MODEL_KIND_IDS[model.kind],
-        "q_frac_bits": Q_FRAC_BITS, "n_sensors": len(segs), "pelvis_inclination": int(model.pelvis_inclination),
-        "cycle_unit": 1, "reserved": 0, "sensor_segments": bytes(segs + [0xFF] * (P.INFO_SEGMENT_SLOTS - len(segs))),
+        "protocol_version": P.PROTOCOL_VERSION,
+        "flags": 0,
+        "max_payload": P.MAX_PAYLOAD,
+        "cpu_hz": 0,
+        "firmware_version": _firmware_version().encode().ljust(16, b"\0"),
+        "build_target": b"host".ljust(16, b"\0"),
+        "model_hash": bytes.fromhex(model.content_hash),
+        "kind": MODEL_KIND_IDS[model.kind],
+        "q_frac_bits": Q_FRAC_BITS,
+        "n_sensors": len(segs),
+        "pelvis_inclination": int(model.pelvis_inclination),
+        "cycle_unit": 1,
+        "reserved": 0,
+        "sensor_segments": bytes(segs + [0xFF] * (P.INFO_SEGMENT_SLOTS - len(segs))),
         "config_name": str(model.config.name).encode().ljust(16, b"\0"),
     }
     for name, want in expect.items():

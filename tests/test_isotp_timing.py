@@ -13,6 +13,7 @@ import statistics
 from pathlib import Path
 
 import pytest
+
 from sparsepose.host import emulator
 
 # Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
@@ -30,8 +31,9 @@ def _bench():
 
 
 @pytest.mark.parametrize("target,slack_ms", [("host", 1.0), ("mps2-an386", 2.5)])
-def test_stmin_and_timeouts_follow_wall_time(target: str, slack_ms: float,
-                                             tmp_path_factory: pytest.TempPathFactory) -> None:
+def test_stmin_and_timeouts_follow_wall_time(
+    target: str, slack_ms: float, tmp_path_factory: pytest.TempPathFactory
+) -> None:
     tools = ("make", "gcc") if target == "host" else ("make", "arm-none-eabi-gcc", "qemu-system-arm")
     if any(shutil.which(t) is None for t in tools):
         pytest.skip(f"missing one of {tools}")

@@ -14,12 +14,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from sparsepose.core.errors import SparseposeError
 from sparsepose.host import emulator
 from sparsepose.host import protocol as P
 from sparsepose.host.client import DeviceClient, DeviceRejected
 from sparsepose.host.transports import open_transport
-
-from sparsepose.core.errors import SparseposeError
 
 # Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
 pytestmark = pytest.mark.slow
@@ -53,8 +53,24 @@ def _verify_cli(url_args: list[str], tiny: dict, tmp: Path, frames: int = 40, mo
     import sys
 
     junit = tmp / "verify.xml"
-    cmd = [sys.executable, "-m", "sparsepose.cli", "verify", *url_args, "--model", str(model or tiny["model"]),
-           "--data", str(tiny["data"]), "--frames", str(frames), "--json", "--junit", str(junit), "--timeout", "3"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "sparsepose.cli",
+        "verify",
+        *url_args,
+        "--model",
+        str(model or tiny["model"]),
+        "--data",
+        str(tiny["data"]),
+        "--frames",
+        str(frames),
+        "--json",
+        "--junit",
+        str(junit),
+        "--timeout",
+        "3",
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr + res.stdout
     out = json.loads(res.stdout)
@@ -127,8 +143,12 @@ def test_can_id_overrides(tiny: dict, host_binary: Path, tmp_path: Path) -> None
         out = _verify_cli([*chan, "--can-tx-id", "0x321", "--can-rx-id", "0x329"], tiny, tmp_path, frames=10)
         _check(out, 10)
         t0 = time.monotonic()
-        res = subprocess.run([sys.executable, "-m", "sparsepose.cli", "device", "info", *chan, "--timeout", "0.3",
-                              "--retries", "1"], capture_output=True, text=True, timeout=30)
+        res = subprocess.run(
+            [sys.executable, "-m", "sparsepose.cli", "device", "info", *chan, "--timeout", "0.3", "--retries", "1"],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
         elapsed = time.monotonic() - t0
         assert dev.alive()
     assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
@@ -164,16 +184,17 @@ def test_verify_refuses_another_model(tiny: dict, host_binary: Path, tmp_path: P
 
 # ------------------------------------------------------------------------------------------ faults
 
+
 @pytest.fixture()
 def device(tiny: dict):
     """A client on a fresh in-process device (the real device code, no process; inproc://)."""
     _need("make", "gcc")
     import link_fixtures as testing
+
     from sparsepose.host.transports.inproc import InprocDevice, InprocTransport
 
     lib = testing.inproc_library(tiny["model"], tiny["root"])
-    client = DeviceClient(InprocTransport(InprocDevice(lib), url=f"inproc://{tiny['model']}"), timeout=1.0,
-                          retries=2)
+    client = DeviceClient(InprocTransport(InprocDevice(lib), url=f"inproc://{tiny['model']}"), timeout=1.0, retries=2)
     yield None, client
     client.close()
 
@@ -205,8 +226,9 @@ def _exchange(client: DeviceClient, wire: bytes, timeout: float = 1.0) -> list:
 
 
 def _error_codes(items: list) -> list[tuple[int, int]]:
-    return [(P.unpack_error(f.payload).code, f.seq) for f in items
-            if isinstance(f, P.Frame) and f.type == P.MsgType.ERROR]
+    return [
+        (P.unpack_error(f.payload).code, f.seq) for f in items if isinstance(f, P.Frame) and f.type == P.MsgType.ERROR
+    ]
 
 
 def test_faults_are_answered_and_counted(device) -> None:
@@ -350,12 +372,12 @@ def test_oversized_isotp_message_is_rejected(tiny: dict, host_binary: Path) -> N
 def test_stream_over_slcan_raw_and_windowed_isotp(tiny: dict, host_binary: Path) -> None:
     """Both CAN streaming modes of ``run_stream`` give the device's INFER poses, frame by frame."""
     import link_fixtures as testing
-    from sparsepose.codegen import golden
-    from sparsepose.host.stream import run_stream
-    from sparsepose.host.transports.inproc import InprocDevice, InprocTransport
 
+    from sparsepose.codegen import golden
     from sparsepose.core.dataset import load
     from sparsepose.core.modelfile import load_model
+    from sparsepose.host.stream import run_stream
+    from sparsepose.host.transports.inproc import InprocDevice, InprocTransport
 
     im = golden.integer_model(load_model(tiny["model"]))
     world = np.asarray(load(tiny["data"]).quat[:24], dtype=np.float64)

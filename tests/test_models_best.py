@@ -7,9 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sparsepose.trainer.models import augment, recipes
-from sparsepose.trainer.models.recipes import Recipe
-from sparsepose.trainer.models.train import TrainOptions, expand_frames, train
 
 from sparsepose.cli import main
 from sparsepose.core import quaternion as qt
@@ -19,6 +16,9 @@ from sparsepose.core.dataset import save
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.kinematics import joint_positions
 from sparsepose.core.modelfile import load_model
+from sparsepose.trainer.models import augment, recipes
+from sparsepose.trainer.models.recipes import Recipe
+from sparsepose.trainer.models.train import TrainOptions, expand_frames, train
 
 
 @pytest.fixture(scope="module")
@@ -113,8 +113,30 @@ def test_augmented_training_yields_a_standard_mlp_model(ds) -> None:
 def test_train_best_then_eval_codegen_budget(ds, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     data = save(ds, tmp_path / "toy.spd")
     out = tmp_path / "best.spz"
-    assert main(["train", "--data", str(data), "--model", "best", "--config", "B", "--hidden", "16,8",
-                 "--epochs", "3", "--qat-epochs", "1", "--exclude-subject", "toy2", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--data",
+                str(data),
+                "--model",
+                "best",
+                "--config",
+                "B",
+                "--hidden",
+                "16,8",
+                "--epochs",
+                "3",
+                "--qat-epochs",
+                "1",
+                "--exclude-subject",
+                "toy2",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     model = load_model(out)
     assert model.meta["learner"] == recipes.ALIASES["best"] and model.kind == recipes.resolve("best").kind
     capsys.readouterr()
@@ -128,14 +150,31 @@ def test_train_best_then_eval_codegen_budget(ds, tmp_path: Path, capsys: pytest.
     assert json.loads(capsys.readouterr().out)
 
 
-def test_recipe_cv_nests_the_choice_inside_the_training_subjects(ds, tmp_path: Path,
-                                                                 capsys: pytest.CaptureFixture[str]) -> None:
+def test_recipe_cv_nests_the_choice_inside_the_training_subjects(
+    ds, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from sparsepose.trainer.models import recipe_cv
 
     data = save(ds, tmp_path / "toy.spd")
     out = tmp_path / "cv.json"
-    assert recipe_cv.main(["--data", str(data), "--quick", "--steps", "mirror", "--inner-folds", "2",
-                           "--max-folds", "1", "--out", str(out)]) == 0
+    assert (
+        recipe_cv.main(
+            [
+                "--data",
+                str(data),
+                "--quick",
+                "--steps",
+                "mirror",
+                "--inner-folds",
+                "2",
+                "--max-folds",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     r = json.loads(out.read_text())
     (fold,) = r["folds"]
     assert fold["test"] == "toy0" and [t["recipe"] for t in fold["inner"]] == ["paper", "+mirror"]
@@ -147,11 +186,30 @@ def test_recipe_cv_nests_the_choice_inside_the_training_subjects(ds, tmp_path: P
     assert recipe_cv.main(["--data", str(data), "--steps", "jump", "--out", str(out)]) == 2
     assert "unknown step" in capsys.readouterr().err
     other = save(toy.generate(subjects=1, frames_per_subject=100, seed=3), tmp_path / "other.spd")
-    assert recipe_cv.main(["--data", str(data), "--quick", "--fixed", "--learners", "mlp,mlp-aug+extra",
-                           "--extra", str(other), "--max-folds", "1", "--out", str(out)]) == 0
+    assert (
+        recipe_cv.main(
+            [
+                "--data",
+                str(data),
+                "--quick",
+                "--fixed",
+                "--learners",
+                "mlp,mlp-aug+extra",
+                "--extra",
+                str(other),
+                "--max-folds",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     fixed = json.loads(out.read_text())
     assert set(fixed["folds"][0]["outer"]) == {"paper", "mlp-aug+extra"} and set(fixed["pooled_cm"]) == {
-        "paper", "mlp-aug+extra"}
+        "paper",
+        "mlp-aug+extra",
+    }
 
 
 def test_validation_never_takes_mixed_in_rows() -> None:
@@ -168,8 +226,14 @@ def test_validation_never_takes_mixed_in_rows() -> None:
 def test_mixed_training_keeps_the_recordings_baseline_and_validation(ds) -> None:
     other = toy.generate(subjects=2, frames_per_subject=150, seed=9)
     other.subjects = ["other0", "other1"]
-    opts = TrainOptions(kind="mlp-mix", recipe=Recipe(synthetic=True, mix_max_frames=120), hidden=(16, 8),
-                        max_epochs=2, qat_epochs=1, exclude_subjects=("toy2",))
+    opts = TrainOptions(
+        kind="mlp-mix",
+        recipe=Recipe(synthetic=True, mix_max_frames=120),
+        hidden=(16, 8),
+        max_epochs=2,
+        qat_epochs=1,
+        exclude_subjects=("toy2",),
+    )
     model = train(ds, sensor_configuration("D"), opts, mix=[other], mix_names=["other.spd"])
     mixed = {m["name"]: m["frames"] for m in model.meta["mixed_in"]}
     assert set(mixed) == {"other.spd", "synthetic default data"}
@@ -184,10 +248,48 @@ def test_train_cli_mix(ds, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     data = save(ds, tmp_path / "toy.spd")
     other = save(toy.generate(subjects=1, frames_per_subject=100, seed=3), tmp_path / "other.spd")
     out = tmp_path / "mix.spz"
-    assert main(["train", "--data", str(data), "--learner", "mlp-mix", "--mix", str(other), "--config", "D",
-                 "--hidden", "8,4", "--epochs", "2", "--qat-epochs", "1", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--data",
+                str(data),
+                "--learner",
+                "mlp-mix",
+                "--mix",
+                str(other),
+                "--config",
+                "D",
+                "--hidden",
+                "8,4",
+                "--epochs",
+                "2",
+                "--qat-epochs",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     meta = load_model(out).meta
     assert meta["learner"] == "mlp-mix" and meta["mixed_in"][0] == {"name": str(other), "frames": 100}
-    assert main(["train", "--data", str(data), "--learner", "mlp-mix", "--mix", str(tmp_path / "none.spd"),
-                 "--config", "D", "--out", str(tmp_path / "x.spz")]) == 2
+    assert (
+        main(
+            [
+                "train",
+                "--data",
+                str(data),
+                "--learner",
+                "mlp-mix",
+                "--mix",
+                str(tmp_path / "none.spd"),
+                "--config",
+                "D",
+                "--out",
+                str(tmp_path / "x.spz"),
+            ]
+        )
+        == 2
+    )
     assert "error:" in capsys.readouterr().err

@@ -5,12 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from sparsepose.trainer.models import recipes
 
 from sparsepose.cli import main
 from sparsepose.core import toy
 from sparsepose.core.dataset import save
 from sparsepose.core.modelfile import load_model
+from sparsepose.trainer.models import recipes
 
 
 @pytest.fixture(scope="module")
@@ -22,8 +22,25 @@ def dataset(tmp_path_factory) -> Path:
 
 def test_train_mlp_writes_model_and_refuses_overwrite(dataset: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "m.spz"
-    args = ["train", "--data", str(dataset), "--learner", "mlp", "--config", "A", "--hidden", "16,8",
-            "--epochs", "3", "--qat-epochs", "1", "--exclude-subject", "toy2", "--out", str(out)]
+    args = [
+        "train",
+        "--data",
+        str(dataset),
+        "--learner",
+        "mlp",
+        "--config",
+        "A",
+        "--hidden",
+        "16,8",
+        "--epochs",
+        "3",
+        "--qat-epochs",
+        "1",
+        "--exclude-subject",
+        "toy2",
+        "--out",
+        str(out),
+    ]
     assert main(args) == 0
     model = load_model(out, expect_config="A")
     assert model.meta["training_subjects"] == ["toy0", "toy1"]
@@ -37,8 +54,26 @@ def test_train_mlp_writes_model_and_refuses_overwrite(dataset: Path, tmp_path: P
 
 def test_train_nns_with_prototypes(dataset: Path, tmp_path: Path) -> None:
     out = tmp_path / "n.spz"
-    assert main(["train", "--data", str(dataset), "--learner", "nns", "--config", "C", "--prototypes", "30",
-                 "--k", "50", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--data",
+                str(dataset),
+                "--learner",
+                "nns",
+                "--config",
+                "C",
+                "--prototypes",
+                "30",
+                "--k",
+                "50",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     model = load_model(out)
     assert model.halves["lower"].prototype_inputs.shape[0] == 30
     assert model.halves["lower"].k == 30 and model.meta["halves"]["lower"]["k_clipped_from"] == 50
@@ -63,8 +98,9 @@ def test_train_errors(dataset: Path, tmp_path: Path, capsys, extra: list[str], m
 
 def test_model_is_a_deprecated_alias_of_learner(dataset: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "n.spz"
-    assert main(["train", "--data", str(dataset), "--model", "nns", "--config", "A", "--k", "5",
-                 "--out", str(out)]) == 0
+    assert (
+        main(["train", "--data", str(dataset), "--model", "nns", "--config", "A", "--k", "5", "--out", str(out)]) == 0
+    )
     err = capsys.readouterr().err
     assert "warning: --model is deprecated; use --learner" in err and len(err.strip().splitlines()) == 1
     assert load_model(out).kind == "nns"
@@ -74,8 +110,22 @@ def test_model_is_a_deprecated_alias_of_learner(dataset: Path, tmp_path: Path, c
 
 
 def test_missing_data_and_bad_model_file(tmp_path: Path, capsys) -> None:
-    assert main(["train", "--data", str(tmp_path / "no.spd"), "--learner", "nns", "--config", "A",
-                 "--out", str(tmp_path / "x.spz")]) == 2
+    assert (
+        main(
+            [
+                "train",
+                "--data",
+                str(tmp_path / "no.spd"),
+                "--learner",
+                "nns",
+                "--config",
+                "A",
+                "--out",
+                str(tmp_path / "x.spz"),
+            ]
+        )
+        == 2
+    )
     (tmp_path / "bad.spz").write_text("garbage")
     assert main(["export-onnx", str(tmp_path / "bad.spz"), "--out", str(tmp_path / "o")]) == 2
     assert "not a zip" in capsys.readouterr().err

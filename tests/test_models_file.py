@@ -8,12 +8,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sparsepose.trainer.models.train import TrainOptions, train
 
 from sparsepose.core import toy
 from sparsepose.core.body import sensor_configuration
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.modelfile import MANIFEST, load_model, read_manifest, save_model
+from sparsepose.trainer.models.train import TrainOptions, train
 
 
 @pytest.fixture(scope="module")

@@ -4,9 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sparsepose.trainer.data.preprocess import relative_to_pelvis
-from sparsepose.trainer.models.samples import validation_split
-from sparsepose.trainer.models.train import TrainOptions, train
 
 from sparsepose.core import quaternion as qt
 from sparsepose.core import toy
@@ -14,6 +11,9 @@ from sparsepose.core.body import SEGMENT_INDEX, sensor_configuration
 from sparsepose.core.features import input_quaternions, mean_pose, to_reference
 from sparsepose.core.model import mlp_forward_fake_quant
 from sparsepose.core.quantisation import Q_ONE, check_accumulator, quantize_q14, run_layer
+from sparsepose.trainer.data.preprocess import relative_to_pelvis
+from sparsepose.trainer.models.samples import validation_split
+from sparsepose.trainer.models.train import TrainOptions, train
 
 CONFIG = sensor_configuration("B")
 OPTS = dict(kind="mlp", exclude_subjects=("toy3",), hidden=(32, 16), max_epochs=60, qat_epochs=15)
@@ -124,9 +124,9 @@ def test_torch_and_numpy_fake_quantisation_are_one_implementation() -> None:
     """The trainer's torch QAT and the numpy fake quantisation evaluate the same rules
     (sparsepose.core.quantisation): in float64 they agree exactly, ties included."""
     import torch
-    from sparsepose.trainer.models import mlp
 
     from sparsepose.core import fakequant
+    from sparsepose.trainer.models import mlp
 
     rng = np.random.default_rng(5)
     w = rng.normal(scale=0.3, size=(9, 7))

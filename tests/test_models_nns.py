@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sparsepose.trainer.models import prototypes
 
 from sparsepose.core import nns
 from sparsepose.core import quaternion as qt
+from sparsepose.trainer.models import prototypes
 
 X90 = qt.from_axis_angle(np.array([1.0, 0, 0]), np.array(np.pi / 2))
 Z60 = qt.from_axis_angle(np.array([0, 0, 1.0]), np.array(np.pi / 3))
@@ -83,8 +83,13 @@ def test_predict_k_clipped_and_exact_hit() -> None:
 def _clustered(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     t = rng.uniform(0, 2 * np.pi, size=n)
-    feats = np.stack([qt.from_axis_angle(np.array([0, 1.0, 0]), 0.8 * np.sin(t)),
-                      qt.from_axis_angle(np.array([1.0, 0, 0]), 0.5 * np.cos(t))], axis=1)
+    feats = np.stack(
+        [
+            qt.from_axis_angle(np.array([0, 1.0, 0]), 0.8 * np.sin(t)),
+            qt.from_axis_angle(np.array([1.0, 0, 0]), 0.5 * np.cos(t)),
+        ],
+        axis=1,
+    )
     outs = qt.from_axis_angle(np.array([0, 1.0, 0]), 0.6 * np.sin(t))[:, None]
     return qt.canonical(feats).astype(np.float32), qt.canonical(outs).astype(np.float32)
 

@@ -62,15 +62,20 @@ def _indexed(name: str, s: int) -> tuple[np.ndarray, ClusterIndex]:
     return feats, ClusterIndex.build(feats, clusters=150)
 
 
-@pytest.mark.parametrize("name,s", [("random", 2), ("random", 3), ("motion", 1), ("motion", 2), ("motion", 3),
-                                    ("motion", 4)])
+@pytest.mark.parametrize(
+    "name,s", [("random", 2), ("random", 3), ("motion", 1), ("motion", 2), ("motion", 3), ("motion", 4)]
+)
 @pytest.mark.parametrize("k", [1, 17, 300])
 def test_index_matches_brute_force(name: str, s: int, k: int) -> None:
     feats, index = _indexed(name, s)
     data = {"random": _random, "motion": _motion}[name]
     rng = np.random.default_rng(k)
-    queries = np.concatenate([data(6, s, 2).astype(np.float64),  # unseen poses
-                              feats[rng.choice(len(feats), 3)].astype(np.float64)])  # poses of the database
+    queries = np.concatenate(
+        [
+            data(6, s, 2).astype(np.float64),  # unseen poses
+            feats[rng.choice(len(feats), 3)].astype(np.float64),
+        ]
+    )  # poses of the database
     _check(index, feats, queries, k)
 
 
@@ -139,8 +144,14 @@ def test_half_model_builds_the_index_after_enough_queries(monkeypatch) -> None:
     feats = _motion(17_000, 2, 10)
     outs = _motion(17_000, len(layout.outputs), 11)
     ident = np.tile(qt.IDENTITY, (2, 1)).astype(np.float32)
-    hm = model_mod.HalfModel(layout, ident, np.tile(qt.IDENTITY, (len(layout.outputs), 1)).astype(np.float32),
-                             prototype_inputs=feats, prototype_outputs=outs, k=40)
+    hm = model_mod.HalfModel(
+        layout,
+        ident,
+        np.tile(qt.IDENTITY, (len(layout.outputs), 1)).astype(np.float32),
+        prototype_inputs=feats,
+        prototype_outputs=outs,
+        k=40,
+    )
     queries = _motion(40, 2, 12).astype(np.float64)
     first = hm.predict_reference(queries[:20])  # 20 queries asked: full scan
     assert hm._db["f"]["index"] is None and hm._db["f"]["scan"] is not None

@@ -7,14 +7,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sparsepose.trainer.models.onnx_export import export_model
-from sparsepose.trainer.models.train import TrainOptions, train
 
 from sparsepose.core import quaternion as qt
 from sparsepose.core import toy
 from sparsepose.core.body import sensor_configuration
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.features import from_reference
+from sparsepose.trainer.models.onnx_export import export_model
+from sparsepose.trainer.models.train import TrainOptions, train
 
 
 def test_onnx_equivalence(tmp_path: Path) -> None:

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import pytest
 import torch
-from sparsepose.trainer.models.progress import THREADS_ENV, Progress, torch_threads
-from sparsepose.trainer.models.train import TrainOptions, train
 
 from sparsepose.core import toy
 from sparsepose.core.body import sensor_configuration
 from sparsepose.core.errors import SparseposeError
+from sparsepose.trainer.models.progress import THREADS_ENV, Progress, torch_threads
+from sparsepose.trainer.models.train import TrainOptions, train
 
 
 class Recorder(Progress):
@@ -36,8 +36,12 @@ def test_mlp_reports_epochs_with_validation_loss(dataset, monkeypatch) -> None:
     monkeypatch.setenv(THREADS_ENV, "2")
     before = torch.get_num_threads()
     rec = Recorder()
-    model = train(dataset, sensor_configuration("A"),
-                  TrainOptions(kind="mlp", hidden=(8,), max_epochs=3, qat_epochs=2, patience=10), rec)
+    model = train(
+        dataset,
+        sensor_configuration("A"),
+        TrainOptions(kind="mlp", hidden=(8,), max_epochs=3, qat_epochs=2, patience=10),
+        rec,
+    )
     names = [s[0] for s in rec.stages]
     assert names == ["upper float epochs", "upper qat epochs", "lower float epochs", "lower qat epochs"]
     assert rec.stages[0][1:] == (3, "epoch")

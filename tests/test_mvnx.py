@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sparsepose.trainer.data import mvnx
 
 from sparsepose.cli import main
 from sparsepose.core import kinematics
 from sparsepose.core import quaternion as qt
 from sparsepose.core.body import JOINTS, PARENTS, REFERENCE_OFFSETS, SEGMENT_INDEX, SEGMENTS
 from sparsepose.core.errors import SparseposeError
+from sparsepose.trainer.data import mvnx
 
 
 def tiny_mvnx(quats: np.ndarray, positions: np.ndarray, rate: float = 120.0) -> str:

@@ -14,6 +14,7 @@ import struct
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from sparsepose.codegen import build
 from sparsepose.host import protocol as P
 
@@ -99,8 +100,9 @@ def test_frame_build_matches(lib: ctypes.CDLL, payload: bytes, msg_type: int, se
 
 stream_parts = st.one_of(
     st.binary(max_size=80),
-    st.builds(lambda t, s, p: P.encode_frame(t, s, p), st.integers(0, 255), st.integers(0, 0xFFFF),
-              st.binary(max_size=300)),
+    st.builds(
+        lambda t, s, p: P.encode_frame(t, s, p), st.integers(0, 255), st.integers(0, 0xFFFF), st.binary(max_size=300)
+    ),
     st.just(b"\x00"),
     st.just(b"\x07" * 600),  # an overrun
 )
@@ -122,6 +124,7 @@ def test_spec_examples_in_c(lib: ctypes.CDLL) -> None:
 
 
 # ------------------------------------------------------------------------------------------ SLCAN
+
 
 def c_slcan(lib: ctypes.CDLL, text: bytes) -> list[tuple[int, int, bytes]]:
     cap = 16 * len(text) + 64
@@ -166,6 +169,7 @@ def test_slcan_survives_garbage(lib: ctypes.CDLL, data: bytes) -> None:
 
 # ------------------------------------------------------------------------------------------ ISO-TP
 
+
 def frame_rec(can_id: int, data: bytes, t_ms: int = 0) -> bytes:
     return struct.pack("<HB", can_id, len(data)) + data.ljust(8, b"\0") + struct.pack("<I", t_ms)
 
@@ -186,8 +190,9 @@ def c_isotp(lib: ctypes.CDLL, frames: list[bytes], tx: bytes = b"") -> list[tupl
     blob = b"".join(frames)
     cap = 64 * (len(frames) + 80) + 4096
     out = ctypes.create_string_buffer(cap)
-    n = lib.shim_isotp_session(blob, ctypes.c_size_t(len(frames)), tx, ctypes.c_size_t(len(tx)), out,
-                               ctypes.c_size_t(cap))
+    n = lib.shim_isotp_session(
+        blob, ctypes.c_size_t(len(frames)), tx, ctypes.c_size_t(len(tx)), out, ctypes.c_size_t(cap)
+    )
     assert n >= 0
     return records(out.raw, n)
 
@@ -211,8 +216,9 @@ def test_isotp_oversize_and_bad_sequence(lib: ctypes.CDLL) -> None:
 
 def test_isotp_timeout_abandons_reception(lib: ctypes.CDLL) -> None:
     frames = isotp_frames(bytes(range(20)))
-    recs = c_isotp(lib, [frame_rec(0x6A0, frames[0], 0), frame_rec(0x6A0, frames[1], 1500),
-                         frame_rec(0x6A0, frames[2], 1501)])
+    recs = c_isotp(
+        lib, [frame_rec(0x6A0, frames[0], 0), frame_rec(0x6A0, frames[1], 1500), frame_rec(0x6A0, frames[2], 1501)]
+    )
     assert not [r for r in recs if r[0] == 1]  # the late consecutive frames are stray
 
 

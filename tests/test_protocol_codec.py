@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from sparsepose.host import protocol as P
 
 payloads = st.binary(min_size=0, max_size=P.MAX_PAYLOAD)
@@ -41,18 +42,21 @@ def test_frame_roundtrip(payload: bytes, msg_type: int, seq: int) -> None:
     assert item == P.Frame(msg_type, seq, payload)
 
 
-@given(st.lists(st.tuples(st.integers(1, 8), st.integers(0, 0xFFFE), st.binary(max_size=64)), max_size=6),
-       st.binary(max_size=300), st.integers(1, 64))
+@given(
+    st.lists(st.tuples(st.integers(1, 8), st.integers(0, 0xFFFE), st.binary(max_size=64)), max_size=6),
+    st.binary(max_size=300),
+    st.integers(1, 64),
+)
 def test_resync_after_garbage(frames: list, garbage: bytes, chunk: int) -> None:
     """Garbage before the frames costs at most one frame; every later frame arrives intact."""
     wire = garbage + b"\x00" + b"".join(P.encode_frame(t, s, p) for t, s, p in frames)
     d = P.Deframer()
     got = []
     for i in range(0, len(wire), chunk):  # arbitrary splits
-        got += d.feed(wire[i:i + chunk])
+        got += d.feed(wire[i : i + chunk])
     good = [g for g in got if isinstance(g, P.Frame)]
     expect = [P.Frame(t, s, p) for t, s, p in frames]
-    assert good[-len(expect):] == expect if expect else True
+    assert good[-len(expect) :] == expect if expect else True
     assert len(good) <= len(expect) + 1  # garbage may (very rarely) decode to one valid frame
 
 
@@ -92,9 +96,18 @@ def test_info_roundtrip(segs: list[int], digest: bytes) -> None:
     from sparsepose.core.body import SEGMENTS
 
     info = P.DeviceInfo(
-        protocol_version=1, max_payload=512, firmware_version="0.1.0", build_target="host",
-        model_hash=digest.hex(), kind="mlp", q_frac_bits=14, pelvis_inclination=False, cycle_unit="us",
-        cpu_hz=0, sensor_segments=tuple(SEGMENTS[i] for i in segs), config_name="D",
+        protocol_version=1,
+        max_payload=512,
+        firmware_version="0.1.0",
+        build_target="host",
+        model_hash=digest.hex(),
+        kind="mlp",
+        q_frac_bits=14,
+        pelvis_inclination=False,
+        cycle_unit="us",
+        cpu_hz=0,
+        sensor_segments=tuple(SEGMENTS[i] for i in segs),
+        config_name="D",
         halves={"upper": P.HalfShape(2, 11, 0, 0, (8, 250, 100, 44)), "lower": P.HalfShape(2, 6, 0, 0, ())},
     )
     payload = P.pack_info(info)

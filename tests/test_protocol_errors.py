@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+
 from sparsepose.host import emulator
 from sparsepose.host import protocol as P
 from sparsepose.host.transports import open_transport
@@ -62,45 +63,85 @@ class Case:
 FRAME_CASES = [
     Case("short frame (5 bytes)", lambda n, s: b"\x01\x02\x03\x04\x05", (E.BAD_LENGTH, FFFF, 0, 5)),
     Case("bad CRC", lambda n, s: _bad_crc(s), (E.BAD_CRC, FFFF, 0, 0)),
-    Case("length field 9, payload 3", lambda n, s: _raw_with_length(T.PING, s, b"abc", 9),
-         (E.BAD_LENGTH, -1, T.PING, 3)),
-    Case("version 2 of an unknown type", lambda n, s: P.build_raw(0x42, s, b"", version=2),
-         (E.WRONG_VERSION, -1, 0x42, 1)),
+    Case(
+        "length field 9, payload 3", lambda n, s: _raw_with_length(T.PING, s, b"abc", 9), (E.BAD_LENGTH, -1, T.PING, 3)
+    ),
+    Case(
+        "version 2 of an unknown type",
+        lambda n, s: P.build_raw(0x42, s, b"", version=2),
+        (E.WRONG_VERSION, -1, 0x42, 1),
+    ),
     Case("unknown type 0x42", lambda n, s: P.build_raw(0x42, s), (E.UNKNOWN_TYPE, -1, 0x42, 0)),
     Case("a device->host type (0x81)", lambda n, s: P.build_raw(0x81, s), (E.UNKNOWN_TYPE, -1, 0x81, 0)),
     Case("HELLO with a payload", lambda n, s: P.build_raw(T.HELLO, s, b"x"), (E.BAD_LENGTH, -1, T.HELLO, 0)),
-    Case("INFER one quaternion short", lambda n, s: P.build_raw(T.INFER, s, ONE * (n - 1)),
-         (E.BAD_LENGTH, -1, T.INFER, "8n")),
-    Case("STREAM_FRAME wrong size, no stream", lambda n, s: P.build_raw(T.STREAM_FRAME, s, b"\0" * 4 + ONE),
-         (E.BAD_LENGTH, -1, T.STREAM_FRAME, "4+8n")),
-    Case("STREAM_FRAME, no stream", lambda n, s: P.build_raw(T.STREAM_FRAME, s, b"\0" * 4 + ONE * n),
-         (E.NOT_STREAMING, -1, T.STREAM_FRAME, 0)),
+    Case(
+        "INFER one quaternion short",
+        lambda n, s: P.build_raw(T.INFER, s, ONE * (n - 1)),
+        (E.BAD_LENGTH, -1, T.INFER, "8n"),
+    ),
+    Case(
+        "STREAM_FRAME wrong size, no stream",
+        lambda n, s: P.build_raw(T.STREAM_FRAME, s, b"\0" * 4 + ONE),
+        (E.BAD_LENGTH, -1, T.STREAM_FRAME, "4+8n"),
+    ),
+    Case(
+        "STREAM_FRAME, no stream",
+        lambda n, s: P.build_raw(T.STREAM_FRAME, s, b"\0" * 4 + ONE * n),
+        (E.NOT_STREAMING, -1, T.STREAM_FRAME, 0),
+    ),
     Case("STREAM_STOP, no stream", lambda n, s: P.build_raw(T.STREAM_STOP, s), (E.NOT_STREAMING, -1, T.STREAM_STOP, 0)),
-    Case("STREAM_START rate 0", lambda n, s: P.build_raw(T.STREAM_START, s, b"\0\0\0\0"),
-         (E.BAD_INPUT, -1, T.STREAM_START, 1)),
-    Case("STREAM_START rate 1001, bad flags", lambda n, s: P.build_raw(T.STREAM_START, s, b"\xe9\x03\x02\0"),
-         (E.BAD_INPUT, -1, T.STREAM_START, 1)),
-    Case("STREAM_START flag bit 1", lambda n, s: P.build_raw(T.STREAM_START, s, b"\x3c\0\x02\0"),
-         (E.BAD_INPUT, -1, T.STREAM_START, 2)),
-    Case("STREAM_START reserved byte 1", lambda n, s: P.build_raw(T.STREAM_START, s, b"\x3c\0\0\x01"),
-         (E.BAD_INPUT, -1, T.STREAM_START, 2)),
-    Case("STREAM_START raw mode on serial", lambda n, s: P.build_raw(T.STREAM_START, s, b"\x3c\0\x01\0"),
-         (E.BAD_INPUT, -1, T.STREAM_START, 3), serial_only=True),
-    Case("INFER a -32768 component", lambda n, s: P.build_raw(T.INFER, s, ONE + struct.pack("<4h", 0, -32768, 0, 0) +
-                                                              ONE * (n - 2)), (E.BAD_INPUT, -1, T.INFER, -1)),
-    Case("INFER (32767, 0, 0, 0): range before norm",
-         lambda n, s: P.build_raw(T.INFER, s, ONE * (n - 1) + struct.pack("<4h", 32767, 0, 0, 0)),
-         (E.BAD_INPUT, -1, T.INFER, -3)),
-    Case("INFER (8192, 0, 0, 0): not unit", lambda n, s: P.build_raw(T.INFER, s, struct.pack("<4h", 8192, 0, 0, 0) +
-                                                                     ONE * (n - 1)), (E.BAD_INPUT, -1, T.INFER, -2)),
+    Case(
+        "STREAM_START rate 0",
+        lambda n, s: P.build_raw(T.STREAM_START, s, b"\0\0\0\0"),
+        (E.BAD_INPUT, -1, T.STREAM_START, 1),
+    ),
+    Case(
+        "STREAM_START rate 1001, bad flags",
+        lambda n, s: P.build_raw(T.STREAM_START, s, b"\xe9\x03\x02\0"),
+        (E.BAD_INPUT, -1, T.STREAM_START, 1),
+    ),
+    Case(
+        "STREAM_START flag bit 1",
+        lambda n, s: P.build_raw(T.STREAM_START, s, b"\x3c\0\x02\0"),
+        (E.BAD_INPUT, -1, T.STREAM_START, 2),
+    ),
+    Case(
+        "STREAM_START reserved byte 1",
+        lambda n, s: P.build_raw(T.STREAM_START, s, b"\x3c\0\0\x01"),
+        (E.BAD_INPUT, -1, T.STREAM_START, 2),
+    ),
+    Case(
+        "STREAM_START raw mode on serial",
+        lambda n, s: P.build_raw(T.STREAM_START, s, b"\x3c\0\x01\0"),
+        (E.BAD_INPUT, -1, T.STREAM_START, 3),
+        serial_only=True,
+    ),
+    Case(
+        "INFER a -32768 component",
+        lambda n, s: P.build_raw(T.INFER, s, ONE + struct.pack("<4h", 0, -32768, 0, 0) + ONE * (n - 2)),
+        (E.BAD_INPUT, -1, T.INFER, -1),
+    ),
+    Case(
+        "INFER (32767, 0, 0, 0): range before norm",
+        lambda n, s: P.build_raw(T.INFER, s, ONE * (n - 1) + struct.pack("<4h", 32767, 0, 0, 0)),
+        (E.BAD_INPUT, -1, T.INFER, -3),
+    ),
+    Case(
+        "INFER (8192, 0, 0, 0): not unit",
+        lambda n, s: P.build_raw(T.INFER, s, struct.pack("<4h", 8192, 0, 0, 0) + ONE * (n - 1)),
+        (E.BAD_INPUT, -1, T.INFER, -2),
+    ),
     Case("PING with seq 0xFFFF is answered with it", lambda n, s: P.build_raw(T.PING, FFFF, b"q"), T.PONG),
 ]
 
 
 def _ping_of_size(raw_size: int, seq: int) -> bytes:
     """A PING whose raw frame is ``raw_size`` bytes, payload all zeros (COBS adds exactly 1 byte)."""
-    return P.build_raw(T.PING, seq, b"\0" * (raw_size - 8)) if raw_size <= 520 else _raw_with_length(
-        T.PING, seq, b"\0" * (raw_size - 8), raw_size - 8)
+    return (
+        P.build_raw(T.PING, seq, b"\0" * (raw_size - 8))
+        if raw_size <= 520
+        else _raw_with_length(T.PING, seq, b"\0" * (raw_size - 8), raw_size - 8)
+    )
 
 
 def _ends_in_254_run(seq: int) -> bytes:
@@ -125,25 +166,27 @@ def _cobs_without_final_empty_block(raw: bytes) -> bytes:
 #: byte-stream framing (serial links): wire bytes as sent
 COBS_CASES = [
     Case("invalid COBS (code past the end)", lambda n, s: b"\x00\x05ab\x00", (E.BAD_FRAME, FFFF, 0, 0)),
-    Case("5000 non-zero bytes, then 0x00: one OVERRUN", lambda n, s: b"\x00" + b"\x01" * 5000 + b"\x00",
-         (E.OVERRUN, FFFF, 0, 0)),
-    Case("524 encoded bytes (raw 523)", lambda n, s: _wire(_ping_of_size(523, s)),
-         (E.OVERRUN, FFFF, 0, 0)),
-    Case("523 encoded bytes, decoded 522 > 520", lambda n, s: _wire(_ping_of_size(522, s)),
-         (E.OVERRUN, FFFF, 0, 0)),
-    Case("522 encoded bytes, decoded 521 > 520", lambda n, s: _wire(_ping_of_size(521, s)),
-         (E.OVERRUN, FFFF, 0, 0)),
-    Case("521 encoded bytes, decoded 520: accepted", lambda n, s: _wire(_ping_of_size(520, s)),
-         T.PONG),
-    Case("final 0xFF block with the empty block 0x01", lambda n, s: _wire(_ends_in_254_run(s)),
-         T.PONG),
-    Case("final 0xFF block without it", lambda n, s: b"\x00" + _cobs_without_final_empty_block(_ends_in_254_run(s))
-         + b"\x00", T.PONG),
+    Case(
+        "5000 non-zero bytes, then 0x00: one OVERRUN",
+        lambda n, s: b"\x00" + b"\x01" * 5000 + b"\x00",
+        (E.OVERRUN, FFFF, 0, 0),
+    ),
+    Case("524 encoded bytes (raw 523)", lambda n, s: _wire(_ping_of_size(523, s)), (E.OVERRUN, FFFF, 0, 0)),
+    Case("523 encoded bytes, decoded 522 > 520", lambda n, s: _wire(_ping_of_size(522, s)), (E.OVERRUN, FFFF, 0, 0)),
+    Case("522 encoded bytes, decoded 521 > 520", lambda n, s: _wire(_ping_of_size(521, s)), (E.OVERRUN, FFFF, 0, 0)),
+    Case("521 encoded bytes, decoded 520: accepted", lambda n, s: _wire(_ping_of_size(520, s)), T.PONG),
+    Case("final 0xFF block with the empty block 0x01", lambda n, s: _wire(_ends_in_254_run(s)), T.PONG),
+    Case(
+        "final 0xFF block without it",
+        lambda n, s: b"\x00" + _cobs_without_final_empty_block(_ends_in_254_run(s)) + b"\x00",
+        T.PONG,
+    ),
     Case("empty frames are ignored", lambda n, s: b"\x00\x00\x00", 0),
 ]
 
 
 # ------------------------------------------------------------------------------------------ links
+
 
 class Link:
     """One way to reach a device: send a case's bytes, collect everything the device answers."""
@@ -203,12 +246,17 @@ def _check(link: Link, case: Case, n: int, wire: bool) -> None:
         detail = 8 * n if detail == "8n" else 4 + 8 * n
     assert frame.type == T.ERROR, (case.name, frame)
     err = P.unpack_error(frame.payload)
-    assert (err.code, frame.seq, err.request_type, err.detail) == (code, seq if want_seq == -1 else want_seq,
-                                                                  req, detail), case.name
+    assert (err.code, frame.seq, err.request_type, err.detail) == (
+        code,
+        seq if want_seq == -1 else want_seq,
+        req,
+        detail,
+    ), case.name
 
 
 def _stream_cases(link: Link, n: int) -> None:
     """The stream-state rules: sizes before state, BUSY, restart, raw mode, the u32 index wrap."""
+
     def err(msg_type: int, payload: bytes = b"") -> tuple[int, int]:
         f = link.ask(msg_type, payload)
         assert f.type == T.ERROR, f
@@ -225,14 +273,12 @@ def _stream_cases(link: Link, n: int) -> None:
     assert link.ask(T.STREAM_START, P.pack_stream_start(30)).type == T.STREAM_STARTED  # restarts
     assert link.ask(T.STREAM_FRAME, frame(7)).type == T.STREAM_POSE
     stats = P.unpack_stream_stats(link.ask(T.STREAM_STOP).payload)
-    assert stats == {"received": 1, "answered": 1, "dropped": 0, "out_of_order": 0, "bad_input": 0,
-                     "last_index": 7}
+    assert stats == {"received": 1, "answered": 1, "dropped": 0, "out_of_order": 0, "bad_input": 0, "last_index": 7}
     assert link.ask(T.STREAM_START, P.pack_stream_start(60)).type == T.STREAM_STARTED
     for i in (0xFFFFFFFE, 0xFFFFFFFF, 0, 2, 1):
         link.ask(T.STREAM_FRAME, frame(i))
     stats = P.unpack_stream_stats(link.ask(T.STREAM_STOP).payload)
-    assert stats == {"received": 5, "answered": 5, "dropped": 1, "out_of_order": 1, "bad_input": 0,
-                     "last_index": 2}
+    assert stats == {"received": 5, "answered": 5, "dropped": 1, "out_of_order": 1, "bad_input": 0, "last_index": 2}
     if link.can:  # raw mode: INFER and STREAM_FRAME are BUSY, everything else is served
         assert link.ask(T.STREAM_START, P.pack_stream_start(60, raw_can=True)).type == T.STREAM_STARTED
         assert err(T.INFER, ONE * n) == (E.BUSY, 0)
@@ -262,6 +308,7 @@ def run_all(link: Link) -> None:
 
 
 # ------------------------------------------------------------------------------------------ fixtures
+
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory: pytest.TempPathFactory) -> dict:
@@ -295,6 +342,7 @@ def qemu_device(qemu_elf: Path) -> Iterator[emulator.EmulatedDevice]:
 
 def _inproc(tiny: dict, link: str = "serial") -> Transport:
     import link_fixtures as testing
+
     from sparsepose.host.transports.inproc import InprocDevice, InprocTransport
 
     _need("make", "gcc")
@@ -312,8 +360,10 @@ def test_errors_host_tcp(host_binary: Path) -> None:
 
 
 def test_errors_host_slcan(host_binary: Path) -> None:
-    with emulator.start_device(host_binary, "host", "can", tcp=True) as dev, \
-            open_transport(can_interface="slcan", can_channel=dev.serial_url) as tr:
+    with (
+        emulator.start_device(host_binary, "host", "can", tcp=True) as dev,
+        open_transport(can_interface="slcan", can_channel=dev.serial_url) as tr,
+    ):
         run_all(Link(tr, can=True))
 
 
@@ -328,6 +378,7 @@ def test_errors_cortex_m4_slcan(qemu_device: emulator.EmulatedDevice) -> None:
 
 
 # ------------------------------------------------------------------------------------------ SLCAN lines, auto link
+
 
 class RawLine:
     """Bytes to and from a device's serial line (a socket, or the in-process device)."""
@@ -350,7 +401,7 @@ def _socket_line(url: str) -> tuple[RawLine, Callable[[], None]]:
     import select
     import socket
 
-    host, port = url[len("socket://"):].split(":")
+    host, port = url[len("socket://") :].split(":")
     s = socket.create_connection((host, int(port)), timeout=5)
     s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
@@ -363,6 +414,7 @@ def _socket_line(url: str) -> tuple[RawLine, Callable[[], None]]:
 
 def _inproc_line(tiny: dict, link: str) -> RawLine:
     import link_fixtures as testing
+
     from sparsepose.host.transports.inproc import InprocDevice
 
     _need("make", "gcc")

@@ -23,14 +23,26 @@ def test_fuzz_protocol_and_device_short_run(tmp_path: Path, tmp_path_factory: py
         if shutil.which(tool) is None:
             pytest.skip(f"{tool} not installed")
     import link_fixtures as testing
+
     from sparsepose.host import emulator
 
     root = testing.shared_folder(tmp_path_factory)
     model_dir = emulator.codegen_model(testing.tiny_model(root, "nns"), tmp_path / "model")
     work = tmp_path / "fuzz"
     t0 = time.monotonic()
-    res = subprocess.run(["bash", str(ROOT / "bench" / "fuzz_protocol.sh"), str(FRAME_SECONDS), str(work),
-                          str(model_dir), str(DEVICE_SECONDS)], capture_output=True, text=True, timeout=120)
+    res = subprocess.run(
+        [
+            "bash",
+            str(ROOT / "bench" / "fuzz_protocol.sh"),
+            str(FRAME_SECONDS),
+            str(work),
+            str(model_dir),
+            str(DEVICE_SECONDS),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     elapsed = time.monotonic() - t0
     if res.returncode != 0 and "fuzzer" in res.stderr and "unsupported" in res.stderr:
         pytest.skip("clang without libFuzzer runtime")

@@ -13,11 +13,11 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from sparsepose.codegen import synthetic
 from test_core_dataset import make_dataset
 from test_robustness_corrupt import npy_bytes, replaced
 from test_robustness_model import _nan_weight, _transpose_hidden, rehashed
 
+from sparsepose.codegen import synthetic
 from sparsepose.core import dataset
 from sparsepose.core.modelfile import save_model
 
@@ -26,8 +26,14 @@ pytestmark = pytest.mark.slow
 
 
 def run(*argv: str, cwd: Path, env: dict | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "sparsepose.cli", *argv], capture_output=True, text=True,
-                          cwd=cwd, timeout=300, env={**os.environ, **(env or {})})
+    return subprocess.run(
+        [sys.executable, "-m", "sparsepose.cli", *argv],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=300,
+        env={**os.environ, **(env or {})},
+    )
 
 
 def assert_refused(proc: subprocess.CompletedProcess, *needles: str) -> None:
@@ -56,8 +62,14 @@ def files(tmp_path_factory) -> dict[str, Path]:
     }
 
 
-@pytest.mark.parametrize("argv", [("data", "info", "{f}"), ("data", "view", "{f}", "--out", "p.png"),
-                                  ("train", "--data", "{f}", "--model", "nns", "--config", "D", "--out", "m.spz")])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ("data", "info", "{f}"),
+        ("data", "view", "{f}", "--out", "p.png"),
+        ("train", "--data", "{f}", "--model", "nns", "--config", "D", "--out", "m.spz"),
+    ],
+)
 def test_object_dtype_dataset_is_refused_not_a_segfault(files, tmp_path, argv):
     proc = run(*(a.format(f=files["object"]) for a in argv), cwd=tmp_path)
     assert_refused(proc, "quat.npy", "dtype")
@@ -87,11 +99,16 @@ def test_valid_hash_invalid_content_is_refused_by_every_command(files, tmp_path,
 
 
 def test_mvnx_billion_laughs_is_refused(tmp_path):
-    laughs = "<!DOCTYPE mvnx [" + '<!ENTITY a0 "lol">' + "".join(
-        f'<!ENTITY a{i} "{("&a" + str(i - 1) + ";") * 10}">' for i in range(1, 10)) + "]>"
+    laughs = (
+        "<!DOCTYPE mvnx ["
+        + '<!ENTITY a0 "lol">'
+        + "".join(f'<!ENTITY a{i} "{("&a" + str(i - 1) + ";") * 10}">' for i in range(1, 10))
+        + "]>"
+    )
     p = tmp_path / "evil.mvnx"
-    p.write_text(f'<?xml version="1.0"?>\n{laughs}\n<mvnx><subject frameRate="60"><comment>&a9;</comment>'
-                 "</subject></mvnx>\n")
+    p.write_text(
+        f'<?xml version="1.0"?>\n{laughs}\n<mvnx><subject frameRate="60"><comment>&a9;</comment></subject></mvnx>\n'
+    )
     assert_refused(run("data", "import", str(p), "--out", "x.spd", cwd=tmp_path), "DTDs or entity")
     assert not (tmp_path / "x.spd").exists()
 
@@ -110,18 +127,24 @@ def test_truncated_and_foreign_files(files, tmp_path):
 
 
 def test_nan_and_negative_options(files, tmp_path):
-    assert_refused(run("data", "synth", "--out", "s.spd", "--minutes", "nan", cwd=tmp_path),
-                   "--minutes: must be a finite number, not nan")
-    assert_refused(run("data", "synth", "--out", "s.spd", "--subjects", "-3", cwd=tmp_path),
-                   "--subjects: must be ≥ 1, not -3")
+    assert_refused(
+        run("data", "synth", "--out", "s.spd", "--minutes", "nan", cwd=tmp_path),
+        "--minutes: must be a finite number, not nan",
+    )
+    assert_refused(
+        run("data", "synth", "--out", "s.spd", "--subjects", "-3", cwd=tmp_path), "--subjects: must be ≥ 1, not -3"
+    )
     assert_refused(run("data", "view", str(files["spd"]), "--frame", "-1", cwd=tmp_path), "--frame")
     assert list(tmp_path.iterdir()) == []
 
 
 def test_memory_limit_override_is_honoured(files, tmp_path):
     # synthesis beyond a tiny limit is refused, naming the override; a malformed override is an error
-    proc = run("data", "synth", "--out", "s.spd", "--minutes", "100", cwd=tmp_path,
-               env={"SPARSEPOSE_MEMORY_LIMIT": "1M"})
+    proc = run(
+        "data", "synth", "--out", "s.spd", "--minutes", "100", cwd=tmp_path, env={"SPARSEPOSE_MEMORY_LIMIT": "1M"}
+    )
     assert_refused(proc, "SPARSEPOSE_MEMORY_LIMIT")
-    assert_refused(run("data", "info", str(files["spd"]), cwd=tmp_path, env={"SPARSEPOSE_MEMORY_LIMIT": "lots"}),
-                   "SPARSEPOSE_MEMORY_LIMIT='lots'")
+    assert_refused(
+        run("data", "info", str(files["spd"]), cwd=tmp_path, env={"SPARSEPOSE_MEMORY_LIMIT": "lots"}),
+        "SPARSEPOSE_MEMORY_LIMIT='lots'",
+    )

@@ -51,8 +51,12 @@ def test_factories_accept():
     assert cliargs.size_list()("250, 100") == (250, 100)
 
 
-_NUMBERS = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.integers().map(str),
-                     st.text(max_size=12), st.sampled_from(["nan", "-inf", "1e999", "0x10", "1_000", " 3 ", "-0"]))
+_NUMBERS = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.integers().map(str),
+    st.text(max_size=12),
+    st.sampled_from(["nan", "-inf", "1e999", "0x10", "1_000", " 3 ", "-0"]),
+)
 
 
 @settings(max_examples=300, deadline=None)

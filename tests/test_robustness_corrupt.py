@@ -78,8 +78,10 @@ def test_object_dtype_member_is_refused_before_mapping(spd, tmp_path):
 def test_wrong_dtypes_are_refused(spd, tmp_path, descr):
     frames = dataset.load(spd).frames
     dt = np.dtype(descr)
-    bad = npy_bytes({"descr": np.lib.format.dtype_to_descr(dt), "fortran_order": False, "shape": (frames, 23, 4)},
-                    b"\0" * (frames * 92 * dt.itemsize))
+    bad = npy_bytes(
+        {"descr": np.lib.format.dtype_to_descr(dt), "fortran_order": False, "shape": (frames, 23, 4)},
+        b"\0" * (frames * 92 * dt.itemsize),
+    )
     assert "dtype" in _load_error(replaced(spd, tmp_path / "dt.spd", {"quat.npy": bad}))
 
 

@@ -20,13 +20,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from sparsepose.core.errors import SparseposeError
 from sparsepose.host import emulator
 from sparsepose.host import protocol as P
 from sparsepose.host.client import DeviceClient, Terminated
 from sparsepose.host.stream import run_stream
 from sparsepose.host.transports.inproc import InprocDevice, InprocTransport
-
-from sparsepose.core.errors import SparseposeError
 
 # Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
 pytestmark = [
@@ -43,8 +43,13 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> dict:
 
     root = testing.shared_folder(tmp_path_factory)
     model = testing.tiny_model(root, "mlp")
-    return {"root": root, "model": model, "data": testing.tiny_dataset(root),
-            "lib": testing.inproc_library(model, root), "loaded": load_model(model)}
+    return {
+        "root": root,
+        "model": model,
+        "data": testing.tiny_dataset(root),
+        "lib": testing.inproc_library(model, root),
+        "loaded": load_model(model),
+    }
 
 
 @pytest.fixture()
@@ -75,8 +80,9 @@ def _is_idle(client: DeviceClient) -> bool:
 
 # ------------------------------------------------------------------------------ in-process device
 @pytest.mark.parametrize("signum, raised", [(signal.SIGINT, KeyboardInterrupt), (signal.SIGTERM, Terminated)])
-def test_signal_during_stream_leaves_the_device_idle(device: InprocDevice, tiny: dict, signum: int,
-                                                     raised: type) -> None:
+def test_signal_during_stream_leaves_the_device_idle(
+    device: InprocDevice, tiny: dict, signum: int, raised: type
+) -> None:
     client = _client(device, tiny)
     before = signal.getsignal(signal.SIGTERM)
     seen: list[int] = []
@@ -139,8 +145,9 @@ def test_stopping_on_a_dead_link_is_bounded(device: InprocDevice, tiny: dict) ->
     assert time.monotonic() - t0 < 0.3 + 1.5  # two tries of 0.5 s for the STREAM_STOP, no more
 
 
-def test_verify_stops_a_stream_left_running_and_says_so(device: InprocDevice, tiny: dict,
-                                                          capsys: pytest.CaptureFixture[str]) -> None:
+def test_verify_stops_a_stream_left_running_and_says_so(
+    device: InprocDevice, tiny: dict, capsys: pytest.CaptureFixture[str]
+) -> None:
     killed = _client(device, tiny)  # a client that started a stream and was killed: it never stops it
     killed.stream_start(60)
     killed.close()
@@ -191,8 +198,9 @@ def test_verify_reports_error_replies_as_the_cause(device: InprocDevice, tiny: d
     assert not out["passed"] and out["device_errors"] == 1
     assert out["mismatched_frames"] == 0 and out["bit_exact"]  # the answered frames all match
     assert not any("differ from the golden" in f for f in out["failures"])
-    assert any("1 of 12 INFER requests got an ERROR reply (BAD_INPUT x1; first: frame 1" in f
-               for f in out["failures"]), out["failures"]
+    assert any(
+        "1 of 12 INFER requests got an ERROR reply (BAD_INPUT x1; first: frame 1" in f for f in out["failures"]
+    ), out["failures"]
 
 
 # ------------------------------------------------------------------------------ host device process
@@ -210,16 +218,32 @@ def tcp_url(host_binary: Path) -> Iterator[str]:
 
 
 def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "sparsepose.cli", *args], capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "sparsepose.cli", *args], capture_output=True, text=True, timeout=timeout
+    )
 
 
 def _stream_then(url: str, tiny: dict, tmp: Path, signum: int) -> tuple[int, str]:
     """Start `sparsepose stream` (8 s of frames), send ``signum`` once it streams; its status and stderr."""
     err = tmp / "stream.err"
     with open(err, "w") as fh:
-        proc = subprocess.Popen([sys.executable, "-m", "sparsepose.cli", "stream", url, "--data", str(tiny["data"]),
-                                 "--rate", "20", "--timeout", "2"], stdout=subprocess.DEVNULL, stderr=fh)
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "sparsepose.cli",
+                "stream",
+                url,
+                "--data",
+                str(tiny["data"]),
+                "--rate",
+                "20",
+                "--timeout",
+                "2",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=fh,
+        )
     try:
         deadline = time.monotonic() + 60
         while "frame " not in err.read_text() and proc.poll() is None and time.monotonic() < deadline:
@@ -238,8 +262,9 @@ def _stream_then(url: str, tiny: dict, tmp: Path, signum: int) -> tuple[int, str
 
 
 @pytest.mark.parametrize("signum, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_cli_stream_signal_then_verify_passes(tcp_url: str, tiny: dict, tmp_path: Path, signum: int,
-                                              status: int) -> None:
+def test_cli_stream_signal_then_verify_passes(
+    tcp_url: str, tiny: dict, tmp_path: Path, signum: int, status: int
+) -> None:
     rc, err = _stream_then(tcp_url, tiny, tmp_path, signum)
     assert rc == status and "Traceback" not in err, err
     res = _cli("verify", tcp_url, "--model", str(tiny["model"]), "--data", str(tiny["data"]), "--frames", "20")

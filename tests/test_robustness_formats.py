@@ -9,7 +9,6 @@ import sys
 
 import numpy as np
 import pytest
-from sparsepose.trainer.data import bvh, mvnx, preprocess
 from test_bvh import CHAIN, human_bvh, human_frames
 from test_core_dataset import make_dataset
 from test_mvnx import _pose, tiny_mvnx
@@ -17,6 +16,7 @@ from test_mvnx import _pose, tiny_mvnx
 from sparsepose.cli import main
 from sparsepose.core import resources
 from sparsepose.core.errors import SparseposeError
+from sparsepose.trainer.data import bvh, mvnx, preprocess
 
 
 def _mvnx_text() -> str:
@@ -29,9 +29,12 @@ def _with_dtd(text: str, dtd: str, label: str) -> str:
     return head + "\n" + dtd + "\n" + rest.replace("<comment>tiny test</comment>", f"<comment>{label}</comment>", 1)
 
 
-LAUGHS = "<!DOCTYPE mvnx [" + '<!ENTITY a0 "lol">' + "".join(
-    f'<!ENTITY a{i} "{("&a" + str(i - 1) + ";") * 10}">' for i in range(1, 9)
-) + "]>"
+LAUGHS = (
+    "<!DOCTYPE mvnx ["
+    + '<!ENTITY a0 "lol">'
+    + "".join(f'<!ENTITY a{i} "{("&a" + str(i - 1) + ";") * 10}">' for i in range(1, 9))
+    + "]>"
+)
 
 
 @pytest.mark.parametrize(
@@ -123,8 +126,12 @@ def test_import_rate_1e7_is_refused_quickly(tmp_path, capsys, monkeypatch):
     src = tmp_path / "walk.bvh"
     src.write_text(human_bvh(human_frames(400, 1, 15.0), rate=60))
     out = tmp_path / "o.spd"
-    proc = subprocess.run([sys.executable, "-m", "sparsepose.cli", "data", "import", str(src), "--out", str(out),
-                           "--rate", "1e7"], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "sparsepose.cli", "data", "import", str(src), "--out", str(out), "--rate", "1e7"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2 and "--rate: must be ≤ 10000, not 1e7" in proc.stderr.splitlines()[-1]
     monkeypatch.setenv(resources.ENV_VAR, "16M")
     assert main(["data", "import", str(src), "--out", str(out), "--rate", "9000"]) == 2
@@ -153,7 +160,8 @@ def test_malformed_label_files_beside_recordings_do_not_break_an_import(tmp_path
     folder = tmp_path / "cmu" / "01"
     folder.mkdir(parents=True)
     (folder / "01_02.bvh").write_text(human_bvh(human_frames(20, 1, 15.0), rate=60))
-    (tmp_path / "cmu" / "cmu_index.csv").write_text('Subject,Trial #,Motion Description\n1,2,"' + "x" * 200_000
-                                                     + '"\n1,"3\n')
+    (tmp_path / "cmu" / "cmu_index.csv").write_text(
+        'Subject,Trial #,Motion Description\n1,2,"' + "x" * 200_000 + '"\n1,"3\n'
+    )
     importer._cmu_cache.clear()
     assert isinstance(importer.activity_of(folder / "01_02.bvh"), str)

@@ -21,15 +21,15 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from sparsepose.codegen import synthetic
-from sparsepose.trainer.data import bvh, mvnx
 from test_bvh import CHAIN
 from test_core_dataset import make_dataset
 from test_mvnx import _pose, tiny_mvnx
 
+from sparsepose.codegen import synthetic
 from sparsepose.core import dataset, modelcheck
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.modelfile import load_model, save_model
+from sparsepose.trainer.data import bvh, mvnx
 
 #: Examples per property: 60 keeps the file within ~30 s in CI; set SPARSEPOSE_PROPERTY_EXAMPLES
 #: higher for a deeper search (the fuzz bench, bench/fuzz_loaders.py, is the long run).

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sparsepose.codegen import synthetic
 
 from sparsepose.cli import main
+from sparsepose.codegen import synthetic
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.modelfile import MANIFEST, hash_content, load_model, save_model
 

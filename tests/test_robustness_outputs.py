@@ -110,8 +110,7 @@ def _read_only_case(base: Path) -> None:
     cmd = [sys.executable, "-c", script]
     if os.geteuid() == 0:
         cmd = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", *cmd]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)},
-                          timeout=60)
+    proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=60)
     assert proc.stdout.strip() == f"cannot write {ro / 'x.spd'}: permission denied in {ro}", proc.stderr
     assert list(ro.iterdir()) == []
 
@@ -134,8 +133,12 @@ except KeyboardInterrupt:
 @pytest.mark.parametrize(("sig", "status"), [(signal.SIGTERM, -signal.SIGTERM), (signal.SIGINT, 130)])
 def test_no_temporary_file_survives_a_signal_during_a_save(tmp_path, sig, status):
     out = tmp_path / "out.spd"
-    proc = subprocess.Popen([sys.executable, "-c", _SAVER, str(out)], stdout=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONPATH": str(REPO)})
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _SAVER, str(out)],
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )
     try:
         tmp = Path(proc.stdout.readline().strip())  # type: ignore[union-attr]
         assert tmp.exists() and tmp.parent == tmp_path
@@ -159,8 +162,11 @@ def test_signal_handlers_are_restored_after_the_save(tmp_path):
 def test_sigterm_during_a_real_save_leaves_nothing(tmp_path):
     # The CLI end to end: synthesise, then SIGTERM while the process is still running.
     out = tmp_path / "big.spd"
-    proc = subprocess.Popen([sys.executable, "-m", "sparsepose.cli", *_synth(out)[:-6], "--subjects", "2",
-                             "--minutes", "2"], stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sparsepose.cli", *_synth(out)[:-6], "--subjects", "2", "--minutes", "2"],
+        stderr=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+    )
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and proc.poll() is None and not any(tmp_path.glob(".big.spd.*")):
         time.sleep(0.005)

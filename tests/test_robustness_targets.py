@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from sparsepose.codegen import budget, build
 
+from sparsepose.codegen import budget, build
 from sparsepose.core.errors import SparseposeError
 
 EXAMPLES = int(os.environ.get("SPARSEPOSE_PROPERTY_EXAMPLES", "60"))
@@ -79,8 +79,10 @@ def test_bundled_targets_pass_the_schema(path: Path) -> None:
 def test_schema_names_the_field(tmp_path: Path, change: dict, message: str) -> None:
     path = tmp_path / "t.json"
     path.write_text(json.dumps({**VALID, **change}))
-    with pytest.raises(SparseposeError, match=f"^targets file {path}.*" + message.replace("(", r"\(")
-                       .replace(")", r"\)").replace("+", r"\+")):
+    with pytest.raises(
+        SparseposeError,
+        match=f"^targets file {path}.*" + message.replace("(", r"\(").replace(")", r"\)").replace("+", r"\+"),
+    ):
         budget.read_targets_file(path)
 
 
@@ -88,8 +90,10 @@ def test_schema_names_the_field(tmp_path: Path, change: dict, message: str) -> N
     ("text", "message"),
     [
         ('{"name": "x", "clock_hz": NaN, "flash_bytes": 1, "ram_bytes": 1}', "NaN is not a number JSON allows"),
-        ('{"name": "x", "clock_hz": 1, "flash_bytes": 1, "ram_bytes": 1, "frame_hz": -Infinity}',
-         "-Infinity is not a number JSON allows"),
+        (
+            '{"name": "x", "clock_hz": 1, "flash_bytes": 1, "ram_bytes": 1, "frame_hz": -Infinity}',
+            "-Infinity is not a number JSON allows",
+        ),
         ('{"name": "x", "name": "y", "clock_hz": 1, "flash_bytes": 1, "ram_bytes": 1}', "field 'name' appears twice"),
         ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
         ('{"clock_hz": ' + "9" * 5000 + "}", "not readable JSON"),
@@ -115,9 +119,14 @@ def test_a_huge_file_is_refused_before_it_is_read(tmp_path: Path) -> None:
 
 
 _VALUES = st.one_of(
-    st.none(), st.booleans(), st.integers(-(2**70), 2**70), st.floats(allow_nan=True, allow_infinity=True),
-    st.text(max_size=8), st.lists(st.integers(), max_size=2), st.dictionaries(st.text(max_size=3), st.integers(),
-                                                                              max_size=2))
+    st.none(),
+    st.booleans(),
+    st.integers(-(2**70), 2**70),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=8),
+    st.lists(st.integers(), max_size=2),
+    st.dictionaries(st.text(max_size=3), st.integers(), max_size=2),
+)
 
 
 @SETTINGS
@@ -128,10 +137,13 @@ def test_any_field_value_loads_validly_or_is_refused(tmp_path: Path, key: str, v
 
 
 @SETTINGS
-@given(cut=st.integers(0, len(json.dumps(VALID))), flips=st.lists(st.tuples(st.integers(0, 10_000),
-                                                                             st.integers(1, 255)), max_size=4))
-def test_truncated_or_flipped_files_load_validly_or_are_refused(tmp_path: Path, cut: int,
-                                                                 flips: list[tuple[int, int]]) -> None:
+@given(
+    cut=st.integers(0, len(json.dumps(VALID))),
+    flips=st.lists(st.tuples(st.integers(0, 10_000), st.integers(1, 255)), max_size=4),
+)
+def test_truncated_or_flipped_files_load_validly_or_are_refused(
+    tmp_path: Path, cut: int, flips: list[tuple[int, int]]
+) -> None:
     data = bytearray(json.dumps(VALID).encode()[:cut] if not flips else json.dumps(VALID).encode())
     for at, xor in flips:
         if data:
@@ -155,7 +167,11 @@ def test_cli_budget_refuses_a_bad_target_file_with_one_error_line(tmp_path: Path
     path = tmp_path / "t.json"
     path.write_text(json.dumps({**VALID, "name": "mine", **change}))
     for how in (["--target", str(path)], ["--target", "mine", "--targets-file", str(path)]):
-        res = subprocess.run([sys.executable, "-m", "sparsepose.cli", "budget", str(tmp_path / "never.spz"), *how],
-                             capture_output=True, text=True, timeout=120)
+        res = subprocess.run(
+            [sys.executable, "-m", "sparsepose.cli", "budget", str(tmp_path / "never.spz"), *how],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert res.returncode == 2 and res.stderr.startswith(f"error: targets file {path}"), res.stderr
         assert res.stderr.count("\n") == 1 and "Traceback" not in res.stderr

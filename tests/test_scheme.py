@@ -15,10 +15,10 @@ import sys
 from pathlib import Path
 
 import pytest
-from sparsepose.codegen import build, codegen, scheme, synthetic
-from sparsepose.host import protocol as P
 
+from sparsepose.codegen import build, codegen, scheme, synthetic
 from sparsepose.core import quantisation as q
+from sparsepose.host import protocol as P
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
 
@@ -26,26 +26,48 @@ FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
 def expected() -> dict[str, int]:
     """The header's macros, spelled out here from the Python names (not from codegen/scheme.py)."""
     out = {
-        "SP_Q_FRAC_BITS": q.Q_FRAC_BITS, "SP_Q_ONE": q.Q_ONE, "SP_Q_ROUND": q.Q_ROUND,
-        "SP_PRODUCT_FRAC_BITS": q.PRODUCT_FRAC_BITS, "SP_PRODUCT_ONE": q.PRODUCT_ONE,
-        "SP_ACT_MIN": q.ACT_MIN, "SP_ACT_MAX": q.ACT_MAX, "SP_WEIGHT_MAX": q.WEIGHT_MAX,
-        "SP_MULTIPLIER_BITS": q.MULTIPLIER_BITS, "SP_SHIFT_MIN": q.SHIFT_MIN, "SP_SHIFT_MAX": q.SHIFT_MAX,
-        "SP_INPUT_SENTINEL": q.INPUT_SENTINEL, "SP_RANGE_MAX_Q14": q.RANGE_MAX_Q14, "SP_UNIT_TOL_Q28": q.UNIT_TOL_Q28,
-        "SP_OK": q.SP_OK, "SP_ERR_INPUT_NAN_LIKE": q.SP_ERR_INPUT_NAN_LIKE,
-        "SP_ERR_INPUT_NOT_UNIT": q.SP_ERR_INPUT_NOT_UNIT, "SP_ERR_INPUT_RANGE": q.SP_ERR_INPUT_RANGE,
-        "SP_ERR_NULL": q.SP_ERR_NULL, "SP_KIND_MLP": q.MODEL_KIND_IDS["mlp"], "SP_KIND_NNS": q.MODEL_KIND_IDS["nns"],
+        "SP_Q_FRAC_BITS": q.Q_FRAC_BITS,
+        "SP_Q_ONE": q.Q_ONE,
+        "SP_Q_ROUND": q.Q_ROUND,
+        "SP_PRODUCT_FRAC_BITS": q.PRODUCT_FRAC_BITS,
+        "SP_PRODUCT_ONE": q.PRODUCT_ONE,
+        "SP_ACT_MIN": q.ACT_MIN,
+        "SP_ACT_MAX": q.ACT_MAX,
+        "SP_WEIGHT_MAX": q.WEIGHT_MAX,
+        "SP_MULTIPLIER_BITS": q.MULTIPLIER_BITS,
+        "SP_SHIFT_MIN": q.SHIFT_MIN,
+        "SP_SHIFT_MAX": q.SHIFT_MAX,
+        "SP_INPUT_SENTINEL": q.INPUT_SENTINEL,
+        "SP_RANGE_MAX_Q14": q.RANGE_MAX_Q14,
+        "SP_UNIT_TOL_Q28": q.UNIT_TOL_Q28,
+        "SP_OK": q.SP_OK,
+        "SP_ERR_INPUT_NAN_LIKE": q.SP_ERR_INPUT_NAN_LIKE,
+        "SP_ERR_INPUT_NOT_UNIT": q.SP_ERR_INPUT_NOT_UNIT,
+        "SP_ERR_INPUT_RANGE": q.SP_ERR_INPUT_RANGE,
+        "SP_ERR_NULL": q.SP_ERR_NULL,
+        "SP_KIND_MLP": q.MODEL_KIND_IDS["mlp"],
+        "SP_KIND_NNS": q.MODEL_KIND_IDS["nns"],
         "SP_NUM_SEGMENTS": 23,
-        "SP_INCL_BITS": q.INCL_BITS, "SP_INCL_SIN_FRAC_BITS": q.INCL_SIN_FRAC_BITS,
+        "SP_INCL_BITS": q.INCL_BITS,
+        "SP_INCL_SIN_FRAC_BITS": q.INCL_SIN_FRAC_BITS,
         "SP_INCL_HALF_SHIFT": q.INCL_HALF_SHIFT,
-        "SP_ANGLE_FRAC_BITS": q.ANGLE_FRAC_BITS, "SP_ANGLE_SEG_BITS": q.ANGLE_SEG_BITS,
-        "SP_ANGLE_DIRECT": q.ANGLE_DIRECT, "SP_ANGLE_MIN_EXP": q.ANGLE_MIN_EXP, "SP_ANGLE_MAX_EXP": q.ANGLE_MAX_EXP,
-        "SP_ANGLE_INTERP_BITS": q.ANGLE_INTERP_BITS, "SP_ANGLE_KNOTS": q.ANGLE_KNOTS,
+        "SP_ANGLE_FRAC_BITS": q.ANGLE_FRAC_BITS,
+        "SP_ANGLE_SEG_BITS": q.ANGLE_SEG_BITS,
+        "SP_ANGLE_DIRECT": q.ANGLE_DIRECT,
+        "SP_ANGLE_MIN_EXP": q.ANGLE_MIN_EXP,
+        "SP_ANGLE_MAX_EXP": q.ANGLE_MAX_EXP,
+        "SP_ANGLE_INTERP_BITS": q.ANGLE_INTERP_BITS,
+        "SP_ANGLE_KNOTS": q.ANGLE_KNOTS,
         "SP_ANGLE_TABLE_LEN": q.ANGLE_TABLE_LEN,
-        "SP_NNS_WEIGHT_BITS": q.NNS_WEIGHT_BITS, "SP_NNS_WEIGHT_ONE": 1 << q.NNS_WEIGHT_BITS,
-        "SP_NNS_WEIGHT_ROUND": 1 << (q.NNS_WEIGHT_BITS - 1), "SP_NNS_HIST_BITS": q.NNS_HIST_BITS,
-        "SP_NNS_HIST_BINS": q.NNS_HIST_BINS, "SP_NNS_DIST_BITS": q.NNS_DIST_BITS,
+        "SP_NNS_WEIGHT_BITS": q.NNS_WEIGHT_BITS,
+        "SP_NNS_WEIGHT_ONE": 1 << q.NNS_WEIGHT_BITS,
+        "SP_NNS_WEIGHT_ROUND": 1 << (q.NNS_WEIGHT_BITS - 1),
+        "SP_NNS_HIST_BITS": q.NNS_HIST_BITS,
+        "SP_NNS_HIST_BINS": q.NNS_HIST_BINS,
+        "SP_NNS_DIST_BITS": q.NNS_DIST_BITS,
         "SP_MAX_NNS_FEATURES": q.MAX_NNS_FEATURES,
-        "SP_PROTO_INFO_SIZE": P.INFO_SIZE, "SP_INFO_MAX_DIMS": P.INFO_MAX_DIMS,
+        "SP_PROTO_INFO_SIZE": P.INFO_SIZE,
+        "SP_INFO_MAX_DIMS": P.INFO_MAX_DIMS,
         "SP_INFO_SEGMENT_SLOTS": P.INFO_SEGMENT_SLOTS,
     }
     for prefix, fields in (("SP_INFO", P.INFO_LAYOUT), ("SP_INFO_HALF", P.INFO_HALF_LAYOUT)):
@@ -74,11 +96,16 @@ def test_header_constants_equal_the_python_ones() -> None:
 def test_the_c_compiler_sees_the_python_values(tmp_path: Path) -> None:
     """Each macro as C evaluates it (a negative array size fails the compile), not just as text."""
     (tmp_path / "sp_scheme.h").write_text(scheme.render())
-    checks = "\n".join(f"typedef char check_{name}[(({name}) == ({value}LL)) ? 1 : -1];"
-                       for name, value in expected().items())
+    checks = "\n".join(
+        f"typedef char check_{name}[(({name}) == ({value}LL)) ? 1 : -1];" for name, value in expected().items()
+    )
     (tmp_path / "check.c").write_text(f'#include "sp_scheme.h"\n{checks}\n')
-    res = subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-Wundef", "-fsyntax-only",
-                          str(tmp_path / "check.c")], capture_output=True, text=True, timeout=60)
+    res = subprocess.run(
+        ["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-Wundef", "-fsyntax-only", str(tmp_path / "check.c")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert res.returncode == 0, res.stderr
     # the check itself can fail: a wrong value is a compile error
     (tmp_path / "bad.c").write_text('#include "sp_scheme.h"\ntypedef char bad[(SP_Q_ONE == 16385) ? 1 : -1];\n')
@@ -94,12 +121,20 @@ def test_render_is_deterministic_and_codegen_carries_it(tmp_path: Path) -> None:
 
 def test_cli_writes_the_header_and_refuses_bad_output(tmp_path: Path) -> None:
     out = tmp_path / "sp_scheme.h"
-    res = subprocess.run([sys.executable, "-m", "sparsepose.codegen.scheme", "--out", str(out)],
-                         capture_output=True, text=True, timeout=60)
+    res = subprocess.run(
+        [sys.executable, "-m", "sparsepose.codegen.scheme", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert res.returncode == 0 and out.read_text() == scheme.render()
     for bad in (tmp_path / "missing" / "sp_scheme.h", tmp_path):
-        res = subprocess.run([sys.executable, "-m", "sparsepose.codegen.scheme", "--out", str(bad)],
-                             capture_output=True, text=True, timeout=60)
+        res = subprocess.run(
+            [sys.executable, "-m", "sparsepose.codegen.scheme", "--out", str(bad)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert res.returncode == 2 and res.stderr.startswith("error: ") and "Traceback" not in res.stderr
         assert str(bad) in res.stderr
 
@@ -118,10 +153,17 @@ def test_firmware_build_generates_the_header_without_a_model(tmp_path: Path) -> 
 FORBIDDEN = [
     (re.compile(r"\b(16384|16383|16547|8192|32768|268435456|10737418)\b"), "a Q14/Q15/Q28 constant or threshold"),
     (re.compile(r">>\s*(13|14|15|28)\b"), "a requantising shift by a scheme's fraction bits"),
-    (re.compile(r"^(?!\s*#\s*define\s+(?!SP_)\w+).*\b1[uUlL]*\s*<<\s*(9|12|13|14|15|28)\b"),
-     "a power of two of the scheme"),  # a board's own register-bit macros (#define USART_CR1_UE ...) aside
-    (re.compile(r"#\s*define\s+SP_(OK|ERR_\w+|Q_\w+|KIND_\w+|ANGLE_\w+|NNS_\w+|RANGE_\w+|UNIT_\w+|"
-                r"NUM_SEGMENTS|ACT_\w+|PROTO_INFO_SIZE|INFO_\w+)\b"), "a scheme macro defined by hand"),
+    (
+        re.compile(r"^(?!\s*#\s*define\s+(?!SP_)\w+).*\b1[uUlL]*\s*<<\s*(9|12|13|14|15|28)\b"),
+        "a power of two of the scheme",
+    ),  # a board's own register-bit macros (#define USART_CR1_UE ...) aside
+    (
+        re.compile(
+            r"#\s*define\s+SP_(OK|ERR_\w+|Q_\w+|KIND_\w+|ANGLE_\w+|NNS_\w+|RANGE_\w+|UNIT_\w+|"
+            r"NUM_SEGMENTS|ACT_\w+|PROTO_INFO_SIZE|INFO_\w+)\b"
+        ),
+        "a scheme macro defined by hand",
+    ),
     (re.compile(r"\b(rc|code|err)\s*[!=<>]=?\s*\(?-[1-4]\b"), "an sp_infer error code as a number"),
 ]
 
@@ -159,9 +201,15 @@ def test_no_handwritten_c_spells_a_scheme_constant() -> None:
 
 def test_the_grep_finds_what_it_looks_for() -> None:
     """The patterns are not vacuous: the pre-sp_scheme.h spellings are caught."""
-    for line in ("if (y > 16384) y = 16384;", "return sp_sat16((s + (1 << 13)) >> 14);",
-                 "#define SP_ERR_INPUT_RANGE (-3)", "const uint32_t one = (uint32_t)1 << 28;",
-                 "w[l] = (uint16_t)((1u << 15) / k);", "#define SP_NNS_HIST_BITS 9", "if (rc == -2) {"):
+    for line in (
+        "if (y > 16384) y = 16384;",
+        "return sp_sat16((s + (1 << 13)) >> 14);",
+        "#define SP_ERR_INPUT_RANGE (-3)",
+        "const uint32_t one = (uint32_t)1 << 28;",
+        "w[l] = (uint16_t)((1u << 15) / k);",
+        "#define SP_NNS_HIST_BITS 9",
+        "if (rc == -2) {",
+    ):
         assert any(p.search(_strip_comments(line)) for p, _ in FORBIDDEN), line
     for line in ("x ^= x << 13; /* 16384 */", "#define USART_CR1_UE (1u << 13)"):
         assert not any(p.search(_strip_comments(line)) for p, _ in FORBIDDEN), line

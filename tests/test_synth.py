@@ -6,15 +6,15 @@ import json
 
 import numpy as np
 import pytest
-from sparsepose.trainer.data import synth
-from sparsepose.trainer.data import synth_model as sm
-from sparsepose.trainer.data.preprocess import relative_to_pelvis
 
 from sparsepose.cli import main
 from sparsepose.core import dataset, kinematics
 from sparsepose.core import quaternion as qt
 from sparsepose.core.body import JOINTS
 from sparsepose.core.errors import SparseposeError
+from sparsepose.trainer.data import synth
+from sparsepose.trainer.data import synth_model as sm
+from sparsepose.trainer.data.preprocess import relative_to_pelvis
 
 
 @pytest.fixture(scope="module")

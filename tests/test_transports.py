@@ -16,14 +16,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from sparsepose.core.errors import SparseposeError
 from sparsepose.host import protocol as P
 from sparsepose.host.client import DeviceClient, DeviceRejected
 from sparsepose.host.transports import BACKENDS, LinkClosed, open_transport, register
 from sparsepose.host.transports.inproc import InprocDevice, InprocTransport
 from sparsepose.host.transports.registry import backend, scheme_of
 from sparsepose.host.transports.serial import SerialTransport
-
-from sparsepose.core.errors import SparseposeError
 
 CLI = [sys.executable, "-m", "sparsepose.cli"]
 
@@ -37,8 +37,13 @@ def shared(tmp_path_factory: pytest.TempPathFactory) -> dict:
 
     root = testing.shared_folder(tmp_path_factory)
     model = testing.tiny_model(root, "mlp")
-    return {"root": root, "model": model, "data": testing.tiny_dataset(root),
-            "library": testing.inproc_library(model, root), "build": root / "build"}
+    return {
+        "root": root,
+        "model": model,
+        "data": testing.tiny_dataset(root),
+        "library": testing.inproc_library(model, root),
+        "build": root / "build",
+    }
 
 
 @pytest.fixture()
@@ -95,8 +100,10 @@ def test_a_registered_scheme_opens_its_backend(build_env: dict) -> None:
 
 
 def test_serial_transport_does_not_import_python_can() -> None:
-    code = ("import sys; from sparsepose.host.transports import open_transport; t = open_transport('loop://'); "
-            "t.close(); print('can' in sys.modules)")
+    code = (
+        "import sys; from sparsepose.host.transports import open_transport; t = open_transport('loop://'); "
+        "t.close(); print('can' in sys.modules)"
+    )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0 and res.stdout.strip() == "False", res.stderr
 
@@ -104,7 +111,6 @@ def test_serial_transport_does_not_import_python_can() -> None:
 # ------------------------------------------------------------------------------------------ inproc
 def test_inproc_answers_like_the_golden_model(build_env: dict) -> None:
     from sparsepose.codegen import golden
-
     from sparsepose.core.dataset import load
     from sparsepose.core.modelfile import load_model
 
@@ -167,13 +173,16 @@ def test_inproc_silent_wait_is_bounded(shared: dict) -> None:
     tr.close()
 
 
-@pytest.mark.parametrize(("url", "message"), [
-    ("inproc://", "needs a model"),
-    ("inproc:///no/such/model.spz", "does not exist"),
-    ("inproc://{root}", "has no sp_model.h"),
-    ("inproc://{model}?speed=fast", "unknown option 'speed'"),
-    ("inproc://{model}?link=can", "link='can'; use one of auto, serial"),
-])
+@pytest.mark.parametrize(
+    ("url", "message"),
+    [
+        ("inproc://", "needs a model"),
+        ("inproc:///no/such/model.spz", "does not exist"),
+        ("inproc://{root}", "has no sp_model.h"),
+        ("inproc://{model}?speed=fast", "unknown option 'speed'"),
+        ("inproc://{model}?link=can", "link='can'; use one of auto, serial"),
+    ],
+)
 def test_inproc_bad_urls_are_clear_errors(build_env: dict, url: str, message: str) -> None:
     with pytest.raises(SparseposeError, match=message):
         open_transport(url.format(root=build_env["root"], model=build_env["model"]))
@@ -181,8 +190,18 @@ def test_inproc_bad_urls_are_clear_errors(build_env: dict, url: str, message: st
 
 def test_verify_cli_over_inproc(shared: dict, tmp_path: Path) -> None:
     env = {**os.environ, "SPARSEPOSE_BUILD_DIR": str(shared["build"])}
-    cmd = [*CLI, "verify", f"inproc://{shared['model']}", "--model", str(shared["model"]), "--data",
-           str(shared["data"]), "--frames", "20", "--json"]
+    cmd = [
+        *CLI,
+        "verify",
+        f"inproc://{shared['model']}",
+        "--model",
+        str(shared["model"]),
+        "--data",
+        str(shared["data"]),
+        "--frames",
+        "20",
+        "--json",
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout)
@@ -198,6 +217,7 @@ def test_fast_slcan_reads_whole_chunks_and_splits_lines() -> None:
     import time
 
     import can
+
     from sparsepose.host.transports.slcan import FastSlcanBus
 
     srv = socket.create_server(("127.0.0.1", 0))

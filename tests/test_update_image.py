@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from link_fixtures import tiny_model
+
 from sparsepose.codegen import golden, image
 from sparsepose.codegen.codegen import deinterleave_weights
-
 from sparsepose.core import keys
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.modelfile import load_model
@@ -66,7 +66,8 @@ def test_image_header_and_sections(im: golden.IntegerModel, key: Path) -> None:
         by_tag.setdefault((s.tag, s.half), s)
     # the self-test vectors are the golden model's poses of the carried inputs
     inputs = np.frombuffer(by_tag[(image.T_SELFTEST_IN, image.ANY_HALF)].data, "<i2").reshape(
-        h.n_selftest, len(im.sensor_segments), 4)
+        h.n_selftest, len(im.sensor_segments), 4
+    )
     poses = np.frombuffer(by_tag[(image.T_SELFTEST_OUT, image.ANY_HALF)].data, "<i2").reshape(h.n_selftest, 23, 4)
     assert np.array_equal(poses, golden.infer(im, inputs.astype(np.int64)))
     assert np.all(golden.validate(inputs.astype(np.int64)) == golden.SP_OK)
@@ -78,8 +79,9 @@ def test_image_header_and_sections(im: golden.IntegerModel, key: Path) -> None:
     else:
         p = np.frombuffer(by_tag[(image.T_PROTO_IN, 0)].data, "<i2")
         assert np.array_equal(p, upper.proto_in.reshape(-1))
-        assert np.array_equal(np.frombuffer(by_tag[(image.T_ANGLE_TABLE, image.ANY_HALF)].data, "<u2"),
-                              golden.ANGLE_TABLE)
+        assert np.array_equal(
+            np.frombuffer(by_tag[(image.T_ANGLE_TABLE, image.ANY_HALF)].data, "<u2"), golden.ANGLE_TABLE
+        )
     assert image.build_image(im, core="cortex-m4", private_key=keys.load_private(key)) == data  # deterministic
 
 
@@ -117,8 +119,8 @@ def test_refusals_name_the_problem(im: golden.IntegerModel, key: Path, tmp_path:
 def test_signature_is_plain_ed25519_over_the_header(im: golden.IntegerModel, key: Path) -> None:
     data = image.build_image(im, private_key=keys.load_private(key))
     h = image.parse_header(data)
-    keys.load_public(f"{key}.pub").verify(h.signature, data[:image.SIGNED_LEN])
-    assert h.payload_sha512 == hashlib.sha512(data[image.HEADER_SIZE:]).digest()
+    keys.load_public(f"{key}.pub").verify(h.signature, data[: image.SIGNED_LEN])
+    assert h.payload_sha512 == hashlib.sha512(data[image.HEADER_SIZE :]).digest()
 
 
 def test_codegen_writes_a_signed_image(folder: Path, key: Path, tmp_path: Path) -> None:

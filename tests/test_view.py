@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sparsepose.trainer.data import synth, view
 
 from sparsepose.core import body, kinematics
 from sparsepose.core.errors import SparseposeError
+from sparsepose.trainer.data import synth, view
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -27,13 +27,27 @@ import numpy as np
 import pytest
 
 CHROMIUM, DRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
-FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--enable-unsafe-swiftshader", "--window-size=1280,800")
+FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--enable-unsafe-swiftshader",
+    "--window-size=1280,800",
+)
 
 # Slow: builds firmware, starts devices, browsers or clusters; `pytest -m "not slow"` is the inner loop.
-pytestmark = [pytest.mark.slow, pytest.mark.skipif(not (os.path.exists(CHROMIUM) and os.path.exists(DRIVER)),
-                                reason="needs Debian's chromium and chromium-driver (see .ci/setup)")]
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(
+        not (os.path.exists(CHROMIUM) and os.path.exists(DRIVER)),
+        reason="needs Debian's chromium and chromium-driver (see .ci/setup)",
+    ),
+]
 
 
 @pytest.fixture(scope="module")
@@ -63,8 +77,12 @@ class View:
     """A running ``sparsepose view`` subprocess and its URL (first line of its stdout)."""
 
     def __init__(self, *args: str, timeout: float = 30.0) -> None:
-        self.proc = subprocess.Popen([sys.executable, "-m", "sparsepose.cli", "view", *args, "--port", "0"],
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "sparsepose.cli", "view", *args, "--port", "0"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         assert self.proc.stdout is not None
         line = self.proc.stdout.readline().strip()
         if not line.startswith("http://"):
@@ -108,10 +126,11 @@ def _scene(browser) -> np.ndarray:
     img = mpimg.imread(io.BytesIO(png), format="png")[..., :3]
     r = browser.execute_script(
         "const c=[...document.querySelectorAll('canvas')].sort((a,b)=>b.width*b.height-a.width*a.height)[0];"
-        "const r=c.getBoundingClientRect(); return [r.left, r.top, r.width, r.height, window.devicePixelRatio];")
+        "const r=c.getBoundingClientRect(); return [r.left, r.top, r.width, r.height, window.devicePixelRatio];"
+    )
     x, y, w, h, dpr = r
     x0, y0 = int(x * dpr), int((y + 0.2 * h) * dpr)  # below the toast in the top-left corner
-    return img[y0:int((y + h) * dpr), x0:x0 + int(0.6 * w * dpr)]
+    return img[y0 : int((y + h) * dpr), x0 : x0 + int(0.6 * w * dpr)]
 
 
 def _changed(a: np.ndarray, b: np.ndarray) -> int:
@@ -199,8 +218,9 @@ def _free_port() -> int:
 
 def test_no_device_at_the_url(browser, shared):
     data = L.tiny_dataset(shared)
-    view = View("--data", str(data), "--device", f"socket://127.0.0.1:{_free_port()}", "--timeout", "0.3",
-                "--retries", "0")
+    view = View(
+        "--data", str(data), "--device", f"socket://127.0.0.1:{_free_port()}", "--timeout", "0.3", "--retries", "0"
+    )
     try:
         _open(browser, view.url)
         body = _wait_text(browser, "error:")
@@ -232,8 +252,12 @@ def test_port_in_use(shared):
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
-        res = subprocess.run([sys.executable, "-m", "sparsepose.cli", "view", "--data", str(data), "--port",
-                              str(port)], capture_output=True, text=True, timeout=60)
+        res = subprocess.run(
+            [sys.executable, "-m", "sparsepose.cli", "view", "--data", str(data), "--port", str(port)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     assert res.returncode == 2, res.stderr
     assert f"error: port {port} on 127.0.0.1 is already in use" in res.stderr
     assert "Traceback" not in res.stderr
@@ -256,8 +280,21 @@ def _long_trial(shared: Path) -> Path:
 
 
 def _stream_cmd(url: str, data: Path, out: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "sparsepose.cli", "stream", url, "--data", str(data), "--rate", "60", "--json",
-            "--out", str(out), *extra]
+    return [
+        sys.executable,
+        "-m",
+        "sparsepose.cli",
+        "stream",
+        url,
+        "--data",
+        str(data),
+        "--rate",
+        "60",
+        "--json",
+        "--out",
+        str(out),
+        *extra,
+    ]
 
 
 def _view_url(proc: subprocess.Popen) -> str:
@@ -278,11 +315,18 @@ def test_stream_view(browser, shared, device):
     plain_dev = emulator.start_device(L.built_device(model, "host", shared), "host", "serial")
     plain_out, view_out = shared / "stream-plain.npz", shared / "stream-view.npz"
     try:  # the same stream without the view, at the same time on a second device of the same build
-        plain = subprocess.Popen(_stream_cmd(plain_dev.url, data, plain_out, "--force"),
-                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        viewed = subprocess.Popen(_stream_cmd(device.url, data, view_out, "--force", "--view", "--port", "0",
-                                              "--model", str(model)),
-                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        plain = subprocess.Popen(
+            _stream_cmd(plain_dev.url, data, plain_out, "--force"),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        viewed = subprocess.Popen(
+            _stream_cmd(device.url, data, view_out, "--force", "--view", "--port", "0", "--model", str(model)),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         try:
             t0 = time.monotonic()
             _open(browser, _view_url(viewed))
@@ -291,8 +335,10 @@ def test_stream_view(browser, shared, device):
             a = _scene(browser)
             t2 = time.monotonic()
             body = browser.execute_script("return document.body.innerText")
-            assert "streaming to" in body, (f"the stream ended before the first screenshot (page {t1 - t0:.1f} s, "
-                                            f"screenshot {t2 - t1:.1f} s); make STREAM_FRAMES larger")
+            assert "streaming to" in body, (
+                f"the stream ended before the first screenshot (page {t1 - t0:.1f} s, "
+                f"screenshot {t2 - t1:.1f} s); make STREAM_FRAMES larger"
+            )
             background = a[0, 0]
             assert int(np.count_nonzero(np.abs(a - background).max(axis=-1) > 0.1)) > 2000, "blank 3-D view"
             time.sleep(0.5)
@@ -332,12 +378,20 @@ def test_stream_view_port_in_use(shared, device):
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
-        res = subprocess.run(_stream_cmd(device.url, data, shared / "unused.npz", "--view", "--port", str(port)),
-                             capture_output=True, text=True, timeout=60)
+        res = subprocess.run(
+            _stream_cmd(device.url, data, shared / "unused.npz", "--view", "--port", str(port)),
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     assert res.returncode == 2, res.stderr
     assert f"error: port {port} on 127.0.0.1 is already in use" in res.stderr
     assert "streaming trial" not in res.stderr and res.stdout == "", "the stream started before the port check"
     assert not (shared / "unused.npz").exists() and "Traceback" not in res.stderr
-    res = subprocess.run(_stream_cmd(device.url, data, shared / "unused.npz", "--model", "m.spz"),
-                         capture_output=True, text=True, timeout=60)
+    res = subprocess.run(
+        _stream_cmd(device.url, data, shared / "unused.npz", "--model", "m.spz"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert res.returncode == 2 and "error: --model is shown beside the device by the view" in res.stderr

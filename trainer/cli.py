@@ -19,35 +19,71 @@ LEARNERS = learner_names()
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this area's subcommands to the ``sparsepose`` parser."""
-    p = sub.add_parser("train", help="train an MLP or NNS pose model on a movement database",
-                       epilog="Progress bars go to stderr when it is a terminal. The MLP trains with one torch "
-                              "thread; set SPARSEPOSE_TORCH_THREADS=N for N.")
+    p = sub.add_parser(
+        "train",
+        help="train an MLP or NNS pose model on a movement database",
+        epilog="Progress bars go to stderr when it is a terminal. The MLP trains with one torch "
+        "thread; set SPARSEPOSE_TORCH_THREADS=N for N.",
+    )
     p.add_argument("--data", required=True, help="dataset file (.spd)")
     p.add_argument("--learner", choices=LEARNERS, default=None, help=f"required; {describe()}")
     deprecated_alias(p, "--model", "--learner", dest="learner", choices=LEARNERS)
     p.add_argument("--config", required=True, help="sensor configuration A..F or a comma-separated segment list")
-    p.add_argument("--exclude-subject", action="append", default=[], metavar="S",
-                   help="leave this subject out of training (repeatable)")
-    p.add_argument("--prototypes", type=cliargs.positive_int(), default=None, metavar="P",
-                   help="NNS: prune the database to P prototypes")
+    p.add_argument(
+        "--exclude-subject",
+        action="append",
+        default=[],
+        metavar="S",
+        help="leave this subject out of training (repeatable)",
+    )
+    p.add_argument(
+        "--prototypes",
+        type=cliargs.positive_int(),
+        default=None,
+        metavar="P",
+        help="NNS: prune the database to P prototypes",
+    )
     p.add_argument("--prototype-method", default="kmeans", choices=("kmeans", "fps"), help="NNS pruning method")
-    p.add_argument("--prototype-output", default="mean", choices=("mean", "medoid"),
-                   help="NNS pruning: prototype = cluster mean or medoid frame")
-    p.add_argument("--k", type=cliargs.positive_int(), default=None,
-                   help="NNS neighbours (default: 500, or 20 with --prototypes; clipped to P)")
+    p.add_argument(
+        "--prototype-output",
+        default="mean",
+        choices=("mean", "medoid"),
+        help="NNS pruning: prototype = cluster mean or medoid frame",
+    )
+    p.add_argument(
+        "--k",
+        type=cliargs.positive_int(),
+        default=None,
+        help="NNS neighbours (default: 500, or 20 with --prototypes; clipped to P)",
+    )
     p.add_argument("--hidden", default="250,100", help="MLP hidden layer sizes (default: %(default)s)")
-    p.add_argument("--epochs", type=cliargs.positive_int(), default=1000,
-                   help="MLP maximum float epochs (default: %(default)s)")
-    p.add_argument("--qat-epochs", type=cliargs.non_negative_int(), default=100,
-                   help="MLP maximum QAT epochs (default: %(default)s)")
+    p.add_argument(
+        "--epochs", type=cliargs.positive_int(), default=1000, help="MLP maximum float epochs (default: %(default)s)"
+    )
+    p.add_argument(
+        "--qat-epochs",
+        type=cliargs.non_negative_int(),
+        default=100,
+        help="MLP maximum QAT epochs (default: %(default)s)",
+    )
     p.add_argument("--no-qat", action="store_true", help="MLP: skip quantisation-aware fine-tuning")
     p.add_argument("--max-seconds", type=cliargs.positive(), default=None, help="MLP: wall-clock cap per body half")
     p.add_argument("--pelvis-inclination", action="store_true", help="add the pelvis inclination as an input")
-    p.add_argument("--augment-heading-deg", type=cliargs.non_negative(180.0), default=0.0, metavar="X",
-                   help="MLP: train with Gaussian heading noise of X degrees on the sensor inputs")
-    p.add_argument("--mix", action="append", default=[], metavar="FILE",
-                   help="mix this dataset's frames into training (all its subjects, whole trials up to 8000 "
-                        "frames; repeatable): e.g. another rig's recordings for mlp-mix")
+    p.add_argument(
+        "--augment-heading-deg",
+        type=cliargs.non_negative(180.0),
+        default=0.0,
+        metavar="X",
+        help="MLP: train with Gaussian heading noise of X degrees on the sensor inputs",
+    )
+    p.add_argument(
+        "--mix",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="mix this dataset's frames into training (all its subjects, whole trials up to 8000 "
+        "frames; repeatable): e.g. another rig's recordings for mlp-mix",
+    )
     p.add_argument("--seed", type=cliargs.non_negative_int(), default=0)
     p.add_argument("--out", required=True, help="output model file (.spz)")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
@@ -85,8 +121,9 @@ def _tqdm_progress_class() -> type:
 
         def stage(self, name: str, total: int | None = None, unit: str = "it") -> None:
             self.close()
-            self.bar = tqdm(desc=name, total=total, unit=unit, file=sys.stderr, disable=None, leave=False,
-                            dynamic_ncols=True)
+            self.bar = tqdm(
+                desc=name, total=total, unit=unit, file=sys.stderr, disable=None, leave=False, dynamic_ncols=True
+            )
 
         def step(self, postfix: str = "", n: int = 1) -> None:
             if self.bar is not None:
@@ -135,25 +172,39 @@ def _train(args: argparse.Namespace) -> int:
         raise SparseposeError(f"--augment-heading-deg must not be negative, not {args.augment_heading_deg}")
     ds = load(args.data)
     if ds.frame_rate > HIGH_RATE_HZ:
-        print(f"hint: {args.data} is at {ds.frame_rate:g} Hz; adjacent poses are nearly identical. The paper "
-              "down-sampled 240 Hz by 10 (`sparsepose data synth --downsample 10`).", file=sys.stderr)
+        print(
+            f"hint: {args.data} is at {ds.frame_rate:g} Hz; adjacent poses are nearly identical. The paper "
+            "down-sampled 240 Hz by 10 (`sparsepose data synth --downsample 10`).",
+            file=sys.stderr,
+        )
     for s in args.exclude_subject:
         ds.subject_index(s)  # names the existing subjects when it is unknown
     opts = TrainOptions(
-        kind=args.learner, pelvis_inclination=args.pelvis_inclination,
-        exclude_subjects=tuple(args.exclude_subject), hidden=hidden, max_epochs=args.epochs,
-        qat=not args.no_qat, qat_epochs=args.qat_epochs, max_seconds=args.max_seconds,
-        augment_heading_deg=args.augment_heading_deg, k=args.k, prototypes=args.prototypes,
-        prototype_method=args.prototype_method, prototype_output=args.prototype_output, seed=args.seed,
+        kind=args.learner,
+        pelvis_inclination=args.pelvis_inclination,
+        exclude_subjects=tuple(args.exclude_subject),
+        hidden=hidden,
+        max_epochs=args.epochs,
+        qat=not args.no_qat,
+        qat_epochs=args.qat_epochs,
+        max_seconds=args.max_seconds,
+        augment_heading_deg=args.augment_heading_deg,
+        k=args.k,
+        prototypes=args.prototypes,
+        prototype_method=args.prototype_method,
+        prototype_output=args.prototype_output,
+        seed=args.seed,
         extra_meta={"data_file": str(args.data)},
     )
     mix = [load(m) for m in args.mix]
     with TqdmProgress() as progress:
         model = train(ds, config, opts, progress, mix=mix, mix_names=[str(m) for m in args.mix])
     save_model(model, out, overwrite=args.force)
-    print(f"wrote {out}: {args.learner} for configuration {config.name}, "
-          f"{model.meta['training_frames']} training frames, {model.meta['training_seconds']:.1f} s, "
-          f"hash {model.content_hash[:16]}")
+    print(
+        f"wrote {out}: {args.learner} for configuration {config.name}, "
+        f"{model.meta['training_frames']} training frames, {model.meta['training_seconds']:.1f} s, "
+        f"hash {model.content_hash[:16]}"
+    )
     return 0
 
 

@@ -14,9 +14,17 @@ from .base import LinkClosed, LinkOptions, Transport
 from .registry import BACKENDS, open_url, register
 
 
-def open_transport(url: str | None = None, *, can_interface: str | None = None, can_channel: str | None = None,
-                   can_bitrate: int = 500000, can_tx_id: int | None = None, can_rx_id: int | None = None,
-                   baudrate: int = 115200, open_timeout: float = 5.0) -> Transport:
+def open_transport(
+    url: str | None = None,
+    *,
+    can_interface: str | None = None,
+    can_channel: str | None = None,
+    can_bitrate: int = 500000,
+    can_tx_id: int | None = None,
+    can_rx_id: int | None = None,
+    baudrate: int = 115200,
+    open_timeout: float = 5.0,
+) -> Transport:
     """Open the transport a URL (or the CAN flags, as ``can://INTERFACE/CHANNEL``) names."""
     from sparsepose.core.errors import SparseposeError
 
@@ -26,8 +34,9 @@ def open_transport(url: str | None = None, *, can_interface: str | None = None, 
         if url:
             raise SparseposeError(f"give either a device URL ({url}) or --can-interface/--can-channel, not both")
         url = f"can://{can_interface}/{can_channel}"
-    options = LinkOptions(baudrate=baudrate, open_timeout=open_timeout, can_bitrate=can_bitrate,
-                          can_tx_id=can_tx_id, can_rx_id=can_rx_id)
+    options = LinkOptions(
+        baudrate=baudrate, open_timeout=open_timeout, can_bitrate=can_bitrate, can_tx_id=can_tx_id, can_rx_id=can_rx_id
+    )
     return open_url(url or "", options)
 
 

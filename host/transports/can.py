@@ -28,8 +28,16 @@ RAW_ERROR_ID = 0x141
 
 
 class CanTransport(Transport):
-    def __init__(self, interface: str, channel: str, bitrate: int = 500000, tx_id: int = DEFAULT_TX_ID,
-                 rx_id: int = DEFAULT_RX_ID, open_timeout: float = 5.0, fast_slcan: bool = True) -> None:
+    def __init__(
+        self,
+        interface: str,
+        channel: str,
+        bitrate: int = 500000,
+        tx_id: int = DEFAULT_TX_ID,
+        rx_id: int = DEFAULT_RX_ID,
+        open_timeout: float = 5.0,
+        fast_slcan: bool = True,
+    ) -> None:
         """``fast_slcan``: for ``slcan``, read what is waiting (slcan.FastSlcanBus), not byte by byte."""
         super().__init__()
         for name, value in (("--can-tx-id", tx_id), ("--can-rx-id", rx_id)):
@@ -65,23 +73,34 @@ class CanTransport(Transport):
         self._bus_error: str | None = None
         self.notifier = can.Notifier(self.bus, [self._on_message], timeout=0.01)
         address = isotp.Address(isotp.AddressingMode.Normal_11bits, txid=tx_id, rxid=rx_id)
-        params = {"stmin": 0, "blocksize": 0, "max_frame_size": MAX_RAW_FRAME, "tx_padding": None,
-                  "rx_flowcontrol_timeout": 1000, "rx_consecutive_frame_timeout": 1000}
-        self.stack = isotp.NotifierBasedCanStack(self.bus, self.notifier, address=address, params=params,
-                                                 error_handler=self._on_isotp_error)
+        params = {
+            "stmin": 0,
+            "blocksize": 0,
+            "max_frame_size": MAX_RAW_FRAME,
+            "tx_padding": None,
+            "rx_flowcontrol_timeout": 1000,
+            "rx_consecutive_frame_timeout": 1000,
+        }
+        self.stack = isotp.NotifierBasedCanStack(
+            self.bus, self.notifier, address=address, params=params, error_handler=self._on_isotp_error
+        )
         self.stack.start()
 
     @classmethod
     def from_url(cls, url: str, options: LinkOptions) -> CanTransport:
         """``can://INTERFACE/CHANNEL``: any python-can interface; the channel may itself be a URL."""
-        rest = url[len("can://"):]
+        rest = url[len("can://") :]
         interface, _, channel = rest.partition("/")
         if not interface or not channel:
             raise SparseposeError(f"CAN URL {url!r} must be can://INTERFACE/CHANNEL (e.g. can://slcan//dev/pts/3)")
-        return cls(interface, channel, bitrate=options.can_bitrate,
-                   tx_id=DEFAULT_TX_ID if options.can_tx_id is None else options.can_tx_id,
-                   rx_id=DEFAULT_RX_ID if options.can_rx_id is None else options.can_rx_id,
-                   open_timeout=options.open_timeout)
+        return cls(
+            interface,
+            channel,
+            bitrate=options.can_bitrate,
+            tx_id=DEFAULT_TX_ID if options.can_tx_id is None else options.can_tx_id,
+            rx_id=DEFAULT_RX_ID if options.can_rx_id is None else options.can_rx_id,
+            open_timeout=options.open_timeout,
+        )
 
     def _on_message(self, msg: can.Message) -> None:
         if RAW_OUT_BASE <= msg.arbitration_id <= RAW_ERROR_ID and not msg.is_extended_id:
@@ -92,8 +111,10 @@ class CanTransport(Transport):
         self.rx_errors["ISOTP"] += 1
 
     def hint(self) -> str:
-        return (f"ISO-TP identifiers: this host sends on 0x{self.tx_id:03X} and listens on 0x{self.rx_id:03X} "
-                "(--can-tx-id/--can-rx-id); the device must receive on the first and send on the second.")
+        return (
+            f"ISO-TP identifiers: this host sends on 0x{self.tx_id:03X} and listens on 0x{self.rx_id:03X} "
+            "(--can-tx-id/--can-rx-id); the device must receive on the first and send on the second."
+        )
 
     @property
     def isotp_errors(self) -> list[str]:

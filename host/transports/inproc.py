@@ -89,8 +89,13 @@ def _load(lib_path: Path) -> ctypes.CDLL:
             lib = ctypes.CDLL(str(lib_path))
             lib.sp_inproc_size.restype = ctypes.c_size_t
             lib.sp_inproc_reset.restype = ctypes.c_int
-            lib.sp_inproc_reset.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_uint, ctypes.c_uint,
-                                            ctypes.c_uint32]
+            lib.sp_inproc_reset.argtypes = [
+                ctypes.c_void_p,
+                ctypes.c_int,
+                ctypes.c_uint,
+                ctypes.c_uint,
+                ctypes.c_uint32,
+            ]
             lib.sp_inproc_feed.restype = None
             lib.sp_inproc_feed.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_size_t, ctypes.c_uint32]
             lib.sp_inproc_poll.restype = None
@@ -110,8 +115,9 @@ class InprocDevice:
     Calls are serialised by a lock, so a device may be shared between threads.
     """
 
-    def __init__(self, lib_path: str | Path, link: str = "serial", can_rx_id: int = 0x6A0,
-                 can_tx_id: int = 0x6A8) -> None:
+    def __init__(
+        self, lib_path: str | Path, link: str = "serial", can_rx_id: int = 0x6A0, can_tx_id: int = 0x6A8
+    ) -> None:
         if link not in LINK_MODES:
             raise SparseposeError(f"inproc: link={link!r}; use one of {', '.join(LINK_MODES)}")
         self.lib_path = Path(lib_path)
@@ -121,8 +127,9 @@ class InprocDevice:
         self._out = ctypes.create_string_buffer(_DRAIN_CHUNK)
         self._lock = threading.Lock()
         if self._lib.sp_inproc_reset(self._mem, LINK_MODES[link], can_rx_id, can_tx_id, _now_ms()) != 0:
-            raise SparseposeError(f"inproc: the device refused link={link} with CAN ids "
-                                  f"0x{can_rx_id:x}/0x{can_tx_id:x}")
+            raise SparseposeError(
+                f"inproc: the device refused link={link} with CAN ids 0x{can_rx_id:x}/0x{can_tx_id:x}"
+            )
 
     def feed(self, data: bytes) -> None:
         """Bytes arriving at the device, as on its serial line."""
@@ -166,8 +173,9 @@ class InprocTransport(Transport):
         parts = urlsplit(url)
         path = parts.netloc + parts.path if parts.netloc else parts.path
         if not path:
-            raise SparseposeError(f"inproc URL {url!r} needs a model: inproc:///path/model.spz or "
-                                  "inproc:///path/codegen-folder")
+            raise SparseposeError(
+                f"inproc URL {url!r} needs a model: inproc:///path/model.spz or inproc:///path/codegen-folder"
+            )
         query = parse_qs(parts.query)
         unknown = sorted(set(query) - {"link"})
         if unknown:

@@ -48,8 +48,9 @@ def backend(scheme: str) -> type[Transport]:
     """The transport class registered for ``scheme`` (imported now)."""
     if scheme not in BACKENDS:
         known = ", ".join(f"{s}://" for s in sorted(BACKENDS))
-        raise SparseposeError(f"unknown link scheme {scheme}:// (known: {known}, or a serial port path such as "
-                              "/dev/ttyUSB0)")
+        raise SparseposeError(
+            f"unknown link scheme {scheme}:// (known: {known}, or a serial port path such as /dev/ttyUSB0)"
+        )
     module, name = BACKENDS[scheme]
     try:
         cls = getattr(importlib.import_module(module), name)
@@ -63,6 +64,7 @@ def backend(scheme: str) -> type[Transport]:
 def open_url(url: str, options: LinkOptions | None = None) -> Transport:
     """Open the transport ``url`` names, by its scheme."""
     if not url:
-        raise SparseposeError("no device URL given (e.g. socket://127.0.0.1:5000, /dev/pts/3, can://slcan/..., "
-                              "inproc:///path/model.spz)")
+        raise SparseposeError(
+            "no device URL given (e.g. socket://127.0.0.1:5000, /dev/pts/3, can://slcan/..., inproc:///path/model.spz)"
+        )
     return backend(scheme_of(url)).from_url(url, options or LinkOptions())

@@ -62,7 +62,7 @@ class SerialTransport(Transport):
     def from_url(cls, url: str, options: LinkOptions) -> SerialTransport:
         """``serial://PATH`` or a bare path / port name; ``socket://``, ``rfc2217://``, ``loop://`` as pyserial."""
         if url.lower().startswith("serial://"):
-            url = url[len("serial://"):]
+            url = url[len("serial://") :]
         return cls(url, baudrate=options.baudrate, open_timeout=options.open_timeout)
 
     def send(self, raw: bytes) -> None:

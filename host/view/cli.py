@@ -22,9 +22,11 @@ DEFAULT_PORT = 8080
 
 def add_view_args(p: argparse.ArgumentParser) -> None:
     """The options shared by ``sparsepose view`` and ``sparsepose stream --view``."""
-    p.add_argument("--host", default="127.0.0.1",
-                   help="address the page is served on (default 127.0.0.1: this machine only; "
-                        "0.0.0.0 shares it with the network)")
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address the page is served on (default 127.0.0.1: this machine only; 0.0.0.0 shares it with the network)",
+    )
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"page port (default {DEFAULT_PORT}; 0: any free)")
     p.add_argument("--max-fps", type=float, default=60.0, help="view updates per second at most (default 60)")
 
@@ -106,13 +108,22 @@ def _cmd_view(args: argparse.Namespace) -> int:
     feed = DeviceFeed(rec.frames) if args.url is not None else None
     names = [(t.name, t.colour) for t in tracks] + ([("device", COLOURS["device"])] if feed else [])
     sources = ", ".join(n for n, _ in names)
-    title = (f"**sparsepose view** — {rec.path}, trial {rec.trial} `{rec.name}`, {rec.frames} frames at "
-             f"{rate:g} Hz; {sources}" + (f"; model `{args.model}`" if model else ""))
+    title = (
+        f"**sparsepose view** — {rec.path}, trial {rec.trial} `{rec.name}`, {rec.frames} frames at "
+        f"{rate:g} Hz; {sources}" + (f"; model `{args.model}`" if model else "")
+    )
     page = ViewPage(args.host, args.port, title, names, rec.frames, lift_m(tracks[0].pos), seekable=feed is None)
     streamer = None
     if feed is not None:
-        streamer = DeviceStreamer(lambda: open_client(args), rec.world, rate, feed, model=model,
-                                  loop=not args.once, reply_timeout=args.timeout)
+        streamer = DeviceStreamer(
+            lambda: open_client(args),
+            rec.world,
+            rate,
+            feed,
+            model=model,
+            loop=not args.once,
+            reply_timeout=args.timeout,
+        )
         streamer.start()
     print(page.url(), flush=True)
     print(f"view of {sources} at {page.url()} (Ctrl-C stops)", file=sys.stderr, flush=True)
@@ -126,8 +137,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--data", required=True, help="dataset (.spd) with the recording")
     v.add_argument("--trial", type=int, default=0, help="trial index (default 0)")
     v.add_argument("--frames", type=int, default=None, help="only the first N frames of the trial")
-    v.add_argument("--model", help="model file (.spz): show its float and fake-quantised estimates "
-                                   "(with --device: the device must run this model)")
+    v.add_argument(
+        "--model",
+        help="model file (.spz): show its float and fake-quantised estimates "
+        "(with --device: the device must run this model)",
+    )
     v.add_argument("--no-fake-quant", action="store_true", help="with --model: only the float estimate")
     v.add_argument("--rate", type=float, default=None, help="frames per second (default: the recording's rate)")
     v.add_argument("--once", action="store_true", help="with --device: stream the trial once instead of looping")

@@ -79,8 +79,10 @@ class LinkMonitor:
         with self._lock:
             rtt = np.asarray(self._rtt) * 1e3
             at = list(self._at)
-            out = {k: getattr(self, k) for k in ("sent", "answered", "late", "lost", "restarts", "device_errors",
-                                                 "passes", "crc_errors")}
+            out = {
+                k: getattr(self, k)
+                for k in ("sent", "answered", "late", "lost", "restarts", "device_errors", "passes", "crc_errors")
+            }
             out["device_stats"] = dict(self.device_stats)
         now = time.monotonic()
         recent = [t for t in at if now - t <= 2.0]

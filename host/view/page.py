@@ -38,8 +38,9 @@ def check_port(host: str, port: int) -> None:
             s.bind((host, port))
         except OSError as exc:
             if exc.errno == errno.EADDRINUSE:
-                raise SparseposeError(f"port {port} on {host} is already in use; pick another --port "
-                                      "(or --port 0 for any free one)") from exc
+                raise SparseposeError(
+                    f"port {port} on {host} is already in use; pick another --port (or --port 0 for any free one)"
+                ) from exc
             raise SparseposeError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
 
 
@@ -50,11 +51,17 @@ class TrackNodes:
         self.name, self.index = name, index
         self.frame = server.scene.add_frame(f"/{name}", show_axes=False)
         zero = np.zeros((skeleton.N_POINTS, 3))
-        self.bones = server.scene.add_line_segments(f"/{name}/bones", skeleton.bone_segments(zero), colour,
-                                                    thickness=0.025)
-        self.joints = server.scene.add_point_cloud(f"/{name}/joints", zero.astype(np.float32),
-                                                   np.tile(np.asarray(colour, np.uint8) // 2, (skeleton.N_POINTS, 1)),
-                                                   point_size=0.055, point_shape="circle", precision="float32")
+        self.bones = server.scene.add_line_segments(
+            f"/{name}/bones", skeleton.bone_segments(zero), colour, thickness=0.025
+        )
+        self.joints = server.scene.add_point_cloud(
+            f"/{name}/joints",
+            zero.astype(np.float32),
+            np.tile(np.asarray(colour, np.uint8) // 2, (skeleton.N_POINTS, 1)),
+            point_size=0.055,
+            point_shape="circle",
+            precision="float32",
+        )
         self.frame.visible = False
         self.wanted = True
 
@@ -75,8 +82,16 @@ class TrackNodes:
 class ViewPage:
     """The server, the scene and the controls; every method is safe to call from the render loop."""
 
-    def __init__(self, host: str, port: int, title: str, tracks: Sequence[tuple[str, tuple[int, int, int]]],
-                 frames: int, lift_m: float, seekable: bool) -> None:
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        title: str,
+        tracks: Sequence[tuple[str, tuple[int, int, int]]],
+        frames: int,
+        lift_m: float,
+        seekable: bool,
+    ) -> None:
         import viser
 
         check_port(host, port)
@@ -92,8 +107,7 @@ class ViewPage:
         s.initial_camera.position = (3.6, -1.2 * (len(tracks) - 1) * SPACING_M / 2 + 1.4, 1.6)
         s.initial_camera.look_at = (0.0, -(len(tracks) - 1) * SPACING_M / 2, 0.9)
         self.root = s.scene.add_frame("/tracks", show_axes=False, position=(0.0, 0.0, lift_m))
-        self.tracks = {name: TrackNodes(s, f"tracks/{name}", colour, k)
-                       for k, (name, colour) in enumerate(tracks)}
+        self.tracks = {name: TrackNodes(s, f"tracks/{name}", colour, k) for k, (name, colour) in enumerate(tracks)}
         self._build_gui(title, [n for n, _ in tracks], frames, seekable)
 
     # -- controls -------------------------------------------------------------------------------
@@ -104,8 +118,9 @@ class ViewPage:
         self.playing = True
         self.play = g.add_button("Pause", icon=None)
         self.play.on_click(lambda _: self._toggle())
-        self.frame = g.add_slider("frame", min=0, max=max(frames - 1, 1), step=1, initial_value=0,
-                                  disabled=not seekable)
+        self.frame = g.add_slider(
+            "frame", min=0, max=max(frames - 1, 1), step=1, initial_value=0, disabled=not seekable
+        )
         self.seek_to: int | None = None
         self.frame.on_update(self._on_seek)
         self.speed = g.add_slider("speed", min=0.25, max=2.0, step=0.25, initial_value=1.0, disabled=not seekable)
@@ -119,12 +134,17 @@ class ViewPage:
         from .sources import COLOURS
 
         series: list[Any] = [{"label": "t (s)"}]
-        series += [{"label": f"{n} (cm)", "stroke": "#{:02x}{:02x}{:02x}".format(*COLOURS[n]), "width": 2}
-                   for n in estimates]
-        self.plot = g.add_uplot(tuple(np.zeros(2) for _ in series), tuple(series),
-                                title="mean joint position error vs truth (cm)",
-                                scales={"x": {"time": False}}, aspect=1.6,
-                                visible=bool(estimates))
+        series += [
+            {"label": f"{n} (cm)", "stroke": "#{:02x}{:02x}{:02x}".format(*COLOURS[n]), "width": 2} for n in estimates
+        ]
+        self.plot = g.add_uplot(
+            tuple(np.zeros(2) for _ in series),
+            tuple(series),
+            title="mean joint position error vs truth (cm)",
+            scales={"x": {"time": False}},
+            aspect=1.6,
+            visible=bool(estimates),
+        )
         self.link = g.add_markdown("", visible=False)
         self.status = g.add_markdown("")
         self.place()
@@ -174,8 +194,10 @@ class ViewPage:
     def set_plot(self, t: np.ndarray, curves: dict[str, np.ndarray]) -> None:
         if not self.plot_names or len(t) < 2:
             return
-        self.plot.data = (np.asarray(t, dtype=np.float64),
-                          *(np.asarray(curves[n], dtype=np.float64) for n in self.plot_names))
+        self.plot.data = (
+            np.asarray(t, dtype=np.float64),
+            *(np.asarray(curves[n], dtype=np.float64) for n in self.plot_names),
+        )
 
     def url(self) -> str:
         host = f"[{self.host}]" if ":" in self.host else self.host

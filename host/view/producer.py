@@ -41,13 +41,23 @@ def check_device_model(model, info: P.DeviceInfo, url: str) -> None:
 
     diffs = signature_mismatch(model, info)
     if diffs:
-        raise SparseposeError(f"the device at {url} runs another model than "
-                              f"{model.meta.get('path', 'the model file')}: " + "; ".join(diffs))
+        raise SparseposeError(
+            f"the device at {url} runs another model than "
+            f"{model.meta.get('path', 'the model file')}: " + "; ".join(diffs)
+        )
 
 
 class DeviceStreamer(threading.Thread):
-    def __init__(self, connect: Callable[[], DeviceClient], world: np.ndarray, rate_hz: float, feed: DeviceFeed,
-                 model=None, loop: bool = True, reply_timeout: float = 1.0) -> None:
+    def __init__(
+        self,
+        connect: Callable[[], DeviceClient],
+        world: np.ndarray,
+        rate_hz: float,
+        feed: DeviceFeed,
+        model=None,
+        loop: bool = True,
+        reply_timeout: float = 1.0,
+    ) -> None:
         super().__init__(name="sparsepose-view-device", daemon=True)
         self._connect = connect
         self._world = world
@@ -83,8 +93,9 @@ class DeviceStreamer(threading.Thread):
         if self._model is not None:
             check_device_model(self._model, info, client.url)
         sensors = sensor_inputs(self._world, info)
-        self.feed.set_status(f"streaming to {client.url} at {self._rate} Hz ({info.build_target}, "
-                             f"model {info.model_hash[:12]}…)")
+        self.feed.set_status(
+            f"streaming to {client.url} at {self._rate} Hz ({info.build_target}, model {info.model_hash[:12]}…)"
+        )
         while not self._halt.is_set():
             self._one_pass(client, sensors)
             self.feed.monitor.add(passes=1)
@@ -129,8 +140,9 @@ class DeviceStreamer(threading.Thread):
         except SparseposeError as exc:
             mon.set_device_stats({"error": str(exc)})
 
-    def _handle(self, client: DeviceClient, item: P.Frame | P.FrameError, pending: dict, now: float,
-                period: float) -> None:
+    def _handle(
+        self, client: DeviceClient, item: P.Frame | P.FrameError, pending: dict, now: float, period: float
+    ) -> None:
         mon = self.feed.monitor
         if isinstance(item, P.FrameError):
             if item.code == P.ErrorCode.BAD_CRC:

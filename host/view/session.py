@@ -34,30 +34,44 @@ def link_text(feed: DeviceFeed, target_hz: float) -> str:
     f = feed.monitor.snapshot()
     published, dropped = feed.slot.counts()
     dev = f["device_stats"]
-    dev_line = ("device (last pass): " + ", ".join(f"{k} {v}" for k, v in dev.items())) if dev else \
-        "device counters: after the first pass"
-    return "\n".join([
-        f"**device link** — {feed.status}", "",
-        f"- rate {f['rate_hz']:.1f} Hz (target {target_hz:g} Hz)",
-        f"- latency p50 {_ms(f['latency_ms_p50'])}, p99 {_ms(f['latency_ms_p99'])}, max {_ms(f['latency_ms_max'])}",
-        f"- sent {f['sent']}, answered {f['answered']}, late {f['late']}, lost {f['lost']}",
-        f"- CRC errors {f['crc_errors']}, device errors {f['device_errors']}, restarts {f['restarts']}, "
-        f"passes {f['passes']}",
-        f"- {dev_line}",
-        f"- dropped for view {dropped} of {published}",
-    ])
+    dev_line = (
+        ("device (last pass): " + ", ".join(f"{k} {v}" for k, v in dev.items()))
+        if dev
+        else "device counters: after the first pass"
+    )
+    return "\n".join(
+        [
+            f"**device link** — {feed.status}",
+            "",
+            f"- rate {f['rate_hz']:.1f} Hz (target {target_hz:g} Hz)",
+            f"- latency p50 {_ms(f['latency_ms_p50'])}, p99 {_ms(f['latency_ms_p99'])}, max {_ms(f['latency_ms_max'])}",
+            f"- sent {f['sent']}, answered {f['answered']}, late {f['late']}, lost {f['lost']}",
+            f"- CRC errors {f['crc_errors']}, device errors {f['device_errors']}, restarts {f['restarts']}, "
+            f"passes {f['passes']}",
+            f"- {dev_line}",
+            f"- dropped for view {dropped} of {published}",
+        ]
+    )
 
 
 class ViewSession:
-    def __init__(self, page: ViewPage, rec: Recording, tracks: list[Track], feed: DeviceFeed | None,
-                 rate_hz: float, max_fps: float = 60.0) -> None:
+    def __init__(
+        self,
+        page: ViewPage,
+        rec: Recording,
+        tracks: list[Track],
+        feed: DeviceFeed | None,
+        rate_hz: float,
+        max_fps: float = 60.0,
+    ) -> None:
         self.page, self.rec, self.feed = page, rec, feed
         self.tracks = {t.name: t for t in tracks}
         self.truth = self.tracks["truth"]
         self.rate = float(rate_hz)
         self.period = 1.0 / max_fps
-        self.errors = {n: skeleton.frame_error_cm(t.errors_cm) for n, t in self.tracks.items()
-                       if t.errors_cm is not None}
+        self.errors = {
+            n: skeleton.frame_error_cm(t.errors_cm) for n, t in self.tracks.items() if t.errors_cm is not None
+        }
         if feed is not None:
             self.errors[feed.name] = np.full(rec.frames, np.nan)
         self.current = 0
@@ -86,7 +100,8 @@ class ViewSession:
         if ok.any():
             pos = skeleton.positions(q[ok], self.rec.offsets, self.rec.ends)
             self.errors[self.feed.name][rows[ok]] = skeleton.frame_error_cm(
-                skeleton.joint_errors_cm(pos, self.truth.pos[rows[ok]]))
+                skeleton.joint_errors_cm(pos, self.truth.pos[rows[ok]])
+            )
         self._last_device = i
 
     # -- refresh --------------------------------------------------------------------------------
@@ -101,8 +116,10 @@ class ViewSession:
         page.set_frame(self.current)
         state = "playing" if page.playing else "paused"
         dropped = self.feed.slot.counts()[1] if self.feed is not None else self.skipped
-        page.set_status(f"frame {self.current}/{n - 1} · t {self.current / self.rate:.2f} s · {state} · "
-                        f"view {fps:.0f} fps, {self.shown} frames shown, {dropped} dropped for view")
+        page.set_status(
+            f"frame {self.current}/{n - 1} · t {self.current / self.rate:.2f} s · {state} · "
+            f"view {fps:.0f} fps, {self.shown} frames shown, {dropped} dropped for view"
+        )
         if self.feed is not None:
             page.set_link(link_text(self.feed, self.rate))
 

@@ -16,8 +16,10 @@ from sparsepose.core.kinematics import joint_positions
 
 N_POINTS = NUM_SEGMENTS + len(LEAVES)
 #: Bones as (from, to) indices into an (N_POINTS, 3) position array.
-BONES = np.array([(PARENTS[i], i) for i in range(1, NUM_SEGMENTS)]
-                 + [(leaf, NUM_SEGMENTS + k) for k, leaf in enumerate(LEAVES)], dtype=np.intp)
+BONES = np.array(
+    [(PARENTS[i], i) for i in range(1, NUM_SEGMENTS)] + [(leaf, NUM_SEGMENTS + k) for k, leaf in enumerate(LEAVES)],
+    dtype=np.intp,
+)
 #: Error (cm) at which a joint is drawn fully red; 0 cm is green, half of it yellow.
 ERROR_FULL_SCALE_CM = 15.0
 _RAMP = np.array([[40, 170, 70], [235, 190, 30], [215, 40, 40]], dtype=np.float64)

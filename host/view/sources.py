@@ -74,9 +74,15 @@ def recording_of(ds, path: str | Path, trial: int, max_frames: int | None = None
     stop = tr.stop if max_frames is None else min(tr.stop, tr.start + max_frames)
     if stop - tr.start < 1:
         raise SparseposeError(f"trial {trial} of {path} has no frames")
-    return Recording(str(path), trial, tr.name, np.asarray(ds.quat[tr.start:stop], dtype=np.float64),
-                     np.asarray(ds.offsets[tr.subject], dtype=np.float64),
-                     np.asarray(ds.ends[tr.subject], dtype=np.float64), float(ds.frame_rate))
+    return Recording(
+        str(path),
+        trial,
+        tr.name,
+        np.asarray(ds.quat[tr.start : stop], dtype=np.float64),
+        np.asarray(ds.offsets[tr.subject], dtype=np.float64),
+        np.asarray(ds.ends[tr.subject], dtype=np.float64),
+        float(ds.frame_rate),
+    )
 
 
 def make_track(name: str, poses: np.ndarray, rec: Recording, truth_pos: np.ndarray | None) -> Track:

@@ -37,8 +37,15 @@ from .sources import COLOURS, recording_of, recording_tracks
 def stream_counts(result: StreamResult) -> dict[str, int]:
     """The stream's counters under the names the link figures use."""
     c = result.counters
-    return {"sent": c.requests, "answered": c.answered, "late": c.late, "lost": c.timeouts,
-            "restarts": c.restarts, "device_errors": c.device_errors, "crc_errors": c.crc_errors}
+    return {
+        "sent": c.requests,
+        "answered": c.answered,
+        "late": c.late,
+        "lost": c.timeouts,
+        "restarts": c.restarts,
+        "device_errors": c.device_errors,
+        "crc_errors": c.crc_errors,
+    }
 
 
 class StreamView:
@@ -67,13 +74,18 @@ class StreamView:
         feed = DeviceFeed(rec.frames)
         names = [(t.name, t.colour) for t in tracks] + [("device", COLOURS["device"])]
         sources = ", ".join(n for n, _ in names)
-        title = (f"**sparsepose view** — stream of {rec.path}, trial {rec.trial} `{rec.name}`, {rec.frames} "
-                 f"frames at {args.rate:g} Hz; {sources}" + (f"; model `{args.model}`" if model else ""))
+        title = (
+            f"**sparsepose view** — stream of {rec.path}, trial {rec.trial} `{rec.name}`, {rec.frames} "
+            f"frames at {args.rate:g} Hz; {sources}" + (f"; model `{args.model}`" if model else "")
+        )
         page = ViewPage(args.host, args.port, title, names, rec.frames, lift_m(tracks[0].pos), seekable=False)
         session = ViewSession(page, rec, tracks, feed, args.rate, args.max_fps)
         view = cls(page, session, feed, model)
-        print(f"view: {page.url()} (sources {sources}; the page stays up after the stream until Ctrl-C)",
-              file=sys.stderr, flush=True)
+        print(
+            f"view: {page.url()} (sources {sources}; the page stays up after the stream until Ctrl-C)",
+            file=sys.stderr,
+            flush=True,
+        )
         return view
 
     # -- the stream's side ----------------------------------------------------------------------
@@ -83,8 +95,9 @@ class StreamView:
             from .producer import check_device_model
 
             check_device_model(self.model, info, url)
-        self.feed.set_status(f"streaming to {url} at {rate_hz:g} Hz ({info.build_target}, "
-                             f"model {info.model_hash[:12]}…)")
+        self.feed.set_status(
+            f"streaming to {url} at {rate_hz:g} Hz ({info.build_target}, model {info.model_hash[:12]}…)"
+        )
 
     def on_pose(self, index: int, pose: np.ndarray, rtt_s: float, result: StreamResult) -> None:
         """``run_stream``'s hook: counters into the monitor, the pose row and its index into the feed."""
@@ -97,16 +110,18 @@ class StreamView:
         mon.set_counts(**stream_counts(result), passes=1)
         mon.set_device_stats(result.device_stats)
         self._streaming = False
-        self.feed.set_status(f"stream finished: sent {result.sent}, answered {result.answered}, "
-                             f"lost {result.lost}")
+        self.feed.set_status(f"stream finished: sent {result.sent}, answered {result.answered}, lost {result.lost}")
 
     # -- the view's side ------------------------------------------------------------------------
     def _render(self) -> None:
         try:
             self.session.run(self._stop, lambda message: None)
         except Exception as exc:  # noqa: BLE001 - a failing view must not end the stream; say why, once
-            print(f"\nerror: the view stopped (the stream goes on): {type(exc).__name__}: {exc}",
-                  file=sys.stderr, flush=True)
+            print(
+                f"\nerror: the view stopped (the stream goes on): {type(exc).__name__}: {exc}",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def _term(self, *_: object) -> None:
         self._stop.set()

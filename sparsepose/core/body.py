@@ -36,9 +36,7 @@ _PARENT_NAMES = {
     "LeftToe": "LeftFoot",
 }  # fmt: skip
 #: ``PARENTS[i]`` is the index of segment i's parent; -1 for the pelvis (the root).
-PARENTS: tuple[int, ...] = tuple(
-    -1 if name == "Pelvis" else SEGMENT_INDEX[_PARENT_NAMES[name]] for name in SEGMENTS
-)
+PARENTS: tuple[int, ...] = tuple(-1 if name == "Pelvis" else SEGMENT_INDEX[_PARENT_NAMES[name]] for name in SEGMENTS)
 
 #: Joint j sits at the proximal end of segment j + 1 and connects it to its parent (Xsens names).
 JOINTS: tuple[str, ...] = (
@@ -92,8 +90,11 @@ _REFERENCE_OFFSETS = {
 }  # fmt: skip
 # Where each segment ends (for drawing leaves and end-effector positions), in its own frame.
 _REFERENCE_ENDS = {
-    "Head": (0.0, 0.0, 0.20), "RightHand": (0.0, 0.0, -0.18), "LeftHand": (0.0, 0.0, -0.18),
-    "RightToe": (0.06, 0.0, 0.0), "LeftToe": (0.06, 0.0, 0.0),
+    "Head": (0.0, 0.0, 0.20),
+    "RightHand": (0.0, 0.0, -0.18),
+    "LeftHand": (0.0, 0.0, -0.18),
+    "RightToe": (0.06, 0.0, 0.0),
+    "LeftToe": (0.06, 0.0, 0.0),
 }
 REFERENCE_HEIGHT_M = 1.77
 

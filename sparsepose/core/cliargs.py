@@ -48,8 +48,9 @@ def _fmt(x: float) -> str:
     return f"{x:g}"
 
 
-def real(lo: float | None = None, hi: float | None = None, lo_open: bool = False,
-         hi_open: bool = False) -> Callable[[str], float]:
+def real(
+    lo: float | None = None, hi: float | None = None, lo_open: bool = False, hi_open: bool = False
+) -> Callable[[str], float]:
     """A finite float with ``lo ≤ x ≤ hi`` (``lo < x`` / ``x < hi`` when open); None: unbounded."""
 
     def parse(text: str) -> float:
@@ -138,8 +139,9 @@ def size_list(hi: int = 1_000_000, example: str = "250,100") -> Callable[[str], 
         try:
             sizes = tuple(one(x) for x in parts)
         except argparse.ArgumentTypeError as exc:
-            raise argparse.ArgumentTypeError(f"{exc} in {text!r} (give sizes separated by commas, e.g. "
-                                             f"{example})") from None
+            raise argparse.ArgumentTypeError(
+                f"{exc} in {text!r} (give sizes separated by commas, e.g. {example})"
+            ) from None
         if not sizes:
             raise argparse.ArgumentTypeError(f"give sizes separated by commas, e.g. {example}, not {text!r}")
         return sizes

@@ -186,9 +186,7 @@ def concatenate(parts: list[Dataset]) -> Dataset:
                 offsets.append(d.offsets[t.subject])
                 ends.append(d.ends[t.subject])
                 npose.append(d.npose[t.subject])
-            trials.append(
-                Trial(subjects.index(name), t.name, t.activity, start + t.start, start + t.stop, t.source)
-            )
+            trials.append(Trial(subjects.index(name), t.name, t.activity, start + t.start, start + t.stop, t.source))
         start += d.frames
     return Dataset(
         quat=np.concatenate([d.quat for d in parts]).astype(np.float32, copy=False),
@@ -250,13 +248,18 @@ def file_schema(validate: bool = True) -> npzcheck.Schema:
             "header.npy": npzcheck.Member(("|u1",), ("H",), max_bytes=MAX_HEADER_BYTES),
             # quaternion norms (which also catch NaN) are checked by Dataset.validate
             "quat.npy": npzcheck.Member(f4, ("F", NUM_SEGMENTS, 4), finite=False),
-            "position.npy": npzcheck.Member(f4, ("F", 3), finite=validate,
-                                            lo=-MAX_POSITION_M if validate else None,
-                                            hi=MAX_POSITION_M if validate else None),
+            "position.npy": npzcheck.Member(
+                f4,
+                ("F", 3),
+                finite=validate,
+                lo=-MAX_POSITION_M if validate else None,
+                hi=MAX_POSITION_M if validate else None,
+            ),
             "offsets.npy": npzcheck.Member(f4, ("S", NUM_SEGMENTS, 3), lo=-MAX_OFFSET_M, hi=MAX_OFFSET_M),
             "ends.npy": npzcheck.Member(f4, ("S", NUM_SEGMENTS, 3), lo=-MAX_OFFSET_M, hi=MAX_OFFSET_M),
-            "npose.npy": npzcheck.Member(f4, ("S", NUM_SEGMENTS, 4), lo=-1.0 - UNIT_NORM_TOLERANCE,
-                                         hi=1.0 + UNIT_NORM_TOLERANCE),
+            "npose.npy": npzcheck.Member(
+                f4, ("S", NUM_SEGMENTS, 4), lo=-1.0 - UNIT_NORM_TOLERANCE, hi=1.0 + UNIT_NORM_TOLERANCE
+            ),
         },
     )
 
@@ -345,14 +348,17 @@ def _trial(path: Path, i: int, entry: object, frames: int, subjects: int) -> Tri
             raise SparseposeError(f"{path}: trial {i}: field {key!r} must be {kind}")
     if extra := set(entry) - set(_TRIAL_FIELDS):
         raise SparseposeError(f"{path}: trial {i}: unknown field(s) {', '.join(sorted(map(str, extra)))[:200]}")
-    t = Trial(entry["subject"], entry["name"], entry["activity"], entry["start"], entry["stop"],
-              entry.get("source", ""))
+    t = Trial(
+        entry["subject"], entry["name"], entry["activity"], entry["start"], entry["stop"], entry.get("source", "")
+    )
     if not 0 <= t.start <= t.stop <= frames:
-        raise SparseposeError(f"{path}: trial {i} ({t.name[:80]!r}) spans frames [{t.start}, {t.stop}) "
-                              f"outside the file's {frames} frames")
+        raise SparseposeError(
+            f"{path}: trial {i} ({t.name[:80]!r}) spans frames [{t.start}, {t.stop}) outside the file's {frames} frames"
+        )
     if not 0 <= t.subject < subjects:
-        raise SparseposeError(f"{path}: trial {i} ({t.name[:80]!r}) names subject {t.subject}, "
-                              f"but the file has {subjects} subjects")
+        raise SparseposeError(
+            f"{path}: trial {i} ({t.name[:80]!r}) names subject {t.subject}, but the file has {subjects} subjects"
+        )
     return t
 
 

@@ -59,4 +59,3 @@ def joint_angles(quat: np.ndarray) -> np.ndarray:
     ang = qt.to_euler(JOINT_ANGLE_SEQUENCE, joint_rotations(quat))
     left = np.array([name.startswith("jLeft") for name in JOINTS])
     return np.where(left[:, None], ang * _LEFT_SIGN, ang)
-

@@ -99,8 +99,13 @@ class HalfModel:
             proto, outs = self.prototype_inputs, self.prototype_outputs
             if quantized:
                 proto, outs = fakequant.fake_quant_input(proto), fakequant.fake_quant_input(outs)
-            entry = self._db[key] = {"inputs": np.asarray(proto, dtype=np.float32), "outputs":
-                                     np.asarray(outs, dtype=np.float32), "asked": 0, "scan": None, "index": None}
+            entry = self._db[key] = {
+                "inputs": np.asarray(proto, dtype=np.float32),
+                "outputs": np.asarray(outs, dtype=np.float32),
+                "asked": 0,
+                "scan": None,
+                "index": None,
+            }
         entry["asked"] += queries
         if entry["index"] is None and len(entry["inputs"]) >= MIN_INDEXED and entry["asked"] >= INDEX_AFTER_QUERIES:
             entry["index"], entry["scan"] = nns.database(entry["inputs"]), None
@@ -149,8 +154,9 @@ class MeanPose:
     frames: int  # training frames it was fitted on
 
     @classmethod
-    def fit(cls, world: np.ndarray, fitted_on: tuple[str, ...] | list[str],
-            max_frames: int = MEAN_POSE_MAX_FRAMES) -> MeanPose:
+    def fit(
+        cls, world: np.ndarray, fitted_on: tuple[str, ...] | list[str], max_frames: int = MEAN_POSE_MAX_FRAMES
+    ) -> MeanPose:
         """Mean pose of (N, 23, 4) world orientations (strided evenly to at most ``max_frames``)."""
         world = np.asarray(world)
         if world.ndim != 3 or world.shape[1:] != (NUM_SEGMENTS, 4) or world.shape[0] == 0:

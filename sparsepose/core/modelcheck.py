@@ -39,13 +39,16 @@ MAX_HIDDEN = 8192
 UNIT_TOLERANCE = 1e-3
 
 
-def check_model(model: PoseModel, source: str | Path = "model",
-                manifest: dict | None = None, arrays: dict[str, np.ndarray] | None = None) -> PoseModel:
+def check_model(
+    model: PoseModel,
+    source: str | Path = "model",
+    manifest: dict | None = None,
+    arrays: dict[str, np.ndarray] | None = None,
+) -> PoseModel:
     """Raise :class:`SparseposeError` naming the file, half and array at the first inconsistency."""
     for name, hm in model.halves.items():
         entry = manifest.get("halves", {}).get(name) if isinstance(manifest, dict) else None
-        _check_half(f"{source}: {name} half", model.kind, hm, entry if isinstance(entry, dict) else None,
-                    arrays or {})
+        _check_half(f"{source}: {name} half", model.kind, hm, entry if isinstance(entry, dict) else None, arrays or {})
     if model.baseline is not None:
         _unit_rows(f"{source}: baseline mean pose", model.baseline.rel, (NUM_SEGMENTS, 4))
     return model
@@ -96,8 +99,10 @@ def _check_layers(where: str, hm: HalfModel, entry: dict | None, arrays: dict[st
         if b.shape != (w.shape[0],) or b.dtype.kind != "f":
             raise SparseposeError(f"{what}: bias has shape {b.shape}, expected ({w.shape[0]},)")
         if layer.hidden != (i != last):
-            raise SparseposeError(f"{what}: {'a hidden' if i != last else 'the output'} layer is marked "
-                                  f"{'hidden' if layer.hidden else 'linear'}")
+            raise SparseposeError(
+                f"{what}: {'a hidden' if i != last else 'the output'} layer is marked "
+                f"{'hidden' if layer.hidden else 'linear'}"
+            )
         _finite(f"{what} weight", w)
         _finite(f"{what} bias", b)
         width = w.shape[0]
@@ -111,8 +116,9 @@ def _check_stored_layer(what: str, hm: HalfModel, i: int, entry: dict, arrays: d
     layers = entry.get("layers")
     ly = layers[i] if isinstance(layers, list) and i < len(layers) and isinstance(layers[i], dict) else {}
     if ly.get("shape") != list(hm.layers[i].weight.shape):
-        raise SparseposeError(f"{what}: manifest shape {ly.get('shape')!r} differs from the weight's "
-                              f"{list(hm.layers[i].weight.shape)}")
+        raise SparseposeError(
+            f"{what}: manifest shape {ly.get('shape')!r} differs from the weight's {list(hm.layers[i].weight.shape)}"
+        )
     layer = hm.layers[i]
     q = quantize_layer(layer.weight, layer.bias, layer.hidden)
     for key, want in (("weight_q", q.weight), ("bias_q", q.bias), ("multiplier", q.multiplier), ("shift", q.shift)):
@@ -144,8 +150,9 @@ def _check_prototypes(where: str, hm: HalfModel, entry: dict | None) -> None:
     if isinstance(hm.k, bool) or not 1 <= int(hm.k) <= pin.shape[0]:
         raise SparseposeError(f"{where}: k = {hm.k} neighbours is outside 1..{pin.shape[0]} (the prototypes)")
     if entry is not None and entry.get("prototypes") != pin.shape[0]:
-        raise SparseposeError(f"{where}: manifest declares {entry.get('prototypes')!r} prototypes, the arrays "
-                              f"hold {pin.shape[0]}")
+        raise SparseposeError(
+            f"{where}: manifest declares {entry.get('prototypes')!r} prototypes, the arrays hold {pin.shape[0]}"
+        )
 
 
 def _unit_rows(what: str, arr: np.ndarray, shape: tuple[int, int]) -> None:

@@ -93,8 +93,11 @@ def to_manifest(model: PoseModel) -> tuple[dict, dict[str, np.ndarray]]:
         "config": model.config.to_json(),
         "pelvis_inclination": bool(model.pelvis_inclination),
         "segments": list(SEGMENTS),
-        "quaternion": {"order": "wxyz", "frame": "pelvis-relative, then relative to the half's reference",
-                       "canonical": "w >= 0"},
+        "quaternion": {
+            "order": "wxyz",
+            "frame": "pelvis-relative, then relative to the half's reference",
+            "canonical": "w >= 0",
+        },
         "quantisation": {
             "scheme": "docs/quantisation.md",
             "q_frac_bits": Q_FRAC_BITS,
@@ -117,8 +120,12 @@ def _baseline_manifest(base: MeanPose | None, arrays: dict[str, np.ndarray]) -> 
     if base is None:
         return None
     arrays[BASELINE_MEMBER] = np.ascontiguousarray(base.rel, dtype=np.float32)
-    return {"kind": "mean-pose", "mean_pose": BASELINE_MEMBER, "fitted_on": list(base.fitted_on),
-            "frames": int(base.frames)}
+    return {
+        "kind": "mean-pose",
+        "mean_pose": BASELINE_MEMBER,
+        "fitted_on": list(base.fitted_on),
+        "frames": int(base.frames),
+    }
 
 
 def _jsonable(obj: object) -> object:
@@ -203,8 +210,9 @@ def _array(path: Path, arrays: dict[str, np.ndarray], member: str | None, what: 
     return arrays[member]
 
 
-def _half(path: Path, name: str, entry: dict, config: SensorConfiguration, incl: bool,
-          arrays: dict[str, np.ndarray]) -> HalfModel:
+def _half(
+    path: Path, name: str, entry: dict, config: SensorConfiguration, incl: bool, arrays: dict[str, np.ndarray]
+) -> HalfModel:
     layout = HalfLayout.of(config, name, incl)
     if list(layout.inputs) != entry.get("inputs") or list(layout.outputs) != entry.get("outputs"):
         raise SparseposeError(

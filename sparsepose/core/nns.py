@@ -147,8 +147,9 @@ def _row_knn(dots: list[np.ndarray], k: int) -> tuple[np.ndarray, np.ndarray]:
     return part, sums[part]
 
 
-def _knn_unsorted(query: np.ndarray, db: Database, k: int,
-                  chunk_bytes: int = CHUNK_BYTES) -> tuple[np.ndarray, np.ndarray]:
+def _knn_unsorted(
+    query: np.ndarray, db: Database, k: int, chunk_bytes: int = CHUNK_BYTES
+) -> tuple[np.ndarray, np.ndarray]:
     """Indices (B, k) and angle sums (B, k) float32 of the k nearest, in no particular order."""
     query = np.asarray(query, dtype=np.float32 if not isinstance(db, ClusterIndex) else np.float64)
     if isinstance(db, ClusterIndex):
@@ -234,8 +235,9 @@ class OutputTable:
         return self.rows.shape[1] // 4
 
 
-def weighted_pose(outputs: np.ndarray | OutputTable, idx: np.ndarray, weights: np.ndarray,
-                  nearest: np.ndarray | None = None) -> np.ndarray:
+def weighted_pose(
+    outputs: np.ndarray | OutputTable, idx: np.ndarray, weights: np.ndarray, nearest: np.ndarray | None = None
+) -> np.ndarray:
     """Eq. 2: per query, the weighted sign-aligned average of the neighbours' outputs, normalised.
 
     ``outputs``: (N, O, 4) or an :class:`OutputTable`; ``idx``/``weights``: (B, k); the signs are

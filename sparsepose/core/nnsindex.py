@@ -90,8 +90,9 @@ def _row_sums(blocks: tuple[np.ndarray, ...], rows: np.ndarray, qv: np.ndarray) 
     return d[0] if n_feat == 1 else d.sum(axis=0)
 
 
-def _rows_within(blocks: tuple[np.ndarray, ...], rows: np.ndarray, qv: np.ndarray,
-                 limit: float) -> tuple[np.ndarray, np.ndarray]:
+def _rows_within(
+    blocks: tuple[np.ndarray, ...], rows: np.ndarray, qv: np.ndarray, limit: float
+) -> tuple[np.ndarray, np.ndarray]:
     """The stored rows of ``rows`` whose angle sum to the query is at most ``limit``, and those sums.
 
     Block by block: the sum over the features seen so far only grows, so rows past ``limit`` after a
@@ -164,8 +165,9 @@ class ClusterIndex:
         n, n_feat = feats.shape[0], feats.shape[1]
         c = int(clusters if clusters is not None else max(1, n // POSES_PER_CLUSTER))
         c = max(1, min(c, n))
-        km = quatcluster.kmeans(feats, c, iters=8, tol=0.01, seed=seed, sample=min(n, 32 * c),
-                                seed_sample=min(n, 4 * c), exact=False)
+        km = quatcluster.kmeans(
+            feats, c, iters=8, tol=0.01, seed=seed, sample=min(n, 32 * c), seed_sample=min(n, 4 * c), exact=False
+        )
         centres64 = km.centres.astype(np.float64)
         labels = km.labels
         # member distances in float64 (the bounds), from the float32-stored poses
@@ -184,9 +186,19 @@ class ClusterIndex:
         rows = tuple(np.ascontiguousarray(flat[:, j : j + 8]) for j in range(0, 4 * n_feat, 8))
         info = {"clusters": c, "kmeans_iterations": km.info["iterations"], "mean_radius": float(radius.mean())}
         crow = np.ascontiguousarray(km.centres.reshape(c, 4 * n_feat), dtype=np.float32)
-        return cls(rows, order.astype(np.int64), np.ascontiguousarray(crow.T), crow, start, counts.astype(np.int64),
-                   radius, bins.reshape(-1).astype(np.int64), (1.0 / width).astype(np.float32),
-                   np.arange(c, dtype=np.int64) * (BINS + 1), info)
+        return cls(
+            rows,
+            order.astype(np.int64),
+            np.ascontiguousarray(crow.T),
+            crow,
+            start,
+            counts.astype(np.int64),
+            radius,
+            bins.reshape(-1).astype(np.int64),
+            (1.0 / width).astype(np.float32),
+            np.arange(c, dtype=np.int64) * (BINS + 1),
+            info,
+        )
 
     def query_vectors(self, queries: np.ndarray) -> np.ndarray:
         """Queries (..., S, 4) to (..., S, 4 S) float32: row s holds feature s in its block, zeros
@@ -229,8 +241,9 @@ class ClusterIndex:
         rows, sums, computed = self.query_rows(q, k)
         return self.order.take(rows), sums, computed
 
-    def query_rows(self, q: np.ndarray | None, k: int, qv: np.ndarray | None = None,
-                   dqc: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+    def query_rows(
+        self, q: np.ndarray | None, k: int, qv: np.ndarray | None = None, dqc: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, int]:
         """As :meth:`query`, with stored-row numbers (``order`` maps them to database indices).
         ``qv`` and ``dqc`` are the query's :meth:`query_vectors` and :meth:`centre_sums` when the
         caller has them."""

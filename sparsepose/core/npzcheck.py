@@ -148,8 +148,10 @@ def _check_directory(path: Path, zf: zipfile.ZipFile, schema: Schema) -> dict[st
     out: dict[str, zipfile.ZipInfo] = {}
     for info in infos:
         name = info.filename
-        if name not in schema.members and name not in schema.raw and not (
-            schema.default is not None and name.endswith(".npy")
+        if (
+            name not in schema.members
+            and name not in schema.raw
+            and not (schema.default is not None and name.endswith(".npy"))
         ):
             raise SparseposeError(f"{path}: unexpected member {name!r} in a {schema.what} file")
         if info.flag_bits & 0x1:
@@ -238,8 +240,9 @@ def _read_header(path: Path, name: str, fh: IO[bytes]) -> _Header:
     return _Header(tuple(shape), dtype, fh.tell())
 
 
-def _check_header(path: Path, name: str, rule: Member, head: _Header, info: zipfile.ZipInfo,
-                  dims: dict[str, int]) -> None:
+def _check_header(
+    path: Path, name: str, rule: Member, head: _Header, info: zipfile.ZipInfo, dims: dict[str, int]
+) -> None:
     dt = head.dtype
     if dt.hasobject or dt.fields is not None or dt.subdtype is not None or dt.kind not in _NUMERIC_KINDS:
         raise SparseposeError(f"{path}: member {name!r} has dtype {dt!s}; only plain numeric arrays are allowed")
@@ -266,8 +269,9 @@ def _check_header(path: Path, name: str, rule: Member, head: _Header, info: zipf
         _check_shape(path, name, rule.shape, shape, dims)
 
 
-def _check_shape(path: Path, name: str, want: tuple[int | str, ...], shape: tuple[int, ...],
-                 dims: dict[str, int]) -> None:
+def _check_shape(
+    path: Path, name: str, want: tuple[int | str, ...], shape: tuple[int, ...], dims: dict[str, int]
+) -> None:
     text = "(" + ", ".join(str(d) for d in want) + ")"
     if len(shape) != len(want):
         raise SparseposeError(f"{path}: member {name!r} has shape {shape}, expected {text}")

@@ -95,8 +95,9 @@ def cluster_means(xf: np.ndarray, labels: np.ndarray, previous: np.ndarray) -> t
     return out, counts
 
 
-def kmeanspp(xf: np.ndarray, c: int, rng: np.random.Generator,
-             progress: Callable[[int], None] | None = None) -> np.ndarray:
+def kmeanspp(
+    xf: np.ndarray, c: int, rng: np.random.Generator, progress: Callable[[int], None] | None = None
+) -> np.ndarray:
     """k-means++ seeding (probability proportional to the squared angle sum): indices (c,) of poses."""
     n = xf.shape[1]
     chosen = np.empty(c, dtype=np.int64)
@@ -148,8 +149,14 @@ def centre_neighbours(centres: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarr
     return np.take_along_axis(near, order, axis=1), left_out
 
 
-def reassign(xf: np.ndarray, centres: np.ndarray, labels: np.ndarray, m: int = 32, exact: bool = True,
-             neighbours: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+def reassign(
+    xf: np.ndarray,
+    centres: np.ndarray,
+    labels: np.ndarray,
+    m: int = 32,
+    exact: bool = True,
+    neighbours: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Nearest centres given each pose's previous label, comparing with the ``m`` centres nearest it.
 
     Each pose is compared with the ``m`` centres nearest its previous centre ``a`` only. That is exact
@@ -207,9 +214,17 @@ class KMeansResult:
     info: dict = field(default_factory=dict)
 
 
-def kmeans(x: np.ndarray, c: int, iters: int = 20, tol: float = 1e-3, seed: int = 0, sample: int | None = None,
-           seed_sample: int | None = 10_000, exact: bool = True,
-           progress: Callable[[str, int, int], None] | None = None) -> KMeansResult:
+def kmeans(
+    x: np.ndarray,
+    c: int,
+    iters: int = 20,
+    tol: float = 1e-3,
+    seed: int = 0,
+    sample: int | None = None,
+    seed_sample: int | None = 10_000,
+    exact: bool = True,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> KMeansResult:
     """k-means under eq. 1 of poses (N, S, 4) into ``c`` clusters, with exact eq. 1 assignments.
 
     k-means++ seeds from a random subsample of ``max(seed_sample, 4 c)`` poses; Lloyd iterations on a
@@ -257,6 +272,11 @@ def kmeans(x: np.ndarray, c: int, iters: int = 20, tol: float = 1e-3, seed: int 
         if changed < tol and not len(empty):
             break
     labels, sums = assign(xf_all, centres, exact)
-    info = {"clusters": c, "iterations": it, "changed": changed_history, "fit_poses": int(xf.shape[1]),
-            "seed_poses": int(xs.shape[1])}
+    info = {
+        "clusters": c,
+        "iterations": it,
+        "changed": changed_history,
+        "fit_poses": int(xf.shape[1]),
+        "seed_poses": int(xs.shape[1]),
+    }
     return KMeansResult(centres.astype(np.float32), labels, sums, info)

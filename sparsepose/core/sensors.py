@@ -57,8 +57,12 @@ def random_mounts(n: int, max_angle_deg: float, rng: np.random.Generator) -> np.
     return qt.from_axis_angle(axis, ang)
 
 
-def simulate(segment_quat: np.ndarray, mounts: np.ndarray | None = None, noise: NoiseModel | None = None,
-             rng: np.random.Generator | None = None) -> np.ndarray:
+def simulate(
+    segment_quat: np.ndarray,
+    mounts: np.ndarray | None = None,
+    noise: NoiseModel | None = None,
+    rng: np.random.Generator | None = None,
+) -> np.ndarray:
     """Sensor readings for segment orientations (..., S, 4) with mounts (S, 4) and noise."""
     q = np.asarray(segment_quat, dtype=np.float64)
     if mounts is not None:
@@ -114,8 +118,9 @@ def npose_mean(window: np.ndarray) -> np.ndarray:
     return qt.mean(w, axis=0)
 
 
-def simulate_raw(segment_quat: np.ndarray, max_mount_deg: float, noise: NoiseModel | None,
-                 seed: int) -> tuple[np.ndarray, np.ndarray]:
+def simulate_raw(
+    segment_quat: np.ndarray, max_mount_deg: float, noise: NoiseModel | None, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Seeded sensor readings for segment orientations (N, S, 4): random mounts of at most
     ``max_mount_deg`` (one per sensor), then the noise model. Returns (readings, mounts)."""
     q = np.asarray(segment_quat, dtype=np.float64)

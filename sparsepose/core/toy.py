@@ -59,8 +59,9 @@ def generate(subjects: int = 3, frames_per_subject: int = 600, rate: float = 24.
             local = qt.from_euler("yxz", ang)
             heading = np.cumsum(rng.normal(0, 0.02, size=n)) + rng.uniform(-np.pi, np.pi)
             tilt = 0.05 * np.sin(phase)[:, None] * np.array([0.0, 1.0, 0.0])
-            local[:, 0] = qt.multiply(qt.from_axis_angle(np.broadcast_to([0, 0, 1.0], (n, 3)), heading),
-                                      qt.from_rotvec(tilt))
+            local[:, 0] = qt.multiply(
+                qt.from_axis_angle(np.broadcast_to([0, 0, 1.0], (n, 3)), heading), qt.from_rotvec(tilt)
+            )
             world = np.empty_like(local)
             world[:, 0] = local[:, 0]
             for i in range(1, NUM_SEGMENTS):

@@ -97,9 +97,7 @@ class Bvh:
 
     def signature(self) -> tuple:
         """Hashable description of the skeleton (names, parents, offsets to 0.01 file units)."""
-        return tuple(
-            (j.name, j.parent, tuple(np.round(j.offset, 2).tolist()), tuple(j.channels)) for j in self.joints
-        )
+        return tuple((j.name, j.parent, tuple(np.round(j.offset, 2).tolist()), tuple(j.channels)) for j in self.joints)
 
 
 class _Lines:
@@ -116,9 +114,7 @@ class _Lines:
             self.i += 1
             if toks:
                 return self.i, toks
-        raise SparseposeError(
-            f"{self.path}: line {len(self.lines)}: file ends early (truncated?) while reading {what}"
-        )
+        raise SparseposeError(f"{self.path}: line {len(self.lines)}: file ends early (truncated?) while reading {what}")
 
 
 def _err(path: str, line: int, msg: str) -> SparseposeError:
@@ -249,8 +245,12 @@ def parse(text: str, path: str = "<bvh>") -> Bvh:
     except ValueError:
         frame_time = float("nan")
     if not np.isfinite(frame_time) or frame_time < 1.0 / MAX_RATE_HZ:
-        raise _err(path, ln, f"frame time {toks[2]!r} is not a number of seconds >= {1.0 / MAX_RATE_HZ:g} "
-                   f"(at most {MAX_RATE_HZ:g} frames per second)")
+        raise _err(
+            path,
+            ln,
+            f"frame time {toks[2]!r} is not a number of seconds >= {1.0 / MAX_RATE_HZ:g} "
+            f"(at most {MAX_RATE_HZ:g} frames per second)",
+        )
     first = src.i  # 0-based index of the first motion line
     motion = _parse_motion(path, lines, first, n_frames, channel_count)
     return Bvh(path, joints, frame_time, motion, first_motion_line=first + 1)

@@ -19,12 +19,18 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = dsub.add_parser("synth", help="generate the synthetic default movement database")
     p.add_argument("--out", default="data/synth.spd", help="output dataset file (default: %(default)s)")
-    p.add_argument("--subjects", type=cliargs.positive_int(MAX_SUBJECTS), default=6,
-                   help="number of subjects (default: %(default)s)")
-    p.add_argument("--minutes", type=cliargs.positive(), default=25.0,
-                   help="minutes per subject (default: %(default)s)")
-    p.add_argument("--rate", type=cliargs.positive(MAX_RATE_HZ), default=240.0,
-                   help="frame rate in Hz (default: %(default)s)")
+    p.add_argument(
+        "--subjects",
+        type=cliargs.positive_int(MAX_SUBJECTS),
+        default=6,
+        help="number of subjects (default: %(default)s)",
+    )
+    p.add_argument(
+        "--minutes", type=cliargs.positive(), default=25.0, help="minutes per subject (default: %(default)s)"
+    )
+    p.add_argument(
+        "--rate", type=cliargs.positive(MAX_RATE_HZ), default=240.0, help="frame rate in Hz (default: %(default)s)"
+    )
     p.add_argument("--seed", type=cliargs.non_negative_int(), default=0, help="random seed (default: %(default)s)")
     p.add_argument("--downsample", type=cliargs.positive_int(), default=1, help="keep every n-th frame (paper: 10)")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
@@ -62,11 +68,11 @@ def _synth(args: argparse.Namespace) -> int:
     from .preprocess import downsample
 
     fileio.check_output(args.out, args.force)
-    resources.check_frames(args.subjects * args.minutes * 60.0 * args.rate,
-                           f"synthesising {args.subjects} subjects × {args.minutes:g} min at {args.rate:g} Hz")
-    ds = synth.generate(
-        subjects=args.subjects, minutes=args.minutes, rate=args.rate, seed=args.seed, progress=True
+    resources.check_frames(
+        args.subjects * args.minutes * 60.0 * args.rate,
+        f"synthesising {args.subjects} subjects × {args.minutes:g} min at {args.rate:g} Hz",
     )
+    ds = synth.generate(subjects=args.subjects, minutes=args.minutes, rate=args.rate, seed=args.seed, progress=True)
     if args.downsample > 1:
         ds = downsample(ds, args.downsample)
     return _save(ds, args)
@@ -77,8 +83,7 @@ def _import(args: argparse.Namespace) -> int:
     from .preprocess import resample
 
     fileio.check_output(args.out, args.force)
-    ds = importer.import_paths([Path(p) for p in args.paths], subject_rule=args.subject, rig=args.rig,
-                               progress=True)
+    ds = importer.import_paths([Path(p) for p in args.paths], subject_rule=args.subject, rig=args.rig, progress=True)
     if args.rate:
         ds = resample(ds, args.rate)
     return _save(ds, args)
@@ -86,8 +91,10 @@ def _import(args: argparse.Namespace) -> int:
 
 def _save(ds: dataset.Dataset, args: argparse.Namespace) -> int:
     dataset.save(ds, args.out, overwrite=args.force)
-    print(f"wrote {args.out}: {len(ds.subjects)} subjects, {len(ds.trials)} trials, {ds.frames} frames "
-          f"({ds.minutes:.1f} min at {ds.frame_rate:g} Hz)")
+    print(
+        f"wrote {args.out}: {len(ds.subjects)} subjects, {len(ds.trials)} trials, {ds.frames} frames "
+        f"({ds.minutes:.1f} min at {ds.frame_rate:g} Hz)"
+    )
     return 0
 
 
@@ -97,8 +104,10 @@ def _info(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(info, indent=2))
         return 0
-    print(f"{args.file}: {info['frames']} frames, {info['minutes']:.2f} min at {info['frame_rate']:g} Hz, "
-          f"{info['trials']} trials, {len(info['segments'])} segments")
+    print(
+        f"{args.file}: {info['frames']} frames, {info['minutes']:.2f} min at {info['frame_rate']:g} Hz, "
+        f"{info['trials']} trials, {len(info['segments'])} segments"
+    )
     print("subjects:")
     for s in info["subjects"]:
         print(f"  {s['subject']:<16} {s['trials']:>4} trials {s['frames']:>9} frames {s['minutes']:>8.2f} min")

@@ -150,9 +150,7 @@ def subject_of(path: Path, rule: str) -> str:
     if rule == "style":
         b = _bandai_labels(path)
         if b is None:
-            raise SparseposeError(
-                f"{path}: --subject style needs Bandai-Namco names (dataset-1_CONTENT_STYLE_ID.bvh)"
-            )
+            raise SparseposeError(f"{path}: --subject style needs Bandai-Namco names (dataset-1_CONTENT_STYLE_ID.bvh)")
         return b[1]
     return rule
 
@@ -222,8 +220,11 @@ def _assemble(parts: list[_Part], sources: list[str], notes: set[str], dropped: 
     rate = parts[0].rate
     other = sorted({p.rate for p in parts if abs(p.rate - rate) > 1e-9})
     if other:
-        print(f"note: resampling {sum(abs(p.rate - rate) > 1e-9 for p in parts)} files from "
-              f"{', '.join(f'{r:g}' for r in other)} Hz to {rate:g} Hz (the first file's rate)", file=sys.stderr)
+        print(
+            f"note: resampling {sum(abs(p.rate - rate) > 1e-9 for p in parts)} files from "
+            f"{', '.join(f'{r:g}' for r in other)} Hz to {rate:g} Hz (the first file's rate)",
+            file=sys.stderr,
+        )
     subjects: list[str] = []
     for p in parts:
         if p.subject not in subjects:

@@ -79,8 +79,9 @@ def resample(ds: Dataset, target_rate: float) -> Dataset:
     if abs(target_rate - ds.frame_rate) < 1e-9:
         return ds
     out = resampled_frames(ds, target_rate)
-    resources.check_frames(out, f"resampling {ds.frames} frames from {ds.frame_rate:g} to {target_rate:g} Hz "
-                                f"({out} frames)")
+    resources.check_frames(
+        out, f"resampling {ds.frames} frames from {ds.frame_rate:g} to {target_rate:g} Hz ({out} frames)"
+    )
     quats, positions, trials, start = [], [], [], 0
     assert ds.position is not None
     for t in ds.trials:

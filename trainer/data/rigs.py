@@ -176,8 +176,10 @@ def _structure(b: bvhmod.Bvh, found: dict[str, int], m: Mapping) -> None:
         chest = _lca(b, found["RightUpperArm"], found["LeftUpperArm"])
     head = found["Head"]
     if chest not in b.ancestors(head):
-        raise SparseposeError(f"{b.path}: the head joint {b.names[head]!r} is not above the chest "
-                              f"joint {b.names[chest]!r}; cannot map the neck")
+        raise SparseposeError(
+            f"{b.path}: the head joint {b.names[head]!r} is not above the chest "
+            f"joint {b.names[chest]!r}; cannot map the neck"
+        )
     base = _lca(b, pelvis, chest)
     spine = [a for a in b.ancestors(chest) if a not in b.ancestors(base)][::-1]
     spine = [a for a in spine if a == chest or not tables.IGNORE.search(b.names[a].lower())]

@@ -90,8 +90,9 @@ class Ctx:
         return ramp(x, rest, k)
 
     # -- keyframe scripts -------------------------------------------------------------------------------
-    def keys(self, n: int, seq: list[tuple[float, dict | np.ndarray]], vary: float = 1.0,
-             close: bool = True) -> np.ndarray:
+    def keys(
+        self, n: int, seq: list[tuple[float, dict | np.ndarray]], vary: float = 1.0, close: bool = True
+    ) -> np.ndarray:
         """Interpolate a script of ``(seconds to reach, pose)`` steps onto n frames.
 
         Each pose is a dict of channel keys (relative to the standing pose) or a channel vector;
@@ -118,8 +119,15 @@ class Ctx:
             vals.append(self.stand)
         return eval_keys(np.array(times), np.array(vals), n, self.rate)
 
-    def reps(self, n: int, one: Callable[[int], list], lead: list | None = None, tail: list | None = None,
-             rep_s: float = 2.0, max_reps: int = 12) -> np.ndarray:
+    def reps(
+        self,
+        n: int,
+        one: Callable[[int], list],
+        lead: list | None = None,
+        tail: list | None = None,
+        rep_s: float = 2.0,
+        max_reps: int = 12,
+    ) -> np.ndarray:
         """A script of repeated movements: as many as fit in n frames (at least one)."""
         lead, tail = lead or [], tail or []
         fixed = sum(d for d, _ in lead) + sum(d for d, _ in tail)
@@ -389,8 +397,18 @@ def kicks(ctx: Ctx, n: int) -> np.ndarray:
         wind = {"l_knee.flex": 15, "l_hip.flex": 10, "r_hip.flex": -20, "r_knee.flex": 85, "r_ankle.dorsi": -30,
                 "trunk.flex": -5, "trunk.twist": -8, "l_shoulder.abd": 40, "r_shoulder.flex": 30,
                 "r_shoulder.abd": 20, "v.fwd": 0.8}  # fmt: skip
-        kick = {"r_hip.flex": 65, "r_knee.flex": 15, "r_ankle.dorsi": -35, "l_knee.flex": 18, "l_hip.flex": 15,
-                "trunk.flex": 8, "trunk.twist": 8, "shoulder.abd": 35, "l_shoulder.flex": -20, "v.fwd": 0.4}
+        kick = {
+            "r_hip.flex": 65,
+            "r_knee.flex": 15,
+            "r_ankle.dorsi": -35,
+            "l_knee.flex": 18,
+            "l_hip.flex": 15,
+            "trunk.flex": 8,
+            "trunk.twist": 8,
+            "shoulder.abd": 35,
+            "l_shoulder.flex": -20,
+            "v.fwd": 0.4,
+        }
         follow = {"r_hip.flex": 75, "r_knee.flex": 30, "r_ankle.dorsi": -20, "l_knee.flex": 15,
                   "trunk.flex": 5, "shoulder.abd": 25}  # fmt: skip
         return [(0.5, _side_keys(wind, s)), (0.15, _side_keys(kick, s)), (0.3, _side_keys(follow, s)),
@@ -462,15 +480,24 @@ def sit_stand(ctx: Ctx, n: int) -> np.ndarray:
     reach = {f"{r}_shoulder.flex": 60, f"{r}_elbow.flex": 30, "trunk.flex": 25, "pelvis.pitch": 15,
              "hip.flex": 15}  # fmt: skip
     hold = {f"{r}_shoulder.flex": 20, f"{r}_elbow.flex": 90}
-    read = _with(SIT, pelvis__yaw=turn, shoulder__flex=30, elbow__flex=115, elbow__pron=-30, neck__flex=25,
-                 trunk__flex=18, wrist__flex=-10)
+    read = _with(
+        SIT,
+        pelvis__yaw=turn,
+        shoulder__flex=30,
+        elbow__flex=115,
+        elbow__pron=-30,
+        neck__flex=25,
+        trunk__flex=18,
+        wrist__flex=-10,
+    )
     page = _with(read, **{f"{r}_shoulder__flex": 40, f"{r}_elbow__flex": 95, f"{r}_elbow__pron": 20})
     body_n = max(0.0, n / ctx.rate - 14.0)
     reads = []
     for _ in range(int(np.clip(body_n / 2.5, 1, 20))):
         reads += [(1.5, read), (0.5, page), (0.5, read)]
-    seq = [(0.8, reach), (0.6, hold)] + [(d, _with(p, **hold) if isinstance(p, dict) else p)
-                                          for d, p in _sit_down(turn)]
+    seq = [(0.8, reach), (0.6, hold)] + [
+        (d, _with(p, **hold) if isinstance(p, dict) else p) for d, p in _sit_down(turn)
+    ]
     seq += reads + _stand_up(turn) + [(0.8, reach), (0.6, {})]
     return ctx.keys(n, seq)
 
@@ -531,15 +558,32 @@ def arm_exercises(ctx: Ctx, n: int) -> np.ndarray:
             "knee.flex": 2, "elbow.flex": 5}  # fmt: skip
 
     def p1(m: int) -> np.ndarray:
-        return ctx.keys(m, [(0.8, comb_a), (0.5, comb_b), (0.5, comb_a), (0.5, comb_b), (0.5, comb_a),
-                            (0.8, scratch), (0.4, scratch_b), (0.4, scratch), (0.4, scratch_b), (0.8, {})])
+        return ctx.keys(
+            m,
+            [
+                (0.8, comb_a),
+                (0.5, comb_b),
+                (0.5, comb_a),
+                (0.5, comb_b),
+                (0.5, comb_a),
+                (0.8, scratch),
+                (0.4, scratch_b),
+                (0.4, scratch),
+                (0.4, scratch_b),
+                (0.8, {}),
+            ],
+        )
 
     def p2(m: int) -> np.ndarray:
         return ctx.keys(m, [(1.5, toes), (1.0, toes), (1.5, {})])
 
     def p3(m: int) -> np.ndarray:
-        return np.concatenate([ctx.cyclic(ARM_CIRCLES, m // 2, 0.7, fade_s=0.7),
-                               ctx.cyclic(ARM_CIRCLES, m - m // 2, 0.7, reverse=True, fade_s=0.7)])
+        return np.concatenate(
+            [
+                ctx.cyclic(ARM_CIRCLES, m // 2, 0.7, fade_s=0.7),
+                ctx.cyclic(ARM_CIRCLES, m - m // 2, 0.7, reverse=True, fade_s=0.7),
+            ]
+        )
 
     return concat(ctx, n, [(0.35, p1), (0.25, p2), (0.4, p3)])
 
@@ -550,9 +594,16 @@ def kneeling(ctx: Ctx, n: int) -> np.ndarray:
     kneel = _side_keys({"pelvis.pitch": 10, "r_hip.flex": 100, "r_knee.flex": 100, "r_ankle.dorsi": 10,
                         "l_hip.flex": -5, "l_knee.flex": 80, "l_ankle.dorsi": -40, "l_toe.ext": 50,
                         "trunk.flex": 20}, s)  # fmt: skip
-    tie = _with(kneel, pelvis__pitch=25, trunk__flex=55, shoulder__flex=75, elbow__flex=50, neck__flex=25,
-                wrist__flex=20, **{("r" if s == "R" else "l") + "_hip__flex": 115,
-                                   ("l" if s == "R" else "r") + "_hip__flex": 20})
+    tie = _with(
+        kneel,
+        pelvis__pitch=25,
+        trunk__flex=55,
+        shoulder__flex=75,
+        elbow__flex=50,
+        neck__flex=25,
+        wrist__flex=20,
+        **{("r" if s == "R" else "l") + "_hip__flex": 115, ("l" if s == "R" else "r") + "_hip__flex": 20},
+    )
     tie_b = _with(tie, elbow__flex=65, shoulder__flex=70)
     step = _side_keys({"r_hip.flex": 40, "r_knee.flex": 40, "l_knee.flex": 30, "trunk.flex": 10}, s)
     ties = []
@@ -574,8 +625,20 @@ def pick_up(ctx: Ctx, n: int) -> np.ndarray:
         return ctx.cyclic(WALK, m, 0.8, amp=0.85, override=TRAY, rest=tray)
 
     def place(m: int) -> np.ndarray:
-        return ctx.keys(m, [(0.3, TRAY), (1.3, down), (0.5, down), (1.2, {}), (1.0, {}), (1.3, down),
-                            (0.5, down), (1.2, TRAY), (0.5, TRAY)])
+        return ctx.keys(
+            m,
+            [
+                (0.3, TRAY),
+                (1.3, down),
+                (0.5, down),
+                (1.2, {}),
+                (1.0, {}),
+                (1.3, down),
+                (0.5, down),
+                (1.2, TRAY),
+                (0.5, TRAY),
+            ],
+        )
 
     def carry_rest(m: int) -> np.ndarray:
         return ctx.keys(m, [(0.3, TRAY), (1.0, TRAY), (1.0, {})])

@@ -98,7 +98,12 @@ C = NJ + 7
 ANGLE_CH = np.arange(NJ + 3)  # joint angles + pelvis pitch/roll/yaw (all degrees)
 _JI = {j: i for i, j in enumerate(JOINTS)}
 _SHORT = {
-    "l5s1": "jL5S1", "l4l3": "jL4L3", "l1t12": "jL1T12", "t9t8": "jT9T8", "t1c7": "jT1C7", "head": "jC1Head",
+    "l5s1": "jL5S1",
+    "l4l3": "jL4L3",
+    "l1t12": "jL1T12",
+    "t9t8": "jT9T8",
+    "t1c7": "jT1C7",
+    "head": "jC1Head",
 }
 _SIDED = {"clav": "T4Shoulder", "shoulder": "Shoulder", "elbow": "Elbow", "wrist": "Wrist", "hip": "Hip",
           "knee": "Knee", "ankle": "Ankle", "toe": "BallFoot"}  # fmt: skip

@@ -41,8 +41,10 @@ def _check_out(out: Path | str, overwrite: bool) -> Path:
     out = Path(out)
     fmt = out.suffix.lstrip(".").lower()
     if fmt not in FORMATS:
-        raise SparseposeError(f"{out}: cannot draw to a {out.suffix or 'suffix-less'} file; use one of "
-                              f"{', '.join('.' + f for f in FORMATS)}")
+        raise SparseposeError(
+            f"{out}: cannot draw to a {out.suffix or 'suffix-less'} file; use one of "
+            f"{', '.join('.' + f for f in FORMATS)}"
+        )
     check_writable(out, overwrite)
     return out
 

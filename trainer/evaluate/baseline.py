@@ -88,8 +88,10 @@ def for_model(model: PoseModel, ds: Dataset, test_trials: list[int], model_name:
     test = set(test_trials)
     train = [i for i in range(len(ds.trials)) if i not in test]
     subjects = sorted({ds.subjects[ds.trials[i].subject] for i in (train or sorted(test))})
-    warning = (f"warning: {model_name} stores no mean pose of its training data (a model file from before "
-               f"format version 2); the mean-pose baseline is fitted on {', '.join(subjects)} of the evaluation data")
+    warning = (
+        f"warning: {model_name} stores no mean pose of its training data (a model file from before "
+        f"format version 2); the mean-pose baseline is fitted on {', '.join(subjects)} of the evaluation data"
+    )
     if not train:
         warning += ", the test subjects themselves, so it has seen the answers and looks better than it is"
     warning += "; retrain the model for the honest baseline"

@@ -20,11 +20,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", required=True, help="dataset file (.spd)")
     p.add_argument("--subject", action="append", default=None,
                    help="evaluate only this subject's trials (repeatable; default: all)")  # fmt: skip
-    p.add_argument("--config", default=None,
-                   help="refuse a model trained for another sensor configuration than this (A..F or a list)")
+    p.add_argument(
+        "--config",
+        default=None,
+        help="refuse a model trained for another sensor configuration than this (A..F or a list)",
+    )
     p.add_argument("--max-frames", type=cliargs.positive_int(), default=None, help="evaluate at most this many frames")
-    p.add_argument("--noise-heading-deg", type=cliargs.non_negative(), default=0.0, metavar="X",
-                   help="Gaussian heading noise of X degrees on the test inputs")
+    p.add_argument(
+        "--noise-heading-deg",
+        type=cliargs.non_negative(),
+        default=0.0,
+        metavar="X",
+        help="Gaussian heading noise of X degrees on the test inputs",
+    )
     renamed(p, "--noise-heading", "--noise-heading-deg")
     p.add_argument("--smooth", action="store_true", help="apply the causal output smoother (≤ 1 frame latency)")
     p.add_argument("--fake-quant", action="store_true", help="evaluate the integer scheme emulated in float")
@@ -131,23 +139,39 @@ def _register_experiment(sub: argparse._SubParsersAction) -> None:
                         help="comma-separated: mlp,nns (default both)")  # fmt: skip
     common.add_argument("--epochs", type=cliargs.positive_int(), default=None,
                         help="MLP maximum epochs (early stopping still applies)")  # fmt: skip
-    common.add_argument("--qat-epochs", type=cliargs.non_negative_int(), default=None,
-                        help="MLP quantisation-aware fine-tuning epochs")
+    common.add_argument(
+        "--qat-epochs", type=cliargs.non_negative_int(), default=None, help="MLP quantisation-aware fine-tuning epochs"
+    )
     common.add_argument("--hidden", type=cliargs.size_list(), default=None,
                         help="MLP hidden layer sizes, e.g. 250,100")  # fmt: skip
     common.add_argument("--k", type=cliargs.positive_int(), default=None, help="NNS neighbours")
     common.add_argument("--max-train-frames", type=cliargs.positive_int(), default=None,
                         help="thin each fold's training frames to this")  # fmt: skip
-    common.add_argument("--max-seconds", type=cliargs.positive(), default=None,
-                        help="cap each MLP half's training at this many seconds (early stopping still applies)")
+    common.add_argument(
+        "--max-seconds",
+        type=cliargs.positive(),
+        default=None,
+        help="cap each MLP half's training at this many seconds (early stopping still applies)",
+    )
     common.add_argument("--max-test-frames", type=cliargs.positive_int(), default=None,
                         help="cap each fold's test frames")  # fmt: skip
-    common.add_argument("--max-rate", type=cliargs.positive(), default=30.0,
-                        help="downsample the dataset by an integer factor to at most this rate in Hz (default 30)")
-    common.add_argument("--cache", default=None,
-                        help="folder of trained models shared between experiments (same data, settings and code)")
-    common.add_argument("--seed", type=cliargs.non_negative_int(), default=None,
-                        help="seed of the learners, the test noise and CV folds")
+    common.add_argument(
+        "--max-rate",
+        type=cliargs.positive(),
+        default=30.0,
+        help="downsample the dataset by an integer factor to at most this rate in Hz (default 30)",
+    )
+    common.add_argument(
+        "--cache",
+        default=None,
+        help="folder of trained models shared between experiments (same data, settings and code)",
+    )
+    common.add_argument(
+        "--seed",
+        type=cliargs.non_negative_int(),
+        default=None,
+        help="seed of the learners, the test noise and CV folds",
+    )
     common.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     common.add_argument("--executor", default="local", metavar="SPEC",
                         help="where the tasks (fold x condition x learner) run: local (this process, default), "
@@ -178,8 +202,15 @@ def _experiment(args: argparse.Namespace) -> int:
     from .experiments.driver import run
     from .experiments.settings import Settings
 
-    learn = {"epochs": args.epochs, "qat_epochs": args.qat_epochs, "hidden": args.hidden, "k": args.k,
-             "max_train_frames": args.max_train_frames, "max_seconds": args.max_seconds, "seed": args.seed}
+    learn = {
+        "epochs": args.epochs,
+        "qat_epochs": args.qat_epochs,
+        "hidden": args.hidden,
+        "k": args.k,
+        "max_train_frames": args.max_train_frames,
+        "max_seconds": args.max_seconds,
+        "seed": args.seed,
+    }
     own = {key: getattr(args, OPTIONS[key].setting) for key in EXPERIMENTS[args.name].options}
     s = Settings.make(
         quick=args.quick, learn=learn, config=args.config, learners=args.learners,
@@ -190,8 +221,11 @@ def _experiment(args: argparse.Namespace) -> int:
     if not args.executor.startswith("dask:"):
         make(args.executor).close()  # a malformed spec fails before the dataset is read
     ds = _load_data(args.data, args.max_rate)
-    command = "sparsepose " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["experiment"] \
+    command = (
+        "sparsepose " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+        if sys.argv[1:2] == ["experiment"]
         else f"sparsepose experiment {args.name} --data {args.data} --out {args.out}"
+    )
     results = run(args.name, ds, args.out, s, force=args.force, command=command,
                   dataset_info={"path": args.data, "rate_used_hz": ds.frame_rate}, executor=args.executor,
                   data=DataRef.of_file(args.data, args.max_rate))  # fmt: skip

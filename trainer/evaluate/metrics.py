@@ -158,8 +158,14 @@ class PoseErrors:
         }
 
 
-def compare(est: np.ndarray, true: np.ndarray, offsets: np.ndarray, ends: np.ndarray, frame_rate: float,
-            segments: list[tuple[int, int]] | None = None) -> PoseErrors:
+def compare(
+    est: np.ndarray,
+    true: np.ndarray,
+    offsets: np.ndarray,
+    ends: np.ndarray,
+    frame_rate: float,
+    segments: list[tuple[int, int]] | None = None,
+) -> PoseErrors:
     """All per-frame errors of an estimate against the truth (both (N, 23, 4) pelvis-relative).
 
     ``offsets``/``ends``: (23, 3) or per frame (N, 23, 3); ``segments``: the contiguous trials

@@ -83,8 +83,9 @@ def gather(ds: Dataset, trials: list[int], max_frames: int | None = None) -> Tes
                     float(ds.frame_rate))  # fmt: skip
 
 
-def sensed_inputs(data: TestData, config: SensorConfiguration, noise: NoiseModel | None = None,
-                  seed: int = 0) -> np.ndarray:
+def sensed_inputs(
+    data: TestData, config: SensorConfiguration, noise: NoiseModel | None = None, seed: int = 0
+) -> np.ndarray:
     """World orientations of the sensed segments (N, len(config.segments), 4), optionally noisy."""
     x = data.world[:, list(config.indices)]
     if noise is not None and not noise.is_zero:
@@ -92,8 +93,9 @@ def sensed_inputs(data: TestData, config: SensorConfiguration, noise: NoiseModel
     return x
 
 
-def predict_all(model: Predictor, inputs: np.ndarray, chunk: int = PREDICT_CHUNK,
-                fake_quant: bool = False) -> np.ndarray:
+def predict_all(
+    model: Predictor, inputs: np.ndarray, chunk: int = PREDICT_CHUNK, fake_quant: bool = False
+) -> np.ndarray:
     """Predictions for all frames, chunked to bound memory (NNS distance blocks)."""
     fn = model.predict_fake_quant if fake_quant else model.predict  # type: ignore[attr-defined]
     parts = [np.asarray(fn(inputs[a : a + chunk]), dtype=np.float64) for a in range(0, len(inputs), chunk)]
@@ -105,8 +107,14 @@ def estimated_columns(config: SensorConfiguration) -> list[int]:
     return [i for i in range(len(SEGMENT_INDEX)) if i not in sensed and i != SEGMENT_INDEX["Pelvis"]]
 
 
-def evaluate(model: Predictor, data: TestData, noise: NoiseModel | None = None, seed: int = 0,
-             smooth: dict | None = None, fake_quant: bool = False) -> tuple[metrics.PoseErrors, np.ndarray]:
+def evaluate(
+    model: Predictor,
+    data: TestData,
+    noise: NoiseModel | None = None,
+    seed: int = 0,
+    smooth: dict | None = None,
+    fake_quant: bool = False,
+) -> tuple[metrics.PoseErrors, np.ndarray]:
     """Errors of ``model`` on ``data`` and its (N, 23, 4) estimates.
 
     ``smooth``: parameters of the causal output smoother (applied to the estimated segments only,

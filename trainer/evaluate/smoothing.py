@@ -70,8 +70,13 @@ class OneEuroQuaternion:
         return self._y.copy()
 
 
-def smooth_sequence(q: np.ndarray, frame_rate: float, segments: list[tuple[int, int]] | None = None,
-                    columns: list[int] | None = None, **params: float) -> np.ndarray:
+def smooth_sequence(
+    q: np.ndarray,
+    frame_rate: float,
+    segments: list[tuple[int, int]] | None = None,
+    columns: list[int] | None = None,
+    **params: float,
+) -> np.ndarray:
     """Smooth (N, S, 4) orientations causally, restarting at every (start, stop) segment.
 
     ``columns``: which of the S orientations to smooth (default all); the others pass through.

@@ -75,9 +75,7 @@ def subject_kfold(ds: Dataset, trials: list[int], k: int = 5, seed: int = 0) -> 
         raise SparseposeError(f"cross-validation needs at least 2 folds, not {k}")
     subj = sorted({ds.trials[i].subject for i in trials})
     if len(subj) < 2:
-        raise SparseposeError(
-            f"subject-wise cross-validation needs at least 2 training subjects, got {len(subj)}"
-        )
+        raise SparseposeError(f"subject-wise cross-validation needs at least 2 training subjects, got {len(subj)}")
     n = min(k, len(subj))
     order = np.random.default_rng(seed).permutation(subj)
     groups = [sorted(int(s) for s in order[i::n]) for i in range(n)]

@@ -45,8 +45,10 @@ def at_rate(ds: Dataset, rate: float, name: str) -> Dataset:
         return ds
     factor = ds.frame_rate / rate
     if factor < 1 or abs(factor - round(factor)) > 1e-6:
-        raise SparseposeError(f"{name} is at {ds.frame_rate:g} Hz, which an integer down-sampling does not bring "
-                              f"to the training data's {rate:g} Hz; import it with --rate {rate:g}")
+        raise SparseposeError(
+            f"{name} is at {ds.frame_rate:g} Hz, which an integer down-sampling does not bring "
+            f"to the training data's {rate:g} Hz; import it with --rate {rate:g}"
+        )
     return downsample(ds, int(round(factor)))
 
 
@@ -56,8 +58,7 @@ def synthetic(minutes: float, rate: float, seed: int) -> Dataset:
     return synth.generate(subjects=SYNTHETIC_SUBJECTS, minutes=minutes, rate=rate, seed=seed)
 
 
-def mixed_frames(mix: Sequence[Dataset], names: Sequence[str], rate: float, max_frames: int,
-                 seed: int) -> np.ndarray:
+def mixed_frames(mix: Sequence[Dataset], names: Sequence[str], rate: float, max_frames: int, seed: int) -> np.ndarray:
     """(M, 23, 4) world orientations of all mixed databases (M = 0 when there are none)."""
     parts = [thin_trials(at_rate(d, rate, n), max_frames, seed).quat for d, n in zip(mix, names, strict=True)]
     if not parts:

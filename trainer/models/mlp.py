@@ -107,8 +107,11 @@ class MLP(nn.Module):
     def dense_layers(self) -> list[DenseLayer]:
         last = len(self.linears) - 1
         return [
-            DenseLayer(lin.weight.detach().numpy().astype(np.float32).copy(),
-                       lin.bias.detach().numpy().astype(np.float32).copy(), i < last)
+            DenseLayer(
+                lin.weight.detach().numpy().astype(np.float32).copy(),
+                lin.bias.detach().numpy().astype(np.float32).copy(),
+                i < last,
+            )
             for i, lin in enumerate(self.linears)
         ]
 
@@ -152,9 +155,20 @@ def _evaluate(model: MLP, x: torch.Tensor, y: torch.Tensor) -> float:
     return total / max(n, 1)
 
 
-def _phase(model: MLP, x_train: Callable[[int], np.ndarray], y: torch.Tensor, xv: torch.Tensor,
-           yv: torch.Tensor, cfg: FitConfig, lr: float, max_epochs: int, deadline: float | None,
-           rng: np.random.Generator, progress: Progress, name: str) -> dict:
+def _phase(
+    model: MLP,
+    x_train: Callable[[int], np.ndarray],
+    y: torch.Tensor,
+    xv: torch.Tensor,
+    yv: torch.Tensor,
+    cfg: FitConfig,
+    lr: float,
+    max_epochs: int,
+    deadline: float | None,
+    rng: np.random.Generator,
+    progress: Progress,
+    name: str,
+) -> dict:
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     progress.stage(f"{name} epochs", max_epochs, "epoch")
     best = _evaluate(model, xv, yv)
@@ -191,8 +205,14 @@ def _phase(model: MLP, x_train: Callable[[int], np.ndarray], y: torch.Tensor, xv
     return {"epochs": epochs, "best_val_loss": best, "stopped": stopped, "val_history": history}
 
 
-def fit(x_train: np.ndarray | Callable[[int], np.ndarray], y_train: np.ndarray, x_val: np.ndarray,
-        y_val: np.ndarray, cfg: FitConfig, progress: Progress | Callable[[str], None] | None = None) -> FitResult:
+def fit(
+    x_train: np.ndarray | Callable[[int], np.ndarray],
+    y_train: np.ndarray,
+    x_val: np.ndarray,
+    y_val: np.ndarray,
+    cfg: FitConfig,
+    progress: Progress | Callable[[str], None] | None = None,
+) -> FitResult:
     """Train an MLP; ``x_train`` may be a function of the epoch (fresh noise augmentation per epoch).
 
     Runs with ``$SPARSEPOSE_TORCH_THREADS`` torch threads (default 1), restored afterwards."""
@@ -202,8 +222,14 @@ def fit(x_train: np.ndarray | Callable[[int], np.ndarray], y_train: np.ndarray, 
     return result
 
 
-def _fit(x_train: np.ndarray | Callable[[int], np.ndarray], y_train: np.ndarray, x_val: np.ndarray,
-         y_val: np.ndarray, cfg: FitConfig, progress: Progress) -> FitResult:
+def _fit(
+    x_train: np.ndarray | Callable[[int], np.ndarray],
+    y_train: np.ndarray,
+    x_val: np.ndarray,
+    y_val: np.ndarray,
+    cfg: FitConfig,
+    progress: Progress,
+) -> FitResult:
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     get_x = x_train if callable(x_train) else (lambda _epoch, _x=x_train: _x)
@@ -216,16 +242,17 @@ def _fit(x_train: np.ndarray | Callable[[int], np.ndarray], y_train: np.ndarray,
     deadline_float = None
     if cfg.max_seconds is not None:
         deadline_float = t0 + cfg.max_seconds * (0.7 if cfg.qat else 1.0)
-    info: dict = {"hidden": list(cfg.hidden), "float": _phase(model, get_x, y, xv, yv, cfg, cfg.lr, cfg.max_epochs,
-                                                             deadline_float, rng, progress, "float")}
+    info: dict = {
+        "hidden": list(cfg.hidden),
+        "float": _phase(model, get_x, y, xv, yv, cfg, cfg.lr, cfg.max_epochs, deadline_float, rng, progress, "float"),
+    }
     info["float_seconds"] = time.perf_counter() - t0
     model.qat = True
     info["fake_quant_val_loss_before_qat"] = _evaluate(model, xv, yv)
     if cfg.qat and cfg.qat_epochs > 0:
         t1 = time.perf_counter()
         deadline = None if cfg.max_seconds is None else t0 + cfg.max_seconds
-        info["qat"] = _phase(model, get_x, y, xv, yv, cfg, cfg.qat_lr, cfg.qat_epochs, deadline, rng, progress,
-                             "qat")
+        info["qat"] = _phase(model, get_x, y, xv, yv, cfg, cfg.qat_lr, cfg.qat_epochs, deadline, rng, progress, "qat")
         info["qat_seconds"] = time.perf_counter() - t1
     model.qat = False
     info["float_val_loss"] = _evaluate(model, xv, yv)

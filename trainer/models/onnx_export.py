@@ -33,8 +33,10 @@ def half_graph(hm: HalfModel, name: str) -> onnx.ModelProto:
     x = "features"
     for i, layer in enumerate(hm.layers):
         w, b = f"W{i}", f"B{i}"
-        inits += [numpy_helper.from_array(layer.weight.astype(np.float32), w),
-                  numpy_helper.from_array(layer.bias.astype(np.float32), b)]
+        inits += [
+            numpy_helper.from_array(layer.weight.astype(np.float32), w),
+            numpy_helper.from_array(layer.bias.astype(np.float32), b),
+        ]
         y = "raw" if i == len(hm.layers) - 1 else f"z{i}"
         nodes.append(helper.make_node("Gemm", [x, w, b], [y], transB=1, name=f"dense{i}"))
         if layer.hidden:
@@ -42,10 +44,12 @@ def half_graph(hm: HalfModel, name: str) -> onnx.ModelProto:
             y = f"h{i}"
         x = y
     n_out = len(hm.layout.outputs)
-    inits += [numpy_helper.from_array(np.array(-1.0, np.float32), "lo"),
-              numpy_helper.from_array(np.array(1.0, np.float32), "hi"),
-              numpy_helper.from_array(np.array([-1, n_out, 4], np.int64), "qshape"),
-              numpy_helper.from_array(np.array(NORM_EPS, np.float32), "eps")]
+    inits += [
+        numpy_helper.from_array(np.array(-1.0, np.float32), "lo"),
+        numpy_helper.from_array(np.array(1.0, np.float32), "hi"),
+        numpy_helper.from_array(np.array([-1, n_out, 4], np.int64), "qshape"),
+        numpy_helper.from_array(np.array(NORM_EPS, np.float32), "eps"),
+    ]
     nodes += [
         helper.make_node("Reshape", ["raw", "qshape"], ["q"], name="per_quaternion"),
         helper.make_node("ReduceL2", ["q"], ["norm"], axes=[-1], keepdims=1, name="norm"),
@@ -53,10 +57,13 @@ def half_graph(hm: HalfModel, name: str) -> onnx.ModelProto:
         helper.make_node("Div", ["q", "safe_norm"], ["quaternions"], name="normalise"),
     ]
     graph = helper.make_graph(
-        nodes, f"sparsepose_{name}",
+        nodes,
+        f"sparsepose_{name}",
         [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["N", hm.n_inputs])],
-        [helper.make_tensor_value_info("raw", TensorProto.FLOAT, ["N", hm.n_outputs]),
-         helper.make_tensor_value_info("quaternions", TensorProto.FLOAT, ["N", n_out, 4])],
+        [
+            helper.make_tensor_value_info("raw", TensorProto.FLOAT, ["N", hm.n_outputs]),
+            helper.make_tensor_value_info("quaternions", TensorProto.FLOAT, ["N", n_out, 4]),
+        ],
         inits,
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="sparsepose")
@@ -78,8 +85,9 @@ def check_with_onnxruntime(proto: onnx.ModelProto, hm: HalfModel, samples: int =
     ref_q = qt.normalize(ref.reshape(samples, -1, 4))
     err = float(max(np.abs(raw - ref).max(), np.abs(quats - ref_q).max()))
     if err > TOLERANCE:
-        raise SparseposeError(f"ONNX export of the {hm.layout.half} half differs from the model by {err:.2e} "
-                              f"(> {TOLERANCE:g})")
+        raise SparseposeError(
+            f"ONNX export of the {hm.layout.half} half differs from the model by {err:.2e} (> {TOLERANCE:g})"
+        )
     return err
 
 

@@ -47,8 +47,9 @@ def farthest_point(features: np.ndarray, p: int, seed: int = 0, progress: Progre
     return chosen
 
 
-def kmeans(features: np.ndarray, p: int, iters: int = 20, seed: int = 0, tol: float = 1e-3,
-           progress: Progress | None = None) -> tuple[np.ndarray, np.ndarray]:
+def kmeans(
+    features: np.ndarray, p: int, iters: int = 20, seed: int = 0, tol: float = 1e-3, progress: Progress | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Centres (p, S, 4) and labels (N,) of eq. 1 k-means on features (N, S, 4); see
     :func:`quatcluster.kmeans` (k-means++ seeds from a subsample, at most ``iters`` Lloyd
     iterations until fewer than ``tol`` of the frames change cluster, exact final assignment)."""
@@ -62,8 +63,16 @@ def _cluster_mean(q: np.ndarray, labels: np.ndarray, reference: np.ndarray) -> n
     return qt.canonical(means)
 
 
-def select(features: np.ndarray, outputs: np.ndarray, p: int, method: str = "kmeans", output: str = "mean",
-           seed: int = 0, iters: int = 20, progress: Progress | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+def select(
+    features: np.ndarray,
+    outputs: np.ndarray,
+    p: int,
+    method: str = "kmeans",
+    output: str = "mean",
+    seed: int = 0,
+    iters: int = 20,
+    progress: Progress | None = None,
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """``p`` prototypes (inputs (p, S, 4), outputs (p, O, 4), info) of a database (N, S, 4)/(N, O, 4)."""
     n = len(features)
     if method not in METHODS:

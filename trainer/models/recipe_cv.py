@@ -63,37 +63,65 @@ def _stride(frames: int, cap: int | None) -> int:
 QUICK = {"hidden": (16, 8), "max_epochs": 3, "qat_epochs": 1}
 
 
-def fit_and_score(ds: Dataset, train_subjects: set[str], test_subjects: set[str], recipe: Recipe, config: str,
-                  max_train_frames: int | None, extra: list[Dataset] | None = None, seed: int = 0,
-                  quick: bool = False) -> dict:
+def fit_and_score(
+    ds: Dataset,
+    train_subjects: set[str],
+    test_subjects: set[str],
+    recipe: Recipe,
+    config: str,
+    max_train_frames: int | None,
+    extra: list[Dataset] | None = None,
+    seed: int = 0,
+    quick: bool = False,
+) -> dict:
     """Train an MLP with ``recipe`` on ``train_subjects`` (with the ``extra`` databases mixed in, see
     :mod:`.mixing`), score it on ``test_subjects``."""
     train_ds = ds.select_trials(trials_of(ds, train_subjects))
-    opts = TrainOptions(kind="mlp", recipe=recipe, seed=seed, frame_stride=_stride(train_ds.frames, max_train_frames),
-                        **(QUICK if quick else {}))  # type: ignore[arg-type]
+    opts = TrainOptions(
+        kind="mlp",
+        recipe=recipe,
+        seed=seed,
+        frame_stride=_stride(train_ds.frames, max_train_frames),
+        **(QUICK if quick else {}),
+    )  # type: ignore[arg-type]
     model = train(train_ds, sensor_configuration(config), opts, mix=extra or ())
     test = trials_of(ds, test_subjects)
     data = gather(ds, test)
     err, _ = evaluate(model, data, fake_quant=True)
     base, _ = evaluate(for_model(model, ds, test).model, data)
-    return {"cm": err.position_summary()["mean"], "baseline_cm": base.position_summary()["mean"],
-            "frames": data.frames, "seconds": model.meta["training_seconds"]}
+    return {
+        "cm": err.position_summary()["mean"],
+        "baseline_cm": base.position_summary()["mean"],
+        "frames": data.frames,
+        "seconds": model.meta["training_seconds"],
+    }
 
 
-def inner_score(ds: Dataset, subjects: list[str], recipe: Recipe, args: argparse.Namespace,
-                extra: list[Dataset] | None) -> float:
+def inner_score(
+    ds: Dataset, subjects: list[str], recipe: Recipe, args: argparse.Namespace, extra: list[Dataset] | None
+) -> float:
     """Pooled (frame-weighted) position error over the inner subject-group folds."""
     groups = [subjects[i :: args.inner_folds] for i in range(min(args.inner_folds, len(subjects)))]
     total, frames = 0.0, 0
     for g in groups:
-        r = fit_and_score(ds, set(subjects) - set(g), set(g), recipe, args.config, args.inner_max_train_frames,
-                          extra, args.seed, args.quick)
+        r = fit_and_score(
+            ds,
+            set(subjects) - set(g),
+            set(g),
+            recipe,
+            args.config,
+            args.inner_max_train_frames,
+            extra,
+            args.seed,
+            args.quick,
+        )
         total, frames = total + r["cm"] * r["frames"], frames + r["frames"]
     return total / frames
 
 
-def outer_fold(ds: Dataset, test: str, args: argparse.Namespace, extra: list[Dataset] | None,
-               log: Callable[[str], None]) -> dict:
+def outer_fold(
+    ds: Dataset, test: str, args: argparse.Namespace, extra: list[Dataset] | None, log: Callable[[str], None]
+) -> dict:
     rest = [s for s in ds.subjects if s != test]
     recipe, steps = Recipe(), []
     if args.fixed:
@@ -101,10 +129,21 @@ def outer_fold(ds: Dataset, test: str, args: argparse.Namespace, extra: list[Dat
         for col in ("mlp",) + tuple(c for c in args.learners if c != "mlp"):
             name, plus = col.split("+")[0], col.endswith("+extra")
             outer["paper" if col == "mlp" else col] = fit_and_score(
-                ds, set(rest), {test}, recipes.resolve(name).recipe, args.config, args.max_train_frames,
-                extra if plus else None, args.seed, args.quick)
-        log(f"[{test}] outer " + ", ".join(f"{k} {v['cm']:.2f}" for k, v in outer.items())
-            + f", baseline {outer['paper']['baseline_cm']:.2f} cm")
+                ds,
+                set(rest),
+                {test},
+                recipes.resolve(name).recipe,
+                args.config,
+                args.max_train_frames,
+                extra if plus else None,
+                args.seed,
+                args.quick,
+            )
+        log(
+            f"[{test}] outer "
+            + ", ".join(f"{k} {v['cm']:.2f}" for k, v in outer.items())
+            + f", baseline {outer['paper']['baseline_cm']:.2f} cm"
+        )
         return {"test": test, "outer": outer}
     best = inner_score(ds, rest, recipe, args, None)
     tried = [{"recipe": "paper", "inner_cm": best, "kept": True}]
@@ -123,17 +162,36 @@ def outer_fold(ds: Dataset, test: str, args: argparse.Namespace, extra: list[Dat
             if fn is None:
                 use_extra = extra
     outer = {
-        "paper": fit_and_score(ds, set(rest), {test}, Recipe(), args.config, args.max_train_frames, None,
-                               args.seed, args.quick),
-        "chosen": fit_and_score(ds, set(rest), {test}, recipe, args.config, args.max_train_frames, use_extra,
-                                args.seed, args.quick),
-        "best": fit_and_score(ds, set(rest), {test}, recipes.resolve("best").recipe, args.config,
-                              args.max_train_frames, None, args.seed, args.quick),
+        "paper": fit_and_score(
+            ds, set(rest), {test}, Recipe(), args.config, args.max_train_frames, None, args.seed, args.quick
+        ),
+        "chosen": fit_and_score(
+            ds, set(rest), {test}, recipe, args.config, args.max_train_frames, use_extra, args.seed, args.quick
+        ),
+        "best": fit_and_score(
+            ds,
+            set(rest),
+            {test},
+            recipes.resolve("best").recipe,
+            args.config,
+            args.max_train_frames,
+            None,
+            args.seed,
+            args.quick,
+        ),
     }
-    log(f"[{test}] outer paper {outer['paper']['cm']:.2f}, chosen ({'+'.join(steps) or 'paper'}) "
-        f"{outer['chosen']['cm']:.2f}, best {outer['best']['cm']:.2f}, baseline {outer['paper']['baseline_cm']:.2f} cm")
-    return {"test": test, "inner": tried, "chosen_steps": steps, "chosen_recipe": asdict(recipe),
-            "chosen_extra_data": use_extra is not None, "outer": outer}
+    log(
+        f"[{test}] outer paper {outer['paper']['cm']:.2f}, chosen ({'+'.join(steps) or 'paper'}) "
+        f"{outer['chosen']['cm']:.2f}, best {outer['best']['cm']:.2f}, baseline {outer['paper']['baseline_cm']:.2f} cm"
+    )
+    return {
+        "test": test,
+        "inner": tried,
+        "chosen_steps": steps,
+        "chosen_recipe": asdict(recipe),
+        "chosen_extra_data": use_extra is not None,
+        "outer": outer,
+    }
 
 
 def pooled(folds: list[dict], key: str, field: str = "cm") -> float:
@@ -144,19 +202,29 @@ def pooled(folds: list[dict], key: str, field: str = "cm") -> float:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python3 -m sparsepose.trainer.models.recipe_cv", description=__doc__)
     p.add_argument("--data", required=True)
-    p.add_argument("--extra", action="append", default=[],
-                   help="a dataset for the 'extra' step, added to the training sets (never tested; repeatable)")
+    p.add_argument(
+        "--extra",
+        action="append",
+        default=[],
+        help="a dataset for the 'extra' step, added to the training sets (never tested; repeatable)",
+    )
     p.add_argument("--config", default="D")
     p.add_argument("--steps", default="mirror,tilt,mount,heading", help="candidate steps, in order (and 'extra')")
     p.add_argument("--inner-folds", type=int, default=3)
     p.add_argument("--max-folds", type=int, default=None, help="only the first N outer folds")
     p.add_argument("--max-train-frames", type=int, default=20_000)
     p.add_argument("--inner-max-train-frames", type=int, default=8_000)
-    p.add_argument("--fixed", action="store_true",
-                   help="no selection: only the paper's MLP and the `best` learner on the outer folds")
+    p.add_argument(
+        "--fixed",
+        action="store_true",
+        help="no selection: only the paper's MLP and the `best` learner on the outer folds",
+    )
     p.add_argument("--quick", action="store_true", help="a tiny MLP for a few epochs (tests)")
-    p.add_argument("--learners", default="mlp,best",
-                   help="--fixed: the learners to measure; NAME+extra mixes the --extra datasets in")
+    p.add_argument(
+        "--learners",
+        default="mlp,best",
+        help="--fixed: the learners to measure; NAME+extra mixes the --extra datasets in",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="results JSON")
     args = p.parse_args(argv)
@@ -177,11 +245,16 @@ def main(argv: list[str] | None = None) -> int:
     except SparseposeError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    result = {"command": "python3 -m sparsepose.trainer.models.recipe_cv " + " ".join(sys.argv[1:]),
-              "data": args.data, "extra": args.extra, "config": args.config, "folds": folds,
-              "pooled_cm": {k: pooled(folds, k) for k in folds[0]["outer"]},
-              "pooled_baseline_cm": pooled(folds, "paper", "baseline_cm"),
-              "seconds": time.perf_counter() - t0}
+    result = {
+        "command": "python3 -m sparsepose.trainer.models.recipe_cv " + " ".join(sys.argv[1:]),
+        "data": args.data,
+        "extra": args.extra,
+        "config": args.config,
+        "folds": folds,
+        "pooled_cm": {k: pooled(folds, k) for k in folds[0]["outer"]},
+        "pooled_baseline_cm": pooled(folds, "paper", "baseline_cm"),
+        "seconds": time.perf_counter() - t0,
+    }
     Path(args.out).write_text(json.dumps(result, indent=1))
     print(json.dumps({k: result[k] for k in ("pooled_cm", "pooled_baseline_cm", "seconds")}))
     return 0

@@ -71,10 +71,18 @@ MIXED = Recipe(synthetic=True)
 LEARNERS: dict[str, Learner] = {
     "mlp": Learner("mlp", "mlp", "the paper's eager learner (MLP 250-100, QAT)"),
     "nns": Learner("nns", "nns", "the paper's lazy learner (k-nearest-neighbour search)"),
-    "mlp-aug": Learner("mlp-aug", "mlp", "MLP trained with mirroring, pelvis-tilt and sensor-mounting "
-                       "augmentation (a standard mlp model file)", AUGMENTED),
-    "mlp-mix": Learner("mlp-mix", "mlp", "MLP trained with the synthetic default data and any --mix "
-                       "databases mixed in (a standard mlp model file)", MIXED),
+    "mlp-aug": Learner(
+        "mlp-aug",
+        "mlp",
+        "MLP trained with mirroring, pelvis-tilt and sensor-mounting augmentation (a standard mlp model file)",
+        AUGMENTED,
+    ),
+    "mlp-mix": Learner(
+        "mlp-mix",
+        "mlp",
+        "MLP trained with the synthetic default data and any --mix databases mixed in (a standard mlp model file)",
+        MIXED,
+    ),
 }
 #: ``best``: the most accurate deployable learner measured on held-out subjects (docs/results/beyond-paper.md):
 #: still the paper's MLP — neither recipe beat it pooled over the CMU or the Bandai-Namco folds.

@@ -42,8 +42,9 @@ class HalfSamples:
         return apply_noise(self.inputs.astype(np.float64), noise, rng)
 
 
-def select_frames(ds: Dataset, exclude_subjects: Iterable[str] = (), subjects: Iterable[str] | None = None,
-                  stride: int = 1) -> np.ndarray:
+def select_frames(
+    ds: Dataset, exclude_subjects: Iterable[str] = (), subjects: Iterable[str] | None = None, stride: int = 1
+) -> np.ndarray:
     """Frame indices of the dataset's trials, without the excluded subjects (names must exist)."""
     if stride < 1:
         raise SparseposeError(f"frame stride must be at least 1, not {stride}")
@@ -57,13 +58,20 @@ def select_frames(ds: Dataset, exclude_subjects: Iterable[str] = (), subjects: I
         mask &= np.isin(fs, sorted(keep))
     idx = np.flatnonzero(mask)[::stride]
     if idx.size == 0:
-        raise SparseposeError("no training frames left after excluding subjects "
-                              f"{', '.join(exclude_subjects) or '(none)'}; subjects are {', '.join(ds.subjects)}")
+        raise SparseposeError(
+            "no training frames left after excluding subjects "
+            f"{', '.join(exclude_subjects) or '(none)'}; subjects are {', '.join(ds.subjects)}"
+        )
     return idx
 
 
-def half_samples(ds: Dataset, layout: HalfLayout, frames: np.ndarray | None = None,
-                 noise: NoiseModel | None = None, rng: np.random.Generator | None = None) -> HalfSamples:
+def half_samples(
+    ds: Dataset,
+    layout: HalfLayout,
+    frames: np.ndarray | None = None,
+    noise: NoiseModel | None = None,
+    rng: np.random.Generator | None = None,
+) -> HalfSamples:
     """Samples of one half at the given frame indices (all trial frames by default)."""
     if frames is None:
         frames = select_frames(ds)
@@ -75,14 +83,14 @@ def half_samples(ds: Dataset, layout: HalfLayout, frames: np.ndarray | None = No
     return samples
 
 
-def samples_from_world(layout: HalfLayout, world: np.ndarray, subject: np.ndarray,
-                       frames: np.ndarray) -> HalfSamples:
+def samples_from_world(layout: HalfLayout, world: np.ndarray, subject: np.ndarray, frames: np.ndarray) -> HalfSamples:
     """Samples of one half from (N, 23, 4) world orientations (e.g. augmented frames, see
     :mod:`.augment`) with their subject and source frame index per row."""
     world = np.asarray(world, dtype=np.float64)
     inputs = world[:, [SEGMENT_INDEX[s] for s in layout.inputs]]
-    return HalfSamples(layout, inputs, output_quaternions(layout, world), np.asarray(subject),
-                       np.asarray(frames, dtype=np.int64))
+    return HalfSamples(
+        layout, inputs, output_quaternions(layout, world), np.asarray(subject), np.asarray(frames, dtype=np.int64)
+    )
 
 
 def validation_split(subject: np.ndarray, seed: int, fraction: float = 0.2) -> tuple[np.ndarray, np.ndarray]:

@@ -65,8 +65,15 @@ def _features(samples: HalfSamples, inputs: np.ndarray, ref: np.ndarray) -> np.n
     return to_reference(input_quaternions(samples.layout, inputs), ref)
 
 
-def _train_mlp_half(samples: HalfSamples, in_ref: np.ndarray, out_ref: np.ndarray, opts: TrainOptions,
-                    recipe: Recipe, n_clean: int, progress: Progress) -> tuple[HalfModel, dict]:
+def _train_mlp_half(
+    samples: HalfSamples,
+    in_ref: np.ndarray,
+    out_ref: np.ndarray,
+    opts: TrainOptions,
+    recipe: Recipe,
+    n_clean: int,
+    progress: Progress,
+) -> tuple[HalfModel, dict]:
     """``n_clean``: the first rows are the recording itself, the rest augmented copies; early stopping
     validates on the recording's rows of the validation subjects only."""
     n = len(samples)
@@ -86,9 +93,17 @@ def _train_mlp_half(samples: HalfSamples, in_ref: np.ndarray, out_ref: np.ndarra
         inputs = augment.perturb_sensors(train_part.noisy_inputs(noise, rng), recipe.mount_deg, rng)
         return _features(train_part, inputs, in_ref).reshape(len(tr), -1)
 
-    cfg = mlp.FitConfig(hidden=tuple(opts.hidden), max_epochs=opts.max_epochs, patience=opts.patience,
-                        qat=opts.qat, qat_epochs=opts.qat_epochs, lr=opts.lr, batch_size=opts.batch_size,
-                        max_seconds=opts.max_seconds, seed=opts.seed)
+    cfg = mlp.FitConfig(
+        hidden=tuple(opts.hidden),
+        max_epochs=opts.max_epochs,
+        patience=opts.patience,
+        qat=opts.qat,
+        qat_epochs=opts.qat_epochs,
+        lr=opts.lr,
+        batch_size=opts.batch_size,
+        max_seconds=opts.max_seconds,
+        seed=opts.seed,
+    )
     result = mlp.fit(x_train if perturbed else x_clean[tr], y[tr], x_clean[va], y[va], cfg, progress)
     info = dict(result.info)
     info["train_samples"], info["val_samples"] = int(len(tr)), int(len(va))
@@ -96,15 +111,23 @@ def _train_mlp_half(samples: HalfSamples, in_ref: np.ndarray, out_ref: np.ndarra
     return HalfModel(samples.layout, in_ref, out_ref, layers=result.layers), info
 
 
-def _train_nns_half(samples: HalfSamples, in_ref: np.ndarray, out_ref: np.ndarray,
-                    opts: TrainOptions, progress: Progress) -> tuple[HalfModel, dict]:
+def _train_nns_half(
+    samples: HalfSamples, in_ref: np.ndarray, out_ref: np.ndarray, opts: TrainOptions, progress: Progress
+) -> tuple[HalfModel, dict]:
     feats = _features(samples, samples.inputs, in_ref).astype(np.float32)
     outs = to_reference(samples.outputs, out_ref).astype(np.float32)
     info: dict = {"database": int(len(feats))}
     if opts.prototypes is not None:
         name = "k-means" if opts.prototype_method == "kmeans" else "farthest points"
-        feats, outs, pinfo = prototypes.select(feats, outs, opts.prototypes, opts.prototype_method,
-                                               opts.prototype_output, opts.seed, progress=progress.counter(name))
+        feats, outs, pinfo = prototypes.select(
+            feats,
+            outs,
+            opts.prototypes,
+            opts.prototype_method,
+            opts.prototype_output,
+            opts.seed,
+            progress=progress.counter(name),
+        )
         info["pruning"] = pinfo
     k = int(opts.k if opts.k is not None else (DEFAULT_K if opts.prototypes is None else DEFAULT_K_PRUNED))
     if k < 1:
@@ -117,8 +140,9 @@ def _train_nns_half(samples: HalfSamples, in_ref: np.ndarray, out_ref: np.ndarra
     return hm, info
 
 
-def expand_frames(world: np.ndarray, subject: np.ndarray, frames: np.ndarray, recipe: Recipe,
-                  seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def expand_frames(
+    world: np.ndarray, subject: np.ndarray, frames: np.ndarray, recipe: Recipe, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The recipe's training set: (N, 23, 4) frames, then their mirror images (``mirror``), then
     ``tilt_copies`` pelvis-tilted copies of all of those; subject and source frame per row follow."""
     rng = np.random.default_rng(seed + 7)
@@ -134,8 +158,9 @@ def expand_frames(world: np.ndarray, subject: np.ndarray, frames: np.ndarray, re
     return np.concatenate(w), np.concatenate(sub), np.concatenate(fr)
 
 
-def _mix(ds: Dataset, recipe: Recipe, mix: Sequence[Dataset], mix_names: Sequence[str] | None,
-         seed: int) -> tuple[np.ndarray, list[dict]]:
+def _mix(
+    ds: Dataset, recipe: Recipe, mix: Sequence[Dataset], mix_names: Sequence[str] | None, seed: int
+) -> tuple[np.ndarray, list[dict]]:
     """The frames mixed in (``mix`` and, with ``recipe.synthetic``, the synthetic default data)."""
     sources = list(mix)
     names = list(mix_names) if mix_names is not None else [f"mix{i}" for i in range(len(sources))]
@@ -143,15 +168,22 @@ def _mix(ds: Dataset, recipe: Recipe, mix: Sequence[Dataset], mix_names: Sequenc
         minutes = mixing.synthetic_minutes_for(recipe.mix_max_frames, float(ds.frame_rate))
         sources.append(mixing.synthetic(minutes, float(ds.frame_rate), seed))
         names.append("synthetic default data")
-    parts = [mixing.mixed_frames([d], [n], float(ds.frame_rate), recipe.mix_max_frames, seed)
-             for d, n in zip(sources, names, strict=True)]
+    parts = [
+        mixing.mixed_frames([d], [n], float(ds.frame_rate), recipe.mix_max_frames, seed)
+        for d, n in zip(sources, names, strict=True)
+    ]
     info = [{"name": n, "frames": int(len(p))} for n, p in zip(names, parts, strict=True)]
     return (np.concatenate(parts) if parts else np.zeros((0, 23, 4))), info
 
 
-def train(ds: Dataset, config: SensorConfiguration, opts: TrainOptions,
-          progress: Progress | Callable[[str], None] | None = None, mix: Sequence[Dataset] = (),
-          mix_names: Sequence[str] | None = None) -> PoseModel:
+def train(
+    ds: Dataset,
+    config: SensorConfiguration,
+    opts: TrainOptions,
+    progress: Progress | Callable[[str], None] | None = None,
+    mix: Sequence[Dataset] = (),
+    mix_names: Sequence[str] | None = None,
+) -> PoseModel:
     """Train both halves; returns a model with its content hash set. ``progress``: a
     :class:`~.progress.Progress` (``sparsepose train`` passes a progress bar), a ``callable(message)``
     or None (no reports). ``mix``: other databases whose frames join the training frames (all of
@@ -167,9 +199,13 @@ def train(ds: Dataset, config: SensorConfiguration, opts: TrainOptions,
     baseline = MeanPose.fit(clean, used)
     extra, mixed_in = _mix(ds, recipe, mix, mix_names, opts.seed)
     outside = np.full(len(extra), -1, dtype=np.int64)  # mixed-in rows: no subject of ds, no frame of ds
-    world, subject, source = expand_frames(np.concatenate([clean, extra]),
-                                           np.concatenate([ds.frame_subject()[frames], outside]),
-                                           np.concatenate([frames, outside]), recipe, opts.seed)
+    world, subject, source = expand_frames(
+        np.concatenate([clean, extra]),
+        np.concatenate([ds.frame_subject()[frames], outside]),
+        np.concatenate([frames, outside]),
+        recipe,
+        opts.seed,
+    )
     del clean, extra
     halves: dict[str, HalfModel] = {}
     half_info: dict[str, dict] = {}

@@ -28,8 +28,9 @@ class DaskExecutor:
         try:
             from distributed import Client, as_completed
         except ImportError as e:  # pragma: no cover - a dependency of the package
-            raise SparseposeError("the dask executor needs the distributed package: "
-                                  "pip install 'dask[distributed]'") from e
+            raise SparseposeError(
+                "the dask executor needs the distributed package: pip install 'dask[distributed]'"
+            ) from e
         self.spec, self.retries = f"dask://{address}", retries
         try:
             self.client = Client(f"tcp://{address}", timeout=f"{CONNECT_TIMEOUT_S}s", set_as_default=False)

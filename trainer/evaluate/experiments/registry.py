@@ -43,14 +43,26 @@ class Option:
 OPTIONS: dict[str, Option] = {
     o.setting: o
     for o in (
-        Option("--split", "subject (leave-one-subject-out, default) or a trial attribute for "
-               "leave-one-group-out: style, activity, name, source", metavar="ATTR"),  # fmt: skip
+        Option(
+            "--split",
+            "subject (leave-one-subject-out, default) or a trial attribute for "
+            "leave-one-group-out: style, activity, name, source",
+            metavar="ATTR",
+        ),  # fmt: skip
         Option("--max-folds", "use only the first N folds", cliargs.positive_int(), "N"),
-        Option("--configs", "comma-separated configurations to compare (default A,B,C,D,E,F; quick A,D)",
-               cliargs.name_list(), "A,B,..."),  # fmt: skip
+        Option(
+            "--configs",
+            "comma-separated configurations to compare (default A,B,C,D,E,F; quick A,D)",
+            cliargs.name_list(),
+            "A,B,...",
+        ),  # fmt: skip
         Option("--trial", "the trial to plot (default: the longest trial of the first subject)", metavar="NAME"),
-        Option("--augment-heading-deg", "heading-noise σ in degrees of the MLP's training augmentation and of "
-               "the test noise (default 5)", cliargs.non_negative(180.0), "X"),  # fmt: skip
+        Option(
+            "--augment-heading-deg",
+            "heading-noise σ in degrees of the MLP's training augmentation and of the test noise (default 5)",
+            cliargs.non_negative(180.0),
+            "X",
+        ),  # fmt: skip
     )
 }
 
@@ -85,8 +97,11 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment("cost", "Computational cost (Table 4)", _FIRST_FOLD),
         Experiment("poses", "True vs estimated poses (Fig. 2)", _FIRST_FOLD),
         Experiment("cv", "Cross-validation of k and the layer sizes (Table 2)", _FIRST_FOLD),
-        Experiment("beyond", "Beyond the paper: smoother, heading-noise augmentation, pelvis inclination",
-                   (*_FOLDS, "augment_heading_deg")),  # fmt: skip
+        Experiment(
+            "beyond",
+            "Beyond the paper: smoother, heading-noise augmentation, pelvis inclination",
+            (*_FOLDS, "augment_heading_deg"),
+        ),  # fmt: skip
     )
 }
 

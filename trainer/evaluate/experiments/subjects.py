@@ -73,6 +73,6 @@ def run(ds: Dataset, s: Settings, out: Path) -> Outcome:
             report.table(
                 ["held out", "learner", *report.ERROR_HEADERS, "mode bin (cm)", "mean-pose position (cm)"], rows
             ),
-        )
+        ),
     ]
     return Outcome(results, sections, made)

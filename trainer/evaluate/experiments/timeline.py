@@ -43,9 +43,9 @@ def run(ds: Dataset, s: Settings, out: Path) -> Outcome:
     base = lab.baseline(fold, cfg)
     for k in s.learners:
         e = lab.errors(fold, k, cfg)
-        series[
-            f"{label(k)}: {e.frame_position_error_cm().mean():.2f} ± {e.frame_position_error_cm().std():.2f} cm"
-        ] = e.frame_position_error_cm()
+        series[f"{label(k)}: {e.frame_position_error_cm().mean():.2f} ± {e.frame_position_error_cm().std():.2f} cm"] = (
+            e.frame_position_error_cm()
+        )
         blocks[k] = report_block(e, base)
     series["mean pose"] = base.frame_position_error_cm()
     made = [
