@@ -24,6 +24,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+
 from sparsepose.host import emulator
 from sparsepose.host.client import DeviceClient
 from sparsepose.host.stream import run_stream
@@ -41,7 +42,6 @@ def tiny_model(folder: Path) -> Path:
 
 def frames(model: Path, n: int) -> np.ndarray:
     from sparsepose.codegen import golden
-
     from sparsepose.core import toy
     from sparsepose.core.modelfile import load_model
 

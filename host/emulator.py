@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sparsepose.codegen import build
-
 from sparsepose.core.errors import SparseposeError
 
 TARGETS = build.boards()  # --target choices; start_device checks that a board is emulated
