@@ -107,7 +107,7 @@ def test_every_field_lands_at_its_offset() -> None:
 
 def _firmware_version() -> str:
     text = (ROOT / "firmware" / "include" / "sp_protocol_device.h").read_text()
-    m = re.search(r'#define SP_FIRMWARE_VERSION "([^"]+)"', text)
+    m = re.search(r'#define SP_FIRMWARE_VERSION\s+"([^"]+)"', text)
     assert m
     return m.group(1)
 

@@ -133,10 +133,10 @@ def test_error_details_agree_with_the_firmware() -> None:
 
     fw = Path(__file__).resolve().parents[1] / "firmware"
     proto = (fw / "src" / "sp_protocol.h").read_text()
-    details = {int(v): name for name, v in re.findall(r"#define SP_DETAIL_STREAM_(\w+) (\d+)", proto)}
+    details = {int(v): name for name, v in re.findall(r"#define SP_DETAIL_STREAM_(\w+)\s+(\d+)", proto)}
     assert sorted(details) == sorted(P.STREAM_START_ERROR_TEXT) == [1, 2, 3]
     dev = (fw / "include" / "sp_protocol_device.h").read_text()
-    assert re.search(r"#define SP_CAN_RAW_INCOMPLETE \((-\d+)\)", dev).group(1) == str(P.RAW_INCOMPLETE)
+    assert re.search(r"#define SP_CAN_RAW_INCOMPLETE\s+\((-\d+)\)", dev).group(1) == str(P.RAW_INCOMPLETE)
     text = P.DeviceError(P.ErrorCode.BAD_INPUT, P.MsgType.STREAM_START, 2).describe()
     assert "flag bits 1-7 and the reserved byte must be 0" in text
     assert "expects a 40-byte payload" in P.DeviceError(P.ErrorCode.BAD_LENGTH, P.MsgType.INFER, 40).describe()

@@ -30,11 +30,11 @@ typedef struct {
     uint32_t write_unit; /* program granularity and alignment (bytes, a power of two) */
 } sp_flash_region_info;
 
-#define SP_FLASH_OK 0
-#define SP_FLASH_E_NONE (-1)  /* no such region / no store on this board */
+#define SP_FLASH_OK      0
+#define SP_FLASH_E_NONE  (-1) /* no such region / no store on this board */
 #define SP_FLASH_E_RANGE (-2) /* outside the store */
-#define SP_FLASH_E_RULE (-3)  /* NOR rule broken: misaligned, or a 0 -> 1 bit without erase */
-#define SP_FLASH_E_IO (-4)    /* the backing store failed (host file) */
+#define SP_FLASH_E_RULE  (-3) /* NOR rule broken: misaligned, or a 0 -> 1 bit without erase */
+#define SP_FLASH_E_IO    (-4) /* the backing store failed (host file) */
 
 /* 0 and *info filled, or SP_FLASH_E_NONE when the board has no such region. */
 int sp_port_flash_region(enum sp_flash_region r, sp_flash_region_info *info);

@@ -56,15 +56,15 @@ typedef union {
 } sp_buf16;
 
 typedef struct sp_workspace {
-    sp_buf16 act[2];                       /* MLP activations (ping-pong), padded to 4 */
-    sp_buf16 feat;                         /* features of one half, padded to 4 */
-    int16_t rel[SP_MAX_INPUTS][4];          /* pelvis-relative inputs of one half */
-    int32_t acc[SP_MAX_OUTPUTS * 4];        /* NNS weighted sums */
-    int32_t acc32[SP_WS_ACT_LEN];           /* MLP accumulators of one layer */
-    int32_t dist[SP_MAX_PROTOS];            /* NNS: eq. 1 distance to every prototype */
-    uint16_t hist[SP_WS_HIST_LEN];          /* NNS: radix-select histogram */
-    uint16_t sel[SP_K_MAX];                 /* NNS: the k selected prototypes */
-    uint16_t w[SP_K_MAX];                   /* NNS: their eq. 3 weights, Q15 */
+    sp_buf16 act[2];                 /* MLP activations (ping-pong), padded to 4 */
+    sp_buf16 feat;                   /* features of one half, padded to 4 */
+    int16_t rel[SP_MAX_INPUTS][4];   /* pelvis-relative inputs of one half */
+    int32_t acc[SP_MAX_OUTPUTS * 4]; /* NNS weighted sums */
+    int32_t acc32[SP_WS_ACT_LEN];    /* MLP accumulators of one layer */
+    int32_t dist[SP_MAX_PROTOS];     /* NNS: eq. 1 distance to every prototype */
+    uint16_t hist[SP_WS_HIST_LEN];   /* NNS: radix-select histogram */
+    uint16_t sel[SP_K_MAX];          /* NNS: the k selected prototypes */
+    uint16_t w[SP_K_MAX];            /* NNS: their eq. 3 weights, Q15 */
 } sp_workspace;
 
 /* Check one input quaternion: SP_OK or an SP_ERR_INPUT_* code. */

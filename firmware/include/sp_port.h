@@ -39,7 +39,7 @@ typedef struct {
     uint16_t can_rx_id; /* ISO-TP identifiers the device receives / sends on */
     uint16_t can_tx_id;
 } sp_port_link;
-#define SP_PORT_RUN (-1)      /* go on */
+#define SP_PORT_RUN      (-1) /* go on */
 #define SP_PORT_LINK_NEW (-2) /* a new client replaced the old one: drop any partial input */
 /* Open the link (link holds the defaults and gets the choice) and announce it. Returns SP_PORT_RUN,
  * or the status the program should exit with. */

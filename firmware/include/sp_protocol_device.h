@@ -15,13 +15,13 @@
 #include "sp_protocol.h"
 #include "sp_slcan.h"
 
-#define SP_FIRMWARE_VERSION "0.1.0"
+#define SP_FIRMWARE_VERSION  "0.1.0"
 #define SP_CAN_DEFAULT_RX_ID 0x6A0u /* host -> device */
 #define SP_CAN_DEFAULT_TX_ID 0x6A8u /* device -> host */
-#define SP_CAN_RAW_IN_BASE 0x100u
-#define SP_CAN_RAW_OUT_BASE 0x120u
+#define SP_CAN_RAW_IN_BASE   0x100u
+#define SP_CAN_RAW_OUT_BASE  0x120u
 #define SP_CAN_RAW_STATUS_ID 0x140u
-#define SP_CAN_RAW_ERROR_ID 0x141u
+#define SP_CAN_RAW_ERROR_ID  0x141u
 /* 0x141's code when a set was incomplete (the last sensor's frame came before the others) */
 #define SP_CAN_RAW_INCOMPLETE (-100)
 
@@ -30,21 +30,31 @@ enum sp_cycle_unit { SP_CYCLES_CPU = 0, SP_CYCLES_US = 1, SP_CYCLES_INSTRUCTIONS
 
 /* Link counters reported by STATS (order = docs/protocol.md 3.8). */
 enum sp_link_counter {
-    SP_CNT_FRAMES_OK, SP_CNT_CRC_ERRORS, SP_CNT_BAD_FRAMES, SP_CNT_BAD_LENGTH, SP_CNT_UNKNOWN_TYPE,
-    SP_CNT_OVERRUNS, SP_CNT_WRONG_VERSION, SP_CNT_BAD_INPUT, SP_CNT_INFERENCES, SP_CNT_RESETS,
-    SP_CNT_ISOTP_ERRORS, SP_CNT_SLCAN_ERRORS, SP_CNT_COUNT
+    SP_CNT_FRAMES_OK,
+    SP_CNT_CRC_ERRORS,
+    SP_CNT_BAD_FRAMES,
+    SP_CNT_BAD_LENGTH,
+    SP_CNT_UNKNOWN_TYPE,
+    SP_CNT_OVERRUNS,
+    SP_CNT_WRONG_VERSION,
+    SP_CNT_BAD_INPUT,
+    SP_CNT_INFERENCES,
+    SP_CNT_RESETS,
+    SP_CNT_ISOTP_ERRORS,
+    SP_CNT_SLCAN_ERRORS,
+    SP_CNT_COUNT
 };
 
 typedef void (*sp_link_write_fn)(void *ctx, const uint8_t *data, size_t n);
 typedef uint32_t (*sp_cycles_fn)(void);
 
 typedef struct {
-    const char *build_target;  /* "host", "mps2-an386" */
-    uint8_t cycle_unit;        /* enum sp_cycle_unit of sp_port_cycles */
-    uint32_t cpu_hz;           /* clock of the cycle counter when cycle_unit == SP_CYCLES_CPU */
-    uint8_t link;              /* enum sp_link_mode */
-    uint16_t can_rx_id;        /* ISO-TP id the device receives on */
-    uint16_t can_tx_id;        /* ISO-TP id the device sends on */
+    const char *build_target; /* "host", "mps2-an386" */
+    uint8_t cycle_unit;       /* enum sp_cycle_unit of sp_port_cycles */
+    uint32_t cpu_hz;          /* clock of the cycle counter when cycle_unit == SP_CYCLES_CPU */
+    uint8_t link;             /* enum sp_link_mode */
+    uint16_t can_rx_id;       /* ISO-TP id the device receives on */
+    uint16_t can_tx_id;       /* ISO-TP id the device sends on */
 } sp_device_config;
 
 typedef struct {
@@ -60,10 +70,10 @@ typedef struct {
 
 typedef struct sp_device {
     sp_device_config cfg;
-    uint8_t active;           /* the link in use: SP_LINK_AUTO until the first valid message */
-    bool auto_dirty;          /* automatic link: a binary line since the last 0x00 / valid line */
-    bool auto_line_binary;    /* automatic link: the current line has a non-printable byte */
-    bool auto_cobs_seen;      /* automatic link in SLCAN use: a 0x00 since the last valid line */
+    uint8_t active;        /* the link in use: SP_LINK_AUTO until the first valid message */
+    bool auto_dirty;       /* automatic link: a binary line since the last 0x00 / valid line */
+    bool auto_line_binary; /* automatic link: the current line has a non-printable byte */
+    bool auto_cobs_seen;   /* automatic link in SLCAN use: a 0x00 since the last valid line */
     sp_link_write_fn write;
     void *write_ctx;
     sp_cycles_fn cycles;

@@ -12,39 +12,39 @@
  * zero-padded to multiples of 4 (out_pad, in_pad). */
 typedef struct {
     uint16_t n_in, n_out, in_pad, out_pad;
-    const int8_t *weight;    /* out_pad * in_pad, interleaved as above */
-    const int32_t *bias;     /* out_pad, accumulator scale */
-    const int32_t *mult;     /* out_pad, requantisation multiplier M in [2^30, 2^31) */
-    const uint8_t *shift;    /* out_pad, requantisation shift n */
-    uint8_t hidden;          /* 1: hardtanh clamp [SP_ACT_MIN, SP_ACT_MAX]; 0: int16 saturation */
-    uint8_t min_shift;       /* smallest shift[] of the layer (>= 33 enables the high-word path) */
+    const int8_t *weight; /* out_pad * in_pad, interleaved as above */
+    const int32_t *bias;  /* out_pad, accumulator scale */
+    const int32_t *mult;  /* out_pad, requantisation multiplier M in [2^30, 2^31) */
+    const uint8_t *shift; /* out_pad, requantisation shift n */
+    uint8_t hidden;       /* 1: hardtanh clamp [SP_ACT_MIN, SP_ACT_MAX]; 0: int16 saturation */
+    uint8_t min_shift;    /* smallest shift[] of the layer (>= 33 enables the high-word path) */
 } sp_dense_layer;
 
 typedef struct {
-    uint8_t n_inputs;                /* sensed segments of this half, pelvis first */
-    const uint8_t *input_sensors;    /* index into the sp_infer sensor array */
-    const uint8_t *input_segments;   /* body segment index */
-    uint8_t n_features;              /* n_inputs - 1 (+1 with the pelvis inclination) */
+    uint8_t n_inputs;              /* sensed segments of this half, pelvis first */
+    const uint8_t *input_sensors;  /* index into the sp_infer sensor array */
+    const uint8_t *input_segments; /* body segment index */
+    uint8_t n_features;            /* n_inputs - 1 (+1 with the pelvis inclination) */
     uint8_t inclination;
     uint8_t n_outputs;
     const uint8_t *output_segments;
-    const int16_t (*input_ref)[4];   /* n_features, Q14 */
-    const int16_t (*output_ref)[4];  /* n_outputs, Q14 */
+    const int16_t (*input_ref)[4];  /* n_features, Q14 */
+    const int16_t (*output_ref)[4]; /* n_outputs, Q14 */
     /* MLP */
     uint8_t n_layers;
     const sp_dense_layer *layers;
     /* NNS */
     uint16_t n_protos;
     uint16_t k;
-    const int16_t *proto_in;         /* n_protos * n_features * 4, Q14 */
-    const int16_t *proto_out;        /* n_protos * n_outputs * 4, Q14 */
+    const int16_t *proto_in;  /* n_protos * n_features * 4, Q14 */
+    const int16_t *proto_out; /* n_protos * n_outputs * 4, Q14 */
 } sp_half_desc;
 
 typedef struct {
-    uint8_t kind;                    /* SP_KIND_MLP / SP_KIND_NNS */
+    uint8_t kind; /* SP_KIND_MLP / SP_KIND_NNS */
     uint8_t n_sensors;
-    const sp_half_desc *halves[2];   /* upper, lower */
-    const uint16_t *angle_table;     /* NNS: 2*arccos table (SP_ANGLE_TABLE_LEN entries), else NULL */
+    const sp_half_desc *halves[2]; /* upper, lower */
+    const uint16_t *angle_table;   /* NNS: 2*arccos table (SP_ANGLE_TABLE_LEN entries), else NULL */
 } sp_model_desc;
 
 const sp_model_desc *sp_model_desc_get(void);

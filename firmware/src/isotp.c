@@ -3,16 +3,16 @@
 
 #include <string.h>
 
-#define PCI_SF 0x0u
-#define PCI_FF 0x1u
-#define PCI_CF 0x2u
-#define PCI_FC 0x3u
-#define FC_CTS 0x0u
-#define FC_WAIT 0x1u
+#define PCI_SF      0x0u
+#define PCI_FF      0x1u
+#define PCI_CF      0x2u
+#define PCI_FC      0x3u
+#define FC_CTS      0x0u
+#define FC_WAIT     0x1u
 #define FC_OVERFLOW 0x2u
-#define TX_IDLE 0u
-#define TX_WAIT_FC 1u
-#define TX_SENDING 2u
+#define TX_IDLE     0u
+#define TX_WAIT_FC  1u
+#define TX_SENDING  2u
 
 static bool time_reached(uint32_t now, uint32_t when) { return (int32_t)(now - when) >= 0; }
 
@@ -145,12 +145,8 @@ int sp_isotp_on_frame(sp_isotp *tp, const sp_can_frame *f, uint32_t now)
         }
         return SP_ISOTP_NONE;
     }
-    case PCI_FC:
-        handle_fc(tp, f, now);
-        return SP_ISOTP_NONE;
-    default:
-        tp->errors++;
-        return SP_ISOTP_ERROR;
+    case PCI_FC: handle_fc(tp, f, now); return SP_ISOTP_NONE;
+    default: tp->errors++; return SP_ISOTP_ERROR;
     }
 }
 

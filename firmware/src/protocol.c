@@ -28,8 +28,7 @@ int sp_frame_parse(const uint8_t *raw, size_t n, sp_frame *out)
     return SP_PERR_NONE;
 }
 
-size_t sp_frame_build(uint8_t *out, size_t cap, uint8_t type, uint16_t seq, const uint8_t *payload,
-                      size_t len)
+size_t sp_frame_build(uint8_t *out, size_t cap, uint8_t type, uint16_t seq, const uint8_t *payload, size_t len)
 {
     size_t total = SP_PROTO_HEADER_SIZE + len + SP_PROTO_CRC_SIZE;
     if (len > SP_PROTO_MAX_PAYLOAD || total > cap || (len > 0 && payload == NULL)) {

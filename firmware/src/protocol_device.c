@@ -7,7 +7,7 @@
 #include "sp_crc16.h"
 
 #define VIA_SERIAL 0
-#define VIA_CAN 1
+#define VIA_CAN    1
 
 /* ---------------------------------------------------------------------------------- output */
 
@@ -268,9 +268,7 @@ static void dispatch(sp_device *dev, int via, const sp_frame *f)
         return;
     }
     switch (f->type) {
-    case SP_MSG_HELLO:
-        send_message(dev, via, SP_MSG_INFO, f->seq, build_info(dev));
-        return;
+    case SP_MSG_HELLO: send_message(dev, via, SP_MSG_INFO, f->seq, build_info(dev)); return;
     case SP_MSG_PING:
         if (f->length > 0) {
             memmove(dev->payload, f->payload, f->length);
@@ -306,9 +304,7 @@ static void dispatch(sp_device *dev, int via, const sp_frame *f)
         send_message(dev, via, SP_MSG_STREAM_STARTED, f->seq, 4);
         return;
     }
-    case SP_MSG_STREAM_FRAME:
-        on_stream_frame(dev, via, f, ns);
-        return;
+    case SP_MSG_STREAM_FRAME: on_stream_frame(dev, via, f, ns); return;
     case SP_MSG_CALIBRATE: {
         size_t len = 0;
         int16_t detail = 0;
@@ -328,8 +324,8 @@ static void dispatch(sp_device *dev, int via, const sp_frame *f)
             return;
         }
         st->running = false;
-        const uint32_t v[6] = {st->received, st->answered, st->dropped, st->out_of_order, st->bad_input,
-                               st->last_index};
+        const uint32_t v[6] = {st->received,     st->answered,  st->dropped,
+                               st->out_of_order, st->bad_input, st->last_index};
         for (int i = 0; i < 6; i++) {
             sp_put_u32(dev->payload + 4 * i, v[i]);
         }

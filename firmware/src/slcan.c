@@ -169,16 +169,14 @@ static unsigned run_line(sp_slcan *s, sp_can_frame *frame, char *reply, size_t *
         }
         return SP_SLCAN_REPLY | SP_SLCAN_VALID;
     }
-    default:
-        break;
+    default: break;
     }
     s->errors++;
     *rl = put(reply, "\a");
     return SP_SLCAN_REPLY | SP_SLCAN_ERROR;
 }
 
-unsigned sp_slcan_byte(sp_slcan *s, uint8_t b, sp_can_frame *frame, char reply[SP_SLCAN_REPLY_MAX],
-                       size_t *reply_len)
+unsigned sp_slcan_byte(sp_slcan *s, uint8_t b, sp_can_frame *frame, char reply[SP_SLCAN_REPLY_MAX], size_t *reply_len)
 {
     *reply_len = 0;
     if (b == '\n') {

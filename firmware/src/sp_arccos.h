@@ -22,7 +22,8 @@
 #error "sp_arccos.h assumes SP_ANGLE_DIRECT == 2^SP_ANGLE_SEG_BITS"
 #endif
 
-static inline int32_t sp_angle_q13_fast(uint32_t abs_dot_q28, const uint16_t *table) {
+static inline int32_t sp_angle_q13_fast(uint32_t abs_dot_q28, const uint16_t *table)
+{
     const uint32_t one = (uint32_t)SP_PRODUCT_ONE;
     const uint32_t t = abs_dot_q28 >= one ? 0u : one - abs_dot_q28;
     if (t < (uint32_t)SP_ANGLE_DIRECT) return table[t];

@@ -14,19 +14,19 @@
 #define SP_CALIB_MAX_WINDOW 32768u /* frames: the int32 sums stay below 2^31 */
 
 /* sp_calib_add results (>= 0) and refusals (< 0, with *detail) */
-#define SP_CALIB_MORE 0       /* the window needs more frames */
-#define SP_CALIB_DONE 1       /* calibrated (and stored, when the board has a store) */
-#define SP_CALIB_E_MISSING (-1)   /* a sensor is missing (NaN-like reading); detail = its index */
-#define SP_CALIB_E_INPUT (-2)     /* a reading failed the input checks; detail = the sp_infer code */
+#define SP_CALIB_MORE        0    /* the window needs more frames */
+#define SP_CALIB_DONE        1    /* calibrated (and stored, when the board has a store) */
+#define SP_CALIB_E_MISSING   (-1) /* a sensor is missing (NaN-like reading); detail = its index */
+#define SP_CALIB_E_INPUT     (-2) /* a reading failed the input checks; detail = the sp_infer code */
 #define SP_CALIB_E_NOT_STILL (-3) /* the window moved; detail = its largest sin(theta/2), Q14 */
-#define SP_CALIB_E_STORE (-4)     /* the store failed; detail = the sp_flash code */
-#define SP_CALIB_E_IDLE (-5)      /* no window is open */
+#define SP_CALIB_E_STORE     (-4) /* the store failed; detail = the sp_flash code */
+#define SP_CALIB_E_IDLE      (-5) /* no window is open */
 
 typedef struct {
-    bool calibrated;   /* mounts are valid and applied to every input */
-    bool persistent;   /* the mounts in use are the stored record */
-    bool collecting;   /* a window is open */
-    bool raw_can;      /* the open window takes raw-CAN sets */
+    bool calibrated; /* mounts are valid and applied to every input */
+    bool persistent; /* the mounts in use are the stored record */
+    bool collecting; /* a window is open */
+    bool raw_can;    /* the open window takes raw-CAN sets */
     uint8_t n_sensors;
     uint16_t want, got;         /* frames of the open window */
     uint16_t max_motion_q14;    /* its stillness limit */

@@ -10,16 +10,17 @@
 #include "sp_calib_device.h"
 
 enum sp_calib_op { SP_CALIB_OP_QUERY = 0, SP_CALIB_OP_BEGIN = 1, SP_CALIB_OP_SAMPLES = 2, SP_CALIB_OP_CLEAR = 3 };
-#define SP_CALIB_FLAG_RAW_CAN 1u   /* BEGIN: the window's frames are the raw-CAN stream's sets */
+#define SP_CALIB_FLAG_RAW_CAN   1u /* BEGIN: the window's frames are the raw-CAN stream's sets */
 #define SP_CALIB_FLAG_REFERENCE 2u /* BEGIN: n_sensors N-pose segment orientations follow */
-#define SP_CALIB_BEGIN_SIZE 8u
+#define SP_CALIB_BEGIN_SIZE     8u
 #define SP_CALIB_SAMPLES_HEADER 4u
-#define SP_CALIB_SMALL_SIZE 4u     /* QUERY, CLEAR */
-#define SP_CALIB_REPLY_HEADER 16u  /* CALIBRATED: header, then n_sensors mounts */
+#define SP_CALIB_SMALL_SIZE     4u  /* QUERY, CLEAR */
+#define SP_CALIB_REPLY_HEADER   16u /* CALIBRATED: header, then n_sensors mounts */
 /* BAD_INPUT details of CALIBRATE (checked in this order) */
-#define SP_DETAIL_CALIB_OP 101       /* unknown op */
+#define SP_DETAIL_CALIB_OP       101 /* unknown op */
 #define SP_DETAIL_CALIB_RESERVED 102 /* unknown flag bits or a reserved byte not 0 */
-#define SP_DETAIL_CALIB_FRAMES 103   /* BEGIN frames 0 or above SP_CALIB_MAX_WINDOW; SAMPLES count 0 or
+#define SP_DETAIL_CALIB_FRAMES \
+    103                              /* BEGIN frames 0 or above SP_CALIB_MAX_WINDOW; SAMPLES count 0 or
                                         more than the window still needs */
 #define SP_DETAIL_CALIB_RAW_LINK 104 /* BEGIN raw-CAN window without a running raw-CAN stream */
 

@@ -7,10 +7,18 @@
 #include "sp_flash.h"
 
 #define RECORD_MAX (SP_CALSTORE_HEADER + 8u * SP_PROTO_MAX_SENSORS + 2u)
-#define BUF_MAX (RECORD_MAX + 2u * SP_CALSTORE_MAX_UNIT)
+#define BUF_MAX    (RECORD_MAX + 2u * SP_CALSTORE_MAX_UNIT)
 
-static void put_u16(uint8_t *p, uint16_t v) { p[0] = (uint8_t)v; p[1] = (uint8_t)(v >> 8); }
-static void put_u32(uint8_t *p, uint32_t v) { put_u16(p, (uint16_t)v); put_u16(p + 2, (uint16_t)(v >> 16)); }
+static void put_u16(uint8_t *p, uint16_t v)
+{
+    p[0] = (uint8_t)v;
+    p[1] = (uint8_t)(v >> 8);
+}
+static void put_u32(uint8_t *p, uint32_t v)
+{
+    put_u16(p, (uint16_t)v);
+    put_u16(p + 2, (uint16_t)(v >> 16));
+}
 static uint16_t get_u16(const uint8_t *p) { return (uint16_t)(p[0] | (p[1] << 8)); }
 static uint32_t get_u32(const uint8_t *p) { return (uint32_t)get_u16(p) | ((uint32_t)get_u16(p + 2) << 16); }
 

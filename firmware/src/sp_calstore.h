@@ -18,10 +18,10 @@
 
 #include "sp_protocol.h" /* SP_PROTO_MAX_SENSORS */
 
-#define SP_CALSTORE_MAGIC 0x4C435053u /* "SPCL" */
-#define SP_CALSTORE_FORMAT 1u
-#define SP_CALSTORE_MAX_UNIT 16u /* largest write_unit the store supports */
-#define SP_CALSTORE_HEADER 16u
+#define SP_CALSTORE_MAGIC     0x4C435053u /* "SPCL" */
+#define SP_CALSTORE_FORMAT    1u
+#define SP_CALSTORE_MAX_UNIT  16u /* largest write_unit the store supports */
+#define SP_CALSTORE_HEADER    16u
 #define SP_CALSTORE_E_NOSTORE (-20) /* the board has no CALIBRATION region (or one too small) */
 
 typedef struct {

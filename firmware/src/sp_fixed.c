@@ -1,7 +1,8 @@
 /* Fixed-point quaternion maths; see sp_fixed.h and codegen/golden.py (the reference). */
 #include "sp_fixed.h"
 
-int16_t sp_sat16(int64_t v) {
+int16_t sp_sat16(int64_t v)
+{
     if (v > INT16_MAX) return INT16_MAX;
     if (v < INT16_MIN) return INT16_MIN;
     return (int16_t)v;
@@ -9,7 +10,8 @@ int16_t sp_sat16(int64_t v) {
 
 static int16_t round_q28(int64_t s) { return sp_sat16((s + SP_Q_ROUND) >> SP_Q_FRAC_BITS); }
 
-void sp_qmul(const int16_t a[4], const int16_t b[4], int16_t out[4]) {
+void sp_qmul(const int16_t a[4], const int16_t b[4], int16_t out[4])
+{
     const int64_t aw = a[0], ax = a[1], ay = a[2], az = a[3];
     const int64_t bw = b[0], bx = b[1], by = b[2], bz = b[3];
     const int64_t w = aw * bw - ax * bx - ay * by - az * bz;
@@ -22,7 +24,8 @@ void sp_qmul(const int16_t a[4], const int16_t b[4], int16_t out[4]) {
     out[3] = round_q28(z);
 }
 
-void sp_qmul_bounded(const int16_t a[4], const int16_t b[4], int16_t out[4]) {
+void sp_qmul_bounded(const int16_t a[4], const int16_t b[4], int16_t out[4])
+{
     /* |a|, |b| components <= 17408 (1.0625): each sum <= 4 * 17408^2 < 2^31 - 2^13 */
     const int32_t aw = a[0], ax = a[1], ay = a[2], az = a[3];
     const int32_t bw = b[0], bx = b[1], by = b[2], bz = b[3];
@@ -36,12 +39,14 @@ void sp_qmul_bounded(const int16_t a[4], const int16_t b[4], int16_t out[4]) {
     out[3] = sp_sat16((z + SP_Q_ROUND) >> SP_Q_FRAC_BITS);
 }
 
-void sp_qmul_conj_bounded(const int16_t a[4], const int16_t b[4], int16_t out[4]) {
+void sp_qmul_conj_bounded(const int16_t a[4], const int16_t b[4], int16_t out[4])
+{
     const int16_t c[4] = {a[0], (int16_t)-a[1], (int16_t)-a[2], (int16_t)-a[3]};
     sp_qmul_bounded(c, b, out);
 }
 
-void sp_qmul_conj(const int16_t a[4], const int16_t b[4], int16_t out[4]) {
+void sp_qmul_conj(const int16_t a[4], const int16_t b[4], int16_t out[4])
+{
     int16_t c[4];
     c[0] = a[0];
     c[1] = sp_sat16(-(int32_t)a[1]);
@@ -50,13 +55,15 @@ void sp_qmul_conj(const int16_t a[4], const int16_t b[4], int16_t out[4]) {
     sp_qmul(c, b, out);
 }
 
-void sp_canonical(int16_t q[4]) {
+void sp_canonical(int16_t q[4])
+{
     if (q[0] < 0) {
         for (int i = 0; i < 4; i++) q[i] = sp_sat16(-(int32_t)q[i]);
     }
 }
 
-uint32_t sp_isqrt32(uint32_t n) {
+uint32_t sp_isqrt32(uint32_t n)
+{
     /* Newton's method from above: x0 = 2^ceil(bits/2) >= sqrt(n); x_{k+1} = (x_k + n / x_k) / 2
      * decreases until it reaches floor(sqrt(n)) exactly (a few hardware divisions) */
     if (n < 2) return n;
@@ -69,7 +76,8 @@ uint32_t sp_isqrt32(uint32_t n) {
     }
 }
 
-uint32_t sp_isqrt64(uint64_t n) {
+uint32_t sp_isqrt64(uint64_t n)
+{
     if (n <= UINT32_MAX) return sp_isqrt32((uint32_t)n);
     uint64_t r = 0, bit = (uint64_t)1 << 62;
     while (bit > n) bit >>= 2;
@@ -85,11 +93,13 @@ uint32_t sp_isqrt64(uint64_t n) {
     return (uint32_t)r;
 }
 
-static int32_t div_round_away(int32_t a, int32_t b) { /* b > 0 */
+static int32_t div_round_away(int32_t a, int32_t b)
+{ /* b > 0 */
     return a >= 0 ? (a + b / 2) / b : -((-a + b / 2) / b);
 }
 
-void sp_normalize(const int16_t y[4], int16_t out[4]) {
+void sp_normalize(const int16_t y[4], int16_t out[4])
+{
     uint32_t n2 = 0;
     for (int i = 0; i < 4; i++) n2 += (uint32_t)((int32_t)y[i] * (int32_t)y[i]); /* < 2^32 */
     const uint32_t r = sp_isqrt32(n2);
@@ -101,7 +111,8 @@ void sp_normalize(const int16_t y[4], int16_t out[4]) {
     for (int i = 0; i < 4; i++) out[i] = sp_sat16(div_round_away((int32_t)y[i] * SP_Q_ONE, (int32_t)r));
 }
 
-void sp_inclination(const int16_t p[4], int16_t out[4]) {
+void sp_inclination(const int16_t p[4], int16_t out[4])
+{
     const int64_t w = p[0], x = p[1], y = p[2], z = p[3];
     int64_t fx = (int64_t)SP_PRODUCT_ONE - 2 * (y * y + z * z); /* exact Q28 */
     int64_t fy = 2 * (x * y + w * z);
@@ -130,7 +141,8 @@ void sp_inclination(const int16_t p[4], int16_t out[4]) {
     sp_qmul_bounded(qz, p, out); /* |qz| <= 1, |p| <= 1.01 (validated input) */
 }
 
-int32_t sp_angle_q13(uint32_t abs_dot_q28, const uint16_t *table) {
+int32_t sp_angle_q13(uint32_t abs_dot_q28, const uint16_t *table)
+{
     const uint32_t one = (uint32_t)SP_PRODUCT_ONE;
     const uint32_t t = abs_dot_q28 >= one ? 0u : one - abs_dot_q28;
     if (t < (uint32_t)SP_ANGLE_DIRECT) return table[t];

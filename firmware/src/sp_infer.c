@@ -11,7 +11,8 @@
 typedef char sp_hist_size_check[(SP_WS_HIST_LEN == SP_NNS_HIST_BINS) ? 1 : -1];
 #endif
 
-int sp_check_quaternion(const int16_t q[4]) {
+int sp_check_quaternion(const int16_t q[4])
+{
     int zero = 1;
     for (int i = 0; i < 4; i++) {
         if (q[i] == SP_INPUT_SENTINEL) return SP_ERR_INPUT_NAN_LIKE;
@@ -30,7 +31,8 @@ int sp_check_quaternion(const int16_t q[4]) {
 }
 
 static void run_half(const sp_model_desc *m, const sp_half_desc *h, const int16_t sensors[][4],
-                     int16_t pose[SP_NUM_SEGMENTS][4], sp_workspace *ws) {
+                     int16_t pose[SP_NUM_SEGMENTS][4], sp_workspace *ws)
+{
     const int16_t *pelvis = sensors[h->input_sensors[0]];
     int16_t *feat = ws->feat.v;
     int nf = 0;
@@ -81,7 +83,8 @@ static void run_half(const sp_model_desc *m, const sp_half_desc *h, const int16_
     }
 }
 
-int sp_infer(const int16_t sensors_q14[][4], int16_t pose_q14[SP_NUM_SEGMENTS][4], sp_workspace *ws) {
+int sp_infer(const int16_t sensors_q14[][4], int16_t pose_q14[SP_NUM_SEGMENTS][4], sp_workspace *ws)
+{
     if (sensors_q14 == NULL || pose_q14 == NULL || ws == NULL) return SP_ERR_NULL;
     const sp_model_desc *m = sp_model_desc_get();
     for (int s = 0; s < m->n_sensors; s++) {
@@ -95,7 +98,8 @@ int sp_infer(const int16_t sensors_q14[][4], int16_t pose_q14[SP_NUM_SEGMENTS][4
     return SP_OK;
 }
 
-int sp_infer_half(int half, const int16_t sensors_q14[][4], int16_t pose_q14[SP_NUM_SEGMENTS][4], sp_workspace *ws) {
+int sp_infer_half(int half, const int16_t sensors_q14[][4], int16_t pose_q14[SP_NUM_SEGMENTS][4], sp_workspace *ws)
+{
     if (sensors_q14 == NULL || pose_q14 == NULL || ws == NULL || half < 0 || half > 1) return SP_ERR_NULL;
     const sp_model_desc *m = sp_model_desc_get();
     run_half(m, m->halves[half], sensors_q14, pose_q14, ws);

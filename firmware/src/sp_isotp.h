@@ -10,7 +10,7 @@
 #include "sp_protocol.h"
 
 #define SP_ISOTP_MAX_MESSAGE SP_PROTO_MAX_RAW /* 520: larger first frames get FC overflow */
-#define SP_ISOTP_TIMEOUT_MS 1000u          /* N_Cr (receive) and N_Bs (wait for flow control) */
+#define SP_ISOTP_TIMEOUT_MS  1000u            /* N_Cr (receive) and N_Bs (wait for flow control) */
 
 typedef struct {
     uint16_t id;

@@ -34,7 +34,7 @@ int sp_nns_select(const int16_t *x, uint8_t n_features, const int16_t *protos, u
 void sp_nns_weights(const int32_t *dist, const uint16_t *sel, uint16_t k, int32_t dmax, uint16_t *w);
 /* Eq. 2: weighted sum of the selected outputs, each sign-aligned to the nearest's, rounded to Q14
  * (unnormalised). acc: n_outputs * 4 scratch; y: n_outputs * 4. */
-void sp_nns_blend(const int16_t *proto_out, uint8_t n_outputs, const uint16_t *sel, const uint16_t *w,
-                  uint16_t k, uint16_t nearest, int32_t *acc, int16_t *y);
+void sp_nns_blend(const int16_t *proto_out, uint8_t n_outputs, const uint16_t *sel, const uint16_t *w, uint16_t k,
+                  uint16_t nearest, int32_t *acc, int16_t *y);
 
 #endif /* SP_KERNELS_H */

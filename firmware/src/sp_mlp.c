@@ -5,7 +5,8 @@
 
 #include <string.h>
 
-static inline int16_t requant(int32_t acc, int32_t mult, uint8_t shift, uint8_t hidden) {
+static inline int16_t requant(int32_t acc, int32_t mult, uint8_t shift, uint8_t hidden)
+{
     const int64_t p = (int64_t)acc * (int64_t)mult;
     int32_t y;
     if (shift >= 33) {
@@ -26,12 +27,14 @@ static inline int16_t requant(int32_t acc, int32_t mult, uint8_t shift, uint8_t 
     return (int16_t)y;
 }
 
-int16_t sp_requant(int32_t acc, int32_t mult, uint8_t shift, uint8_t hidden) {
+int16_t sp_requant(int32_t acc, int32_t mult, uint8_t shift, uint8_t hidden)
+{
     return requant(acc, mult, shift, hidden);
 }
 #define sp_requant requant
 
-static void requant_all(const sp_dense_layer *L, const int32_t *acc, int16_t *y) {
+static void requant_all(const sp_dense_layer *L, const int32_t *acc, int16_t *y)
+{
     const int32_t *mult = L->mult;
     const uint8_t *shift = L->shift;
     const int n = L->out_pad;
@@ -58,7 +61,8 @@ static void requant_all(const sp_dense_layer *L, const int32_t *acc, int16_t *y)
     }
 }
 
-void sp_dense_portable(const sp_dense_layer *L, const int16_t *x, int16_t *y, int32_t *acc) {
+void sp_dense_portable(const sp_dense_layer *L, const int16_t *x, int16_t *y, int32_t *acc)
+{
     const int n_chunks = L->in_pad / 4;
     const int8_t *w = L->weight;
     for (int g = 0; g < L->out_pad / 4; g++) {
@@ -79,8 +83,8 @@ void sp_dense_portable(const sp_dense_layer *L, const int16_t *x, int16_t *y, in
 #if SP_HAVE_SIMD
 #if defined(SP_USE_ASM)
 /* firmware/src/sp_mac4_armv7em.S: the same loop in assembly (gcc spills the intrinsic version) */
-void sp_mac_layer_armv7em(const int16_t *x, const int8_t *w, uint32_t n_chunks, uint32_t n_groups,
-                          const int32_t *bias, int32_t *acc);
+void sp_mac_layer_armv7em(const int16_t *x, const int8_t *w, uint32_t n_chunks, uint32_t n_groups, const int32_t *bias,
+                          int32_t *acc);
 /* The arguments of the fused kernel, read by offset in the assembly (0, 4, ..., 28). */
 typedef struct {
     const int8_t *w;
@@ -101,7 +105,8 @@ void sp_dense_fused_armv7em(const int16_t *x, const sp_fused_args *a);
 /* 4 output rows per pass with ACLE intrinsics: each pair of input words is loaded once for the 4
  * rows; per 4 inputs and row one weight word, SXTB16, SXTB16 ROR 8 and two SMLAD. */
 static void sp_mac_layer_acle(const int16_t *x, const int8_t *w, uint32_t n_chunks, uint32_t n_groups,
-                              const int32_t *bias, int32_t *acc) {
+                              const int32_t *bias, int32_t *acc)
+{
     for (uint32_t g = 0; g < n_groups; g++) {
         int32_t a0 = bias[4 * g], a1 = bias[4 * g + 1], a2 = bias[4 * g + 2], a3 = bias[4 * g + 3];
         const int16_t *xp = x;
@@ -127,11 +132,12 @@ static void sp_mac_layer_acle(const int16_t *x, const int8_t *w, uint32_t n_chun
 }
 #endif
 
-void sp_dense_simd(const sp_dense_layer *L, const int16_t *x, int16_t *y, int32_t *acc) {
+void sp_dense_simd(const sp_dense_layer *L, const int16_t *x, int16_t *y, int32_t *acc)
+{
 #if defined(SP_USE_ASM)
     if (L->min_shift >= 33) {
-        const sp_fused_args a = {L->weight, L->bias, L->mult, L->shift, y,
-                                 L->in_pad / 4u, L->out_pad / 4u, L->hidden ? 1u : 0u};
+        const sp_fused_args a = {L->weight, L->bias,        L->mult,         L->shift,
+                                 y,         L->in_pad / 4u, L->out_pad / 4u, L->hidden ? 1u : 0u};
         sp_dense_fused_armv7em(x, &a);
         (void)acc;
         return;
@@ -144,7 +150,8 @@ void sp_dense_simd(const sp_dense_layer *L, const int16_t *x, int16_t *y, int32_
 }
 #endif
 
-void sp_dense(const sp_dense_layer *layer, const int16_t *x, int16_t *y, int32_t *acc) {
+void sp_dense(const sp_dense_layer *layer, const int16_t *x, int16_t *y, int32_t *acc)
+{
 #if SP_HAVE_SIMD && !defined(SP_EMULATE_SIMD)
     sp_dense_simd(layer, x, y, acc);
 #else
@@ -152,7 +159,8 @@ void sp_dense(const sp_dense_layer *layer, const int16_t *x, int16_t *y, int32_t
 #endif
 }
 
-int sp_dense_is_simd(void) {
+int sp_dense_is_simd(void)
+{
 #if SP_HAVE_SIMD && !defined(SP_EMULATE_SIMD)
     return 1;
 #else

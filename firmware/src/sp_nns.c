@@ -3,7 +3,8 @@
 #include "sp_fixed.h"
 #include "sp_kernels.h"
 
-static inline int32_t dot_q28(const int16_t *a, const int16_t *b) {
+static inline int32_t dot_q28(const int16_t *a, const int16_t *b)
+{
 #if SP_HAVE_SIMD && !defined(SP_EMULATE_SIMD)
     return SP_SMLAD(sp_ld32(a), sp_ld32(b), SP_SMUAD(sp_ld32(a + 2), sp_ld32(b + 2)));
 #else
@@ -13,7 +14,8 @@ static inline int32_t dot_q28(const int16_t *a, const int16_t *b) {
 
 /* smallest value v such that at least `need` entries (of those passing the filter) are <= v:
  * found with one histogram of SP_NNS_HIST_BINS bins; *below gets the count strictly below v's bin */
-static uint32_t hist_find(const uint16_t *hist, uint32_t need, uint32_t *below) {
+static uint32_t hist_find(const uint16_t *hist, uint32_t need, uint32_t *below)
+{
     uint32_t cum = 0, b = 0;
     for (; b < SP_NNS_HIST_BINS - 1; b++) {
         if (cum + hist[b] >= need) break;
@@ -36,7 +38,8 @@ void sp_nns_dist_armv7em(const int16_t *x, uint32_t n_features, const int16_t *p
 
 int sp_nns_select(const int16_t *x, uint8_t n_features, const int16_t *protos, uint16_t n_protos, uint16_t k,
                   const uint16_t *angle_table, int32_t *dist, uint16_t *hist, uint16_t *sel, int32_t *dmax,
-                  uint16_t *nearest) {
+                  uint16_t *nearest)
+{
     const uint32_t stride = 4u * n_features;
     const int select = k < n_protos;
     int32_t best = INT32_MAX, worst = 0;
@@ -103,7 +106,8 @@ int sp_nns_select(const int16_t *x, uint8_t n_features, const int16_t *protos, u
     return n;
 }
 
-void sp_nns_weights(const int32_t *dist, const uint16_t *sel, uint16_t k, int32_t dmax, uint16_t *w) {
+void sp_nns_weights(const int32_t *dist, const uint16_t *sel, uint16_t k, int32_t dmax, uint16_t *w)
+{
     uint64_t total = 0;
     for (int l = 0; l < k; l++) total += (uint64_t)(dmax - dist[sel[l]]);
     if (total == 0) {
@@ -131,7 +135,8 @@ void sp_nns_weights(const int32_t *dist, const uint16_t *sel, uint16_t k, int32_
 void sp_nns_blend_one_armv7em(const int16_t *p, const int16_t *first, uint32_t n_outputs, int32_t wl, int32_t *acc);
 #endif
 
-static void blend_one(const int16_t *p, const int16_t *first, uint32_t n_outputs, int32_t wl, int32_t *acc) {
+static void blend_one(const int16_t *p, const int16_t *first, uint32_t n_outputs, int32_t wl, int32_t *acc)
+{
 #if defined(SP_USE_ASM) && SP_HAVE_SIMD
     if (wl <= INT16_MAX && n_outputs > 0) {
         sp_nns_blend_one_armv7em(p, first, n_outputs, wl, acc);
@@ -166,8 +171,9 @@ static void blend_one(const int16_t *p, const int16_t *first, uint32_t n_outputs
     }
 }
 
-void sp_nns_blend(const int16_t *proto_out, uint8_t n_outputs, const uint16_t *sel, const uint16_t *w,
-                  uint16_t k, uint16_t nearest, int32_t *acc, int16_t *y) {
+void sp_nns_blend(const int16_t *proto_out, uint8_t n_outputs, const uint16_t *sel, const uint16_t *w, uint16_t k,
+                  uint16_t nearest, int32_t *acc, int16_t *y)
+{
     const uint32_t stride = 4u * n_outputs;
     for (uint32_t i = 0; i < stride; i++) acc[i] = 0;
     const int16_t *first = proto_out + nearest * stride;
@@ -176,5 +182,6 @@ void sp_nns_blend(const int16_t *proto_out, uint8_t n_outputs, const uint16_t *s
         if (wl == 0) continue; /* adds nothing (the farthest selected always has weight 0) */
         blend_one(proto_out + sel[l] * stride, first, n_outputs, wl, acc);
     }
-    for (uint32_t i = 0; i < stride; i++) y[i] = sp_sat16(((int64_t)acc[i] + SP_NNS_WEIGHT_ROUND) >> SP_NNS_WEIGHT_BITS);
+    for (uint32_t i = 0; i < stride; i++)
+        y[i] = sp_sat16(((int64_t)acc[i] + SP_NNS_WEIGHT_ROUND) >> SP_NNS_WEIGHT_BITS);
 }

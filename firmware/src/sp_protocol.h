@@ -9,15 +9,15 @@
 
 #include "sp_cobs.h"
 
-#define SP_PROTO_VERSION 1u
-#define SP_PROTO_HEADER_SIZE 6u
-#define SP_PROTO_CRC_SIZE 2u
-#define SP_PROTO_MAX_PAYLOAD 512u
-#define SP_PROTO_MAX_RAW (SP_PROTO_HEADER_SIZE + SP_PROTO_MAX_PAYLOAD + SP_PROTO_CRC_SIZE) /* 520 */
-#define SP_PROTO_MAX_ENCODED (SP_PROTO_MAX_RAW + (SP_PROTO_MAX_RAW + 253u) / 254u) /* 523 */
+#define SP_PROTO_VERSION         1u
+#define SP_PROTO_HEADER_SIZE     6u
+#define SP_PROTO_CRC_SIZE        2u
+#define SP_PROTO_MAX_PAYLOAD     512u
+#define SP_PROTO_MAX_RAW         (SP_PROTO_HEADER_SIZE + SP_PROTO_MAX_PAYLOAD + SP_PROTO_CRC_SIZE) /* 520 */
+#define SP_PROTO_MAX_ENCODED     (SP_PROTO_MAX_RAW + (SP_PROTO_MAX_RAW + 253u) / 254u)             /* 523 */
 #define SP_PROTO_SEQ_UNSOLICITED 0xFFFFu
-#define SP_PROTO_MAX_SENSORS 23u
-#define SP_PROTO_POSE_SEGMENTS 23u
+#define SP_PROTO_MAX_SENSORS     23u
+#define SP_PROTO_POSE_SEGMENTS   23u
 
 enum sp_msg_type {
     SP_MSG_HELLO = 0x01,
@@ -60,16 +60,16 @@ enum sp_proto_error {
 };
 
 /* ERROR details that are neither a size nor an sp_infer code (docs/protocol.md 3.9). */
-#define SP_DETAIL_STREAM_RATE 1     /* STREAM_START rate_hz 0 or > 1000 */
-#define SP_DETAIL_STREAM_FLAGS 2    /* STREAM_START flag bits 1-7 or the reserved byte not 0 */
+#define SP_DETAIL_STREAM_RATE     1 /* STREAM_START rate_hz 0 or > 1000 */
+#define SP_DETAIL_STREAM_FLAGS    2 /* STREAM_START flag bits 1-7 or the reserved byte not 0 */
 #define SP_DETAIL_STREAM_RAW_LINK 3 /* STREAM_START raw-CAN mode on the serial link */
 
 /* SP_PROTO_INFO_SIZE and the INFO field offsets are in the generated sp_scheme.h (host/protocol.py). */
-#define SP_PROTO_POSE_SIZE (4u + SP_PROTO_POSE_SEGMENTS * 8u)   /* 188 */
-#define SP_PROTO_STREAM_POSE_SIZE (4u + SP_PROTO_POSE_SIZE)    /* 192 */
+#define SP_PROTO_POSE_SIZE         (4u + SP_PROTO_POSE_SEGMENTS * 8u) /* 188 */
+#define SP_PROTO_STREAM_POSE_SIZE  (4u + SP_PROTO_POSE_SIZE)          /* 192 */
 #define SP_PROTO_STREAM_STATS_SIZE 24u
-#define SP_PROTO_LINK_STATS_SIZE 48u
-#define SP_PROTO_ERROR_SIZE 4u
+#define SP_PROTO_LINK_STATS_SIZE   48u
+#define SP_PROTO_ERROR_SIZE        4u
 
 /* A decoded frame; payload points into the receiver's (or caller's) buffer. */
 typedef struct {
@@ -87,8 +87,7 @@ int sp_frame_parse(const uint8_t *raw, size_t n, sp_frame *out);
 
 /* Build a raw frame into out (capacity cap). Returns its size, or 0 if it does not fit or the
  * payload exceeds SP_PROTO_MAX_PAYLOAD. payload may be NULL when len == 0. */
-size_t sp_frame_build(uint8_t *out, size_t cap, uint8_t type, uint16_t seq, const uint8_t *payload,
-                      size_t len);
+size_t sp_frame_build(uint8_t *out, size_t cap, uint8_t type, uint16_t seq, const uint8_t *payload, size_t len);
 
 /* Serial form: COBS(raw) + 0x00 into out. Returns the size (incl. the delimiter) or 0. */
 size_t sp_frame_encode_serial(const uint8_t *raw, size_t n, uint8_t *out, size_t cap);
@@ -112,10 +111,17 @@ void sp_frame_rx_init(sp_frame_rx *rx);
 int sp_frame_rx_byte(sp_frame_rx *rx, uint8_t b, size_t *raw_len, int *err);
 
 /* Little-endian helpers (no alignment assumptions). */
-static inline void sp_put_u16(uint8_t *p, uint16_t v) { p[0] = (uint8_t)v; p[1] = (uint8_t)(v >> 8); }
+static inline void sp_put_u16(uint8_t *p, uint16_t v)
+{
+    p[0] = (uint8_t)v;
+    p[1] = (uint8_t)(v >> 8);
+}
 static inline void sp_put_u32(uint8_t *p, uint32_t v)
 {
-    p[0] = (uint8_t)v; p[1] = (uint8_t)(v >> 8); p[2] = (uint8_t)(v >> 16); p[3] = (uint8_t)(v >> 24);
+    p[0] = (uint8_t)v;
+    p[1] = (uint8_t)(v >> 8);
+    p[2] = (uint8_t)(v >> 16);
+    p[3] = (uint8_t)(v >> 24);
 }
 static inline uint16_t sp_get_u16(const uint8_t *p) { return (uint16_t)(p[0] | ((uint16_t)p[1] << 8)); }
 static inline uint32_t sp_get_u32(const uint8_t *p)

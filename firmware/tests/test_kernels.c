@@ -10,7 +10,8 @@
 #include "sp_test.h"
 
 static uint32_t rng_state = 0x12345678u;
-static uint32_t rnd(void) { /* xorshift32 */
+static uint32_t rnd(void)
+{ /* xorshift32 */
     uint32_t x = rng_state;
     x ^= x << 13;
     x ^= x >> 17;
@@ -19,7 +20,8 @@ static uint32_t rnd(void) { /* xorshift32 */
 }
 static int32_t rnd_range(int32_t lo, int32_t hi) { return lo + (int32_t)(rnd() % (uint32_t)(hi - lo + 1)); }
 
-static void test_isqrt(void) {
+static void test_isqrt(void)
+{
     CHECK(sp_isqrt32(0) == 0 && sp_isqrt32(1) == 1 && sp_isqrt32(3) == 1 && sp_isqrt32(4) == 2);
     CHECK(sp_isqrt32(UINT32_MAX) == 65535u);
     for (int i = 0; i < 20000; i++) {
@@ -34,7 +36,8 @@ static void test_isqrt(void) {
     }
 }
 
-static void test_qmul(void) {
+static void test_qmul(void)
+{
     const int16_t id[4] = {SP_Q_ONE, 0, 0, 0};
     int16_t q[4] = {11585, 11585, 0, 0}, out[4];
     sp_qmul(id, q, out);
@@ -51,7 +54,8 @@ static void test_qmul(void) {
     CHECK(neg[0] == 5 && neg[1] == -1);
 }
 
-static void test_normalize(void) {
+static void test_normalize(void)
+{
     const int16_t zero[4] = {0, 0, 0, 0};
     int16_t out[4];
     sp_normalize(zero, out);
@@ -68,7 +72,8 @@ static void test_normalize(void) {
     }
 }
 
-static void test_inclination(void) {
+static void test_inclination(void)
+{
     const int16_t id[4] = {SP_Q_ONE, 0, 0, 0};
     int16_t out[4];
     sp_inclination(id, out);
@@ -90,7 +95,8 @@ static int16_t x_in[IN_PAD] __attribute__((aligned(4)));
 static int16_t y_a[OUT_PAD] __attribute__((aligned(4))), y_b[OUT_PAD] __attribute__((aligned(4)));
 static int32_t acc_a[OUT_PAD], acc_b[OUT_PAD];
 
-static void make_layer(sp_dense_layer *L, int hidden, int small_shifts) {
+static void make_layer(sp_dense_layer *L, int hidden, int small_shifts)
+{
     memset(w_inter, 0, sizeof w_inter);
     for (int o = 0; o < OUT_PAD; o++) {
         bias[o] = o < N_OUT ? rnd_range(-200000, 200000) : 0;
@@ -116,7 +122,8 @@ static void make_layer(sp_dense_layer *L, int hidden, int small_shifts) {
     *L = l;
 }
 
-static int16_t reference_output(int o, int hidden) {
+static int16_t reference_output(int o, int hidden)
+{
     int64_t acc = bias[o];
     for (int i = 0; i < N_IN; i++) acc += (int64_t)x_in[i] * w_plain[o][i];
     const int64_t y = ((int64_t)acc * mult[o] + ((int64_t)1 << (shift[o] - 1))) >> shift[o];
@@ -124,7 +131,8 @@ static int16_t reference_output(int o, int hidden) {
     return (int16_t)(y < lo ? lo : (y > hi ? hi : y));
 }
 
-static void test_dense(void) {
+static void test_dense(void)
+{
     for (int rep = 0; rep < 40; rep++) {
         sp_dense_layer L;
         make_layer(&L, rep & 1, rep % 4 >= 2);
@@ -140,7 +148,8 @@ static void test_dense(void) {
     }
 }
 
-static void test_requant(void) {
+static void test_requant(void)
+{
     /* the high-word fast path equals the exact 64-bit formula */
     for (int i = 0; i < 20000; i++) {
         const int32_t acc = (int32_t)rnd();
@@ -160,12 +169,14 @@ static int32_t dist[NP];
 static uint16_t hist[SP_NNS_HIST_BINS], sel[NP], wts[NP];
 static uint16_t table[SP_ANGLE_TABLE_LEN];
 
-static void test_nns_select(void) {
+static void test_nns_select(void)
+{
     /* a monotone stand-in table (not the real arccos): selection only needs an order */
     for (int i = 0; i < SP_ANGLE_TABLE_LEN; i++) table[i] = (uint16_t)(i * 50);
     int16_t x[NF * 4] __attribute__((aligned(4)));
     for (int i = 0; i < NF * 4; i++) x[i] = (int16_t)rnd_range(-SP_Q_ONE, SP_Q_ONE);
-    for (int i = 0; i < NP * NF * 4; i++) protos[i] = (int16_t)((rnd() & 7) * (SP_Q_ONE / 8) - SP_Q_ONE / 2); /* many ties */
+    for (int i = 0; i < NP * NF * 4; i++)
+        protos[i] = (int16_t)((rnd() & 7) * (SP_Q_ONE / 8) - SP_Q_ONE / 2); /* many ties */
     for (int k = 1; k <= NP; k += 37) {
         int32_t dmax;
         uint16_t nearest;
@@ -192,7 +203,8 @@ static void test_nns_select(void) {
     }
 }
 
-static void test_angle_lookup(void) {
+static void test_angle_lookup(void)
+{
     /* the angle lookup is monotone and exact at the knots */
     for (int i = 0; i < SP_ANGLE_TABLE_LEN; i++) table[i] = (uint16_t)i;
     CHECK(sp_angle_q13((uint32_t)SP_PRODUCT_ONE, table) == 0);
@@ -205,7 +217,8 @@ static void test_angle_lookup(void) {
     }
 }
 
-static void test_angle_fast(void) {
+static void test_angle_fast(void)
+{
     /* the inline reformulation (sp_arccos.h) equals sp_angle_q13 on the real arccos-shaped table's
      * structure: every T below 2^20 (all short octaves and the first long ones), then a sweep with an
      * odd stride up to and beyond 2^28 (clamped) */
@@ -217,7 +230,8 @@ static void test_angle_fast(void) {
     CHECK(bad == 0);
 }
 
-int main(void) {
+int main(void)
+{
     sp_port_init();
     RUN(test_isqrt);
     RUN(test_qmul);

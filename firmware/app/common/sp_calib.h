@@ -14,7 +14,8 @@
 #define SP_CALIB_ITERS 200000u
 
 /* Time the known loop and an empty measurement, print the calib line. */
-static inline void sp_calib_print(void) {
+static inline void sp_calib_print(void)
+{
     uint32_t t0 = sp_port_cycles();
     const uint32_t empty = sp_port_cycles() - t0;
     t0 = sp_port_cycles();

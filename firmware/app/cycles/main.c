@@ -9,21 +9,20 @@
 #include <stdint.h>
 #include <string.h>
 
+#include "../common/sp_calib.h"
 #include "sp_golden_vectors.h"
 #include "sp_infer.h"
 #include "sp_kernels.h"
-#include "sp_types.h"
 #include "sp_port.h"
 #include "sp_print.h"
-#include "../common/sp_calib.h"
-
+#include "sp_types.h"
 
 static sp_workspace ws;
 static int16_t sensors[SP_GV_SENSORS][4];
 static int16_t pose[SP_NUM_SEGMENTS][4];
 
-
-int main(void) {
+int main(void)
+{
     sp_port_init();
     sp_calib_print();
     uint32_t t0;

@@ -9,9 +9,11 @@
 #include "sp_protocol_device.h"
 
 /* sp_port_link.kind carries enum sp_link_mode's values */
-typedef char sp_link_kinds_agree[((int)SP_PORT_LINK_AUTO == (int)SP_LINK_AUTO &&
-                                  (int)SP_PORT_LINK_SERIAL == (int)SP_LINK_SERIAL &&
-                                  (int)SP_PORT_LINK_CAN == (int)SP_LINK_CAN) ? 1 : -1];
+typedef char
+    sp_link_kinds_agree[((int)SP_PORT_LINK_AUTO == (int)SP_LINK_AUTO &&
+                         (int)SP_PORT_LINK_SERIAL == (int)SP_LINK_SERIAL && (int)SP_PORT_LINK_CAN == (int)SP_LINK_CAN)
+                            ? 1
+                            : -1];
 
 static sp_device dev;
 #define SP_IDLE_MAX_MS 20u /* longest wait for input: the host port checks its parent and link this often */
@@ -45,8 +47,9 @@ int main(int argc, char **argv)
     if (r != SP_PORT_RUN) {
         return r;
     }
-    const sp_device_config cfg = {SP_BOARD_NAME, SP_BOARD_CYCLES_US ? SP_CYCLES_US : SP_CYCLES_CPU,
-                                  SP_BOARD_CPU_HZ, link.kind, link.can_rx_id, link.can_tx_id};
+    const sp_device_config cfg = {SP_BOARD_NAME,   SP_BOARD_CYCLES_US ? SP_CYCLES_US : SP_CYCLES_CPU,
+                                  SP_BOARD_CPU_HZ, link.kind,
+                                  link.can_rx_id,  link.can_tx_id};
     sp_port_init();
     last_cycles = sp_port_cycles();
     sp_device_init(&dev, &cfg, write_link, NULL, sp_port_cycles);

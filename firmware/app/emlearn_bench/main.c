@@ -1,17 +1,16 @@
 /* emlearn's float MLP for both halves, timed like app/cycles (SysTick under qemu -icount). */
 #include <stdint.h>
 
+#include "../common/sp_calib.h"
 #include "emlearn_model.h"
 #include "sp_port.h"
 #include "sp_print.h"
-#include "../common/sp_calib.h"
-
 
 static float in_upper[EMB_UPPER_IN], out_upper[EMB_UPPER_OUT];
 static float in_lower[EMB_LOWER_IN], out_lower[EMB_LOWER_OUT];
 
-
-int main(void) {
+int main(void)
+{
     sp_port_init();
     sp_calib_print();
     uint32_t t0;

@@ -59,8 +59,10 @@ int main(int argc, char **argv)
         if (strcmp(op, "region") == 0 && i + 1 < argc && number(argv[i + 1], &off)) {
             sp_flash_region_info info;
             rc = sp_port_flash_region((enum sp_flash_region)off, &info);
-            if (rc == 0) printf("%u %u %u %u\n", info.offset, info.size, info.page_size, info.write_unit);
-            else printf("rc %d\n", rc);
+            if (rc == 0)
+                printf("%u %u %u %u\n", info.offset, info.size, info.page_size, info.write_unit);
+            else
+                printf("rc %d\n", rc);
             i += 2;
             continue;
         } else if (strcmp(op, "erase") == 0 && i + 1 < argc && number(argv[i + 1], &off)) {
@@ -70,8 +72,8 @@ int main(int argc, char **argv)
                    hexbytes(argv[i + 2], buf, &n)) {
             rc = sp_port_flash_write(off, buf, n);
             i += 3;
-        } else if (strcmp(op, "read") == 0 && i + 2 < argc && number(argv[i + 1], &off) &&
-                   number(argv[i + 2], &n) && n <= MAX_BYTES) {
+        } else if (strcmp(op, "read") == 0 && i + 2 < argc && number(argv[i + 1], &off) && number(argv[i + 2], &n) &&
+                   n <= MAX_BYTES) {
             rc = sp_port_flash_read(off, buf, n);
             i += 3;
             if (rc == 0) {
@@ -82,8 +84,10 @@ int main(int argc, char **argv)
         } else {
             return usage("expected region R | erase OFF | write OFF HEX | read OFF LEN");
         }
-        if (rc == 0) printf("ok\n");
-        else printf("rc %d\n", rc);
+        if (rc == 0)
+            printf("ok\n");
+        else
+            printf("rc %d\n", rc);
     }
     return 0;
 }

@@ -13,7 +13,8 @@ static sp_workspace ws;
 static int16_t sensors[SP_GV_SENSORS][4];
 static int16_t pose[SP_NUM_SEGMENTS][4];
 
-int main(void) {
+int main(void)
+{
     sp_port_init();
     const sp_model_signature *sig = sp_model_signature_get();
     int bad = 0;

@@ -50,12 +50,10 @@ size_t sp_inproc_size(void) { return sizeof(sp_inproc); }
 int sp_inproc_reset(void *mem, int link, unsigned rx_id, unsigned tx_id, uint32_t now_ms)
 {
     sp_inproc *p = (sp_inproc *)mem;
-    if (p == NULL || link < SP_LINK_AUTO || link > SP_LINK_CAN || rx_id > 0x7FFu || tx_id > 0x7FFu ||
-        rx_id == tx_id) {
+    if (p == NULL || link < SP_LINK_AUTO || link > SP_LINK_CAN || rx_id > 0x7FFu || tx_id > 0x7FFu || rx_id == tx_id) {
         return -1;
     }
-    const sp_device_config cfg = {"host-inproc", SP_CYCLES_US, 0u, (uint8_t)link, (uint16_t)rx_id,
-                                  (uint16_t)tx_id};
+    const sp_device_config cfg = {"host-inproc", SP_CYCLES_US, 0u, (uint8_t)link, (uint16_t)rx_id, (uint16_t)tx_id};
     memset(p, 0, sizeof *p);
     sp_port_init();
     sp_device_init(&p->dev, &cfg, inproc_write, p, sp_port_cycles);

@@ -119,8 +119,8 @@ static void isotp_send_cb(void *ctx, const sp_can_frame *f)
     emit(isotp_sink, 4, 0, b, 3u + f->dlc);
 }
 
-long shim_isotp_session(const uint8_t *frames, size_t n_frames, const uint8_t *tx_msg, size_t tx_len,
-                        uint8_t *out, size_t cap)
+long shim_isotp_session(const uint8_t *frames, size_t n_frames, const uint8_t *tx_msg, size_t tx_len, uint8_t *out,
+                        size_t cap)
 {
     static sp_isotp tp;
     sink s = {out, cap, 0, 0};

@@ -104,9 +104,9 @@ static void pump(void)
 
 /* ------------------------------------------------------------------------- structured input */
 static const uint8_t type_table[16] = {
-    SP_MSG_HELLO, SP_MSG_PING, SP_MSG_INFER, SP_MSG_INFER, SP_MSG_INFER, SP_MSG_STREAM_START,
-    SP_MSG_STREAM_FRAME, SP_MSG_STREAM_FRAME, SP_MSG_STREAM_STOP, SP_MSG_RESET, SP_MSG_STATS,
-    0x42, SP_MSG_POSE, SP_MSG_INFER, SP_MSG_STREAM_FRAME, SP_MSG_PING};
+    SP_MSG_HELLO,        SP_MSG_PING,         SP_MSG_INFER,        SP_MSG_INFER, SP_MSG_INFER, SP_MSG_STREAM_START,
+    SP_MSG_STREAM_FRAME, SP_MSG_STREAM_FRAME, SP_MSG_STREAM_STOP,  SP_MSG_RESET, SP_MSG_STATS, 0x42,
+    SP_MSG_POSE,         SP_MSG_INFER,        SP_MSG_STREAM_FRAME, SP_MSG_PING};
 
 /* One sensor quaternion from the input; with `unit`, scaled to |q| = 1 in Q14 and then nudged by a
  * signed step on one component (to probe the tolerance of sp_check_quaternion). */
@@ -301,7 +301,6 @@ static void structured_serial(cursor *c)
         }
     }
 }
-
 
 static void raw_can_frame(cursor *c, uint8_t op)
 {

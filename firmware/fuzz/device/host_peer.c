@@ -11,7 +11,6 @@
 
 host_peer peer;
 
-
 static int is_reply_type(uint8_t t, size_t len)
 {
     switch (t) {

@@ -9,24 +9,24 @@
 #include "sp_protocol_device.h"
 
 /* Trap on a violated invariant (libFuzzer reports the input). */
-#define CHECK(c)                                                                                    \
-    do {                                                                                            \
-        if (!(c)) {                                                                                 \
-            __builtin_trap();                                                                       \
-        }                                                                                           \
+#define CHECK(c)              \
+    do {                      \
+        if (!(c)) {           \
+            __builtin_trap(); \
+        }                     \
     } while (0)
 
 #define PEER_PENDING_MAX 160
 
 typedef struct {
-    sp_frame_rx rx;         /* serial: the host's frame receiver */
-    unsigned n_replies;     /* well-formed frames received since the harness last cleared it */
-    sp_frame reply;         /* the last one (payload in reply_payload) */
+    sp_frame_rx rx;     /* serial: the host's frame receiver */
+    unsigned n_replies; /* well-formed frames received since the harness last cleared it */
+    sp_frame reply;     /* the last one (payload in reply_payload) */
     uint8_t reply_payload[SP_PROTO_MAX_PAYLOAD];
-    sp_isotp tp;            /* CAN: rx device -> host (0x6A8), tx host -> device (0x6A0) */
+    sp_isotp tp;                            /* CAN: rx device -> host (0x6A8), tx host -> device (0x6A0) */
     sp_can_frame pending[PEER_PENDING_MAX]; /* host -> device frames not yet on the line */
     size_t n_pending;
-    int16_t raw_out[SP_NUM_SEGMENTS][4];    /* raw CAN streaming: the segment frames seen */
+    int16_t raw_out[SP_NUM_SEGMENTS][4]; /* raw CAN streaming: the segment frames seen */
     uint32_t raw_out_mask;
     unsigned raw_status, raw_rejects;
     int16_t raw_reject_code;

@@ -19,11 +19,11 @@
 #error "ports/cortex-m/flash_ram.c needs -DSP_FLASH_RAM_BASE=ADDR in the board's BOARD_CFLAGS"
 #endif
 
-#define PAGE 4096u
-#define WUNIT 4u
-#define SLOT_SIZE (256u * 1024u)
+#define PAGE       4096u
+#define WUNIT      4u
+#define SLOT_SIZE  (256u * 1024u)
 #define STORE_SIZE (2u * SLOT_SIZE + 4u * PAGE)
-#define MARK 0x53504631u /* "SPF1" */
+#define MARK       0x53504631u /* "SPF1" */
 
 static volatile uint32_t *const mark = (volatile uint32_t *)SP_FLASH_RAM_BASE;
 #define STORE ((uint8_t *)(SP_FLASH_RAM_BASE + PAGE))

@@ -16,12 +16,26 @@ void SysTick_Handler(void) __attribute__((weak, alias("Default_Handler")));
 #define SP_STACK_PAINT 0x5AA5F00Du
 
 __attribute__((section(".vectors"), used)) static void (*const vectors[16 + 32])(void) = {
-    (void (*)(void))(&__stack_top__), Reset_Handler, Default_Handler, Default_Handler,
-    Default_Handler, Default_Handler, Default_Handler, 0, 0, 0, 0, Default_Handler, Default_Handler, 0,
-    Default_Handler, SysTick_Handler,
+    (void (*)(void))(&__stack_top__),
+    Reset_Handler,
+    Default_Handler,
+    Default_Handler,
+    Default_Handler,
+    Default_Handler,
+    Default_Handler,
+    0,
+    0,
+    0,
+    0,
+    Default_Handler,
+    Default_Handler,
+    0,
+    Default_Handler,
+    SysTick_Handler,
 };
 
-void Reset_Handler(void) {
+void Reset_Handler(void)
+{
 #if SP_BOARD_FPU
     /* grant CP10/CP11 (the FPU): the library never uses it, third-party benchmark code may */
     *(volatile uint32_t *)0xE000ED88u |= 0xFu << 20;
@@ -35,16 +49,16 @@ void Reset_Handler(void) {
     __asm volatile("mov %0, sp" : "=r"(sp));
     for (dst = &__stack_limit__; dst < sp - 16; dst++) *dst = SP_STACK_PAINT;
     main(0, (char **)0);
-    for (;;) {
-    }
+    for (;;) {}
 }
 
-void Default_Handler(void) {
-    for (;;) {
-    }
+void Default_Handler(void)
+{
+    for (;;) {}
 }
 
-uint32_t sp_port_stack_used(void) {
+uint32_t sp_port_stack_used(void)
+{
     const uint32_t *p = &__stack_limit__;
     while (p < &__stack_top__ && *p == SP_STACK_PAINT) p++;
     return (uint32_t)((const uint8_t *)&__stack_top__ - (const uint8_t *)p);

@@ -22,9 +22,9 @@
 #include "flash_file.h"
 #include "sp_flash.h"
 
-#define PAGE 4096u
-#define WUNIT 8u
-#define SLOT_SIZE (256u * 1024u)
+#define PAGE       4096u
+#define WUNIT      8u
+#define SLOT_SIZE  (256u * 1024u)
 #define STORE_SIZE (2u * SLOT_SIZE + 4u * PAGE)
 
 static const sp_flash_region_info regions[SP_FLASH_REGION_COUNT] = {

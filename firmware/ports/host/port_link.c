@@ -19,7 +19,8 @@
 static int use_tcp;
 static pid_t parent; /* with --exit-with-parent: the starter's pid, watched while idle */
 
-static int parse_id(const char *s, const char *flag, uint16_t *out) {
+static int parse_id(const char *s, const char *flag, uint16_t *out)
+{
     char *end = NULL;
     long v = strtol(s, &end, 0);
     if (end == s || *end != '\0' || v < 0 || v > 0x7FF) {
@@ -30,7 +31,8 @@ static int parse_id(const char *s, const char *flag, uint16_t *out) {
     return 1;
 }
 
-int sp_port_link_open(int argc, char **argv, sp_port_link *link) {
+int sp_port_link_open(int argc, char **argv, sp_port_link *link)
+{
     int use_stdio = 0, tcp_port = 0;
     link->kind = SP_PORT_LINK_SERIAL;
     for (int i = 1; i < argc; i++) {
@@ -51,9 +53,12 @@ int sp_port_link_open(int argc, char **argv, sp_port_link *link) {
             tcp_port = atoi(v);
             i++;
         } else if (strcmp(a, "--link") == 0 && v != NULL) {
-            if (strcmp(v, "serial") == 0) link->kind = SP_PORT_LINK_SERIAL;
-            else if (strcmp(v, "can") == 0) link->kind = SP_PORT_LINK_CAN;
-            else if (strcmp(v, "auto") == 0) link->kind = SP_PORT_LINK_AUTO;
+            if (strcmp(v, "serial") == 0)
+                link->kind = SP_PORT_LINK_SERIAL;
+            else if (strcmp(v, "can") == 0)
+                link->kind = SP_PORT_LINK_CAN;
+            else if (strcmp(v, "auto") == 0)
+                link->kind = SP_PORT_LINK_AUTO;
             else {
                 fprintf(stderr, "sparsepose-device: --link must be serial, can or auto, not %s\n", v);
                 return 2;
@@ -103,7 +108,8 @@ int sp_port_link_open(int argc, char **argv, sp_port_link *link) {
     return SP_PORT_RUN;
 }
 
-int sp_port_link_idle(int busy) {
+int sp_port_link_idle(int busy)
+{
     if (parent != 0 && getppid() != parent) {
         return 0; /* the starter is gone (killed without stopping us): do not linger */
     }
