@@ -104,10 +104,13 @@ class BusMeter:
 
     def to_json(self, poses: int, seconds: float, bitrate: int = 500000) -> dict:
         n = self.frames["sent"] + self.frames["received"]
-        return {"frames": dict(self.frames), "frames_per_pose": round(n / max(poses, 1), 2),
-                "bits_per_pose": round(self.bits / max(poses, 1), 1),
-                "bits_per_pose_unstuffed": round(self.plain_bits / max(poses, 1), 1),
-                "bus_load_500k_pct": round(100.0 * self.bits / seconds / bitrate, 2)}
+        return {
+            "frames": dict(self.frames),
+            "frames_per_pose": round(n / max(poses, 1), 2),
+            "bits_per_pose": round(self.bits / max(poses, 1), 1),
+            "bits_per_pose_unstuffed": round(self.plain_bits / max(poses, 1), 1),
+            "bus_load_500k_pct": round(100.0 * self.bits / seconds / bitrate, 2),
+        }
 
 
 #: docs/protocol.md 5.4: frames per pose, bits per pose without / with worst-case stuffing
@@ -157,9 +160,17 @@ def main() -> None:
                 finally:
                     client.close()
             load = meter.to_json(res.answered, len(data) / args.rate)
-            rows.append({"target": target, "mode": mode, **res.to_json(), "bus": load,
-                         "spec_estimate": dict(zip(("frames_per_pose", "bits_plain", "bits_worst"),
-                                                   SPEC_ESTIMATE[mode], strict=True))})
+            rows.append(
+                {
+                    "target": target,
+                    "mode": mode,
+                    **res.to_json(),
+                    "bus": load,
+                    "spec_estimate": dict(
+                        zip(("frames_per_pose", "bits_plain", "bits_worst"), SPEC_ESTIMATE[mode], strict=True)
+                    ),
+                }
+            )
     if args.json:
         print(json.dumps(rows, indent=1))
         return
@@ -167,17 +178,23 @@ def main() -> None:
     print("| target | mode | sent | answered | late | lost | latency p50 / p99 ms | device dropped |")
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['target']} | {r['mode']} | {r['sent']} | {r['answered']} | {r['late']} | {r['lost']} | "
-              f"{r['latency_ms_p50']:.2f} / {r['latency_ms_p99']:.2f} | {r['device_stats'].get('dropped')} |")
-    print("\n| target | mode | frames per pose (spec) | bits per pose, stuffed (spec: plain / worst) | "
-          "bus load at 500 kbit/s |")
+        print(
+            f"| {r['target']} | {r['mode']} | {r['sent']} | {r['answered']} | {r['late']} | {r['lost']} | "
+            f"{r['latency_ms_p50']:.2f} / {r['latency_ms_p99']:.2f} | {r['device_stats'].get('dropped')} |"
+        )
+    print(
+        "\n| target | mode | frames per pose (spec) | bits per pose, stuffed (spec: plain / worst) | "
+        "bus load at 500 kbit/s |"
+    )
     print("|---|---|---|---|---|")
     for r in rows:
         if "bus" not in r:
             continue
         b, e = r["bus"], r["spec_estimate"]
-        print(f"| {r['target']} | {r['mode']} | {b['frames_per_pose']} ({e['frames_per_pose']}) | "
-              f"{b['bits_per_pose']} ({e['bits_plain']} / {e['bits_worst']}) | {b['bus_load_500k_pct']} % |")
+        print(
+            f"| {r['target']} | {r['mode']} | {b['frames_per_pose']} ({e['frames_per_pose']}) | "
+            f"{b['bits_per_pose']} ({e['bits_plain']} / {e['bits_worst']}) | {b['bus_load_500k_pct']} % |"
+        )
 
 
 if __name__ == "__main__":

@@ -107,23 +107,36 @@ def board_info(name: str) -> Board:
     if kind not in ("host", "cross"):
         raise SparseposeError(f"ports/{name}/board.mk: BOARD_KIND must be host or cross, not {kind!r}")
     return Board(
-        name=f["name"], description=f.get("description", ""), kind=kind, core=f.get("core", ""),
-        isa=f.get("isa", ""), cpu_flags=f.get("cpu_flags", ""), float_abi=f.get("float_abi", ""),
-        fpu=f.get("fpu", ""), cycle_unit=f.get("cycle_unit", ""), cpu_hz=_int(f.get("cpu_hz", ""), "CPU_HZ", name),
+        name=f["name"],
+        description=f.get("description", ""),
+        kind=kind,
+        core=f.get("core", ""),
+        isa=f.get("isa", ""),
+        cpu_flags=f.get("cpu_flags", ""),
+        float_abi=f.get("float_abi", ""),
+        fpu=f.get("fpu", ""),
+        cycle_unit=f.get("cycle_unit", ""),
+        cpu_hz=_int(f.get("cpu_hz", ""), "CPU_HZ", name),
         flash_origin=_int(f.get("flash_origin", ""), "FLASH_ORIGIN", name),
         flash_size=_int(f.get("flash_size", ""), "FLASH_SIZE", name),
         ram_origin=_int(f.get("ram_origin", ""), "RAM_ORIGIN", name),
-        ram_size=_int(f.get("ram_size", ""), "RAM_SIZE", name), ldscript=f.get("ldscript", ""),
-        links=tuple(f.get("links", "").split()), uart=f.get("uart", ""), qemu_machine=f.get("qemu_machine", ""),
-        qemu_args=tuple(shlex.split(f.get("qemu_args", ""))), probe_target=f.get("probe_target", ""),
+        ram_size=_int(f.get("ram_size", ""), "RAM_SIZE", name),
+        ldscript=f.get("ldscript", ""),
+        links=tuple(f.get("links", "").split()),
+        uart=f.get("uart", ""),
+        qemu_machine=f.get("qemu_machine", ""),
+        qemu_args=tuple(shlex.split(f.get("qemu_args", ""))),
+        probe_target=f.get("probe_target", ""),
     )
 
 
 def _need(*tools: str) -> None:
     missing = [t for t in tools if shutil.which(t) is None]
     if missing:
-        raise SparseposeError(f"{', '.join(missing)} not installed (see .ci/setup: apt-get install make gcc "
-                              "gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm)")
+        raise SparseposeError(
+            f"{', '.join(missing)} not installed (see .ci/setup: apt-get install make gcc "
+            "gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm)"
+        )
 
 
 def check_tools(board: Board, run: bool = False) -> None:
@@ -131,8 +144,10 @@ def check_tools(board: Board, run: bool = False) -> None:
     tools = ["make", "gcc"] if board.kind == "host" else ["make", ARM_GCC]
     if run and board.kind != "host":
         if not board.emulated:
-            raise SparseposeError(f"board {board.name} is not emulated (no BOARD_QEMU_MACHINE); flash it instead "
-                                  "(sparsepose flash) or pick one of: " + ", ".join(emulated_boards()))
+            raise SparseposeError(
+                f"board {board.name} is not emulated (no BOARD_QEMU_MACHINE); flash it instead "
+                "(sparsepose flash) or pick one of: " + ", ".join(emulated_boards())
+            )
         tools.append(QEMU)
     _need(*tools)
 
@@ -141,8 +156,14 @@ def have_arm_toolchain() -> bool:
     return shutil.which(ARM_GCC) is not None and shutil.which(QEMU) is not None
 
 
-def make(target: str, app: str, build_dir: Path, model_dir: Path | None = None, options: dict | None = None,
-         timeout: float = 600) -> Path:
+def make(
+    target: str,
+    app: str,
+    build_dir: Path,
+    model_dir: Path | None = None,
+    options: dict | None = None,
+    timeout: float = 600,
+) -> Path:
     """``make -C firmware TARGET=.. APP=.. MODEL_DIR=.. BUILD=.. K=V...``; returns the program path
     (host binary, board ELF, or ``lib<app>.so`` for an ``APP_KIND := shared`` app)."""
     board = board_info(target)
@@ -163,8 +184,14 @@ def make(target: str, app: str, build_dir: Path, model_dir: Path | None = None, 
     return out
 
 
-def qemu_command(board: Board | str, image: str | Path, serial: str = "stdio", halted: bool = False,
-                 gdb_port: int | None = None, wall_clock: bool = False) -> list[str]:
+def qemu_command(
+    board: Board | str,
+    image: str | Path,
+    serial: str = "stdio",
+    halted: bool = False,
+    gdb_port: int | None = None,
+    wall_clock: bool = False,
+) -> list[str]:
     """The command that runs ``image`` on the emulated ``board``, its first UART on ``serial``
     (a qemu chardev: ``stdio``, ``tcp:127.0.0.1:PORT,server=on,wait=on``, ...). ``halted``: start
     with the CPU stopped (``-S``); ``gdb_port``: qemu's GDB stub on 127.0.0.1:PORT. An empty image
@@ -180,9 +207,8 @@ def qemu_command(board: Board | str, image: str | Path, serial: str = "stdio", h
     args = list(b.qemu_args)
     while wall_clock and "-icount" in args:
         i = args.index("-icount")
-        del args[i:i + 2]
-    cmd = [QEMU, "-M", b.qemu_machine, "-display", "none", "-monitor", "none", "-nodefaults",
-           "-serial", serial, *args]
+        del args[i : i + 2]
+    cmd = [QEMU, "-M", b.qemu_machine, "-display", "none", "-monitor", "none", "-nodefaults", "-serial", serial, *args]
     if halted:
         cmd.append("-S")
     if gdb_port is not None:

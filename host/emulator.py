@@ -3,8 +3,8 @@
 * ``host``: the native binary, on a pseudo-terminal (serial link) or a TCP port on 127.0.0.1;
 * every emulated board (``firmware/ports/<board>/board.mk`` with a qemu machine, e.g. ``mps2-an386``):
   its image under qemu (the command line of :func:`sparsepose.codegen.build.qemu_command`) with
-  the UART on ``-serial tcp:127.0.0.1:PORT,server=on,wait=on,nodelay=on`` (Nagle off, as on the
-  host links).
+  the UART on ``-serial tcp:127.0.0.1:PORT,server=on,wait=off,nodelay=on`` (Nagle off, as on the
+  host links; the CPU starts with qemu and gets :data:`BOOT_S` to boot before a host connects).
 
 Building goes through the one make wrapper, :func:`sparsepose.codegen.build.make`.
 
@@ -25,6 +25,8 @@ from pathlib import Path
 from sparsepose.codegen import build
 from sparsepose.core.errors import SparseposeError
 
+#: How long an emulated board is given to boot (reset to its UART enabled) before a host connects.
+BOOT_S = 0.2
 TARGETS = build.boards()  # --target choices; start_device checks that a board is emulated
 LINKS = ("serial", "can")
 
@@ -50,8 +52,9 @@ def _make_options(extra_make: tuple[str, ...]) -> dict[str, str]:
     return opts
 
 
-def build_device(model_path: str | Path, target: str, build_root: str | Path | None = None,
-                 extra_make: tuple[str, ...] = ()) -> Path:
+def build_device(
+    model_path: str | Path, target: str, build_root: str | Path | None = None, extra_make: tuple[str, ...] = ()
+) -> Path:
     """Codegen the model (once per model hash) and make the device app; returns the binary/image."""
     from sparsepose.core.modelfile import load_model
 
@@ -152,9 +155,16 @@ def _read_url(proc: subprocess.Popen, timeout: float) -> str:
     raise SparseposeError(f"the device did not report its link within {timeout:g} s")
 
 
-def start_device(binary: str | Path, target: str, link: str = "serial", tcp: bool = False,
-                 port: int | None = None, timeout: float = 10.0, can_rx_id: int | None = None,
-                 can_tx_id: int | None = None) -> EmulatedDevice:
+def start_device(
+    binary: str | Path,
+    target: str,
+    link: str = "serial",
+    tcp: bool = False,
+    port: int | None = None,
+    timeout: float = 10.0,
+    can_rx_id: int | None = None,
+    can_tx_id: int | None = None,
+) -> EmulatedDevice:
     """Start a built device. Host: pty (default) or TCP; an emulated board: qemu with the UART on TCP.
 
     ``can_rx_id``/``can_tx_id`` are the ISO-TP identifiers the *device* receives and sends on
@@ -174,15 +184,18 @@ def start_device(binary: str | Path, target: str, link: str = "serial", tcp: boo
         ids += [flag, f"0x{value:03X}"]
     board = build.board_info(target)
     if ids and board.kind != "host":
-        raise SparseposeError(f"target {target} uses the fixed ISO-TP ids 0x6A0/0x6A8; --can-rx-id/--can-tx-id "
-                              "are for --target host")
+        raise SparseposeError(
+            f"target {target} uses the fixed ISO-TP ids 0x6A0/0x6A8; --can-rx-id/--can-tx-id are for --target host"
+        )
     if (0x6A0 if can_rx_id is None else can_rx_id) == (0x6A8 if can_tx_id is None else can_tx_id):
         raise SparseposeError("the device's --can-rx-id and --can-tx-id must differ")
     if board.kind == "host":
         args = [str(binary), "--link", link, *ids, "--exit-with-parent"] + (
-            ["--tcp", str(port or 0)] if tcp else ["--pty"])
-        proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                start_new_session=True)
+            ["--tcp", str(port or 0)] if tcp else ["--pty"]
+        )
+        proc = subprocess.Popen(
+            args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
+        )
         try:
             serial_url = _read_url(proc, timeout)
         except BaseException:
@@ -191,13 +204,18 @@ def start_device(binary: str | Path, target: str, link: str = "serial", tcp: boo
             raise
     else:
         port = port or free_port()
-        args = build.qemu_command(board, binary, serial=f"tcp:127.0.0.1:{port},server=on,wait=on,nodelay=on",
-                                  wall_clock=True)  # device time = wall time on a link (-icount is for budgets)
-        proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                start_new_session=True)
+        # wait=off: the CPU starts with qemu, not when the host connects. Emulated UARTs drop what
+        # arrives before the driver enables the receiver (qemu's STM32 USART does), so the guest
+        # must have booted before the first request; BOOT_S below gives it that head start.
+        args = build.qemu_command(
+            board, binary, serial=f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on", wall_clock=True
+        )  # device time = wall time on a link (-icount is for budgets)
+        proc = subprocess.Popen(
+            args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
+        )
         serial_url = f"socket://127.0.0.1:{port}"
         deadline = time.monotonic() + timeout
-        while True:  # qemu listens before it starts the CPU (wait=on): poll for the socket
+        while True:  # poll for the socket
             if proc.poll() is not None:
                 err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
                 raise SparseposeError(f"qemu exited with code {proc.returncode}: {err[-500:]}")
@@ -208,12 +226,14 @@ def start_device(binary: str | Path, target: str, link: str = "serial", tcp: boo
                 proc.wait()
                 raise SparseposeError(f"qemu did not open 127.0.0.1:{port} within {timeout:g} s")
             time.sleep(0.05)
+        time.sleep(BOOT_S)
     url = f"can://slcan/{serial_url}" if link == "can" else serial_url
     return EmulatedDevice(proc, url, target, link)
 
 
-def start_empty(target: str, port: int | None = None, gdb_port: int | None = None,
-                timeout: float = 10.0) -> EmulatedDevice:
+def start_empty(
+    target: str, port: int | None = None, gdb_port: int | None = None, timeout: float = 10.0
+) -> EmulatedDevice:
     """Start an emulated board halted, with nothing in flash, its GDB stub on 127.0.0.1:``gdb_port``
     and its UART on 127.0.0.1:``port`` (``sparsepose device start --empty``): ``sparsepose flash
     IMAGE --gdb 127.0.0.1:GDB_PORT`` then loads, checks and starts a program. ``gdb_url`` of the
@@ -224,10 +244,12 @@ def start_empty(target: str, port: int | None = None, gdb_port: int | None = Non
         raise SparseposeError("--empty is for emulated boards (a host device has no flash to write)")
     port = port or free_port()
     gdb_port = gdb_port or free_port()
-    args = build.qemu_command(board, "", serial=f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on", halted=True,
-                              gdb_port=gdb_port)
-    proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            start_new_session=True)
+    args = build.qemu_command(
+        board, "", serial=f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on", halted=True, gdb_port=gdb_port
+    )
+    proc = subprocess.Popen(
+        args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
+    )
     deadline = time.monotonic() + timeout
     while not (_listening(port) and _listening(gdb_port)):
         if proc.poll() is not None:

@@ -20,40 +20,42 @@
 #include "cortex_m.h"
 #include "sp_port.h"
 
-#define REG(addr) (*(volatile uint32_t *)(addr))
-#define UART_DATA REG(SP_UART_CMSDK_BASE + 0x00u)
-#define UART_STATE REG(SP_UART_CMSDK_BASE + 0x04u)
-#define UART_CTRL REG(SP_UART_CMSDK_BASE + 0x08u)
-#define UART_INTCLEAR REG(SP_UART_CMSDK_BASE + 0x0Cu)
-#define UART_BAUDDIV REG(SP_UART_CMSDK_BASE + 0x10u)
+#define REG(addr)         (*(volatile uint32_t *)(addr))
+#define UART_DATA         REG(SP_UART_CMSDK_BASE + 0x00u)
+#define UART_STATE        REG(SP_UART_CMSDK_BASE + 0x04u)
+#define UART_CTRL         REG(SP_UART_CMSDK_BASE + 0x08u)
+#define UART_INTCLEAR     REG(SP_UART_CMSDK_BASE + 0x0Cu)
+#define UART_BAUDDIV      REG(SP_UART_CMSDK_BASE + 0x10u)
 #define UART_STATE_TXFULL 1u
 #define UART_STATE_RXFULL 2u
-#define UART_CTRL_TX_RX 3u
-#define UART_CTRL_RXINT 8u
-#define UART_INT_RX 2u
+#define UART_CTRL_TX_RX   3u
+#define UART_CTRL_RXINT   8u
+#define UART_INT_RX       2u
 
 #if SP_UART_CMSDK_BASE == 0x40004000u /* MPS2 AN385/AN386/AN500: UART0 RX IRQ 0, TIMER0 IRQ 8 */
-#define SP_UART_SLEEP 1
-#define TIMER_BASE 0x40000000u
-#define TIMER_CTRL REG(TIMER_BASE + 0x00u)
-#define TIMER_VALUE REG(TIMER_BASE + 0x04u)
-#define TIMER_RELOAD REG(TIMER_BASE + 0x08u)
-#define TIMER_INTCLEAR REG(TIMER_BASE + 0x0Cu)
+#define SP_UART_SLEEP      1
+#define TIMER_BASE         0x40000000u
+#define TIMER_CTRL         REG(TIMER_BASE + 0x00u)
+#define TIMER_VALUE        REG(TIMER_BASE + 0x04u)
+#define TIMER_RELOAD       REG(TIMER_BASE + 0x08u)
+#define TIMER_INTCLEAR     REG(TIMER_BASE + 0x0Cu)
 #define TIMER_CTRL_RUN_IRQ 9u /* enable, interrupt enable */
-#define NVIC_ISER0 REG(0xE000E100u)
-#define NVIC_ICER0 REG(0xE000E180u)
-#define NVIC_ICPR0 REG(0xE000E280u)
-#define WAKE_IRQS ((1u << 0) | (1u << 8)) /* UART0 RX, TIMER0 */
+#define NVIC_ISER0         REG(0xE000E100u)
+#define NVIC_ICER0         REG(0xE000E180u)
+#define NVIC_ICPR0         REG(0xE000E280u)
+#define WAKE_IRQS          ((1u << 0) | (1u << 8)) /* UART0 RX, TIMER0 */
 #else
 #define SP_UART_SLEEP 0
 #endif
 
-void sp_board_uart_init(void) {
+void sp_board_uart_init(void)
+{
     UART_BAUDDIV = 16;
     UART_CTRL = UART_CTRL_TX_RX | (SP_UART_SLEEP ? UART_CTRL_RXINT : 0u);
 }
 
-int sp_port_read(uint8_t *buf, int max) {
+int sp_port_read(uint8_t *buf, int max)
+{
     int n = 0;
     while (n < max && (UART_STATE & UART_STATE_RXFULL)) buf[n++] = (uint8_t)UART_DATA;
     return n;
@@ -61,7 +63,8 @@ int sp_port_read(uint8_t *buf, int max) {
 
 #if SP_UART_SLEEP
 /* Halt until a byte is in the RX register or about `cycles` have passed (the timer's interrupt). */
-static void sleep_for(uint32_t cycles) {
+static void sleep_for(uint32_t cycles)
+{
     __asm volatile("cpsid i" ::: "memory");
     TIMER_CTRL = 0;
     TIMER_INTCLEAR = 1u;
@@ -82,7 +85,8 @@ static void sleep_for(uint32_t cycles) {
 }
 #endif
 
-int sp_port_wait_input(uint32_t timeout_ms) {
+int sp_port_wait_input(uint32_t timeout_ms)
+{
     const uint32_t t0 = sp_port_cycles(), span = timeout_ms * SP_PORT_CYCLES_PER_MS;
     while (!(UART_STATE & UART_STATE_RXFULL)) {
         const uint32_t spent = sp_port_cycles() - t0;
@@ -94,10 +98,10 @@ int sp_port_wait_input(uint32_t timeout_ms) {
     return 1;
 }
 
-void sp_port_write(const uint8_t *buf, int n) {
+void sp_port_write(const uint8_t *buf, int n)
+{
     for (int i = 0; i < n; i++) {
-        while (UART_STATE & UART_STATE_TXFULL) {
-        }
+        while (UART_STATE & UART_STATE_TXFULL) {}
         UART_DATA = buf[i];
     }
 }

@@ -15,63 +15,66 @@
 #include "cortex_m.h"
 #include "sp_port.h"
 
-#define USART_SR (*(volatile uint32_t *)(SP_USART_BASE + 0x00u))
-#define USART_DR (*(volatile uint32_t *)(SP_USART_BASE + 0x04u))
-#define USART_BRR (*(volatile uint32_t *)(SP_USART_BASE + 0x08u))
-#define USART_CR1 (*(volatile uint32_t *)(SP_USART_BASE + 0x0Cu))
-#define USART_SR_RXNE (1u << 5)
-#define USART_SR_TXE (1u << 7)
-#define USART_CR1_UE (1u << 13)
-#define USART_CR1_TE (1u << 3)
-#define USART_CR1_RE (1u << 2)
+#define USART_SR         (*(volatile uint32_t *)(SP_USART_BASE + 0x00u))
+#define USART_DR         (*(volatile uint32_t *)(SP_USART_BASE + 0x04u))
+#define USART_BRR        (*(volatile uint32_t *)(SP_USART_BASE + 0x08u))
+#define USART_CR1        (*(volatile uint32_t *)(SP_USART_BASE + 0x0Cu))
+#define USART_SR_RXNE    (1u << 5)
+#define USART_SR_TXE     (1u << 7)
+#define USART_CR1_UE     (1u << 13)
+#define USART_CR1_TE     (1u << 3)
+#define USART_CR1_RE     (1u << 2)
 #define USART_CR1_RXNEIE (1u << 5)
 
-#define TIM2_CR1 (*(volatile uint32_t *)0x40000000u)
-#define TIM2_DIER (*(volatile uint32_t *)0x4000000Cu)
-#define TIM2_SR (*(volatile uint32_t *)0x40000010u)
-#define TIM2_CNT (*(volatile uint32_t *)0x40000024u)
-#define TIM2_PSC (*(volatile uint32_t *)0x40000028u)
-#define TIM2_ARR (*(volatile uint32_t *)0x4000002Cu)
-#define TIM_CR1_CEN 1u
-#define TIM_DIER_UIE 1u
-#define NVIC_ISER0 (*(volatile uint32_t *)0xE000E100u)
-#define NVIC_ISER1 (*(volatile uint32_t *)0xE000E104u)
-#define NVIC_ICER0 (*(volatile uint32_t *)0xE000E180u)
-#define NVIC_ICER1 (*(volatile uint32_t *)0xE000E184u)
-#define NVIC_ICPR0 (*(volatile uint32_t *)0xE000E280u)
-#define NVIC_ICPR1 (*(volatile uint32_t *)0xE000E284u)
-#define IRQ_TIM2_BIT (1u << 28)        /* IRQ 28: ISER0 */
+#define TIM2_CR1       (*(volatile uint32_t *)0x40000000u)
+#define TIM2_DIER      (*(volatile uint32_t *)0x4000000Cu)
+#define TIM2_SR        (*(volatile uint32_t *)0x40000010u)
+#define TIM2_CNT       (*(volatile uint32_t *)0x40000024u)
+#define TIM2_PSC       (*(volatile uint32_t *)0x40000028u)
+#define TIM2_ARR       (*(volatile uint32_t *)0x4000002Cu)
+#define TIM_CR1_CEN    1u
+#define TIM_DIER_UIE   1u
+#define NVIC_ISER0     (*(volatile uint32_t *)0xE000E100u)
+#define NVIC_ISER1     (*(volatile uint32_t *)0xE000E104u)
+#define NVIC_ICER0     (*(volatile uint32_t *)0xE000E180u)
+#define NVIC_ICER1     (*(volatile uint32_t *)0xE000E184u)
+#define NVIC_ICPR0     (*(volatile uint32_t *)0xE000E280u)
+#define NVIC_ICPR1     (*(volatile uint32_t *)0xE000E284u)
+#define IRQ_TIM2_BIT   (1u << 28)        /* IRQ 28: ISER0 */
 #define IRQ_USART1_BIT (1u << (37 - 32)) /* IRQ 37: ISER1 */
 
 #define RCC_AHB1ENR (*(volatile uint32_t *)0x40023830u)
 #define RCC_APB1ENR (*(volatile uint32_t *)0x40023840u)
 #define RCC_APB2ENR (*(volatile uint32_t *)0x40023844u)
 #define GPIOA_MODER (*(volatile uint32_t *)0x40020000u)
-#define GPIOA_AFRH (*(volatile uint32_t *)0x40020024u)
+#define GPIOA_AFRH  (*(volatile uint32_t *)0x40020024u)
 
 /* APB2 at 84 MHz (SYSCLK 168 MHz / 2): 115200 baud = 84e6 / (16 * 45.5625): mantissa 45, fraction 9 */
 #define USART_BRR_115200 ((45u << 4) | 9u)
 
-void sp_board_uart_init(void) {
-    RCC_AHB1ENR |= 1u << 0;  /* GPIOA */
-    RCC_APB2ENR |= 1u << 4;  /* USART1 */
-    RCC_APB1ENR |= 1u << 0;  /* TIM2 (the wait's wake-up timer) */
-    GPIOA_MODER = (GPIOA_MODER & ~(0xFu << 18)) | (0xAu << 18);  /* PA9, PA10: alternate function */
-    GPIOA_AFRH = (GPIOA_AFRH & ~(0xFFu << 4)) | (0x77u << 4);     /* AF7 = USART1 */
+void sp_board_uart_init(void)
+{
+    RCC_AHB1ENR |= 1u << 0;                                     /* GPIOA */
+    RCC_APB2ENR |= 1u << 4;                                     /* USART1 */
+    RCC_APB1ENR |= 1u << 0;                                     /* TIM2 (the wait's wake-up timer) */
+    GPIOA_MODER = (GPIOA_MODER & ~(0xFu << 18)) | (0xAu << 18); /* PA9, PA10: alternate function */
+    GPIOA_AFRH = (GPIOA_AFRH & ~(0xFFu << 4)) | (0x77u << 4);   /* AF7 = USART1 */
     USART_BRR = USART_BRR_115200;
     USART_CR1 = USART_CR1_UE | USART_CR1_TE | USART_CR1_RE | USART_CR1_RXNEIE;
     TIM2_PSC = 0;
     TIM2_DIER = TIM_DIER_UIE;
 }
 
-int sp_port_read(uint8_t *buf, int max) {
+int sp_port_read(uint8_t *buf, int max)
+{
     int n = 0;
     while (n < max && (USART_SR & USART_SR_RXNE)) buf[n++] = (uint8_t)USART_DR;
     return n;
 }
 
 /* Halt until a byte is in DR or TIM2 reaches `ticks` (see the top of the file). */
-static void sleep_for(uint32_t ticks) {
+static void sleep_for(uint32_t ticks)
+{
     __asm volatile("cpsid i" ::: "memory");
     TIM2_CR1 = 0;
     TIM2_SR = 0;
@@ -93,7 +96,8 @@ static void sleep_for(uint32_t ticks) {
     __asm volatile("cpsie i\n isb" ::: "memory");
 }
 
-int sp_port_wait_input(uint32_t timeout_ms) {
+int sp_port_wait_input(uint32_t timeout_ms)
+{
     const uint32_t t0 = sp_port_cycles(), span = timeout_ms * SP_PORT_CYCLES_PER_MS;
     while (!(USART_SR & USART_SR_RXNE)) {
         const uint32_t spent = sp_port_cycles() - t0;
@@ -103,10 +107,10 @@ int sp_port_wait_input(uint32_t timeout_ms) {
     return 1;
 }
 
-void sp_port_write(const uint8_t *buf, int n) {
+void sp_port_write(const uint8_t *buf, int n)
+{
     for (int i = 0; i < n; i++) {
-        while (!(USART_SR & USART_SR_TXE)) {
-        }
+        while (!(USART_SR & USART_SR_TXE)) {}
         USART_DR = buf[i];
     }
 }
