@@ -98,8 +98,10 @@ class LayerC:
     shift: str
 
 
-def _layer_c(prefix: str, layer: QuantizedLayer) -> LayerC:
-    n_out, n_in = layer.shape
+def padded_requant(layer: QuantizedLayer) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bias, multiplier and shift of a layer padded to a multiple of 4 outputs (the kernels compute 4
+    rows per pass; padded rows get bias 0 and the PAD_MULT/PAD_SHIFT requantisation)."""
+    n_out = layer.shape[0]
     op = pad4(n_out)
     bias = np.zeros(op, dtype=np.int64)
     bias[:n_out] = layer.bias
@@ -107,6 +109,13 @@ def _layer_c(prefix: str, layer: QuantizedLayer) -> LayerC:
     mult[:n_out] = layer.multiplier
     shift = np.full(op, PAD_SHIFT, dtype=np.int64)
     shift[:n_out] = layer.shift
+    return bias, mult, shift
+
+
+def _layer_c(prefix: str, layer: QuantizedLayer) -> LayerC:
+    n_out, n_in = layer.shape
+    op = pad4(n_out)
+    bias, mult, shift = padded_requant(layer)
     if np.any(shift < SHIFT_MIN) or np.any(shift > SHIFT_MAX):
         raise SparseposeError(f"{prefix}: a requantisation shift is outside {SHIFT_MIN}..{SHIFT_MAX}")
     return LayerC(

@@ -52,7 +52,7 @@ from sparsepose.core.errors import SparseposeError
 from sparsepose.core.quantisation import MODEL_KIND_IDS
 
 from . import golden
-from .codegen import PAD_MULT, PAD_SHIFT, hash_bytes, interleave_weights, pad4, workspace_sizes
+from .codegen import hash_bytes, interleave_weights, pad4, padded_requant, workspace_sizes
 from .golden import IntegerHalf, IntegerModel
 
 MAGIC = b"SPMI"
@@ -149,15 +149,10 @@ def _half_sections(i: int, h: IntegerHalf) -> Iterator[Section]:
     yield Section(T_OUTPUT_SEGMENTS, i, bytes(h.output_segments))
     yield Section(T_INPUT_REF, i, _arr(h.input_ref, "i2"))
     yield Section(T_OUTPUT_REF, i, _arr(h.output_ref, "i2"))
-    for layer in h.layers:  # the same padding as codegen._layer_c
+    for layer in h.layers:  # the same padding as the C headers
         n_out, n_in = layer.shape
         op = pad4(n_out)
-        bias = np.zeros(op, dtype=np.int64)
-        bias[:n_out] = layer.bias
-        mult = np.full(op, PAD_MULT, dtype=np.int64)
-        mult[:n_out] = layer.multiplier
-        shift = np.full(op, PAD_SHIFT, dtype=np.int64)
-        shift[:n_out] = layer.shift
+        bias, mult, shift = padded_requant(layer)
         yield Section(
             T_LAYER, i, struct.pack("<4H4B", n_in, n_out, pad4(n_in), op, int(layer.hidden), int(shift.min()), 0, 0)
         )
