@@ -44,5 +44,10 @@ int sp_port_flash_erase(uint32_t offset);
 int sp_port_flash_write(uint32_t offset, const void *src, uint32_t len);
 /* Read len bytes at offset. */
 int sp_port_flash_read(uint32_t offset, void *dst, uint32_t len);
+/* The store as memory: a pointer to the byte at offset, valid (and showing every later erase and
+ * write) until the program ends, or NULL when the store is not memory-mapped or offset is outside
+ * it. The model loader (src/sp_image.h) runs a model straight out of a slot through it. Stores
+ * are mapped at an 8-byte aligned base, so a region's offset maps to an 8-byte aligned pointer. */
+const uint8_t *sp_port_flash_map(uint32_t offset);
 
 #endif /* SP_FLASH_H */

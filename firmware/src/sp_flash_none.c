@@ -34,3 +34,9 @@ SP_WEAK int sp_port_flash_read(uint32_t offset, void *dst, uint32_t len)
     (void)len;
     return SP_FLASH_E_NONE;
 }
+
+SP_WEAK const uint8_t *sp_port_flash_map(uint32_t offset)
+{
+    (void)offset;
+    return (const uint8_t *)0;
+}

@@ -56,7 +56,24 @@ enum sp_proto_error {
     SP_PERR_NOT_STILL = 16,       /* CALIBRATE: the window moved (detail: its max sin(theta/2), Q14) */
     SP_PERR_SENSOR_MISSING = 17,  /* CALIBRATE: a NaN-like reading (detail: the sensor) */
     SP_PERR_NOT_CALIBRATING = 18, /* CALIBRATE SAMPLES without an open window */
-    SP_PERR_STORE_FAILED = 19     /* CALIBRATE: the flash store failed (detail: the sp_flash code) */
+    SP_PERR_STORE_FAILED = 19,    /* CALIBRATE: the flash store failed (detail: the sp_flash code) */
+    /* model update (docs/protocol.md 3.12; details there) */
+    SP_PERR_NO_STORE = 24,         /* the board has no flash store */
+    SP_PERR_IMAGE_HEADER = 25,     /* magic 1, header size 2, flags/reserved 3, no sections/self-test 4 */
+    SP_PERR_IMAGE_VERSION = 26,    /* image format version (detail: the supported one) */
+    SP_PERR_IMAGE_KIND = 27,       /* no kernels for this kind (detail: the image's kind) */
+    SP_PERR_IMAGE_ABI = 28,        /* firmware ABI differs (detail: the device's ABI version) */
+    SP_PERR_IMAGE_TARGET = 29,     /* core 1 or board 2 is not this device's */
+    SP_PERR_IMAGE_TOO_BIG = 30,    /* does not fit a slot 1, or the workspace 2 */
+    SP_PERR_NOT_UPDATING = 31,     /* DATA or COMMIT without an open upload */
+    SP_PERR_UPDATE_OFFSET = 32,    /* DATA at an unexpected offset or past payload_length */
+    SP_PERR_IMAGE_INCOMPLETE = 33, /* COMMIT before payload_length bytes (the bytes missing) */
+    SP_PERR_IMAGE_HASH = 34,       /* the payload's SHA-512 differs from the header's */
+    SP_PERR_IMAGE_UNSIGNED = 35,   /* signed flag clear (BEGIN), or an all-zero signature (COMMIT) */
+    SP_PERR_IMAGE_SIGNATURE = 36,  /* does not verify 1, no key built in 2 */
+    SP_PERR_IMAGE_SECTIONS = 37,   /* a section missing, malformed or inconsistent (its index) */
+    SP_PERR_IMAGE_SELFTEST = 38,   /* a self-test vector gave another pose (its index) */
+    SP_PERR_UPDATE_STATE = 39      /* trial/confirm/rollback/stream state (details 1..5) */
 };
 
 /* ERROR details that are neither a size nor an sp_infer code (docs/protocol.md 3.9). */

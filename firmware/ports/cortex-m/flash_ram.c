@@ -80,3 +80,12 @@ int sp_port_flash_read(uint32_t offset, void *dst, uint32_t len)
     memcpy(dst, STORE + offset, len);
     return SP_FLASH_OK;
 }
+
+/* The region is RAM on the bus: the store is its own memory map (SP_FLASH_RAM_BASE + PAGE is
+ * 8-byte aligned when the base is). */
+const uint8_t *sp_port_flash_map(uint32_t offset)
+{
+    format_once();
+    if (offset >= STORE_SIZE) return (const uint8_t *)0;
+    return STORE + offset;
+}

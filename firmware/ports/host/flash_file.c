@@ -34,7 +34,9 @@ static const sp_flash_region_info regions[SP_FLASH_REGION_COUNT] = {
     {2u * SLOT_SIZE + 2u * PAGE, 2u * PAGE, PAGE, WUNIT},
 };
 
-static uint8_t ram[STORE_SIZE]; /* the store without --flash, and the cache of the file */
+/* the store without --flash, and the cache of the file; 8-byte aligned so that sp_port_flash_map
+ * gives the loader aligned sections */
+static uint8_t ram[STORE_SIZE] __attribute__((aligned(8)));
 static int fd = -1;
 static int ready;
 static const char *path;
@@ -168,4 +170,12 @@ int sp_port_flash_read(uint32_t offset, void *dst, uint32_t len)
     if (offset > STORE_SIZE || len > STORE_SIZE - offset) return SP_FLASH_E_RANGE;
     memcpy(dst, ram + offset, len);
     return SP_FLASH_OK;
+}
+
+/* The cache is the store's content at every moment (a write or erase changes it before the file),
+ * so it is the memory map of the store. */
+const uint8_t *sp_port_flash_map(uint32_t offset)
+{
+    if (open_store() != SP_FLASH_OK || offset >= STORE_SIZE) return NULL;
+    return ram + offset;
 }
