@@ -43,6 +43,11 @@ class MsgType(enum.IntEnum):
     RESET = 0x07
     STATS = 0x08
     CALIBRATE = 0x09
+    MODEL_BEGIN = 0x0A  # model update, docs/protocol.md 3.12
+    MODEL_DATA = 0x0B
+    MODEL_COMMIT = 0x0C
+    MODEL_CONFIRM = 0x0D
+    MODEL_SLOTS = 0x0E
     INFO = 0x81
     PONG = 0x82
     POSE = 0x83
@@ -52,6 +57,9 @@ class MsgType(enum.IntEnum):
     RESET_ACK = 0x87
     LINK_STATS = 0x88
     CALIBRATED = 0x89
+    MODEL_READY = 0x8A
+    MODEL_ACK = 0x8B
+    SLOT_TABLE = 0x8E  # the reply of MODEL_COMMIT, MODEL_CONFIRM and MODEL_SLOTS
     ERROR = 0xFF
 
 
@@ -65,6 +73,11 @@ REPLY_OF = {
     MsgType.RESET: MsgType.RESET_ACK,
     MsgType.STATS: MsgType.LINK_STATS,
     MsgType.CALIBRATE: MsgType.CALIBRATED,
+    MsgType.MODEL_BEGIN: MsgType.MODEL_READY,
+    MsgType.MODEL_DATA: MsgType.MODEL_ACK,
+    MsgType.MODEL_COMMIT: MsgType.SLOT_TABLE,
+    MsgType.MODEL_CONFIRM: MsgType.SLOT_TABLE,
+    MsgType.MODEL_SLOTS: MsgType.SLOT_TABLE,
 }
 
 
@@ -83,6 +96,22 @@ class ErrorCode(enum.IntEnum):
     SENSOR_MISSING = 17
     NOT_CALIBRATING = 18
     STORE_FAILED = 19
+    NO_STORE = 24  # model update, docs/protocol.md 3.12
+    IMAGE_HEADER = 25
+    IMAGE_VERSION = 26
+    IMAGE_KIND = 27
+    IMAGE_ABI = 28
+    IMAGE_TARGET = 29
+    IMAGE_TOO_BIG = 30
+    NOT_UPDATING = 31
+    UPDATE_OFFSET = 32
+    IMAGE_INCOMPLETE = 33
+    IMAGE_HASH = 34
+    IMAGE_UNSIGNED = 35
+    IMAGE_SIGNATURE = 36
+    IMAGE_SECTIONS = 37
+    IMAGE_SELFTEST = 38
+    UPDATE_STATE = 39
 
 
 ERROR_TEXT = {
@@ -99,8 +128,77 @@ ERROR_TEXT = {
     ErrorCode.NOT_STILL: "the N-pose calibration window moved too much",
     ErrorCode.SENSOR_MISSING: "a sensor gave no reading in the calibration window",
     ErrorCode.NOT_CALIBRATING: "calibration frames without an open window",
-    ErrorCode.STORE_FAILED: "the calibration could not be stored in flash",
+    ErrorCode.STORE_FAILED: "the flash store failed",
+    ErrorCode.NO_STORE: "the board has no flash store: it runs only its factory model",
+    ErrorCode.IMAGE_HEADER: "the image header is malformed",
+    ErrorCode.IMAGE_VERSION: "the image format version is not supported",
+    ErrorCode.IMAGE_KIND: "the firmware has no kernels for the image's model kind",
+    ErrorCode.IMAGE_ABI: "the image is for another firmware ABI version",
+    ErrorCode.IMAGE_TARGET: "the image is for another core or board",
+    ErrorCode.IMAGE_TOO_BIG: "the image does not fit",
+    ErrorCode.NOT_UPDATING: "no upload is open",
+    ErrorCode.UPDATE_OFFSET: "model data at an unexpected offset",
+    ErrorCode.IMAGE_INCOMPLETE: "the upload is incomplete",
+    ErrorCode.IMAGE_HASH: "the payload does not match the header's SHA-512 digest",
+    ErrorCode.IMAGE_UNSIGNED: "the image is not signed",
+    ErrorCode.IMAGE_SIGNATURE: "the signature does not verify",
+    ErrorCode.IMAGE_SECTIONS: "a section of the image is missing, malformed or inconsistent",
+    ErrorCode.IMAGE_SELFTEST: "a self-test vector of the image gave another pose on the device",
+    ErrorCode.UPDATE_STATE: "the update state does not allow this request",
 }
+
+#: The model-update refusals (docs/protocol.md 3.12): code -> detail -> what the user reads after
+#: "the device refused the image: "; ``{d}`` is the detail value. A detail not listed uses the
+#: code's ERROR_TEXT.
+UPDATE_ERROR_CODES = frozenset(range(ErrorCode.NO_STORE, ErrorCode.UPDATE_STATE + 1))
+UPDATE_DETAIL_TEXT: dict[int, dict[int, str]] = {
+    ErrorCode.NO_STORE: {0: "the board has no flash store, so it runs only its factory model"},
+    ErrorCode.IMAGE_HEADER: {
+        1: "the header's magic is not SPMI (not a sparsepose model image)",
+        2: "the header size is wrong",
+        3: "the header's flags or reserved bytes are not the ones this firmware knows",
+        4: "the image has no sections or no self-test vectors",
+    },
+    ErrorCode.IMAGE_VERSION: {-1: "the image format version is not supported (the device reads version {d})"},
+    ErrorCode.IMAGE_KIND: {-1: "this firmware has no kernels for the image's model kind ({d}: {kind})"},
+    ErrorCode.IMAGE_ABI: {-1: "the image is for another firmware ABI (the device's ABI version is {d})"},
+    ErrorCode.IMAGE_TARGET: {1: "the image is for another core", 2: "the image is for another board"},
+    ErrorCode.IMAGE_TOO_BIG: {
+        1: "the image does not fit a flash slot",
+        2: "the model does not fit the device's workspace",
+    },
+    ErrorCode.NOT_UPDATING: {-1: "no upload is open (the device was reset, or the upload was abandoned)"},
+    ErrorCode.UPDATE_OFFSET: {-1: "model data at an offset the device did not expect, or past the payload"},
+    ErrorCode.IMAGE_INCOMPLETE: {-1: "the upload is incomplete ({d} bytes missing)"},
+    ErrorCode.IMAGE_HASH: {-1: "the payload does not match the header's SHA-512 digest (damaged or altered)"},
+    ErrorCode.IMAGE_UNSIGNED: {-1: "the image is not signed (sign it: --key KEY)"},
+    ErrorCode.IMAGE_SIGNATURE: {
+        1: "the signature does not verify with the device's key",
+        2: "the device has no signing key built in (build it with --key KEY.pub)",
+    },
+    ErrorCode.IMAGE_SECTIONS: {-1: "section {d} of the image is missing, malformed or inconsistent"},
+    ErrorCode.IMAGE_SELFTEST: {-1: "self-test vector {d} gave another pose than the golden model's"},
+    ErrorCode.UPDATE_STATE: {
+        1: "a model is on trial: confirm or roll it back first",
+        2: "no model is on trial",
+        3: "the model on trial has another hash",
+        4: "no model is on trial to roll back",
+        5: "a stream is running",
+    },
+}
+
+
+def update_error_text(code: int, detail: int) -> str:
+    """What a model-update refusal means, with its detail (docs/protocol.md 3.12 error table)."""
+    texts = UPDATE_DETAIL_TEXT.get(code, {})
+    text = texts.get(detail, texts.get(-1))
+    if text is None:
+        try:
+            return ERROR_TEXT[ErrorCode(code)] + (f" (detail {detail})" if detail else "")
+        except ValueError:
+            return f"unknown error code {code} (detail {detail})"
+    return text.format(d=detail, kind=KIND_NAMES.get(detail, "unknown"))
+
 
 # Detail values of ERROR BAD_INPUT: the sp_infer error codes (sparsepose.core.quantisation, C sp_scheme.h).
 INFER_ERROR_TEXT = {e.value: e.text for e in INFER_ERRORS if e.value != SP_OK}
@@ -368,6 +466,9 @@ INFO_FIELDS: tuple[tuple[str, str], ...] = (
 )
 _INFO, INFO_LAYOUT = layout(INFO_FIELDS)
 INFO_SIZE = _INFO.size  # 162
+#: INFO ``flags`` bit 0: the device implements model updates (docs/protocol.md 3.12); a host sends
+#: no MODEL_* request to a device without it (the version rule)
+INFO_FLAG_MODEL_UPDATE = 0x01
 
 
 @dataclass(frozen=True)
@@ -407,6 +508,11 @@ class DeviceInfo:
     @property
     def n_sensors(self) -> int:
         return len(self.sensor_segments)
+
+    @property
+    def model_update(self) -> bool:
+        """INFO flags bit 0: the device takes MODEL_* requests (docs/protocol.md 3.12)."""
+        return bool(self.flags & INFO_FLAG_MODEL_UPDATE)
 
 
 def pack_info(info: DeviceInfo) -> bytes:
@@ -581,6 +687,10 @@ class DeviceError:
             )
         elif self.code == ErrorCode.WRONG_VERSION:
             what += f": the device speaks protocol version {self.detail}"
+        elif self.code in UPDATE_ERROR_CODES or (
+            self.code == ErrorCode.STORE_FAILED and self.request_type in MODEL_REQUESTS
+        ):
+            what += f": {update_error_text(self.code, self.detail)}"
         return what
 
 
@@ -593,3 +703,231 @@ def unpack_error(payload: bytes) -> DeviceError:
 
 def pack_error(code: int, request_type: int, detail: int = 0) -> bytes:
     return struct.pack("<BBh", code, request_type, detail)
+
+
+# ---------------------------------------------------------------------------------------------
+# Model update (docs/protocol.md 3.12)
+# ---------------------------------------------------------------------------------------------
+MODEL_REQUESTS = frozenset(
+    {MsgType.MODEL_BEGIN, MsgType.MODEL_DATA, MsgType.MODEL_COMMIT, MsgType.MODEL_CONFIRM, MsgType.MODEL_SLOTS}
+)
+IMAGE_HEADER_SIZE = 256  # codegen/image.py HEADER_SIZE: MODEL_BEGIN carries the whole header
+MODEL_BEGIN_SIZE = 4 + IMAGE_HEADER_SIZE  # 260
+MODEL_DATA_HEADER = 4  # u32 offset before the data
+MODEL_HASH_SIZE = 32
+#: the largest MODEL_DATA data part any port takes (MODEL_READY says the device's own)
+MAX_CHUNK = MAX_PAYLOAD - MODEL_DATA_HEADER - 12  # 496
+
+
+class SlotOp(enum.IntEnum):
+    """The op byte of MODEL_SLOTS."""
+
+    QUERY = 0
+    FACTORY = 1
+    ROLLBACK = 2
+
+
+#: slot numbers of the slot table (active, fallback, READY's slot)
+SLOT_NAMES = {0: "factory", 1: "A", 2: "B"}
+SLOT_STATUS = {0: "empty", 1: "valid", 2: "invalid"}
+SLOT_STATE = {0: "confirmed", 1: "trial"}
+#: slot table ``flags`` bits
+SLOTS_FLAG_STORE, SLOTS_FLAG_KEY, SLOTS_FLAG_ROLLED_BACK, SLOTS_FLAG_UPLOAD = 0x01, 0x02, 0x04, 0x08
+
+MODEL_READY_FIELDS: tuple[tuple[str, str], ...] = (
+    ("slot", "B"),
+    ("reserved", "B"),
+    ("max_chunk", "H"),
+    ("payload_length", "I"),
+)
+_READY, MODEL_READY_LAYOUT = layout(MODEL_READY_FIELDS)
+MODEL_ACK_FIELDS: tuple[tuple[str, str], ...] = (("next_offset", "I"), ("payload_length", "I"))
+_ACK, MODEL_ACK_LAYOUT = layout(MODEL_ACK_FIELDS)
+#: one 40-byte slot entry (factory, A, B)
+SLOT_ENTRY_FIELDS: tuple[tuple[str, str], ...] = (
+    ("status", "B"),
+    ("kind", "B"),
+    ("reserved", "H"),
+    ("payload_length", "I"),
+    ("model_hash", "32s"),
+)
+_ENTRY, SLOT_ENTRY_LAYOUT = layout(SLOT_ENTRY_FIELDS)
+#: the slot table, reply of MODEL_COMMIT, MODEL_CONFIRM and MODEL_SLOTS (132 bytes)
+SLOT_TABLE_FIELDS: tuple[tuple[str, str], ...] = (
+    ("active", "B"),
+    ("state", "B"),
+    ("fallback", "B"),
+    ("flags", "B"),
+    ("confirm_ms_left", "I"),
+    ("boot_count", "I"),
+    ("factory", f"{_ENTRY.size}s"),
+    ("slot_a", f"{_ENTRY.size}s"),
+    ("slot_b", f"{_ENTRY.size}s"),
+)
+_SLOTS, SLOT_TABLE_LAYOUT = layout(SLOT_TABLE_FIELDS)
+SLOT_TABLE_SIZE = _SLOTS.size  # 132
+
+
+def _name(table: dict[int, str], value: int) -> str:
+    return table.get(value, f"unknown({value})")
+
+
+@dataclass(frozen=True)
+class ModelReady:
+    """MODEL_READY: the slot the upload goes to, the largest data part, the payload length."""
+
+    slot: int
+    max_chunk: int
+    payload_length: int
+
+
+@dataclass(frozen=True)
+class ModelAck:
+    """MODEL_ACK: payload bytes received so far (the next offset to send) of ``payload_length``."""
+
+    next_offset: int
+    payload_length: int
+
+
+@dataclass(frozen=True)
+class SlotEntry:
+    """One model of the slot table: status, kind, payload length, model hash (64 hex digits)."""
+
+    status: int
+    kind: int
+    payload_length: int
+    model_hash: str
+
+    @property
+    def valid(self) -> bool:
+        return self.status == 1
+
+    def to_json(self) -> dict:
+        return {
+            "status": _name(SLOT_STATUS, self.status),
+            "kind": KIND_NAMES.get(self.kind, f"unknown({self.kind})"),
+            "payload_length": self.payload_length,
+            "model_hash": self.model_hash,
+        }
+
+
+@dataclass(frozen=True)
+class SlotTable:
+    """MODEL_SLOTS' reply: which model is active, whether on trial, its fallback, the three models."""
+
+    active: int
+    state: int
+    fallback: int
+    flags: int
+    confirm_ms_left: int
+    boot_count: int
+    entries: tuple[SlotEntry, SlotEntry, SlotEntry]  # factory, A, B
+
+    @property
+    def on_trial(self) -> bool:
+        return self.state == 1
+
+    @property
+    def active_entry(self) -> SlotEntry:
+        return self.entries[self.active] if self.active < len(self.entries) else self.entries[0]
+
+    def to_json(self) -> dict:
+        return {
+            "active": _name(SLOT_NAMES, self.active),
+            "state": _name(SLOT_STATE, self.state),
+            "fallback": _name(SLOT_NAMES, self.fallback),
+            "store": bool(self.flags & SLOTS_FLAG_STORE),
+            "key": bool(self.flags & SLOTS_FLAG_KEY),
+            "rolled_back": bool(self.flags & SLOTS_FLAG_ROLLED_BACK),
+            "upload_open": bool(self.flags & SLOTS_FLAG_UPLOAD),
+            "confirm_ms_left": self.confirm_ms_left,
+            "boot_count": self.boot_count,
+            "slots": {SLOT_NAMES[i]: e.to_json() for i, e in enumerate(self.entries)},
+        }
+
+
+def pack_model_begin(header: bytes, confirm_timeout_s: int = 0) -> bytes:
+    """MODEL_BEGIN: ``u16 confirm_timeout_s`` (0: the device default), ``u16 0``, the image header."""
+    if len(header) != IMAGE_HEADER_SIZE:
+        raise ValueError(f"MODEL_BEGIN carries the {IMAGE_HEADER_SIZE}-byte image header, not {len(header)} bytes")
+    if not 0 <= confirm_timeout_s <= 0xFFFF:
+        raise ValueError(f"confirm timeout {confirm_timeout_s} s is not 0..65535")
+    return struct.pack("<HH", confirm_timeout_s, 0) + bytes(header)
+
+
+def pack_model_data(offset: int, data: bytes) -> bytes:
+    """MODEL_DATA: ``u32 offset`` into the payload (image byte ``256 + offset``), then the data."""
+    if not 1 <= len(data) <= MAX_PAYLOAD - MODEL_DATA_HEADER:
+        raise ValueError(f"MODEL_DATA of {len(data)} bytes")
+    return struct.pack("<I", offset & 0xFFFFFFFF) + bytes(data)
+
+
+def pack_model_confirm(model_hash: bytes) -> bytes:
+    """MODEL_CONFIRM: the 32-byte hash of the model on trial."""
+    if len(model_hash) != MODEL_HASH_SIZE:
+        raise ValueError(f"MODEL_CONFIRM carries a {MODEL_HASH_SIZE}-byte hash, not {len(model_hash)} bytes")
+    return bytes(model_hash)
+
+
+def pack_model_slots(op: SlotOp | int) -> bytes:
+    """MODEL_SLOTS: ``u8 op, u8 0, u16 0``."""
+    return struct.pack("<BBH", int(op), 0, 0)
+
+
+def unpack_model_ready(payload: bytes) -> ModelReady:
+    if len(payload) != _READY.size:
+        raise FrameError(ErrorCode.BAD_LENGTH, f"MODEL_READY of {len(payload)} bytes, expected {_READY.size}")
+    slot, reserved, max_chunk, length = _READY.unpack(payload)
+    if slot not in (1, 2) or reserved != 0 or not 1 <= max_chunk <= MAX_PAYLOAD - MODEL_DATA_HEADER:
+        raise FrameError(ErrorCode.BAD_LENGTH, f"MODEL_READY names slot {slot}, max_chunk {max_chunk}")
+    return ModelReady(slot, max_chunk, length)
+
+
+def pack_model_ready(ready: ModelReady) -> bytes:
+    return _READY.pack(ready.slot, 0, ready.max_chunk, ready.payload_length)
+
+
+def unpack_model_ack(payload: bytes) -> ModelAck:
+    if len(payload) != _ACK.size:
+        raise FrameError(ErrorCode.BAD_LENGTH, f"MODEL_ACK of {len(payload)} bytes, expected {_ACK.size}")
+    next_offset, length = _ACK.unpack(payload)
+    if next_offset > length:
+        raise FrameError(ErrorCode.BAD_LENGTH, f"MODEL_ACK at offset {next_offset} past the payload of {length}")
+    return ModelAck(next_offset, length)
+
+
+def pack_model_ack(ack: ModelAck) -> bytes:
+    return _ACK.pack(ack.next_offset, ack.payload_length)
+
+
+def unpack_slot_table(payload: bytes) -> SlotTable:
+    """The slot table; values outside the spec's ranges are a malformed reply (FrameError)."""
+    if len(payload) != SLOT_TABLE_SIZE:
+        raise FrameError(ErrorCode.BAD_LENGTH, f"slot table of {len(payload)} bytes, expected {SLOT_TABLE_SIZE}")
+    v = dict(zip((name for name, _ in SLOT_TABLE_FIELDS), _SLOTS.unpack(payload), strict=True))
+    entries = []
+    for name in ("factory", "slot_a", "slot_b"):
+        status, kind, reserved, length, digest = _ENTRY.unpack(v[name])
+        if status not in SLOT_STATUS or reserved != 0:
+            raise FrameError(ErrorCode.BAD_LENGTH, f"slot table entry {name}: status {status}, reserved {reserved}")
+        entries.append(SlotEntry(status, kind, length, digest.hex()))
+    if v["active"] not in SLOT_NAMES or v["fallback"] not in SLOT_NAMES or v["state"] not in SLOT_STATE:
+        raise FrameError(
+            ErrorCode.BAD_LENGTH,
+            f"slot table names active {v['active']}, state {v['state']}, fallback {v['fallback']}",
+        )
+    return SlotTable(
+        v["active"],
+        v["state"],
+        v["fallback"],
+        v["flags"],
+        v["confirm_ms_left"],
+        v["boot_count"],
+        (entries[0], entries[1], entries[2]),
+    )
+
+
+def pack_slot_table(t: SlotTable) -> bytes:
+    """The slot table's bytes (the firmware builds it in C; used by tests)."""
+    ents = [_ENTRY.pack(e.status, e.kind, 0, e.payload_length, bytes.fromhex(e.model_hash)) for e in t.entries]
+    return _SLOTS.pack(t.active, t.state, t.fallback, t.flags, t.confirm_ms_left, t.boot_count, *ents)

@@ -1,0 +1,194 @@
+"""The host side of model updates: the codec against docs/protocol.md 3.12, and the error texts.
+
+* the spec's tables (message types, MODEL_SLOTS layout, error codes) are parsed from
+  docs/protocol.md and compared with ``host/protocol.py``'s constants, so neither drifts;
+* request encoders and reply decoders round-trip, and malformed replies are refused;
+* every update error code has a text that names the problem.
+"""
+
+from __future__ import annotations
+
+import re
+import struct
+from pathlib import Path
+
+import pytest
+
+from sparsepose.host import protocol as P
+from sparsepose.host import update as U
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _spec() -> str:
+    text = (ROOT / "docs" / "protocol.md").read_text()
+    start = text.index("### 3.12 Model update")
+    return text[start : text.index("\n## 4.", start)]
+
+
+def test_message_types_match_the_specification() -> None:
+    rows = re.findall(r"^\| (0x0[A-F]) \| (MODEL_\w+) \| .* \| (\w+) \((0x8[A-F])\) \|$", _spec(), re.M)
+    assert len(rows) == 5
+    for req, name, reply_name, reply in rows:
+        assert P.MsgType[name] == int(req, 16)
+        assert P.REPLY_OF[P.MsgType[name]] == int(reply, 16)
+        assert P.MsgType(int(reply, 16)).name == reply_name
+
+
+def test_slot_table_layout_matches_the_specification() -> None:
+    spec = _spec()
+    section = spec[spec.index("| offset | size | field |") :]
+    section = section[: section.index("\n\n")]
+    rows = [(int(a), int(b)) for a, b in re.findall(r"^\| (\d+) \| (\d+) \|", section, re.M)]
+    assert rows == [(f.offset, f.size) for f in P.SLOT_TABLE_LAYOUT.values()]
+    assert P.SLOT_TABLE_SIZE == 132 == int(re.search(r"SLOT_TABLE \(0x8E, (\d+) bytes\)", spec).group(1))
+    assert [(f.offset, f.size) for f in P.SLOT_ENTRY_LAYOUT.values()] == [(0, 1), (1, 1), (2, 2), (4, 4), (8, 32)]
+    assert sum(f.size for f in P.SLOT_ENTRY_LAYOUT.values()) == 40
+    assert int(re.search(r"MODEL_READY \((\d+) bytes\)", spec).group(1)) == 8 == struct.calcsize("<BBHI")
+    assert int(re.search(r"MODEL_ACK \((\d+) bytes\)", spec).group(1)) == 8
+    assert f"{P.MAX_CHUNK} on every port" in spec
+    assert f"{P.MODEL_BEGIN_SIZE} bytes" in spec
+
+
+def test_error_codes_match_the_specification() -> None:
+    spec = _spec()
+    table = spec[spec.index("| code | name | when |") :]
+    rows = re.findall(r"^\| (\d+) \| (\w+) \|", table, re.M)
+    assert len(rows) == 16
+    for code, name in rows:
+        assert P.ErrorCode[name] == int(code)
+        assert int(code) in P.UPDATE_ERROR_CODES
+        assert P.ErrorCode[name] in P.ERROR_TEXT and P.ErrorCode[name] in P.UPDATE_DETAIL_TEXT
+    assert P.UPDATE_ERROR_CODES == frozenset(int(c) for c, _ in rows)
+
+
+@pytest.mark.parametrize(
+    ("code", "detail", "text"),
+    [
+        (P.ErrorCode.IMAGE_SIGNATURE, 1, "the signature does not verify with the device's key"),
+        (P.ErrorCode.IMAGE_SIGNATURE, 2, "no signing key built in"),
+        (P.ErrorCode.IMAGE_UNSIGNED, 0, "not signed"),
+        (P.ErrorCode.IMAGE_HASH, 0, "SHA-512"),
+        (P.ErrorCode.IMAGE_INCOMPLETE, 1200, "1200 bytes missing"),
+        (P.ErrorCode.IMAGE_KIND, 1, "model kind (1: nns)"),
+        (P.ErrorCode.IMAGE_ABI, 1, "ABI version is 1"),
+        (P.ErrorCode.IMAGE_TARGET, 2, "another board"),
+        (P.ErrorCode.IMAGE_TOO_BIG, 2, "workspace"),
+        (P.ErrorCode.IMAGE_SELFTEST, 3, "self-test vector 3"),
+        (P.ErrorCode.UPDATE_STATE, 1, "on trial: confirm or roll it back"),
+        (P.ErrorCode.UPDATE_STATE, 5, "stream is running"),
+        (P.ErrorCode.NO_STORE, 0, "no flash store"),
+    ],
+)
+def test_refusals_name_the_problem(code: int, detail: int, text: str) -> None:
+    err = P.DeviceError(code, P.MsgType.MODEL_COMMIT, detail)
+    assert text in P.update_error_text(code, detail)
+    assert text in err.describe()
+    msg = str(U.UpdateRefused("socket://x", "MODEL_COMMIT", err))
+    assert msg.startswith("MODEL_COMMIT: the device at socket://x refused the image: ") and text in msg
+
+
+def test_every_update_code_and_detail_has_a_text() -> None:
+    for code, details in P.UPDATE_DETAIL_TEXT.items():
+        for detail in list(details) + [0, 7]:
+            text = P.update_error_text(code, detail)
+            assert text and "{" not in text
+
+
+def test_requests_encode_as_the_specification_says() -> None:
+    header = bytes(range(256))
+    begin = P.pack_model_begin(header, 45)
+    assert len(begin) == 260 and begin[:4] == struct.pack("<HH", 45, 0) and begin[4:] == header
+    with pytest.raises(ValueError):
+        P.pack_model_begin(header[:255])
+    with pytest.raises(ValueError):
+        P.pack_model_begin(header, 70000)
+    data = P.pack_model_data(0x01020304, b"\xaa" * P.MAX_CHUNK)
+    assert data[:4] == b"\x04\x03\x02\x01" and len(data) == 500 <= P.MAX_PAYLOAD
+    with pytest.raises(ValueError):
+        P.pack_model_data(0, b"")
+    assert P.pack_model_confirm(b"\x11" * 32) == b"\x11" * 32
+    with pytest.raises(ValueError):
+        P.pack_model_confirm(b"\x11" * 31)
+    assert P.pack_model_slots(P.SlotOp.ROLLBACK) == b"\x02\x00\x00\x00"
+    assert [op.value for op in P.SlotOp] == [0, 1, 2]
+
+
+def _table(**change) -> P.SlotTable:
+    base = dict(
+        active=1,
+        state=1,
+        fallback=0,
+        flags=P.SLOTS_FLAG_STORE | P.SLOTS_FLAG_KEY,
+        confirm_ms_left=29_500,
+        boot_count=7,
+        entries=(
+            P.SlotEntry(1, 0, 0, "00" * 32),
+            P.SlotEntry(1, 1, 204_800, "ab" * 32),
+            P.SlotEntry(2, 0, 0, "00" * 32),
+        ),
+    )
+    base.update(change)
+    return P.SlotTable(**base)  # type: ignore[arg-type]
+
+
+def test_replies_round_trip() -> None:
+    t = _table()
+    raw = P.pack_slot_table(t)
+    assert len(raw) == 132 and raw[:4] == bytes([1, 1, 0, 3])
+    assert raw[12 + 40 + 4 : 12 + 40 + 8] == struct.pack("<I", 204_800)
+    back = P.unpack_slot_table(raw)
+    assert back == t and back.on_trial and back.active_entry.model_hash == "ab" * 32
+    j = back.to_json()
+    assert j["active"] == "A" and j["state"] == "trial" and j["slots"]["B"]["status"] == "invalid"
+    assert j["slots"]["A"]["kind"] == "nns" and j["key"] and not j["rolled_back"]
+    ready = P.ModelReady(2, 496, 76_000)
+    assert P.unpack_model_ready(P.pack_model_ready(ready)) == ready
+    ack = P.ModelAck(992, 76_000)
+    assert P.unpack_model_ack(P.pack_model_ack(ack)) == ack
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [
+        P.pack_slot_table(_table())[:-1],
+        P.pack_slot_table(_table(active=3)),
+        P.pack_slot_table(_table(state=2)),
+        P.pack_slot_table(_table(fallback=9)),
+        P.pack_slot_table(_table(entries=(P.SlotEntry(5, 0, 0, "00" * 32),) * 3)),
+    ],
+)
+def test_malformed_slot_tables_are_refused(payload: bytes) -> None:
+    with pytest.raises(P.FrameError):
+        P.unpack_slot_table(payload)
+
+
+@pytest.mark.parametrize(
+    ("unpack", "payload"),
+    [
+        (P.unpack_model_ready, struct.pack("<BBHI", 0, 0, 496, 10)),  # slot 0 is the factory model
+        (P.unpack_model_ready, struct.pack("<BBHI", 1, 0, 0, 10)),
+        (P.unpack_model_ready, struct.pack("<BBHI", 1, 0, 509, 10)),
+        (P.unpack_model_ready, b"\x01" * 7),
+        (P.unpack_model_ack, struct.pack("<II", 11, 10)),
+        (P.unpack_model_ack, b"\x00" * 9),
+    ],
+)
+def test_malformed_ready_and_ack_are_refused(unpack, payload: bytes) -> None:
+    with pytest.raises(P.FrameError):
+        unpack(payload)
+
+
+def test_info_flag_bit_0_announces_model_updates() -> None:
+    import test_info_layout as T
+
+    assert not P.unpack_info(P.pack_info(T._info(flags=0))).model_update
+    assert P.unpack_info(P.pack_info(T._info(flags=1))).model_update
+    assert not P.unpack_info(P.pack_info(T._info(flags=2))).model_update
+
+
+def test_slot_table_text_names_every_model() -> None:
+    lines = U.describe_table(_table())
+    assert "active A (trial, 29500 ms left to confirm), fallback factory, boot count 7" in lines[0]
+    assert any(line.strip().startswith("* A") and "nns, 204800 bytes, " + "ab" * 32 in line for line in lines)
+    assert any("B" in line and "invalid" in line for line in lines)
