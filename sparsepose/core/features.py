@@ -87,3 +87,33 @@ def output_quaternions(layout: HalfLayout, world: np.ndarray) -> np.ndarray:
     world = np.asarray(world, dtype=np.float64)
     idx = [SEGMENT_INDEX[s] for s in layout.outputs]
     return qt.relative(world[..., :1, :], world[..., idx, :])
+
+
+#: How a motion feature measures the change of a sensor over Δ (:func:`motion_quaternions`).
+MOTION_FRAMES = ("sensor", "pelvis")
+
+
+def motion_quaternions(layout: HalfLayout, now: np.ndarray, past: np.ndarray, frame: str = "sensor") -> np.ndarray:
+    """The rotation of each input sensor over the last Δ: (N, n_motion, 4), canonical (w >= 0).
+
+    ``now``/``past``: (N, 23, 4) or (N, len(layout.inputs), 4) world orientations at t and t − Δ.
+
+    * ``frame="sensor"``: ``m_s = q_s(t−Δ)⁻¹ ⊗ q_s(t)`` for every input sensor, pelvis included — the
+      rotation a gyroscope integrates over Δ, in the sensor's own frame. A world heading ``h`` cancels
+      (``(h q₁)⁻¹ (h q₂) = q₁⁻¹ q₂``), so it is as heading-free as the pelvis-relative features.
+    * ``frame="pelvis"``: ``m_s = r_s(t−Δ)⁻¹ ⊗ r_s(t)`` of the pelvis-relative ``r_s = q_p⁻¹ ⊗ q_s``
+      (non-pelvis inputs only): the limb's motion relative to the pelvis.
+
+    Near the identity for any Δ of a tenth of a second or so, so the sign rule ``w >= 0`` never flips.
+    """
+    if frame not in MOTION_FRAMES:
+        raise ValueError(f"motion frame must be one of {MOTION_FRAMES}, not {frame!r}")
+    now = np.asarray(now, dtype=np.float64)
+    past = np.asarray(past, dtype=np.float64)
+    if now.shape[-2] == len(SEGMENT_INDEX):
+        cols = [SEGMENT_INDEX[s] for s in layout.inputs]
+        now, past = now[..., cols, :], past[..., cols, :]
+    if frame == "pelvis":
+        now = qt.relative(now[..., :1, :], now[..., 1:, :])
+        past = qt.relative(past[..., :1, :], past[..., 1:, :])
+    return qt.canonical(qt.relative(past, now))
