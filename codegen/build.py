@@ -184,6 +184,18 @@ def make(
     return out
 
 
+def pubkey_options(pubkey: str | Path | None) -> dict[str, str]:
+    """The make options that build the Ed25519 public key ``pubkey`` (``KEY.pub``) into the
+    firmware, ``PUBKEY=<absolute path>`` (the key is checked first: a missing file or another key
+    type is an error here, not in make); ``{}`` without a key."""
+    if pubkey is None:
+        return {}
+    from sparsepose.core.keys import public_raw
+
+    public_raw(pubkey)  # raises SparseposeError naming the file and what is wrong with it
+    return {"PUBKEY": str(Path(pubkey).resolve())}
+
+
 def qemu_command(
     board: Board | str,
     image: str | Path,

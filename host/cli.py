@@ -67,13 +67,15 @@ def _cmd_start(args: argparse.Namespace) -> int:
     root = Path(args.build_dir).resolve() if args.build_dir else emulator.default_build_root()
     last = root / f"last-{args.target}"
     if args.model:
-        binary = emulator.build_device(args.model, args.target, root)
+        binary = emulator.build_device(args.model, args.target, root, pubkey=args.key)
         root.mkdir(parents=True, exist_ok=True)
         last.write_text(str(binary))
     elif last.exists() and Path(last.read_text().strip()).exists():
         binary = Path(last.read_text().strip())
     else:
         raise SparseposeError(f"no device built yet for {args.target}; pass --model MODEL.spz")
+    if args.key and not args.model:
+        raise SparseposeError("--key KEY.pub is built into the firmware: pass --model MODEL.spz with it")
     dev = emulator.start_device(
         binary, args.target, args.link, tcp=args.tcp, port=args.port, can_rx_id=args.can_rx_id, can_tx_id=args.can_tx_id
     )
@@ -107,13 +109,17 @@ def _cmd_start(args: argparse.Namespace) -> int:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
+    from .update import describe_table
+    from .update_cli import info_slots
+
     client = open_client(args)
     try:
         info = client.hello()
+        table = info_slots(client)  # only when INFO flags bit 0 announces model updates
     finally:
         client.close()
     if args.json:
-        print(json.dumps(info.to_json(), indent=1))
+        print(json.dumps({**info.to_json(), "slots": table.to_json() if table else None}, indent=1))
         return 0
     j = info.to_json()
     print(
@@ -128,6 +134,11 @@ def _cmd_info(args: argparse.Namespace) -> int:
         f"  Q{j['q_frac_bits']}, pelvis inclination {'on' if j['pelvis_inclination'] else 'off'}, "
         f"cycles in {j['cycle_unit']}" + (f" at {j['cpu_hz']} Hz" if j["cpu_hz"] else "")
     )
+    if table is None:
+        print("  no model update support (INFO flags bit 0 clear): the model is the one built into the firmware")
+    else:
+        for line in describe_table(table):
+            print(line)
     return 0
 
 
@@ -263,6 +274,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     start.add_argument("--tcp", action="store_true", help="host target: listen on TCP instead of a pty")
     start.add_argument("--port", type=cliargs.integer(1, 65535), default=None, help="TCP port (default: any free one)")
     start.add_argument("--build-dir", help="where builds go (default $TMPDIR/sparsepose-device)")
+    start.add_argument(
+        "--key",
+        metavar="KEY.pub",
+        help="build this Ed25519 public key into the firmware: model updates must be signed with its private key",
+    )
     start.add_argument(
         "--can-rx-id",
         type=_int_id,

@@ -53,20 +53,34 @@ def _make_options(extra_make: tuple[str, ...]) -> dict[str, str]:
 
 
 def build_device(
-    model_path: str | Path, target: str, build_root: str | Path | None = None, extra_make: tuple[str, ...] = ()
+    model_path: str | Path,
+    target: str,
+    build_root: str | Path | None = None,
+    extra_make: tuple[str, ...] = (),
+    pubkey: str | Path | None = None,
 ) -> Path:
-    """Codegen the model (once per model hash) and make the device app; returns the binary/image."""
+    """Codegen the model (once per model hash) and make the device app; returns the binary/image.
+
+    ``pubkey``: the Ed25519 public key (``KEY.pub``) model updates must be signed with, built in
+    through make's ``PUBKEY=`` (:func:`sparsepose.codegen.build.pubkey_options`); each key gets its
+    own build folder (named by the key's first bytes), so builds with and without a key coexist."""
     from sparsepose.core.modelfile import load_model
 
     check_toolchain(target)
+    options = {**_make_options(extra_make), **build.pubkey_options(pubkey)}
     model = load_model(model_path)
     root = Path(build_root) if build_root else default_build_root()
     key = model.content_hash[:16]
     model_dir = root / key / "model"
     _codegen_into(model, model_path, model_dir)
-    suffix = "-".join(a.replace("=", "") for a in extra_make)
+    parts = [a.replace("=", "") for a in extra_make]
+    if pubkey is not None:
+        from sparsepose.core.keys import public_raw
+
+        parts.append("key" + public_raw(pubkey)[:6].hex())
+    suffix = "-".join(parts)
     out_dir = root / key / (f"{target}-device" + (f"-{suffix}" if suffix else ""))
-    return build.make(target, "device", out_dir, model_dir, _make_options(extra_make))
+    return build.make(target, "device", out_dir, model_dir, options)
 
 
 def codegen_model(model_path: str | Path, model_dir: str | Path) -> Path:

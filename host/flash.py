@@ -9,9 +9,13 @@ Two ways to the chip, after the image checks of :mod:`sparsepose.host.image`:
 * ``--probe``: pyocd's Python API (CMSIS-DAP, ST-Link, J-Link probes), the target from the board's
   ``BOARD_PROBE_TARGET``: erase, program, read back and compare, reset.
 
-``--model M --board B`` first runs codegen and builds the device app for the board; ``--verify URL``
-then checks the device's model signature and runs ``sparsepose verify``; ``--dry-run`` checks the
-image and prints the steps without writing anything.
+``--model M --board B [--key KEY.pub]`` first runs codegen and builds the device app for the board
+(with the public key that signs model updates built in); ``--verify URL`` then checks the device's
+model signature and runs ``sparsepose verify``; ``--dry-run`` checks the image and prints the steps
+without writing anything.
+
+``sparsepose flash MODEL.spz --device URL --key KEY`` is the other path: no firmware is written, the
+model goes over the link into a flash slot (:mod:`sparsepose.host.update_cli`).
 """
 
 from __future__ import annotations
@@ -214,13 +218,23 @@ def _verify_after(args: argparse.Namespace, model_path: str | None) -> int:
 def cmd_flash(args: argparse.Namespace) -> int:
     from . import emulator
 
+    if args.device:
+        from .update_cli import cmd_flash_device
+
+        return cmd_flash_device(args)
+    if args.no_confirm or args.json:
+        raise SparseposeError("--no-confirm and --json are for a model update over the link (--device URL)")
+    if args.key and not args.model:
+        raise SparseposeError(
+            "--key: with --model, the public key built into the firmware; with --device, the key that signs"
+        )
     board = _board(args.board)
     if bool(args.image) == bool(args.model):
         raise SparseposeError("give an IMAGE or --model MODEL.spz (which builds the device firmware), not both")
     if bool(args.gdb) == bool(args.probe):
         raise SparseposeError("choose how to reach the board: --gdb HOST:PORT or --probe")
     if args.model:
-        image_path = emulator.build_device(args.model, board.name, args.build_dir)
+        image_path = emulator.build_device(args.model, board.name, args.build_dir, pubkey=args.key)
         print(f"built {image_path}")
     else:
         image_path = Path(args.image)
@@ -290,8 +304,19 @@ def cmd_start_empty(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``sparsepose flash`` to the ``sparsepose`` parser."""
-    f = sub.add_parser("flash", help="write a firmware image (or a model's device firmware) to a board and check it")
-    f.add_argument("image", nargs="?", help="ELF, Intel HEX or raw .bin image (checked against the board first)")
+    from .update_cli import add_flash_args
+
+    f = sub.add_parser(
+        "flash",
+        help="write a firmware image (or a model's device firmware) to a board and check it; "
+        "with --device, update a device's model over its link",
+    )
+    f.add_argument(
+        "image",
+        nargs="?",
+        help="ELF, Intel HEX or raw .bin image (checked against the board first); with --device: the model "
+        "(.spz, or a model.img)",
+    )
     f.add_argument("--board", help="the board (firmware/ports/<board>/board.mk)")
     f.add_argument("--model", help="build the device firmware for this model (.spz) and the board, then flash it")
     f.add_argument("--gdb", metavar="HOST:PORT", help="through a GDB server (qemu -gdb, OpenOCD, pyocd, J-Link)")
@@ -308,7 +333,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--verify", metavar="URL", help="afterwards: check the model signature at URL and run verify")
     f.add_argument("--data", help="--verify: dataset (.spd) to take test frames from (default synthetic)")
     f.add_argument("--frames", type=int, default=50, help="--verify: test frames (default 50)")
-    f.add_argument("--timeout", type=float, default=3.0, help="--verify: seconds per reply (default 3)")
+    f.add_argument("--timeout", type=float, default=3.0, help="--verify, --device: seconds per reply (default 3)")
     f.add_argument("--build-dir", help="--model: where builds go (default $TMPDIR/sparsepose-device)")
     f.add_argument("--dry-run", action="store_true", help="check the image and print the steps; write nothing")
+    add_flash_args(f)
     f.set_defaults(func=cmd_flash)

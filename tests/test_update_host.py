@@ -192,3 +192,67 @@ def test_slot_table_text_names_every_model() -> None:
     assert "active A (trial, 29500 ms left to confirm), fallback factory, boot count 7" in lines[0]
     assert any(line.strip().startswith("* A") and "nns, 204800 bytes, " + "ab" * 32 in line for line in lines)
     assert any("B" in line and "invalid" in line for line in lines)
+
+
+# ------------------------------------------------------------------------------ the command line
+@pytest.fixture(scope="module")
+def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    from sparsepose.codegen import golden, image, synthetic
+    from sparsepose.core.keys import generate
+    from sparsepose.core.modelfile import save_model
+
+    d = tmp_path_factory.mktemp("update-cli")
+    model = synthetic.random_pose_model("mlp", hidden=(8,), seed=3)
+    spz = d / "m.spz"
+    save_model(model, spz)
+    key, pub = generate(d / "key")
+    img = image.build_image(golden.integer_model(model))
+    (d / "model.img").write_bytes(img)
+    flipped = bytearray(img)
+    flipped[-3] ^= 0x10
+    (d / "flipped.img").write_bytes(bytes(flipped))
+    (d / "corrupt.spz").write_bytes(spz.read_bytes()[:-40])
+    return {"spz": spz, "key": key, "pub": pub, "img": d / "model.img", "flipped": d / "flipped.img", "dir": d}
+
+
+def _cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str]:
+    from sparsepose.cli import main
+
+    rc = main(list(argv))
+    return rc, capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (("{spz}", "--device", "/dev/null"), "--key KEY is needed to sign the image"),
+        (("{spz}", "--device", "/dev/null", "--key", "{pub}"), "is a public key"),
+        (("{spz}", "--device", "/dev/null", "--key", "{spz}"), "is not an unencrypted PEM key"),
+        (("{dir}/corrupt.spz", "--device", "/dev/null", "--key", "{key}"), "corrupt.spz"),
+        (("{dir}/none.spz", "--device", "/dev/null", "--key", "{key}"), "does not exist"),
+        (("{flipped}", "--device", "/dev/null"), "does not match its SHA-512 digest"),
+        (("{img}", "--device", "/dev/null", "--key", "{key}"), "drop --key"),
+        (("{spz}", "--device", "/dev/null", "--key", "{key}", "--board", "host"), "--board: for firmware flashing"),
+        (("--device", "/dev/null", "--key", "{key}"), "needs the model to send"),
+        (("{spz}", "--no-confirm"), "--no-confirm and --json are for a model update"),
+        (("{spz}", "--key", "{key}", "--board", "host"), "--key: with --model"),
+    ],
+)
+def test_flash_device_refuses_bad_input(files, capsys, argv: tuple[str, ...], message: str) -> None:
+    rc, err = _cli(capsys, "flash", *(a.format(**files) for a in argv))
+    assert rc == 2 and err.startswith("error: ") and message in err and "Traceback" not in err
+
+
+def test_flash_device_on_a_missing_link_is_an_error(files, capsys) -> None:
+    rc, err = _cli(capsys, "flash", str(files["spz"]), "--device", "socket://127.0.0.1:1", "--key", str(files["key"]))
+    assert rc == 2 and err.startswith("error: ")
+
+
+def test_pubkey_option_checks_the_key(files) -> None:
+    from sparsepose.codegen import build
+    from sparsepose.core.errors import SparseposeError
+
+    assert build.pubkey_options(None) == {}
+    assert build.pubkey_options(files["pub"]) == {"PUBKEY": str(files["pub"].resolve())}
+    with pytest.raises(SparseposeError, match="not a PEM Ed25519 key"):
+        build.pubkey_options(files["img"])
