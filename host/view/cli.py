@@ -3,7 +3,8 @@
 Sources: a recording (``--data D --trial T``: its truth, always), host models (``--model M.spz``:
 float and fake-quantised estimates) and a device (``--device URL``: the recording streamed through
 it by a producer thread, :mod:`.producer`). Bound to 127.0.0.1 unless ``--host`` says otherwise.
-Runs until Ctrl-C or SIGTERM; exit status 2 when a device error was reported on the way.
+With ``--live`` it shows instead what another client sends the device, through a pass-through tap
+(:mod:`.live`). Runs until Ctrl-C or SIGTERM; exit status 2 when a device error was reported on the way.
 """
 
 from __future__ import annotations
@@ -91,6 +92,14 @@ def _cmd_view(args: argparse.Namespace) -> int:
     from .session import ViewSession
     from .sources import COLOURS, load_recording, recording_tracks
 
+    if args.live:
+        from .live import run_live
+
+        return run_live(args)
+    if args.listen is not None:
+        raise SparseposeError("--listen is the tap's client endpoint: add --live")
+    if not args.data:
+        raise SparseposeError("--data is required (or --live --device URL to watch what another client sends it)")
     if args.frames is not None and args.frames < 1:
         raise SparseposeError("--frames must be at least 1")
     check_view_args(args)
@@ -134,7 +143,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``sparsepose view`` to the ``sparsepose`` parser."""
     v = sub.add_parser("view", help="live 3-D view in the browser: recording, host models and a device")
-    v.add_argument("--data", required=True, help="dataset (.spd) with the recording")
+    v.add_argument("--data", help="dataset (.spd) with the recording (required unless --live)")
     v.add_argument("--trial", type=int, default=0, help="trial index (default 0)")
     v.add_argument("--frames", type=int, default=None, help="only the first N frames of the trial")
     v.add_argument(
@@ -145,6 +154,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--no-fake-quant", action="store_true", help="with --model: only the float estimate")
     v.add_argument("--rate", type=float, default=None, help="frames per second (default: the recording's rate)")
     v.add_argument("--once", action="store_true", help="with --device: stream the trial once instead of looping")
+    v.add_argument(
+        "--live",
+        action="store_true",
+        help="with --device: tap the device link and show what another client sends it; prints the page, "
+        "then the URL to give that client (docs/view.md, --live)",
+    )
+    v.add_argument(
+        "--listen",
+        default=None,
+        help="with --live: the client endpoint, pty (default: a new /dev/pts/N) or socket://HOST:PORT",
+    )
+    v.add_argument("--baudrate", type=int, default=115200, help="with --live: serial port speed (default 115200)")
     _link_args(v)
     add_view_args(v)
     v.set_defaults(func=_cmd_view)

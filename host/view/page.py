@@ -91,7 +91,12 @@ class ViewPage:
         frames: int,
         lift_m: float,
         seekable: bool,
+        plot_title: str = "mean joint position error vs truth (cm)",
+        plot_names: Sequence[str] | None = None,
+        player: bool = True,
     ) -> None:
+        """``plot_names``: the curves of the plot (default: every track but the truth); ``player``:
+        the frame and speed sliders (a live tap has no frames to seek)."""
         import viser
 
         check_port(host, port)
@@ -108,28 +113,41 @@ class ViewPage:
         s.initial_camera.look_at = (0.0, -(len(tracks) - 1) * SPACING_M / 2, 0.9)
         self.root = s.scene.add_frame("/tracks", show_axes=False, position=(0.0, 0.0, lift_m))
         self.tracks = {name: TrackNodes(s, f"tracks/{name}", colour, k) for k, (name, colour) in enumerate(tracks)}
-        self._build_gui(title, [n for n, _ in tracks], frames, seekable)
+        names = [n for n, _ in tracks]
+        plotted = [n for n in names if n != "truth"] if plot_names is None else list(plot_names)
+        self._build_gui(title, names, frames, seekable, plot_title, plotted, player)
 
     # -- controls -------------------------------------------------------------------------------
-    def _build_gui(self, title: str, names: list[str], frames: int, seekable: bool) -> None:
+    def _build_gui(
+        self,
+        title: str,
+        names: list[str],
+        frames: int,
+        seekable: bool,
+        plot_title: str,
+        estimates: list[str],
+        player: bool,
+    ) -> None:
         g = self.server.gui
         self.title = g.add_markdown(title)
         self.error = g.add_markdown("", visible=False)
         self.playing = True
         self.play = g.add_button("Pause", icon=None)
         self.play.on_click(lambda _: self._toggle())
-        self.frame = g.add_slider(
-            "frame", min=0, max=max(frames - 1, 1), step=1, initial_value=0, disabled=not seekable
-        )
         self.seek_to: int | None = None
-        self.frame.on_update(self._on_seek)
-        self.speed = g.add_slider("speed", min=0.25, max=2.0, step=0.25, initial_value=1.0, disabled=not seekable)
+        self.frame: Any = None
+        self.speed: Any = None
+        if player:
+            self.frame = g.add_slider(
+                "frame", min=0, max=max(frames - 1, 1), step=1, initial_value=0, disabled=not seekable
+            )
+            self.frame.on_update(self._on_seek)
+            self.speed = g.add_slider("speed", min=0.25, max=2.0, step=0.25, initial_value=1.0, disabled=not seekable)
         self.side = g.add_checkbox("side by side", initial_value=True)
         self.side.on_update(lambda _: self.place())
         for name in names:
             box = g.add_checkbox(f"show {name}", initial_value=True)
             box.on_update(self._visibility_handler(name))
-        estimates = [n for n in names if n != "truth"]
         self.plot_names = estimates
         from .sources import COLOURS
 
@@ -140,7 +158,7 @@ class ViewPage:
         self.plot = g.add_uplot(
             tuple(np.zeros(2) for _ in series),
             tuple(series),
-            title="mean joint position error vs truth (cm)",
+            title=plot_title,
             scales={"x": {"time": False}},
             aspect=1.6,
             visible=bool(estimates),
@@ -175,7 +193,9 @@ class ViewPage:
         self.tracks[name].show(pos, errors_cm)
 
     def set_frame(self, index: int) -> None:
-        self.frame.value = int(index)  # type: ignore[misc]  # viser's stubs mark value read-only; it is settable
+        if self.frame is None:
+            return
+        self.frame.value = int(index)  # Any now (optional slider); viser sets it
 
     def set_error(self, message: str | None) -> None:
         if message:
