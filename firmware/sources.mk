@@ -4,12 +4,13 @@
 # and the Makefile links $(SP_<part>_SRCS) for each. A new library file is added here and nowhere else.
 #
 #   KERNEL    fixed-point kernels (Q formats, dense layers, NNS distances, arccos) and the printer
-#   MODEL     sp_infer and the generated model description (needs MODEL_DIR: `sparsepose codegen`)
+#   MODEL     sp_infer, the generated model description (needs MODEL_DIR: `sparsepose codegen`) and the
+#             model loader (sp_image.c: a model run from a model image, the factory model otherwise)
 #   PROTOCOL  the wire codecs: CRC-16, COBS, frames, ISO-TP, SLCAN (docs/protocol.md)
 #   DEVICE    the device-side dispatcher on top of PROTOCOL and MODEL
 #   LINK      the board's device link: BOARD_LINK_SRCS of ports/<board>/board.mk
 SP_KERNEL_SRCS := src/sp_fixed.c src/sp_mlp.c src/sp_nns.c src/sp_print.c
-SP_MODEL_SRCS := src/sp_infer.c src/sp_model.c
+SP_MODEL_SRCS := src/sp_infer.c src/sp_model.c src/sp_image.c
 SP_PROTOCOL_SRCS := src/crc16.c src/cobs.c src/protocol.c src/isotp.c src/slcan.c
 SP_DEVICE_SRCS := src/protocol_device.c src/sp_flash_none.c src/sp_calib_device.c src/sp_calib_msg.c src/sp_calstore.c
 SP_LINK_SRCS = $(BOARD_LINK_SRCS)
@@ -18,5 +19,6 @@ SP_LINK_SRCS = $(BOARD_LINK_SRCS)
 # PORTABLE=1 or NO_ASM=1.
 SP_KERNEL_ASM_armv7em := src/sp_mac4_armv7em.S src/sp_nns_armv7em.S
 SP_KERNEL_ASM_armv8m.main := $(SP_KERNEL_ASM_armv7em) # the same DSP instructions (Cortex-M33 with DSP)
+SP_KERNEL_ASM_armv6m := src/sp_mac_armv6m.S # Cortex-M0/M0+: MULS loops, no DSP extension
 
 SP_PARTS := KERNEL MODEL PROTOCOL DEVICE LINK

@@ -80,12 +80,15 @@ void sp_dense_portable(const sp_dense_layer *L, const int16_t *x, int16_t *y, in
     requant_all(L, acc, y);
 }
 
-#if SP_HAVE_SIMD
-#if defined(SP_USE_ASM)
-/* firmware/src/sp_mac4_armv7em.S: the same loop in assembly (gcc spills the intrinsic version) */
-void sp_mac_layer_armv7em(const int16_t *x, const int8_t *w, uint32_t n_chunks, uint32_t n_groups, const int32_t *bias,
-                          int32_t *acc);
-/* The arguments of the fused kernel, read by offset in the assembly (0, 4, ..., 28). */
+/* The hand-written layer kernels: ARMv7E-M (Cortex-M4/M7/M33, DSP extension) and ARMv6-M
+ * (Cortex-M0/M0+), both with the requantisation fused in. */
+#if defined(SP_USE_ASM) && defined(__ARM_ARCH_6M__) && !defined(SP_PORTABLE)
+#define SP_ASM_ARMV6M 1
+#else
+#define SP_ASM_ARMV6M 0
+#endif
+#if (SP_HAVE_SIMD && defined(SP_USE_ASM)) || SP_ASM_ARMV6M
+/* The arguments of the fused kernels, read by offset in the assembly (0, 4, ..., 28). */
 typedef struct {
     const int8_t *w;
     const int32_t *bias;
@@ -95,6 +98,28 @@ typedef struct {
     uint32_t n_chunks, n_groups, hidden;
 } sp_fused_args;
 typedef char sp_fused_args_layout[(sizeof(sp_fused_args) == 32 && sizeof(void *) == 4) ? 1 : -1];
+static inline sp_fused_args fused_args(const sp_dense_layer *L, int16_t *y)
+{
+    const sp_fused_args a = {L->weight, L->bias,        L->mult,         L->shift,
+                             y,         L->in_pad / 4u, L->out_pad / 4u, L->hidden ? 1u : 0u};
+    return a;
+}
+#endif
+
+#if SP_ASM_ARMV6M
+/* firmware/src/sp_mac_armv6m.S: MULS inner loop, 4 rows per pass, the requantisation with 16-bit
+ * partial products (ARMv6-M has no 64-bit multiply); its clamps are the scheme's limits */
+#if SP_ACT_MIN != -SP_ACT_MAX || SP_ACT_MAX != 16384
+#error "sp_dense_fused_armv6m: the hidden clamp is [-2^14, 2^14]"
+#endif
+void sp_dense_fused_armv6m(const int16_t *x, const sp_fused_args *a);
+#endif
+
+#if SP_HAVE_SIMD
+#if defined(SP_USE_ASM)
+/* firmware/src/sp_mac4_armv7em.S: the same loop in assembly (gcc spills the intrinsic version) */
+void sp_mac_layer_armv7em(const int16_t *x, const int8_t *w, uint32_t n_chunks, uint32_t n_groups, const int32_t *bias,
+                          int32_t *acc);
 /* the layer with the requantisation fused in (every shift >= 33; y 4-byte aligned); its hardtanh is
  * (SSAT16(t) + 1) >> 1, which is the scheme's clamp only for these limits */
 #if SP_ACT_MIN != -SP_ACT_MAX || 2 * SP_ACT_MAX != INT16_MAX + 1
@@ -136,8 +161,7 @@ void sp_dense_simd(const sp_dense_layer *L, const int16_t *x, int16_t *y, int32_
 {
 #if defined(SP_USE_ASM)
     if (L->min_shift >= 33) {
-        const sp_fused_args a = {L->weight, L->bias,        L->mult,         L->shift,
-                                 y,         L->in_pad / 4u, L->out_pad / 4u, L->hidden ? 1u : 0u};
+        const sp_fused_args a = fused_args(L, y);
         sp_dense_fused_armv7em(x, &a);
         (void)acc;
         return;
@@ -154,6 +178,13 @@ void sp_dense(const sp_dense_layer *layer, const int16_t *x, int16_t *y, int32_t
 {
 #if SP_HAVE_SIMD && !defined(SP_EMULATE_SIMD)
     sp_dense_simd(layer, x, y, acc);
+#elif SP_ASM_ARMV6M
+    if (layer->min_shift >= 33) {
+        const sp_fused_args a = fused_args(layer, y);
+        sp_dense_fused_armv6m(x, &a);
+        return;
+    }
+    sp_dense_portable(layer, x, y, acc);
 #else
     sp_dense_portable(layer, x, y, acc);
 #endif
