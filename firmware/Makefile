@@ -116,7 +116,7 @@ endif
 # ------------------------------------------------------------------------------------ flags
 WARN := -Wall -Wextra -Werror -Wshadow -Wdouble-promotion -Wundef
 # Board facts for the C code (sp_port.h documents them): no app tests which board it is built for.
-BOARD_DEFS := -DSP_BOARD_NAME='"$(BOARD_NAME)"' -DSP_BOARD_CPU_HZ=$(BOARD_CPU_HZ)u \
+BOARD_DEFS := -DSP_BOARD_NAME='"$(BOARD_NAME)"' -DSP_BOARD_CORE='"$(BOARD_CORE)"' -DSP_BOARD_CPU_HZ=$(BOARD_CPU_HZ)u \
 	-DSP_BOARD_CYCLES_US=$(if $(filter us,$(BOARD_CYCLE_UNIT)),1,0) -DSP_BOARD_FPU=$(if $(BOARD_FPU),1,0)
 # the board's own folders (its port headers, e.g. ports/cortex-m/cortex_m.h) are on the include path
 BOARD_INC := $(addprefix -I$(FW)/,$(patsubst %/,%,$(sort $(dir $(BOARD_SRCS) $(BOARD_LINK_SRCS)))))

@@ -9,11 +9,19 @@
 #   PROTOCOL  the wire codecs: CRC-16, COBS, frames, ISO-TP, SLCAN (docs/protocol.md)
 #   DEVICE    the device-side dispatcher on top of PROTOCOL and MODEL
 #   LINK      the board's device link: BOARD_LINK_SRCS of ports/<board>/board.mk
+#   UPDATE    the model update engine (A/B slots, boot state, MODEL_* messages; docs/protocol.md 3.12)
+#             and its Ed25519 verifier, SUPERCOP's ref sources fetched into ED25519_REF by
+#             third_party/fetch.sh (update.mk). Without it, DEVICE's sp_update_none.c answers NO_STORE.
 SP_KERNEL_SRCS := src/sp_fixed.c src/sp_mlp.c src/sp_nns.c src/sp_print.c
 SP_MODEL_SRCS := src/sp_infer.c src/sp_model.c src/sp_image.c
 SP_PROTOCOL_SRCS := src/crc16.c src/cobs.c src/protocol.c src/isotp.c src/slcan.c
-SP_DEVICE_SRCS := src/protocol_device.c src/sp_flash_none.c src/sp_calib_device.c src/sp_calib_msg.c src/sp_calstore.c
+SP_DEVICE_SRCS := src/protocol_device.c src/sp_flash_none.c src/sp_calib_device.c src/sp_calib_msg.c src/sp_calstore.c \
+	src/sp_update_none.c
 SP_LINK_SRCS = $(BOARD_LINK_SRCS)
+ED25519_REF ?= build/third_party/ed25519-1.5/src/ed25519-supercop-ref
+SP_ED25519_SRCS := $(addprefix $(ED25519_REF)/,fe25519.c ge25519.c sc25519.c sha512-blocks.c sha512-hash.c \
+	ed25519.c verify.c)
+SP_UPDATE_SRCS := src/sp_update.c src/sp_sig.c $(SP_ED25519_SRCS)
 
 # Hand-written inner loops per instruction set (BOARD_ISA of board.mk), linked with KERNEL unless
 # PORTABLE=1 or NO_ASM=1.
@@ -21,4 +29,4 @@ SP_KERNEL_ASM_armv7em := src/sp_mac4_armv7em.S src/sp_nns_armv7em.S
 SP_KERNEL_ASM_armv8m.main := $(SP_KERNEL_ASM_armv7em) # the same DSP instructions (Cortex-M33 with DSP)
 SP_KERNEL_ASM_armv6m := src/sp_mac_armv6m.S # Cortex-M0/M0+: MULS loops, no DSP extension
 
-SP_PARTS := KERNEL MODEL PROTOCOL DEVICE LINK
+SP_PARTS := KERNEL MODEL PROTOCOL DEVICE LINK UPDATE
