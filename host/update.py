@@ -197,12 +197,15 @@ def update(
     check: Callable[[DeviceClient], object] | None = None,
     confirm_timeout_s: int = 0,
     progress: bool = False,
+    chunk: int | None = None,
 ) -> UpdateResult:
     """Send ``image`` (a signed ``model.img``), check that the device runs it, then confirm it.
 
     ``check(client)`` runs while the model is on trial (e.g. ``verify``); when it raises, the trial
     is rolled back (MODEL_SLOTS ROLLBACK) and the error goes on. ``confirm=False`` leaves the model on
     trial: the device falls back by itself after ``confirm_timeout_s`` (0: its default, 30 s).
+    ``chunk``: MODEL_DATA data size (default and at most the device's ``max_chunk``; any size is
+    allowed, the device buffers partial flash write units itself).
     """
     do_confirm = confirm
     h = _header(image)
@@ -219,6 +222,11 @@ def update(
             f"MODEL_BEGIN: the device at {client.url} expects {ready.payload_length} payload bytes, the image "
             f"has {len(payload)}"
         )
+    step = ready.max_chunk if chunk is None else chunk
+    if not 1 <= step <= ready.max_chunk:
+        raise SparseposeError(
+            f"MODEL_DATA chunk of {step} bytes: the device at {client.url} takes 1..{ready.max_chunk}"
+        )
     bar = _progress(len(image), progress)
     offset = chunks = 0
     resent_before = client.counters.retries
@@ -226,7 +234,7 @@ def update(
         if bar is not None:
             bar.update(P.IMAGE_HEADER_SIZE)
         while offset < len(payload):
-            piece = bytes(payload[offset : offset + ready.max_chunk])
+            piece = bytes(payload[offset : offset + step])
             ack = send_data(client, offset, piece)
             chunks += 1
             if not offset < ack.next_offset <= len(payload) or ack.payload_length != len(payload):
