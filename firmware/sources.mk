@@ -27,6 +27,6 @@ SP_UPDATE_SRCS := src/sp_update.c src/sp_sig.c $(SP_ED25519_SRCS)
 # PORTABLE=1 or NO_ASM=1.
 SP_KERNEL_ASM_armv7em := src/sp_mac4_armv7em.S src/sp_nns_armv7em.S
 SP_KERNEL_ASM_armv8m.main := $(SP_KERNEL_ASM_armv7em) # the same DSP instructions (Cortex-M33 with DSP)
-SP_KERNEL_ASM_armv6m := src/sp_mac_armv6m.S # Cortex-M0/M0+: MULS loops, no DSP extension
+SP_KERNEL_ASM_armv6m := src/sp_mac_armv6m.S src/sp_nns_armv6m.S # Cortex-M0/M0+: MULS loops, no DSP extension
 
 SP_PARTS := KERNEL MODEL PROTOCOL DEVICE LINK UPDATE

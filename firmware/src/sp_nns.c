@@ -25,6 +25,13 @@ static uint32_t hist_find(const uint16_t *hist, uint32_t need, uint32_t *below)
     return b;
 }
 
+/* the ARMv6-M (Cortex-M0/M0+) assembly: firmware/src/sp_nns_armv6m.S */
+#if defined(SP_USE_ASM) && defined(__ARM_ARCH_6M__) && !defined(SP_PORTABLE)
+#define SP_NNS_ASM_ARMV6M 1
+#else
+#define SP_NNS_ASM_ARMV6M 0
+#endif
+
 #if defined(SP_USE_ASM) && SP_HAVE_SIMD
 /* firmware/src/sp_nns_armv7em.S: the distance loop below, with the angle lookup, in assembly. It
  * spells the scheme's angle-table and histogram constants; they are checked here. */
@@ -171,12 +178,35 @@ static void blend_one(const int16_t *p, const int16_t *first, uint32_t n_outputs
     }
 }
 
+#if SP_NNS_ASM_ARMV6M
+/* firmware/src/sp_nns_armv6m.S: the neighbour loop below (and blend_one's plain form) in assembly,
+ * its arguments read by offset (0, 4, ..., 24) */
+typedef struct {
+    const int16_t *proto_out;
+    const uint16_t *sel;
+    const uint16_t *w;
+    uint32_t k;
+    const int16_t *first;
+    int32_t *acc;
+    uint32_t n_outputs;
+} sp_blend_args;
+typedef char sp_blend_args_layout[(sizeof(sp_blend_args) == 28 && sizeof(void *) == 4) ? 1 : -1];
+void sp_nns_blend_armv6m(const sp_blend_args *a);
+#endif
+
 void sp_nns_blend(const int16_t *proto_out, uint8_t n_outputs, const uint16_t *sel, const uint16_t *w, uint16_t k,
                   uint16_t nearest, int32_t *acc, int16_t *y)
 {
     const uint32_t stride = 4u * n_outputs;
     for (uint32_t i = 0; i < stride; i++) acc[i] = 0;
     const int16_t *first = proto_out + nearest * stride;
+#if SP_NNS_ASM_ARMV6M
+    if (k > 0 && n_outputs > 0) {
+        const sp_blend_args a = {proto_out, sel, w, k, first, acc, n_outputs};
+        sp_nns_blend_armv6m(&a);
+        k = 0; /* done: only the rounding below is left */
+    }
+#endif
     for (int l = 0; l < k; l++) {
         const int32_t wl = w[l];
         if (wl == 0) continue; /* adds nothing (the farthest selected always has weight 0) */
