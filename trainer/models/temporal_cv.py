@@ -27,9 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sparsepose.core.body import sensor_configuration
+from sparsepose.core.body import SensorConfiguration, sensor_configuration
 from sparsepose.core.dataset import Dataset
 from sparsepose.core.errors import SparseposeError
+from sparsepose.core.model import MeanPose
 
 from ..data.preprocess import relative_to_pelvis
 from ..evaluate import metrics
@@ -54,13 +55,25 @@ def parse_spec(text: str) -> MotionSpec:
 
 def score(model: TemporalModel, ds: Dataset, trials: list[int]) -> dict:
     """Quantised error, baseline error and jitter of ``model`` on whole trials of ``ds``."""
+    return score_trials(lambda w: model.predict_trial(w, quantized=True), model.config, model.baseline, ds, trials)
+
+
+def score_trials(
+    predict: Callable[[np.ndarray], np.ndarray],
+    config: SensorConfiguration,
+    mean: MeanPose,
+    ds: Dataset,
+    trials: list[int],
+) -> dict:
+    """Error, baseline error (the mean pose ``mean``) and jitter of ``predict`` (one whole trial's
+    world orientations → its pelvis-relative poses) on whole trials of ``ds``."""
     est, base, segs, worlds, offs, ends = [], [], [], [], [], []
-    baseline = MeanPoseModel(model.config, model.baseline.rel.astype(np.float64))
+    baseline = MeanPoseModel(config, mean.rel.astype(np.float64))
     start = 0
     for i in trials:
         t = ds.trials[i]
         w = np.asarray(ds.quat[t.start : t.stop], dtype=np.float64)
-        est.append(model.predict_trial(w, quantized=True))
+        est.append(predict(w))
         base.append(baseline.predict(w))
         worlds.append(w)
         offs.append(np.broadcast_to(ds.offsets[t.subject], (len(w), 23, 3)))

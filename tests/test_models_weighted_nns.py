@@ -1,0 +1,82 @@
+"""The NNS with feature weights and motion features, and its nested-CV tool."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from sparsepose.core import nns, toy
+from sparsepose.core import quaternion as qt
+from sparsepose.core.body import sensor_configuration
+from sparsepose.core.dataset import save
+from sparsepose.core.errors import SparseposeError
+from sparsepose.trainer.models import nns_cv
+from sparsepose.trainer.models.temporal import MotionSpec
+from sparsepose.trainer.models.weighted_nns import FeatureWeights, build, predict_weighted
+
+
+@pytest.fixture(scope="module")
+def ds():
+    return toy.generate(subjects=3, frames_per_subject=200, seed=6)
+
+
+def _quats(shape: tuple[int, ...], seed: int) -> np.ndarray:
+    return qt.canonical(qt.from_rotvec(np.random.default_rng(seed).normal(scale=0.7, size=shape + (3,))))
+
+
+def test_unit_weights_are_the_papers_eq1() -> None:
+    protos, outs, query = _quats((300, 3), 1), _quats((300, 4), 2), _quats((25, 3), 3)
+    db = nns.as_database(protos)
+    (ours,) = predict_weighted(query, db, outs.astype(np.float32), 7, [np.ones(3)])
+    np.testing.assert_allclose(ours, nns.predict(query, db, outs.astype(np.float32), 7), atol=1e-5)
+
+
+def test_a_zero_weight_ignores_its_feature_and_weights_change_the_neighbours() -> None:
+    protos, outs, query = _quats((300, 3), 4), _quats((300, 4), 5), _quats((25, 3), 6)
+    db = nns.as_database(protos)
+    zero, two = predict_weighted(query, db, outs.astype(np.float32), 7, [np.array([1.0, 1.0, 0.0]), np.ones(3)])
+    np.testing.assert_allclose(zero, nns.predict(query[:, :2], nns.as_database(protos[:, :2]), outs, 7), atol=1e-5)
+    assert not np.allclose(zero, two)
+
+
+def test_feature_weight_vector() -> None:
+    np.testing.assert_array_equal(FeatureWeights((2.0,), 0.5).vector(2, 3), [2.0, 1.0, 0.5, 0.5, 0.5])
+    np.testing.assert_array_equal(FeatureWeights().vector(2, 0), [1.0, 1.0])
+
+
+def test_motion_database_and_stillness_at_the_trial_start(ds) -> None:
+    model = build(ds, sensor_configuration("D"), MotionSpec((0.1,)), k=5)
+    lower = model.halves["lower"]
+    assert lower.prototype_inputs.shape[1:] == (2 + 3, 4)  # 2 orientations, 3 sensors' motion
+    t = ds.trials[0]
+    world = np.asarray(ds.quat[t.start : t.stop], dtype=np.float64)
+    a, b = model.predict_trial_many(world, [FeatureWeights(), FeatureWeights(motion=4.0)], quantized=True)
+    assert a.shape == (len(world), 23, 4) and not np.allclose(a, b)
+    np.testing.assert_allclose(a[:1], model.predict_trial(world[:1], FeatureWeights(), quantized=True), atol=1e-6)
+    # the strided rows are the same predictions as the full trial's
+    (every3,) = model.predict_trial_many(world, [FeatureWeights()], quantized=True, rows=slice(None, None, 3))
+    np.testing.assert_allclose(every3, a[::3], atol=1e-6)
+
+
+def test_parse_orientation() -> None:
+    assert nns_cv.parse_orientation("1:2") == (1.0, 2.0)
+    for bad in ("", "a", "1:0"):
+        with pytest.raises(SparseposeError):
+            nns_cv.parse_orientation(bad)
+
+
+def test_nested_cv_tool(ds, tmp_path) -> None:
+    data = save(ds, tmp_path / "toy.spd")
+    out = tmp_path / "r.json"
+    argv = ["--data", str(data), "--k", "5", "--inner-folds", "2", "--folds", ds.subjects[0], "--out", str(out)]
+    assert (
+        nns_cv.main([*argv, "--motion", "none,0.1", "--motion-weights", "1,4", "--orientation-weights", "1:1,2:1"]) == 0
+    )
+    r = json.loads(out.read_text())
+    (fold,) = r["folds"]
+    assert len(fold["inner_cm"]) == 2 + 2 * 2
+    assert fold["chosen"] == min(fold["inner_cm"], key=fold["inner_cm"].get)
+    assert fold["outer"]["paper"]["candidate"] == "none o=1"
+    assert r["pooled_cm"]["paper"] > 0 and r["pooled_baseline_cm"] > 0
