@@ -2,7 +2,8 @@
 
 The cluster is real: a ``dask scheduler`` and two ``dask worker`` processes (one thread each, no
 nanny, so a SIGKILL really loses the worker) on 127.0.0.1. Results are compared byte for byte as
-JSON after dropping ``driver.RUN_KEYS`` (timing and the command line).
+JSON after dropping ``driver.RUN_KEYS`` (timing and the command line). Ctrl-C is a SIGINT to the
+command's process group, as a terminal sends it, while the run is under way.
 """
 
 from __future__ import annotations
@@ -168,6 +169,86 @@ def test_bad_executor_specs_are_clear_errors(spec: str, message: str, data_file:
     err = capsys.readouterr().err
     assert err.startswith("error: ") and message in err and "Traceback" not in err
     assert not (tmp_path / "o").exists()
+
+
+#: The same experiment on 3 folds (33 tasks, 6 models): still running when its first model is stored.
+LONGER = [*EXPERIMENT[: EXPERIMENT.index("--max-folds") + 1], "3", *EXPERIMENT[EXPERIMENT.index("--max-folds") + 2 :]]
+OLD = {"results.json": '{"old": true}\n', "report.md": "# an earlier run\n"}
+
+
+def _process_group(pgid: int) -> list[int]:
+    """The processes (pid) in process group ``pgid`` (from /proc/PID/stat: the field after state, ppid)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rpartition(")")[2].split()
+        except OSError:
+            continue  # exited meanwhile
+        if int(fields[2]) == pgid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _interrupt(data_file: Path, out: Path, executor: str) -> tuple[subprocess.CompletedProcess, float, int]:
+    """Start the command in its own session over an earlier run's files, Ctrl-C its process group
+    (what a terminal does) once the first model is in the hand-off folder: (result, seconds to exit,
+    process group)."""
+    out.mkdir()
+    for name, text in OLD.items():
+        (out / name).write_text(text)
+    err = out.parent / "stderr.txt"
+    cmd = [sys.executable, "-m", "sparsepose.cli", *LONGER, "--data", str(data_file), "--out", str(out), "--force",
+           "--executor", executor]  # fmt: skip
+    with open(err, "w") as f:
+        proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=f, start_new_session=True)
+        deadline = time.monotonic() + 240
+        while proc.poll() is None and not list(out.glob(".models-*/*.spz")) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert proc.poll() is None, f"the run ended before it was interrupted: {err.read_text()}"
+        os.killpg(proc.pid, signal.SIGINT)
+        t0 = time.monotonic()
+        try:
+            rc = proc.wait(60)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            raise
+    return subprocess.CompletedProcess(cmd, rc, "", err.read_text()), time.monotonic() - t0, proc.pid
+
+
+def _assert_interrupted_cleanly(res: subprocess.CompletedProcess, seconds: float, out: Path, executor: str) -> None:
+    assert res.returncode == 130, res.stderr
+    assert seconds < 20, f"took {seconds:.1f} s to exit after Ctrl-C"
+    assert f"interrupted: the unfinished tasks on --executor {executor} were cancelled" in res.stderr
+    assert res.stderr.rstrip().endswith("interrupted") and "Traceback" not in res.stderr, res.stderr
+    assert {p.name: p.read_text() for p in out.iterdir()} == OLD  # untouched; no hand-off folder left
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads process groups from /proc")
+def test_ctrl_c_stops_local_processes_and_leaves_no_worker(data_file: Path, tmp_path: Path) -> None:
+    res, seconds, group = _interrupt(data_file, tmp_path / "o", "local:2")
+    _assert_interrupted_cleanly(res, seconds, tmp_path / "o", "local:2")
+    deadline = time.monotonic() + 15  # the fork server and resource tracker exit when they see the parent gone
+    while _process_group(group) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _process_group(group) == []  # no worker, fork server or resource tracker left
+
+
+def test_ctrl_c_cancels_the_clusters_tasks(cluster: tuple[str, list], data_file: Path, tmp_path: Path) -> None:
+    """After Ctrl-C the scheduler holds no task of the run, and its workers none once a running task ends."""
+    address = cluster[0]
+    res, seconds, _ = _interrupt(data_file, tmp_path / "o", f"dask://{address}")
+    _assert_interrupted_cleanly(res, seconds, tmp_path / "o", f"dask://{address}")
+    ours = ("train ", "test ")
+    with distributed.Client(f"tcp://{address}", timeout="30s") as c:
+        on_scheduler = c.run_on_scheduler(lambda dask_scheduler: [str(k) for k in dask_scheduler.tasks])
+        assert [k for k in on_scheduler if k.startswith(ours)] == []
+        deadline, left = time.monotonic() + 60, ["?"]
+        while left and time.monotonic() < deadline:
+            on_workers = c.run(lambda dask_worker: [str(k) for k in dask_worker.state.tasks])
+            left = [k for keys in on_workers.values() for k in keys if k.startswith(ours)]
+            time.sleep(0.2)
+        assert left == []
+        assert c.submit(sum, [1, 2], pure=False).result(30) == 3  # the cluster still works
 
 
 def test_a_worker_killed_mid_run_is_survived(cluster: tuple[str, list], data_file: Path, sequential: dict,

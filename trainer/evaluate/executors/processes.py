@@ -3,7 +3,9 @@
 Workers are forked from a *fork server*, a fresh interpreter that has imported the task code (and
 so torch) once but run nothing, never from this process: a fork of a process whose torch thread
 pool has started can deadlock, and spawning N fresh interpreters pays the import N times. Each
-worker pins torch's threads (:func:`base.worker_setup`).
+worker pins torch's threads (:func:`base.worker_setup`) and ignores SIGINT: Ctrl-C in a terminal
+reaches the whole process group, and only this process handles it (``cancel`` terminates the
+workers), so an interrupted run prints no worker tracebacks and leaves no worker behind.
 A task whose worker dies (killed, out of memory) breaks the pool; the pool is then started again and
 the unfinished tasks are resubmitted, each counting one try.
 """
@@ -11,6 +13,7 @@ the unfinished tasks are resubmitted, each counting one try.
 from __future__ import annotations
 
 import multiprocessing
+import signal
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -19,6 +22,12 @@ from .base import RETRIES, Done, worker_setup
 
 #: Imported by the fork server before it forks the workers (the tasks and what they import).
 PRELOAD = "sparsepose.trainer.evaluate.experiments.tasks"
+
+
+def _worker_init() -> None:
+    """A pool worker: Ctrl-C is the parent's to handle (see the module docstring); torch threads set."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    worker_setup()
 
 
 class ProcessExecutor:
@@ -35,7 +44,7 @@ class ProcessExecutor:
         if self._pool is None:
             ctx = multiprocessing.get_context("forkserver")
             ctx.set_forkserver_preload([PRELOAD])
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=worker_setup)
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_worker_init)
         return self._pool
 
     def _start(self, key: str, fn: Callable[..., object], args: tuple[object, ...], tries: int) -> None:

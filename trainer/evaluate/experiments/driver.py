@@ -12,6 +12,7 @@ then the experiment's own sections. docs/evaluation.md describes each experiment
 from __future__ import annotations
 
 import io
+import sys
 import time
 from pathlib import Path
 
@@ -54,6 +55,7 @@ def run(
         if k not in ("mlp", "nns"):
             raise SparseposeError(f"unknown learner {k!r}; use mlp and/or nns")
     ex = make_executor(executor)
+    created = not Path(out_dir).exists()
     try:
         if data is None and ex.spec != "local":
             raise SparseposeError(f"--executor {executor} needs the dataset as a file that its workers load")
@@ -70,6 +72,9 @@ def run(
         finally:
             s.runtime = None
             runtime.close()
+    except KeyboardInterrupt:
+        _interrupted(ex.spec, Path(out_dir), created)
+        raise
     finally:
         ex.close()
     info = {"frames": ds.frames, "frame_rate": ds.frame_rate, "subjects": list(ds.subjects),
@@ -110,6 +115,21 @@ def run(
     )
     report.write_text(out / "report.md", text)
     return results
+
+
+def _interrupted(spec: str, out: Path, created: bool) -> None:
+    """Ctrl-C: the runtime has cancelled the unfinished tasks and removed the model hand-off folder.
+
+    Nothing of this run is written (results.json and report.md are written only at the end, atomically),
+    so files already in ``out`` stay as they were; an output folder this run created is removed if empty.
+    """
+    if created:
+        try:
+            out.rmdir()
+        except OSError:
+            pass  # not empty (or already gone): leave it
+    print(f"interrupted: the unfinished tasks on --executor {spec} were cancelled; {out / 'results.json'} "
+          "was not written", file=sys.stderr)  # fmt: skip
 
 
 def _report_failure(title: str, command: str, out: Path, e: TasksFailed) -> None:

@@ -12,6 +12,7 @@ or a hand-off folder in the output folder) and only its cache key comes back.
 from __future__ import annotations
 
 import hashlib
+import os
 from dataclasses import dataclass
 
 from sparsepose.core.body import SensorConfiguration
@@ -93,17 +94,27 @@ def fold_of(fold: splits.Fold) -> tuple[str, tuple[int, ...], tuple[int, ...]]:
     return fold.name, tuple(fold.train), tuple(fold.test)
 
 
+def _run_is_live(ctx: Context) -> None:
+    """A hand-off folder that is gone means the run ended (Ctrl-C): a task still running on a cluster
+    worker must not create it again (``ModelCache`` and the atomic write would) inside the output folder."""
+    if not ctx.user_cache and not os.path.isdir(ctx.store):
+        raise SparseposeError(f"{ctx.store} is gone: the run of this task was cancelled or has ended")
+
+
 def run_model(ctx: Context, task: ModelTask) -> ModelDone:
     """Train the model of ``task`` unless the user's cache has it; store it in the shared folder."""
     from ..executors.base import worker_setup
 
     worker_setup()
+    _run_is_live(ctx)
     train_ds = workstate.train_ds(ctx.data, task.train)
     cache = workstate.cache(ctx.store)
     key = cache.key(train_ds, task.kind, task.config, task.learn)
     if ctx.user_cache and cache.load(key) is not None:
         return ModelDone(key, True)
-    cache.store(key, train_kind(train_ds, task.kind, task.config, task.learn).model)
+    model = train_kind(train_ds, task.kind, task.config, task.learn).model
+    _run_is_live(ctx)
+    cache.store(key, model)
     return ModelDone(key, False)
 
 
@@ -112,6 +123,7 @@ def run_test(ctx: Context, task: TestTask, model_key: str | None) -> PoseErrors:
     from ..executors.base import worker_setup
 
     worker_setup()
+    _run_is_live(ctx)
     data = workstate.test_data(ctx.data, task.test, task.max_test_frames)
     if task.kind == "baseline":
         return evaluate(train_baseline(workstate.train_ds(ctx.data, task.train), task.config), data)[0]
