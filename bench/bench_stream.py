@@ -1,7 +1,8 @@
 """60 Hz streaming over CAN (SLCAN) on the emulated devices: late, lost, latency and bus load per mode.
 
     python bench/bench_stream.py [--model M.spz] [--rate 60] [--seconds 30] [--window 2]
-                                 [--targets host mps2-an386] [--modes raw isotp serial] [--json]
+                                 [--targets host mps2-an386] [--modes raw isotp serial]
+                                 [--pin on|off|both] [--json]
 
 Builds the device for the model on each target (without --model a tiny 16-8 MLP is trained on the
 toy generator), starts it on TCP (host: ``--link can``; qemu: its automatic UART link, without
@@ -13,13 +14,16 @@ in bits from each frame's own bit string (``can_frame_bits``: with its CRC-15 an
 really needs) next to the spec's estimate (8 data bytes per frame, no / worst-case stuffing); the
 figures go in docs/protocol.md section 7. Mode ``serial`` streams the same frames as COBS
 STREAM_FRAMEs over the device's serial link (host: ``--link serial`` on TCP; qemu: the same UART),
-with no bus figures.
+with no bus figures. ``--pin`` (qemu targets): qemu's threads on one CPU (``on``, what
+``emulator.start_device`` does), left to the scheduler (``off``, as before), or ``both`` in turn in
+the same run, for the before/after.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 from pathlib import Path
 
@@ -117,17 +121,32 @@ class BusMeter:
 SPEC_ESTIMATE = {"raw": (29, 3219, 3915), "isotp": (38, 4218, 5130)}
 
 
-def stream_serial(binary: Path, target: str, data: np.ndarray, args: argparse.Namespace):
+def stream_serial(binary: Path, target: str, data: np.ndarray, args: argparse.Namespace, pin: bool = True) -> dict:
     """The same stream as COBS STREAM_FRAMEs over the device's serial link (TCP)."""
     from sparsepose.host.transports import open_transport
 
-    with emulator.start_device(binary, target, "serial", tcp=True) as dev:
+    with emulator.start_device(binary, target, "serial", tcp=True, pin=pin) as dev:
         client = DeviceClient(open_transport(dev.url), timeout=2.0)
         try:
             client.hello()
-            return run_stream(client, data, args.rate, window=args.window)
+            return run_stream(client, data, args.rate, window=args.window).to_json()
         finally:
             client.close()
+
+
+def stream_can(binary: Path, target: str, data: np.ndarray, args: argparse.Namespace, mode: str, pin: bool) -> dict:
+    """The stream over SLCAN in raw CAN mode or as windowed ISO-TP STREAM_FRAMEs, with its bus load."""
+    with emulator.start_device(binary, target, "can", tcp=True, pin=pin) as dev:
+        tr = CanTransport("slcan", dev.serial_url)
+        client = DeviceClient(tr, timeout=2.0)
+        try:
+            client.hello()
+            meter = BusMeter(tr)
+            res = run_stream(client, data, args.rate, raw=mode == "raw", window=args.window)
+        finally:
+            client.close()
+    spec = dict(zip(("frames_per_pose", "bits_plain", "bits_worst"), SPEC_ESTIMATE[mode], strict=True))
+    return {**res.to_json(), "bus": meter.to_json(res.answered, len(data) / args.rate), "spec_estimate": spec}
 
 
 def main() -> None:
@@ -138,61 +157,53 @@ def main() -> None:
     ap.add_argument("--window", type=int, default=2)
     ap.add_argument("--targets", nargs="+", default=["host", "mps2-an386"])
     ap.add_argument("--modes", nargs="+", choices=("raw", "isotp", "serial"), default=["raw", "isotp"])
+    ap.add_argument("--pin", choices=("on", "off", "both"), default="on")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="sparsepose-bench-stream-"))
     model = Path(args.model) if args.model else tiny_model(work)
     data = frames(model, int(args.rate * args.seconds))
+    load_before = os.getloadavg()
     rows = []
+    pins = {"on": (True,), "off": (False,), "both": (False, True)}[args.pin]
     for target in args.targets:
         binary = emulator.build_device(model, target, work / "build")
-        for mode in args.modes:
+        for mode, pin in ((m, p) for m in args.modes for p in (pins if target != "host" else (True,))):
+            cpu = "" if target == "host" else ("pinned" if pin else "unpinned")  # host: one process
             if mode == "serial":
-                rows.append({"target": target, "mode": mode, **stream_serial(binary, target, data, args).to_json()})
-                continue
-            with emulator.start_device(binary, target, "can", tcp=True) as dev:
-                tr = CanTransport("slcan", dev.serial_url)
-                client = DeviceClient(tr, timeout=2.0)
-                try:
-                    client.hello()
-                    meter = BusMeter(tr)
-                    res = run_stream(client, data, args.rate, raw=mode == "raw", window=args.window)
-                finally:
-                    client.close()
-            load = meter.to_json(res.answered, len(data) / args.rate)
-            rows.append(
-                {
-                    "target": target,
-                    "mode": mode,
-                    **res.to_json(),
-                    "bus": load,
-                    "spec_estimate": dict(
-                        zip(("frames_per_pose", "bits_plain", "bits_worst"), SPEC_ESTIMATE[mode], strict=True)
-                    ),
-                }
-            )
+                rows.append(
+                    {"target": target, "mode": mode, "cpu": cpu, **stream_serial(binary, target, data, args, pin)}
+                )
+            else:
+                rows.append(
+                    {"target": target, "mode": mode, "cpu": cpu, **stream_can(binary, target, data, args, mode, pin)}
+                )
+    load = {"before": load_before, "after": os.getloadavg()}  # 1, 5, 15 min, as uptime prints them
     if args.json:
-        print(json.dumps(rows, indent=1))
+        print(json.dumps({"load_average": load, "rows": rows}, indent=1))
         return
     print(f"{args.rate} Hz for {args.seconds:g} s, window {args.window}, over SLCAN/TCP")
-    print("| target | mode | sent | answered | late | lost | latency p50 / p99 ms | device dropped |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(
+        "load average before: {:.2f} {:.2f} {:.2f}, after: {:.2f} {:.2f} {:.2f}".format(*load["before"], *load["after"])
+    )
+    print("| target | qemu threads | mode | sent | answered | late | lost | latency p50 / p99 ms | device dropped |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
-            f"| {r['target']} | {r['mode']} | {r['sent']} | {r['answered']} | {r['late']} | {r['lost']} | "
+            f"| {r['target']} | {r['cpu']} | {r['mode']} | {r['sent']} | {r['answered']} | {r['late']} | {r['lost']} | "
             f"{r['latency_ms_p50']:.2f} / {r['latency_ms_p99']:.2f} | {r['device_stats'].get('dropped')} |"
         )
     print(
-        "\n| target | mode | frames per pose (spec) | bits per pose, stuffed (spec: plain / worst) | "
+        "\n| target | qemu threads | mode | frames per pose (spec) | bits per pose, stuffed (spec: plain / worst) | "
         "bus load at 500 kbit/s |"
     )
-    print("|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|")
     for r in rows:
         if "bus" not in r:
             continue
         b, e = r["bus"], r["spec_estimate"]
         print(
-            f"| {r['target']} | {r['mode']} | {b['frames_per_pose']} ({e['frames_per_pose']}) | "
+            f"| {r['target']} | {r['cpu']} | {r['mode']} | {b['frames_per_pose']} ({e['frames_per_pose']}) | "
             f"{b['bits_per_pose']} ({e['bits_plain']} / {e['bits_worst']}) | {b['bus_load_500k_pct']} % |"
         )
 

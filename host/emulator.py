@@ -178,8 +178,12 @@ def start_device(
     timeout: float = 10.0,
     can_rx_id: int | None = None,
     can_tx_id: int | None = None,
+    pin: bool = True,
 ) -> EmulatedDevice:
     """Start a built device. Host: pty (default) or TCP; an emulated board: qemu with the UART on TCP.
+
+    ``pin``: an emulated board's qemu threads are put on one CPU (:func:`pin_to_one_cpu`, which
+    says why); ``False`` leaves them to the scheduler (for the before/after of bench/bench_stream.py).
 
     ``can_rx_id``/``can_tx_id`` are the ISO-TP identifiers the *device* receives and sends on
     (defaults 0x6A0/0x6A8; host build only). The device runs in its own process group, so a Ctrl-C
@@ -240,9 +244,40 @@ def start_device(
                 proc.wait()
                 raise SparseposeError(f"qemu did not open 127.0.0.1:{port} within {timeout:g} s")
             time.sleep(0.05)
+        if pin:
+            pin_to_one_cpu(proc.pid)
         time.sleep(BOOT_S)
     url = f"can://slcan/{serial_url}" if link == "can" else serial_url
     return EmulatedDevice(proc, url, target, link)
+
+
+def pin_to_one_cpu(pid: int) -> int | None:
+    """Put every thread of process ``pid`` (a qemu link device) on one CPU; returns it, or None
+    where there is nothing to choose (one CPU allowed, or no ``sched_setaffinity``).
+
+    Why: qemu's UART models take one received byte at a time (the CMSDK UART and the STM32 USART
+    have a one-byte RX register), so every byte the host sends is handed from qemu's main loop
+    thread (which reads it from the socket) to the vCPU thread (which reads the data register and
+    so asks for the next byte) and back: two thread wake-ups per byte, about 110 bytes per raw-CAN
+    pose and 190 per ISO-TP STREAM_FRAME. On two CPUs each hand-off can be a cross-CPU wake-up
+    (in a VM an inter-processor interrupt, and a wait for a halted CPU), and under load the
+    device fell behind the 60 Hz stream. On one CPU a hand-off is a local context switch. The CPU
+    is the one qemu's main thread last ran on, so that devices started side by side spread out.
+    Threads qemu starts later inherit the affinity of the thread that starts them."""
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    try:
+        allowed = os.sched_getaffinity(pid)
+        if len(allowed) < 2:
+            return None
+        with open(f"/proc/{pid}/stat") as fh:
+            last = int(fh.read().rsplit(")", 1)[1].split()[36])  # field 39, "processor"
+        cpu = last if last in allowed else min(allowed)
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            os.sched_setaffinity(int(tid), {cpu})
+    except (OSError, ValueError, IndexError):
+        return None  # the process ended, or /proc is not Linux's: run unpinned
+    return cpu
 
 
 def start_empty(
