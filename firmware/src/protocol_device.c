@@ -5,6 +5,7 @@
 
 #include "sp_calib_msg.h"
 #include "sp_crc16.h"
+#include "sp_update.h"
 
 #define VIA_SERIAL 0
 #define VIA_CAN    1
@@ -100,7 +101,7 @@ static size_t build_info(sp_device *dev)
     uint8_t *p = dev->payload;
     memset(p, 0, SP_PROTO_INFO_SIZE);
     p[SP_INFO_OFF_PROTOCOL_VERSION] = (uint8_t)SP_PROTO_VERSION;
-    p[SP_INFO_OFF_FLAGS] = 0;
+    p[SP_INFO_OFF_FLAGS] = sp_update_info_flags(); /* bit 0: model updates (docs/protocol.md 3.12) */
     sp_put_u16(p + SP_INFO_OFF_MAX_PAYLOAD, (uint16_t)SP_PROTO_MAX_PAYLOAD);
     sp_put_u32(p + SP_INFO_OFF_CPU_HZ, dev->cfg.cycle_unit == SP_CYCLES_CPU ? dev->cfg.cpu_hz : 0u);
     put_str(p + SP_INFO_OFF_FIRMWARE_VERSION, SP_INFO_LEN_FIRMWARE_VERSION, SP_FIRMWARE_VERSION);
@@ -214,7 +215,8 @@ static void on_stream_frame(sp_device *dev, int via, const sp_frame *f, uint8_t 
 }
 
 /* The payload size a request type must have (docs/protocol.md section 3): 0 and *want set for a
- * fixed size, 1 for PING (any 0..512), -1 for a type that is not a request. */
+ * fixed size, 1 for PING (any 0..512), 2 for MODEL_DATA (5..4 + max_chunk), -1 for a type that is
+ * not a request. */
 static int request_size(uint8_t type, uint8_t ns, size_t *want)
 {
     switch (type) {
@@ -227,6 +229,11 @@ static int request_size(uint8_t type, uint8_t ns, size_t *want)
     case SP_MSG_INFER: *want = 8u * ns; return 0;
     case SP_MSG_STREAM_START: *want = 4; return 0;
     case SP_MSG_STREAM_FRAME: *want = 4u + 8u * ns; return 0;
+    case SP_MSG_MODEL_BEGIN: *want = SP_UPDATE_BEGIN_SIZE; return 0;
+    case SP_MSG_MODEL_COMMIT: *want = 0; return 0;
+    case SP_MSG_MODEL_CONFIRM: *want = SP_UPDATE_CONFIRM_SIZE; return 0;
+    case SP_MSG_MODEL_SLOTS: *want = SP_UPDATE_SLOTS_SIZE; return 0;
+    case SP_MSG_MODEL_DATA: return 2;
     default: return -1;
     }
 }
@@ -250,6 +257,36 @@ static int16_t stream_start_check(const sp_frame *f, int via)
     return 0;
 }
 
+/* The active model changed (a trial committed, confirmed away, timed out, rolled back): a model
+ * with another sensor count takes the stored calibration for that count, or none. */
+static void model_changed(sp_device *dev)
+{
+    if (dev->calib.n_sensors != n_sensors()) {
+        sp_calib_init(&dev->calib, n_sensors());
+    }
+}
+
+/* MODEL_BEGIN / DATA / COMMIT / CONFIRM / SLOTS (docs/protocol.md 3.12): the update engine
+ * (sp_update.c, or sp_update_none.c on a board without a store) after the size check. */
+static void on_model(sp_device *dev, int via, const sp_frame *f)
+{
+    if (sp_update_poll(dev->now_ms)) {
+        model_changed(dev); /* the trial's deadline passed: the request sees the fallback */
+    }
+    const sp_update_req q = {f->type, f->payload, f->length, dev->stream.running, dev->now_ms, &dev->ws};
+    size_t len = 0;
+    uint8_t reply = 0;
+    int16_t detail = 0;
+    int code = sp_update_request(&q, dev->payload, &len, &reply, &detail);
+    model_changed(dev);
+    if (code != 0) {
+        count_error(dev, code);
+        send_error(dev, via, f->seq, (uint8_t)code, f->type, detail);
+        return;
+    }
+    send_message(dev, via, reply, f->seq, len);
+}
+
 /* The receiver checks of a frame with a good header (docs/protocol.md 2.1, in that order): known
  * request type, its payload size; then the message's own checks (section 3). */
 static void dispatch(sp_device *dev, int via, const sp_frame *f)
@@ -261,6 +298,11 @@ static void dispatch(sp_device *dev, int via, const sp_frame *f)
         dev->counters[SP_CNT_UNKNOWN_TYPE]++;
         send_error(dev, via, f->seq, SP_PERR_UNKNOWN_TYPE, f->type, 0);
         return;
+    }
+    if (kind == 2 && (f->length <= SP_UPDATE_DATA_HEADER || f->length > SP_UPDATE_DATA_HEADER + SP_UPDATE_MAX_CHUNK)) {
+        kind = 0; /* detail: the nearest size it takes */
+        want = f->length <= SP_UPDATE_DATA_HEADER ? SP_UPDATE_DATA_HEADER + 1u
+                                                  : SP_UPDATE_DATA_HEADER + SP_UPDATE_MAX_CHUNK;
     }
     if (kind == 0 && f->length != want) {
         dev->counters[SP_CNT_BAD_LENGTH]++;
@@ -305,6 +347,11 @@ static void dispatch(sp_device *dev, int via, const sp_frame *f)
         return;
     }
     case SP_MSG_STREAM_FRAME: on_stream_frame(dev, via, f, ns); return;
+    case SP_MSG_MODEL_BEGIN:
+    case SP_MSG_MODEL_DATA:
+    case SP_MSG_MODEL_COMMIT:
+    case SP_MSG_MODEL_CONFIRM:
+    case SP_MSG_MODEL_SLOTS: on_model(dev, via, f); return;
     case SP_MSG_CALIBRATE: {
         size_t len = 0;
         int16_t detail = 0;
@@ -334,6 +381,7 @@ static void dispatch(sp_device *dev, int via, const sp_frame *f)
     }
     case SP_MSG_RESET:
         reset_state(dev);
+        sp_update_abandon(); /* an open model upload does not survive a reset (docs/protocol.md 3.12) */
         dev->resets++;
         dev->counters[SP_CNT_RESETS] = dev->resets; /* the one counter that is a total since power-on */
         sp_put_u32(dev->payload, dev->resets);
@@ -601,4 +649,7 @@ void sp_device_poll(sp_device *dev, uint32_t now_ms)
 {
     dev->now_ms = now_ms;
     sp_isotp_poll(&dev->isotp, now_ms);
+    if (sp_update_poll(now_ms)) {
+        model_changed(dev); /* an unconfirmed trial fell back by itself */
+    }
 }

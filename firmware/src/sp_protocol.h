@@ -28,7 +28,12 @@ enum sp_msg_type {
     SP_MSG_STREAM_STOP = 0x06,
     SP_MSG_RESET = 0x07,
     SP_MSG_STATS = 0x08,
-    SP_MSG_CALIBRATE = 0x09, /* docs/protocol.md 3.11 */
+    SP_MSG_CALIBRATE = 0x09,   /* docs/protocol.md 3.11 */
+    SP_MSG_MODEL_BEGIN = 0x0A, /* model update, docs/protocol.md 3.12 */
+    SP_MSG_MODEL_DATA = 0x0B,
+    SP_MSG_MODEL_COMMIT = 0x0C,
+    SP_MSG_MODEL_CONFIRM = 0x0D,
+    SP_MSG_MODEL_SLOTS = 0x0E,
     SP_MSG_INFO = 0x81,
     SP_MSG_PONG = 0x82,
     SP_MSG_POSE = 0x83,
@@ -38,6 +43,9 @@ enum sp_msg_type {
     SP_MSG_RESET_ACK = 0x87,
     SP_MSG_LINK_STATS = 0x88,
     SP_MSG_CALIBRATED = 0x89,
+    SP_MSG_MODEL_READY = 0x8A,
+    SP_MSG_MODEL_ACK = 0x8B,
+    SP_MSG_SLOT_TABLE = 0x8E, /* the reply of MODEL_COMMIT, MODEL_CONFIRM and MODEL_SLOTS */
     SP_MSG_ERROR = 0xFF
 };
 

@@ -7,6 +7,7 @@
 
 #include "sp_port.h"
 #include "sp_protocol_device.h"
+#include "sp_update.h"
 
 /* sp_port_link.kind carries enum sp_link_mode's values */
 typedef char
@@ -51,6 +52,7 @@ int main(int argc, char **argv)
                                   SP_BOARD_CPU_HZ, link.kind,
                                   link.can_rx_id,  link.can_tx_id};
     sp_port_init();
+    sp_update_boot(); /* the boot state picks the model (a trial found here falls back) before the dispatcher starts */
     last_cycles = sp_port_cycles();
     sp_device_init(&dev, &cfg, write_link, NULL, sp_port_cycles);
     static uint8_t buf[256];
