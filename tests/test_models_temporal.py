@@ -18,6 +18,7 @@ from sparsepose.trainer.models.temporal import (
     INPUT_MAX,
     MotionSpec,
     TemporalOptions,
+    _with_dropout,
     motion_inputs,
     past_index,
     train_temporal,
@@ -133,7 +134,9 @@ def test_parse_spec() -> None:
     assert temporal_cv.parse_spec("none") == MotionSpec(())
     assert temporal_cv.parse_spec("0.1") == MotionSpec((0.1,), "sensor")
     assert temporal_cv.parse_spec("pelvis:0.033+0.2") == MotionSpec((0.033, 0.2), "pelvis")
-    for bad in ("fast", "0", "0.1+-1"):
+    assert temporal_cv.parse_spec("0.1/d0.5") == MotionSpec((0.1,), "sensor", 0.5)
+    assert temporal_cv.parse_spec("0.1/d0.5").label == "sensor:0.1/d0.5"
+    for bad in ("fast", "0", "0.1+-1", "0.1/d1", "world:0.1"):
         with pytest.raises(SparseposeError):
             temporal_cv.parse_spec(bad)
 
@@ -154,3 +157,17 @@ def test_nested_cv_tool_chooses_inside_the_training_subjects(ds, tmp_path) -> No
     assert temporal_cv.main([*argv, "--cache", str(cache), "--out", str(out)]) == 0
     assert json.loads(cache.read_text()) == before
     assert json.loads(out.read_text())["folds"] == r["folds"]
+
+
+def test_motion_dropout_zeroes_the_motion_block_of_fresh_rows_each_epoch() -> None:
+    x = np.ones((400, 10))
+    fn = _with_dropout(x, 4, 0.5, seed=0)
+    assert callable(fn)
+    a, b = fn(0), fn(1)
+    for e in (a, b):
+        assert (e[:, :4] == 1).all()  # the orientation features are never touched
+        dropped = (e[:, 4:] == 0).all(axis=1)
+        assert ((e[:, 4:] == 1).all(axis=1) | dropped).all()
+        assert 0.35 < dropped.mean() < 0.65
+    assert not np.array_equal(a, b)
+    assert _with_dropout(x, 4, 0.0, seed=0) is x

@@ -26,6 +26,7 @@ mean pose of its training frames, the honest baseline.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,6 +58,9 @@ class MotionSpec:
 
     deltas_s: tuple[float, ...] = (0.1,)
     frame: str = "sensor"
+    #: Training only: each epoch, the motion block of this fraction of the rows is zeroed (a still
+    #: sensor), so that the MLP uses motion as a hint on top of the pose, never instead of it.
+    dropout: float = 0.0
 
     def frames(self, rate: float) -> tuple[int, ...]:
         """Δ in frames at ``rate`` Hz (at least one)."""
@@ -70,7 +74,8 @@ class MotionSpec:
     def label(self) -> str:
         if not self.deltas_s:
             return "none"
-        return self.frame + ":" + "+".join(f"{d:g}" for d in self.deltas_s)
+        text = self.frame + ":" + "+".join(f"{d:g}" for d in self.deltas_s)
+        return text + (f"/d{self.dropout:g}" if self.dropout else "")
 
 
 def past_index(frames: np.ndarray, trial_start: np.ndarray, d: int) -> np.ndarray:
@@ -141,6 +146,25 @@ class TemporalModel:
         return out
 
 
+def feats_width(layout: HalfLayout) -> int:
+    """Columns of the paper's orientation features at the start of the input vector."""
+    return 4 * layout.n_features
+
+
+def _with_dropout(x: np.ndarray, start: int, fraction: float, seed: int) -> np.ndarray | Callable[[int], np.ndarray]:
+    """``x``, or a function of the epoch that zeroes columns ``start:`` of a fresh ``fraction`` of the rows."""
+    if fraction <= 0 or start >= x.shape[1]:
+        return x
+    rng = np.random.default_rng(seed + 11)
+
+    def epoch(_epoch: int) -> np.ndarray:
+        out = x.copy()
+        out[rng.random(len(x)) < fraction, start:] = 0.0
+        return out
+
+    return epoch
+
+
 @dataclass
 class TemporalOptions:
     hidden: tuple[int, ...] = mlp.DEFAULT_HIDDEN
@@ -186,7 +210,9 @@ def train_temporal(
         if layout.outputs:
             x = hm.inputs(now, pasts, spec)
             y = to_reference(outs, out_ref).reshape(len(now), -1)
-            result = mlp.fit(x[tr], y[tr], x[va], y[va], cfg)
+            result = mlp.fit(
+                _with_dropout(x[tr], int(feats_width(layout)), spec.dropout, opts.seed), y[tr], x[va], y[va], cfg
+            )
             hm.layers = result.layers
             info[half] = {"n_in": int(x.shape[1]), "epochs": result.info["float"]["epochs"]}
         halves[half] = hm

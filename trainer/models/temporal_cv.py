@@ -40,17 +40,24 @@ from .temporal import MotionSpec, TemporalModel, TemporalOptions, train_temporal
 
 
 def parse_spec(text: str) -> MotionSpec:
-    """``none``, ``0.1``, ``0.033+0.2`` or ``pelvis:0.1`` (frame, then Δ in seconds joined by '+')."""
+    """``none``, ``0.1``, ``0.033+0.2``, ``pelvis:0.1`` or ``0.1/d0.5`` (frame, Δ in seconds joined by
+    '+', then the training dropout of the motion block)."""
     if text == "none":
         return MotionSpec(())
-    frame, _, deltas = text.rpartition(":")
+    body, _, drop = text.partition("/d")
+    frame, _, deltas = body.rpartition(":")
     try:
         values = tuple(float(d) for d in deltas.split("+"))
+        dropout = float(drop) if drop else 0.0
     except ValueError as exc:
         raise SparseposeError(f"bad motion candidate {text!r}: {exc}") from None
     if any(not d > 0 for d in values):
         raise SparseposeError(f"bad motion candidate {text!r}: Δ must be > 0 s")
-    return MotionSpec(values, frame or "sensor")
+    if not 0 <= dropout < 1:
+        raise SparseposeError(f"bad motion candidate {text!r}: dropout must be in [0, 1)")
+    if frame not in ("", "sensor", "pelvis"):
+        raise SparseposeError(f"bad motion candidate {text!r}: frame must be sensor or pelvis")
+    return MotionSpec(values, frame or "sensor", dropout)
 
 
 def score(model: TemporalModel, ds: Dataset, trials: list[int]) -> dict:
