@@ -18,6 +18,14 @@
    half, k = 500) with random weights of the real shapes (instruction counts depend on the shapes, not
    the values), measured on the emulated board of each core: nrf51822 (Cortex-M0), mps2-an385 (M3),
    mps2-an386 and stm32f405 (M4), mps2-an500 (M7), mps2-an505 (M33).
+
+    python bench/bench_firmware.py --kernels [--out F.json]
+
+5. Kernels (the docs/budget.md "Kernels per core" table, bench/bench_kernels.py): every core's board
+   (nrf51822, mps2-an385, -an386, -an500, -an505) x kernel variant (portable C, ACLE intrinsics where
+   the core has the DSP extension, the hand-written assembly where the ISA has it) for the same two
+   models: instructions per inference, per MAC / per prototype, flash and RAM, each next to the
+   figure at commit 595519f, and emlearn's float MLP of the same shape (measured in the same run).
 """
 
 from __future__ import annotations
@@ -179,12 +187,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-seconds", type=float, default=90.0, help="MLP training time per half")
     ap.add_argument("--out", help="write the results as JSON here")
     ap.add_argument("--per-core", action="store_true", help="only the per-core table (4. above)")
+    ap.add_argument("--kernels", action="store_true", help="only the core x kernel variant table (5. above)")
     args = ap.parse_args(argv)
     if not build.have_arm_toolchain():
         print("needs arm-none-eabi-gcc and qemu-system-arm", file=sys.stderr)
         return 2
     if args.per_core:
         return per_core(args.out)
+    if args.kernels:
+        import bench_kernels
+
+        return bench_kernels.main(["--json", args.out] if args.out else [])
     from sparsepose.trainer.models import train as tr
 
     t0 = time.perf_counter()

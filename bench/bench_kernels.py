@@ -1,15 +1,29 @@
 """Kernel figures per core and kernel variant: instructions per inference, per MAC and per prototype.
 
-    python bench/bench_kernels.py [--json F]
+    python bench/bench_kernels.py [--json F] [--firmware DIR] [--no-emlearn]
+    python bench/bench_firmware.py --kernels [...]          (the same table)
 
 Builds ``APP=cycles`` for configuration-D models with random parameters (``codegen.synthetic``:
-the MLP 250/100 and an NNS with 1024 prototypes per half and k = 500; the instruction counts do
-not depend on trained values, except the NNS's through which branch of the angle lookup runs) and
-runs it under qemu ``-icount shift=0`` (docs/budget.md): the Cortex-M4 (``mps2-an386``) with the
-assembly kernels, the ACLE-intrinsics kernels (``NO_ASM=1``) and the portable C ones
-(``PORTABLE=1``), and the Cortex-M0 (``nrf51822``, ARMv6-M, portable C). Prints one row per
-core/variant next to the figures before issue 15 (same command, commit e61a59d) and emlearn's
-(docs/firmware.md), plus flash (``.text`` + ``.rodata`` + ``.data``) and RAM (``.bss`` + stack).
+the MLP 250/100, 63 200 MACs for both halves, and an NNS with 1024 prototypes per half and
+k = 500; the instruction counts depend on the shapes, not on trained values, except the NNS's
+through which branch of the angle lookup runs) and runs it under qemu ``-icount shift=0``
+(docs/budget.md) on the emulated board of every core, in every kernel variant the core has:
+
+    portable     PORTABLE=1: the plain C kernels (every core)
+    intrinsics   NO_ASM=1: the C kernels with ACLE SIMD intrinsics (cores with the DSP extension)
+    assembly     the default build with the ISA's hand-written loops (sources.mk SP_KERNEL_ASM_<isa>)
+
+One row per model/core/variant: instructions per ``sp_infer`` (both halves, max over 4 frames),
+per MAC (MLP) or per prototype (NNS), flash (``.text`` + ``.rodata`` + ``.data``, without the
+app's test vectors) and RAM (``.data`` + ``.bss`` + measured stack), next to the figures before
+(``BEFORE``: this command with ``--firmware`` pointing at the firmware of commit 595519f) as the
+ratio now/before, and for the MLP emlearn's generated float C on the same shape
+(``firmware/app/emlearn_bench``, Cortex-M4 with the FPU, measured in the same run when the
+``emlearn`` package is installed, else the figure of docs/firmware.md).
+
+``--firmware DIR`` builds another firmware tree (e.g. ``git archive 595519f firmware sparsepose
+codegen host | tar -x -C /tmp/old`` then ``--firmware /tmp/old/firmware``): how ``BEFORE`` was
+measured.
 """
 
 from __future__ import annotations
@@ -18,30 +32,88 @@ import argparse
 import json
 import sys
 import tempfile
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from sparsepose.codegen import budget, build, codegen, golden, synthetic
+from sparsepose.core.errors import SparseposeError
 
-VARIANTS = (
-    ("cortex-m4", "mps2-an386", {}, "asm"),
-    ("cortex-m4", "mps2-an386", {"NO_ASM": 1}, "intrinsics"),
-    ("cortex-m4", "mps2-an386", {"PORTABLE": 1}, "portable"),
-    ("cortex-m0", "nrf51822", {}, "portable"),
+#: (core, board, variant, make options): the emulated board of each core, the variants it has
+VARIANTS: tuple[tuple[str, str, str, dict], ...] = (
+    ("cortex-m0", "nrf51822", "assembly", {}),
+    ("cortex-m0", "nrf51822", "portable", {"PORTABLE": 1}),
+    ("cortex-m3", "mps2-an385", "portable", {}),
+    ("cortex-m4", "mps2-an386", "assembly", {}),
+    ("cortex-m4", "mps2-an386", "intrinsics", {"NO_ASM": 1}),
+    ("cortex-m4", "mps2-an386", "portable", {"PORTABLE": 1}),
+    ("cortex-m7", "mps2-an500", "assembly", {}),
+    ("cortex-m7", "mps2-an500", "intrinsics", {"NO_ASM": 1}),
+    ("cortex-m7", "mps2-an500", "portable", {"PORTABLE": 1}),
+    ("cortex-m33", "mps2-an505", "assembly", {}),
+    ("cortex-m33", "mps2-an505", "intrinsics", {"NO_ASM": 1}),
+    ("cortex-m33", "mps2-an505", "portable", {"PORTABLE": 1}),
 )
-#: instructions per inference before issue 15 (this command at commit e61a59d)
-PREVIOUS = {
-    ("mlp", "cortex-m4", "asm"): 99390,
-    ("mlp", "cortex-m4", "intrinsics"): 136506,
-    ("mlp", "cortex-m4", "portable"): 297970,
-    ("mlp", "cortex-m0", "portable"): 609875,
-    ("nns", "cortex-m4", "asm"): 715408,
-    ("nns", "cortex-m4", "portable"): 755364,
-    ("nns", "cortex-m0", "portable"): 1411562,
+#: (instructions per inference, flash B, RAM B) at commit 595519f: this command with --firmware at
+#: that commit (1 min 48 s on 2 cores). The Cortex-M0 had no assembly then: its default build, the
+#: "assembly" row's key, ran the portable C kernels.
+BEFORE: dict[tuple[str, str, str], tuple[int, int, int]] = {
+    ("mlp", "nrf51822", "assembly"): (609875, 78812, 3336),
+    ("mlp", "nrf51822", "portable"): (609875, 78812, 3336),
+    ("mlp", "mps2-an385", "portable"): (297930, 77532, 3252),
+    ("mlp", "mps2-an386", "assembly"): (90631, 78808, 3296),
+    ("mlp", "mps2-an386", "intrinsics"): (136506, 77912, 3260),
+    ("mlp", "mps2-an386", "portable"): (297970, 77784, 3252),
+    ("mlp", "mps2-an500", "assembly"): (90631, 78872, 3296),
+    ("mlp", "mps2-an500", "intrinsics"): (133747, 77912, 3260),
+    ("mlp", "mps2-an500", "portable"): (297970, 77848, 3252),
+    ("mlp", "mps2-an505", "assembly"): (90600, 78576, 3296),
+    ("mlp", "mps2-an505", "intrinsics"): (136500, 77680, 3260),
+    ("mlp", "mps2-an505", "portable"): (297900, 77584, 3252),
+    ("nns", "nrf51822", "assembly"): (1304812, 205488, 8372),
+    ("nns", "nrf51822", "portable"): (1304812, 205488, 8372),
+    ("nns", "mps2-an385", "portable"): (695970, 204228, 8332),
+    ("nns", "mps2-an386", "assembly"): (400200, 205500, 8372),
+    ("nns", "mps2-an386", "intrinsics"): (597540, 204604, 8336),
+    ("nns", "mps2-an386", "portable"): (674173, 204476, 8336),
+    ("nns", "mps2-an500", "assembly"): (401200, 205564, 8372),
+    ("nns", "mps2-an500", "intrinsics"): (594421, 204668, 8328),
+    ("nns", "mps2-an500", "portable"): (684932, 204540, 8328),
+    ("nns", "mps2-an505", "assembly"): (397200, 205272, 8372),
+    ("nns", "mps2-an505", "intrinsics"): (583550, 204376, 8332),
+    ("nns", "mps2-an505", "portable"): (691950, 204280, 8332),
 }
-EMLEARN_MLP = 459194  # docs/firmware.md: emlearn 0.23.2 float MLP, same shape, Cortex-M4 with FPU
+#: docs/firmware.md: emlearn 0.23.2 float MLP, same shape, Cortex-M4 (mps2-an386) with the FPU
+EMLEARN_MLP_DOC = 459194
+EMLEARN_BOARD = "mps2-an386"
 
 
-def _model_dir(root: Path, model) -> tuple[golden.IntegerModel, Path]:
+@dataclass
+class Row:
+    model: str
+    core: str
+    board: str
+    variant: str
+    instructions: int
+    before: int | None  # instructions at commit 595519f
+    ratio: float | None  # instructions now / before
+    per_mac: float | None
+    per_prototype: float | None
+    flash_bytes: int
+    ram_bytes: int
+    flash_ratio: float | None  # now / before
+    ram_ratio: float | None
+
+
+def models() -> dict:
+    """The two measured models (random parameters of the configuration-D shapes)."""
+    return {
+        "mlp": synthetic.random_pose_model("mlp", config="D", hidden=(250, 100), seed=1),
+        "nns": synthetic.random_pose_model("nns", config="D", n_prototypes=1024, k=500, seed=2),
+    }
+
+
+def model_dir(root: Path, model) -> tuple[golden.IntegerModel, Path]:
+    """Generate the model's C headers and 4 measurement frames into ``root/model_<kind>``."""
     im = golden.integer_model(model)
     out = root / f"model_{model.kind}"
     out.mkdir(parents=True, exist_ok=True)
@@ -51,69 +123,122 @@ def _model_dir(root: Path, model) -> tuple[golden.IntegerModel, Path]:
     return im, out
 
 
-def _run(board: str, mdir: Path, options: dict, build_dir: Path) -> dict:
+def measure(board: str, mdir: Path, options: dict, build_dir: Path) -> budget.Measurement:
+    """Build ``APP=cycles`` with ``options`` and measure it on ``board``."""
     elf = build.make(board, "cycles", build_dir, mdir, options)
     rc, out = build.run(board, elf)
     if rc != 0:
-        raise SystemExit(f"error: the measurement firmware failed on {board} {options} (exit {rc}):\n{out}")
-    m = budget._parse(out, elf, build_dir, simd=not options)
-    return {
-        "instructions": m.instructions,
-        "halves": m.half_instructions,
-        "flash_bytes": m.flash_bytes,
-        "ram_bytes": m.ram["bss"] + m.ram["data"] + m.ram["stack"],
-    }
+        raise SparseposeError(f"the measurement firmware failed on {board} {options} (exit {rc}):\n{out}")
+    return budget._parse(out, elf, build_dir, simd="PORTABLE" not in options, board=board)
+
+
+def emlearn_instructions(model, work: Path) -> tuple[int, str]:
+    """emlearn's float MLP of the same shape and weights on the Cortex-M4 (bench_firmware's build);
+    the documented figure when the emlearn package is not installed."""
+    try:
+        import emlearn  # noqa: F401
+    except ImportError:
+        return EMLEARN_MLP_DOC, "docs/firmware.md (emlearn not installed)"
+    from bench_firmware import emlearn_measure
+
+    return emlearn_measure(model, work)["instructions_per_inference"], "measured in this run"
+
+
+def run(firmware: Path | None = None, with_emlearn: bool = True, log=print) -> dict:
+    """Every model × core × variant; returns {"rows": [...], "emlearn": {...}}."""
+    if firmware is not None:
+        build.FIRMWARE_DIR = Path(firmware).resolve()
+    available = set(build.boards())
+    rows: list[Row] = []
+    result: dict = {"command": "python bench/bench_firmware.py --kernels", "rows": rows}
+    with tempfile.TemporaryDirectory(prefix="bench-kernels-") as tmp:
+        root = Path(tmp)
+        for kind, model in models().items():
+            im, mdir = model_dir(root, model)
+            protos = sum(h.proto_in.shape[0] for h in im.halves if h.proto_in is not None)
+            for core, board, variant, options in VARIANTS:
+                if board not in available:
+                    continue
+                m = measure(board, mdir, options, root / f"{kind}_{board}_{variant}")
+                before, flash0, ram0 = BEFORE.get((kind, board, variant), (0, 0, 0))
+                ram = m.ram["bss"] + m.ram["data"] + m.ram["stack"]
+                row = Row(
+                    model=kind,
+                    core=core,
+                    board=board,
+                    variant=variant,
+                    instructions=m.instructions,
+                    before=before or None,
+                    ratio=round(m.instructions / before, 3) if before else None,
+                    per_mac=round(m.instructions / im.macs, 3) if kind == "mlp" else None,
+                    per_prototype=round(m.instructions / protos, 1) if kind == "nns" else None,
+                    flash_bytes=m.flash_bytes,
+                    ram_bytes=ram,
+                    flash_ratio=round(m.flash_bytes / flash0, 3) if flash0 else None,
+                    ram_ratio=round(ram / ram0, 3) if ram0 else None,
+                )
+                rows.append(row)
+                log(json.dumps(asdict(row)))
+            if kind == "mlp" and with_emlearn:
+                n, source = emlearn_instructions(model, root / "emlearn")
+                result["emlearn"] = {"instructions": n, "per_mac": round(n / im.macs, 3), "source": source}
+    return result
+
+
+def _n(x: int) -> str:
+    """12 345 (thin grouping, as the docs write numbers)."""
+    return f"{x:,}".replace(",", " ")
+
+
+def format_table(result: dict) -> str:
+    """The markdown table of docs/budget.md; emlearn / this only where emlearn ran (mps2-an386)."""
+    eml = result.get("emlearn")
+    lines = [
+        "| model | core | board | kernel | instructions | before | now/before | per MAC / per prototype "
+        "| flash B (now/before) | RAM B (now/before) | emlearn / this |",
+        "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in result["rows"]:
+        per = f"{r.per_mac:.3f}" if r.model == "mlp" else f"{r.per_prototype:.1f}"
+        vs = (
+            f"{eml['instructions'] / r.instructions:.2f}x"
+            if eml and r.model == "mlp" and r.board == EMLEARN_BOARD
+            else "-"
+        )
+        lines.append(
+            f"| {r.model.upper()} | {r.core} | {r.board} | {r.variant} | {_n(r.instructions)} | "
+            f"{_n(r.before) if r.before else '-'} | {r.ratio if r.ratio else '-'} | {per} | "
+            f"{_n(r.flash_bytes)} ({r.flash_ratio}) | {_n(r.ram_bytes)} ({r.ram_ratio}) | {vs} |"
+        )
+    if eml:
+        lines.append(
+            f"\nemlearn 0.23.2, same MLP shape, float on the Cortex-M4 ({EMLEARN_BOARD}) with the FPU: "
+            f"{_n(eml['instructions'])} instructions, {eml['per_mac']}/MAC ({eml['source']})"
+        )
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", help="write the rows as JSON here")
+    ap.add_argument("--firmware", help="build this firmware tree instead of the repository's (how BEFORE was measured)")
+    ap.add_argument("--no-emlearn", action="store_true", help="skip the emlearn build")
     args = ap.parse_args(argv)
     if not build.have_arm_toolchain():
         print("error: needs arm-none-eabi-gcc and qemu-system-arm", file=sys.stderr)
         return 2
-    models = {
-        "mlp": synthetic.random_pose_model("mlp", hidden=(250, 100), seed=1),
-        "nns": synthetic.random_pose_model("nns", n_prototypes=1024, k=500, seed=2),
-    }
-    rows = []
-    with tempfile.TemporaryDirectory(prefix="bench-kernels-") as tmp:
-        root = Path(tmp)
-        for kind, model in models.items():
-            im, mdir = _model_dir(root, model)
-            protos = sum(h.proto_in.shape[0] for h in im.halves if h.proto_in is not None)
-            for core, board, options, variant in VARIANTS:
-                if kind == "nns" and variant == "intrinsics":
-                    continue  # the NNS has no separate intrinsics loop
-                r = _run(board, mdir, options, root / f"{kind}_{board}_{variant}")
-                prev = PREVIOUS.get((kind, core, variant))
-                rows.append(
-                    {
-                        "model": kind,
-                        "core": core,
-                        "board": board,
-                        "variant": variant,
-                        "instructions": r["instructions"],
-                        "previous": prev,
-                        "per_mac": round(r["instructions"] / im.macs, 3) if kind == "mlp" else None,
-                        "per_prototype": round(r["instructions"] / protos, 1) if kind == "nns" else None,
-                        "emlearn": EMLEARN_MLP if kind == "mlp" and core == "cortex-m4" else None,
-                        "flash_bytes": r["flash_bytes"],
-                        "ram_bytes": r["ram_bytes"],
-                    }
-                )
-    print(
-        f"{'model':6}{'core':11}{'variant':12}{'instr':>10}{'before':>10}{'/MAC':>8}{'/proto':>8}"
-        f"{'emlearn':>10}{'flash':>9}{'RAM':>7}"
-    )
-    for r in rows:
-        print(
-            f"{r['model']:6}{r['core']:11}{r['variant']:12}{r['instructions']:>10}{r['previous'] or '-':>10}"
-            f"{r['per_mac'] or '-':>8}{r['per_prototype'] or '-':>8}{r['emlearn'] or '-':>10}"
-            f"{r['flash_bytes']:>9}{r['ram_bytes']:>7}"
-        )
+    if args.firmware and not (Path(args.firmware) / "Makefile").is_file():
+        print(f"error: --firmware {args.firmware}: no Makefile there", file=sys.stderr)
+        return 2
+    try:
+        result = run(Path(args.firmware) if args.firmware else None, with_emlearn=not args.no_emlearn)
+    except SparseposeError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(format_table(result))
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1))
+        out = {**result, "rows": [asdict(r) for r in result["rows"]]}
+        Path(args.json).write_text(json.dumps(out, indent=1))
     return 0
 
 
