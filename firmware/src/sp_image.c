@@ -12,6 +12,8 @@
  *   - per output row sum|w| * x_max + |b| <= INT32_MAX with x_max = INT16_MAX for the first layer,
  *     then the previous layer's clamp: the int32 accumulator never overflows (the bound of
  *     sparsepose/core/quantisation.py check_accumulator, over the padded rows and columns);
+ *   - every half's input segments are its input sensors' segments (SENSOR_SEGMENTS), pelvis first;
+ *   - weights of padded rows and columns and biases of padded rows zero (accumulator_fits);
  *   - the angle table entries the lookup reaches for T <= 2^28 (indices 0..SP_IMAGE_ANGLE_LAST: the
  *     knot of T = 2^28; the entry after it gets weight 0 there) <= 2^SP_NNS_DIST_BITS /
  *     SP_MAX_NNS_FEATURES, so that an eq. 1 distance of at most SP_MAX_NNS_FEATURES features stays
@@ -35,7 +37,8 @@
 #define SP_IMAGE_Q14_BOUND  17408 /* the operand bound of sp_qmul_bounded (1.0625 in Q14) */
 #define SP_IMAGE_ANGLE_MAX  ((1u << SP_NNS_DIST_BITS) / SP_MAX_NNS_FEATURES)
 #define SP_IMAGE_ANGLE_LAST (SP_ANGLE_DIRECT + (SP_ANGLE_MAX_EXP - SP_ANGLE_MIN_EXP) * SP_ANGLE_KNOTS)
-#define ANY_HALF            0xFFFFu
+typedef char sp_image_angle_check[(SP_IMAGE_ANGLE_LAST + 1 < SP_ANGLE_TABLE_LEN) ? 1 : -1];
+#define ANY_HALF 0xFFFFu
 
 enum {
     T_MODEL = 1,
@@ -251,9 +254,12 @@ static int section_layer_array(int tag, const uint8_t *d, uint32_t len, sp_dense
     }
 }
 
-/* |acc| <= sum|w| * x_max + |b| <= INT32_MAX for every (padded) output row */
+/* |acc| <= sum|w| * x_max + |b| <= INT32_MAX for every (padded) output row, and the padding
+ * canonical: weights of padded rows and columns 0, biases of padded rows 0 (so a padded output is 0
+ * whatever its requantisation, and nothing in the image is without effect but M and n of padded rows) */
 static int accumulator_fits(const sp_dense_layer *L, int64_t x_max)
 {
+    static const uint8_t col[4] = {0, 2, 1, 3}; /* input column of byte j of a row: (w0, w2, w1, w3) */
     const uint32_t n_chunks = L->in_pad / 4u;
     const uint8_t *w = (const uint8_t *)L->weight;
     const uint8_t *b = (const uint8_t *)L->bias;
@@ -261,15 +267,17 @@ static int accumulator_fits(const sp_dense_layer *L, int64_t x_max)
         int32_t sum[4] = {0, 0, 0, 0}; /* <= 128 * in_pad <= 128 * 65532 < 2^31 */
         for (uint32_t c = 0; c < n_chunks; c++) {
             const int8_t *blk = (const int8_t *)(w + 16u * (g * n_chunks + c));
-            for (int r = 0; r < 4; r++) {
-                for (int j = 0; j < 4; j++) {
+            for (uint32_t r = 0; r < 4; r++) {
+                for (uint32_t j = 0; j < 4; j++) {
                     const int32_t v = blk[4 * r + j];
+                    if (v != 0 && (4u * g + r >= L->n_out || 4u * c + col[j] >= L->n_in)) return 0;
                     sum[r] += v < 0 ? -v : v;
                 }
             }
         }
-        for (int r = 0; r < 4; r++) {
-            int64_t bias = (int32_t)rd32(b + 4u * (4u * g + (uint32_t)r));
+        for (uint32_t r = 0; r < 4; r++) {
+            int64_t bias = (int32_t)rd32(b + 4u * (4u * g + r));
+            if (bias != 0 && 4u * g + r >= L->n_out) return 0;
             if (bias < 0) bias = -bias;
             if ((int64_t)sum[r] * x_max + bias > INT32_MAX) return 0;
         }
@@ -335,6 +343,11 @@ static int finish(const parse_state *st, sp_loaded_model *m, int16_t *detail)
                                           T_OUTPUT_REF};
         for (int t = 0; t < 5; t++)
             if (st->half_tag[i][always[t]] < 0) return fail(SP_PERR_IMAGE_SECTIONS, st->half[i], detail);
+        /* each input's segment is its sensor's (INFO's sensor list and the halves agree), the pelvis first */
+        for (int j = 0; j < h->n_inputs; j++) {
+            if (m->sig.sensor_segments[h->input_sensors[j]] != h->input_segments[j] || h->input_segments[0] != 0)
+                return fail(SP_PERR_IMAGE_SECTIONS, st->sensor_segments, detail);
+        }
         need[0] = umax(need[0], umax(pad4(4u * h->n_features), pad4(4u * h->n_outputs)));
         need[1] = umax(need[1], h->n_inputs);
         need[2] = umax(need[2], h->n_outputs);
