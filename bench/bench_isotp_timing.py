@@ -58,19 +58,32 @@ def _send(bus: can.BusABC, data: bytes) -> float:
     return time.perf_counter()
 
 
-def _request(bus: can.BusABC, seq: int, cf_delay: float = 0.0) -> int:
-    """Send a 68-byte PING as FF + CFs (after the device's FC, then ``cf_delay`` s); its raw size."""
+def ping_raw(seq: int, payload: bytes = bytes(range(1, 61))) -> bytes:
+    """A PING request as a raw frame (60 payload bytes: 68 raw bytes, first frame + 9 CFs)."""
     from sparsepose.host import protocol as P
 
-    raw = P.build_raw(P.MsgType.PING, seq, bytes(range(1, 61)))
+    return P.build_raw(P.MsgType.PING, seq, payload)
+
+
+def send_first_frame(bus: can.BusABC, raw: bytes) -> None:
     _send(bus, bytes([0x10 | (len(raw) >> 8), len(raw) & 0xFF]) + raw[:6])
-    if _next(bus, 3, 2.0) is None:
-        raise RuntimeError("the device sent no flow control for the request")
-    time.sleep(cf_delay)
+
+
+def send_consecutive_frames(bus: can.BusABC, raw: bytes) -> None:
     off, sn = 6, 1
     while off < len(raw):
         _send(bus, bytes([0x20 | sn]) + raw[off : off + 7])
         off, sn = off + 7, (sn + 1) & 0xF
+
+
+def _request(bus: can.BusABC, seq: int, cf_delay: float = 0.0) -> int:
+    """Send a 68-byte PING as FF + CFs (after the device's FC, then ``cf_delay`` s); its raw size."""
+    raw = ping_raw(seq)
+    send_first_frame(bus, raw)
+    if _next(bus, 3, 2.0) is None:
+        raise RuntimeError("the device sent no flow control for the request")
+    time.sleep(cf_delay)
+    send_consecutive_frames(bus, raw)
     return len(raw)
 
 

@@ -2,7 +2,7 @@
 
     python bench/bench_stream.py [--model M.spz] [--rate 60] [--seconds 30] [--window 2]
                                  [--targets host mps2-an386] [--modes raw isotp serial]
-                                 [--pin on|off|both] [--json]
+                                 [--qemu plain pinned buffered] [--json]
 
 Builds the device for the model on each target (without --model a tiny 16-8 MLP is trained on the
 toy generator), starts it on TCP (host: ``--link can``; qemu: its automatic UART link, without
@@ -14,9 +14,11 @@ in bits from each frame's own bit string (``can_frame_bits``: with its CRC-15 an
 really needs) next to the spec's estimate (8 data bytes per frame, no / worst-case stuffing); the
 figures go in docs/protocol.md section 7. Mode ``serial`` streams the same frames as COBS
 STREAM_FRAMEs over the device's serial link (host: ``--link serial`` on TCP; qemu: the same UART),
-with no bus figures. ``--pin`` (qemu targets): qemu's threads on one CPU (``on``, what
-``emulator.start_device`` does), left to the scheduler (``off``, as before), or ``both`` in turn in
-the same run, for the before/after.
+with no bus figures. ``--qemu`` (qemu targets; one row per set-up, in turn in the same run for a
+before/after): ``plain`` (the UART on a plain socket, threads left to the scheduler: before issue
+12's second round), ``pinned`` (qemu's threads on one CPU, ``emulator.pin_to_one_cpu``),
+``buffered`` (pinned, and the socket read through qemu's 32-byte receive buffer,
+``emulator.uart_socket``: what ``emulator.start_device`` does, the default).
 """
 
 from __future__ import annotations
@@ -121,11 +123,16 @@ class BusMeter:
 SPEC_ESTIMATE = {"raw": (29, 3219, 3915), "isotp": (38, 4218, 5130)}
 
 
-def stream_serial(binary: Path, target: str, data: np.ndarray, args: argparse.Namespace, pin: bool = True) -> dict:
+#: --qemu set-ups: start_device's (pin, rx_buffer)
+QEMU_SETUPS = {"plain": (False, False), "pinned": (True, False), "buffered": (True, True)}
+
+
+def stream_serial(binary: Path, target: str, data: np.ndarray, args: argparse.Namespace, setup: str) -> dict:
     """The same stream as COBS STREAM_FRAMEs over the device's serial link (TCP)."""
     from sparsepose.host.transports import open_transport
 
-    with emulator.start_device(binary, target, "serial", tcp=True, pin=pin) as dev:
+    pin, buffered = QEMU_SETUPS[setup]
+    with emulator.start_device(binary, target, "serial", tcp=True, pin=pin, rx_buffer=buffered) as dev:
         client = DeviceClient(open_transport(dev.url), timeout=2.0)
         try:
             client.hello()
@@ -134,9 +141,10 @@ def stream_serial(binary: Path, target: str, data: np.ndarray, args: argparse.Na
             client.close()
 
 
-def stream_can(binary: Path, target: str, data: np.ndarray, args: argparse.Namespace, mode: str, pin: bool) -> dict:
+def stream_can(binary: Path, target: str, data: np.ndarray, args: argparse.Namespace, mode: str, setup: str) -> dict:
     """The stream over SLCAN in raw CAN mode or as windowed ISO-TP STREAM_FRAMEs, with its bus load."""
-    with emulator.start_device(binary, target, "can", tcp=True, pin=pin) as dev:
+    pin, buffered = QEMU_SETUPS[setup]
+    with emulator.start_device(binary, target, "can", tcp=True, pin=pin, rx_buffer=buffered) as dev:
         tr = CanTransport("slcan", dev.serial_url)
         client = DeviceClient(tr, timeout=2.0)
         try:
@@ -157,7 +165,7 @@ def main() -> None:
     ap.add_argument("--window", type=int, default=2)
     ap.add_argument("--targets", nargs="+", default=["host", "mps2-an386"])
     ap.add_argument("--modes", nargs="+", choices=("raw", "isotp", "serial"), default=["raw", "isotp"])
-    ap.add_argument("--pin", choices=("on", "off", "both"), default="on")
+    ap.add_argument("--qemu", nargs="+", choices=tuple(QEMU_SETUPS), default=["buffered"])
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="sparsepose-bench-stream-"))
@@ -165,19 +173,15 @@ def main() -> None:
     data = frames(model, int(args.rate * args.seconds))
     load_before = os.getloadavg()
     rows = []
-    pins = {"on": (True,), "off": (False,), "both": (False, True)}[args.pin]
     for target in args.targets:
         binary = emulator.build_device(model, target, work / "build")
-        for mode, pin in ((m, p) for m in args.modes for p in (pins if target != "host" else (True,))):
-            cpu = "" if target == "host" else ("pinned" if pin else "unpinned")  # host: one process
+        setups = args.qemu if target != "host" else ["buffered"]  # the host build runs without qemu
+        for mode, setup in ((m, q) for m in args.modes for q in setups):
+            row = {"target": target, "mode": mode, "qemu": setup if target != "host" else ""}
             if mode == "serial":
-                rows.append(
-                    {"target": target, "mode": mode, "cpu": cpu, **stream_serial(binary, target, data, args, pin)}
-                )
+                rows.append({**row, **stream_serial(binary, target, data, args, setup)})
             else:
-                rows.append(
-                    {"target": target, "mode": mode, "cpu": cpu, **stream_can(binary, target, data, args, mode, pin)}
-                )
+                rows.append({**row, **stream_can(binary, target, data, args, mode, setup)})
     load = {"before": load_before, "after": os.getloadavg()}  # 1, 5, 15 min, as uptime prints them
     if args.json:
         print(json.dumps({"load_average": load, "rows": rows}, indent=1))
@@ -186,15 +190,16 @@ def main() -> None:
     print(
         "load average before: {:.2f} {:.2f} {:.2f}, after: {:.2f} {:.2f} {:.2f}".format(*load["before"], *load["after"])
     )
-    print("| target | qemu threads | mode | sent | answered | late | lost | latency p50 / p99 ms | device dropped |")
+    print("| target | qemu | mode | sent | answered | late | lost | latency p50 / p99 ms | device dropped |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
-            f"| {r['target']} | {r['cpu']} | {r['mode']} | {r['sent']} | {r['answered']} | {r['late']} | {r['lost']} | "
-            f"{r['latency_ms_p50']:.2f} / {r['latency_ms_p99']:.2f} | {r['device_stats'].get('dropped')} |"
+            f"| {r['target']} | {r['qemu']} | {r['mode']} | {r['sent']} | {r['answered']} | {r['late']} | "
+            f"{r['lost']} | {r['latency_ms_p50']:.2f} / {r['latency_ms_p99']:.2f} | "
+            f"{r['device_stats'].get('dropped')} |"
         )
     print(
-        "\n| target | qemu threads | mode | frames per pose (spec) | bits per pose, stuffed (spec: plain / worst) | "
+        "\n| target | qemu | mode | frames per pose (spec) | bits per pose, stuffed (spec: plain / worst) | "
         "bus load at 500 kbit/s |"
     )
     print("|---|---|---|---|---|---|")
@@ -203,7 +208,7 @@ def main() -> None:
             continue
         b, e = r["bus"], r["spec_estimate"]
         print(
-            f"| {r['target']} | {r['cpu']} | {r['mode']} | {b['frames_per_pose']} ({e['frames_per_pose']}) | "
+            f"| {r['target']} | {r['qemu']} | {r['mode']} | {b['frames_per_pose']} ({e['frames_per_pose']}) | "
             f"{b['bits_per_pose']} ({e['bits_plain']} / {e['bits_worst']}) | {b['bus_load_500k_pct']} % |"
         )
 

@@ -3,8 +3,9 @@
 * ``host``: the native binary, on a pseudo-terminal (serial link) or a TCP port on 127.0.0.1;
 * every emulated board (``firmware/ports/<board>/board.mk`` with a qemu machine, e.g. ``mps2-an386``):
   its image under qemu (the command line of :func:`sparsepose.codegen.build.qemu_command`) with
-  the UART on ``-serial tcp:127.0.0.1:PORT,server=on,wait=off,nodelay=on`` (Nagle off, as on the
-  host links; the CPU starts with qemu and gets :data:`BOOT_S` to boot before a host connects).
+  the UART on a TCP server socket on 127.0.0.1 (Nagle off, as on the host links; the CPU starts
+  with qemu and gets :data:`BOOT_S` to boot before a host connects), behind qemu's 32-byte
+  receive buffer (:func:`uart_socket`), its threads on one CPU (:func:`pin_to_one_cpu`).
 
 Building goes through the one make wrapper, :func:`sparsepose.codegen.build.make`.
 
@@ -179,11 +180,14 @@ def start_device(
     can_rx_id: int | None = None,
     can_tx_id: int | None = None,
     pin: bool = True,
+    rx_buffer: bool = True,
 ) -> EmulatedDevice:
     """Start a built device. Host: pty (default) or TCP; an emulated board: qemu with the UART on TCP.
 
     ``pin``: an emulated board's qemu threads are put on one CPU (:func:`pin_to_one_cpu`, which
-    says why); ``False`` leaves them to the scheduler (for the before/after of bench/bench_stream.py).
+    says why); ``rx_buffer``: its UART socket is read through qemu's receive buffer
+    (:func:`uart_socket`). ``False`` gives the plain set-up (for the before/after of
+    bench/bench_stream.py).
 
     ``can_rx_id``/``can_tx_id`` are the ISO-TP identifiers the *device* receives and sends on
     (defaults 0x6A0/0x6A8; host build only). The device runs in its own process group, so a Ctrl-C
@@ -225,9 +229,9 @@ def start_device(
         # wait=off: the CPU starts with qemu, not when the host connects. Emulated UARTs drop what
         # arrives before the driver enables the receiver (qemu's STM32 USART does), so the guest
         # must have booted before the first request; BOOT_S below gives it that head start.
-        args = build.qemu_command(
-            board, binary, serial=f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on", wall_clock=True
-        )  # device time = wall time on a link (-icount is for budgets)
+        serial, extra = uart_socket(port, rx_buffer)
+        # device time = wall time on a link (-icount is for budgets)
+        args = build.qemu_command(board, binary, serial=serial, wall_clock=True) + extra
         proc = subprocess.Popen(
             args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
         )
@@ -249,6 +253,26 @@ def start_device(
         time.sleep(BOOT_S)
     url = f"can://slcan/{serial_url}" if link == "can" else serial_url
     return EmulatedDevice(proc, url, target, link)
+
+
+def uart_socket(port: int, rx_buffer: bool = True) -> tuple[str, list[str]]:
+    """The ``-serial`` value and the extra qemu options for a board's UART on a TCP server socket
+    on 127.0.0.1:``port`` (``wait=off``, ``nodelay=on``).
+
+    ``rx_buffer``: the socket is a ``mux=on`` chardev, the UART its only user (``-serial
+    chardev:ID``). Why: the CMSDK UART and the STM32 USART take one byte at a time (their
+    ``can_receive`` is 1 while the RX register is empty), so on a plain socket qemu's main loop
+    reads one byte, waits until the guest has read it and only then polls the socket again: a
+    thread hand-off per byte. The mux keeps a 32-byte buffer (MUX_BUFFER_SIZE) that the main loop
+    fills on its own, and refills the UART from it in the guest's own read of the data register
+    (``mux_chr_accept_input``), so a burst of bytes reaches the guest without waiting on the main
+    loop between them. ``-echr 256`` turns the mux's escape character (Ctrl-A, then ``x`` quits
+    qemu) off: a received byte (0..255) never equals 256, and a COBS frame holds 0x01 bytes."""
+    options = "server=on,wait=off,nodelay=on"
+    if not rx_buffer:
+        return f"tcp:127.0.0.1:{port},{options}", []
+    chardev = f"socket,id=sp-uart,host=127.0.0.1,port={port},{options},mux=on"
+    return "chardev:sp-uart", ["-chardev", chardev, "-echr", "256"]
 
 
 def pin_to_one_cpu(pid: int) -> int | None:
@@ -293,9 +317,8 @@ def start_empty(
         raise SparseposeError("--empty is for emulated boards (a host device has no flash to write)")
     port = port or free_port()
     gdb_port = gdb_port or free_port()
-    args = build.qemu_command(
-        board, "", serial=f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on", halted=True, gdb_port=gdb_port
-    )
+    serial, extra = uart_socket(port)
+    args = build.qemu_command(board, "", serial=serial, halted=True, gdb_port=gdb_port) + extra
     proc = subprocess.Popen(
         args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
     )

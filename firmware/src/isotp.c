@@ -99,6 +99,7 @@ int sp_isotp_on_frame(sp_isotp *tp, const sp_can_frame *f, uint32_t now)
         }
         size_t len = ((size_t)(f->data[0] & 0x0Fu) << 8) | f->data[1];
         tp->rx_active = false;
+        tp->rx_fc_pending = false;
         if (len < 8) {
             tp->errors++;
             return SP_ISOTP_ERROR;
@@ -114,12 +115,15 @@ int sp_isotp_on_frame(sp_isotp *tp, const sp_can_frame *f, uint32_t now)
         tp->rx_sn = 1;
         tp->rx_active = true;
         tp->rx_deadline = now + SP_ISOTP_TIMEOUT_MS;
-        send_fc(tp, FC_CTS);
+        tp->rx_fc_pending = tp->tx_state != TX_IDLE; /* a reply is on its way: see sp_isotp.h */
+        if (!tp->rx_fc_pending) {
+            send_fc(tp, FC_CTS);
+        }
         return SP_ISOTP_NONE;
     }
     case PCI_CF: {
-        if (!tp->rx_active) {
-            return SP_ISOTP_NONE; /* stray consecutive frame: ignored */
+        if (!tp->rx_active || tp->rx_fc_pending) {
+            return SP_ISOTP_NONE; /* stray (or before our flow control): ignored, as ISO 15765-2 says */
         }
         if ((f->data[0] & 0x0Fu) != tp->rx_sn) {
             tp->rx_active = false;
@@ -177,17 +181,21 @@ int sp_isotp_send(sp_isotp *tp, const uint8_t *msg, size_t len, uint32_t now)
     return 0;
 }
 
-void sp_isotp_poll(sp_isotp *tp, uint32_t now)
+/* The flow control of a first frame that came while sending, once the transmission has ended; the
+ * reception's N_Cr starts then. */
+static void release_fc(sp_isotp *tp, uint32_t now)
 {
-    if (tp->rx_active && time_reached(now, tp->rx_deadline)) {
-        tp->rx_active = false;
-        tp->timeouts++;
+    if (tp->rx_active && tp->rx_fc_pending && tp->tx_state == TX_IDLE) {
+        tp->rx_fc_pending = false;
+        tp->rx_deadline = now + SP_ISOTP_TIMEOUT_MS;
+        send_fc(tp, FC_CTS);
     }
-    if (tp->tx_state == TX_WAIT_FC && time_reached(now, tp->tx_deadline)) {
-        tp->tx_state = TX_IDLE;
-        tp->timeouts++;
-    }
-    /* Bounded: at most one CAN frame per call when STmin > 0, else up to one block (or the rest). */
+}
+
+/* The consecutive frames that are due. Bounded: at most one CAN frame when STmin > 0, else up to
+ * one block (or the rest). */
+static void send_due(sp_isotp *tp, uint32_t now)
+{
     for (size_t guard = 0; guard < SP_ISOTP_MAX_MESSAGE / 7u + 1u; guard++) {
         if (tp->tx_state != TX_SENDING || !time_reached(now, tp->tx_next_ms)) {
             return;
@@ -218,6 +226,21 @@ void sp_isotp_poll(sp_isotp *tp, uint32_t now)
     }
 }
 
+void sp_isotp_poll(sp_isotp *tp, uint32_t now)
+{
+    /* N_Cr runs from our flow control: not while it waits for the transmission (release_fc) */
+    if (tp->rx_active && !tp->rx_fc_pending && time_reached(now, tp->rx_deadline)) {
+        tp->rx_active = false;
+        tp->timeouts++;
+    }
+    if (tp->tx_state == TX_WAIT_FC && time_reached(now, tp->tx_deadline)) {
+        tp->tx_state = TX_IDLE;
+        tp->timeouts++;
+    }
+    send_due(tp, now);
+    release_fc(tp, now);
+}
+
 bool sp_isotp_tx_busy(const sp_isotp *tp) { return tp->tx_state != TX_IDLE; }
 
 static uint32_t until(uint32_t now, uint32_t when, uint32_t wait)
@@ -232,7 +255,10 @@ static uint32_t until(uint32_t now, uint32_t when, uint32_t wait)
 uint32_t sp_isotp_idle_ms(const sp_isotp *tp, uint32_t now, uint32_t max_ms)
 {
     uint32_t wait = max_ms;
-    if (tp->rx_active) {
+    if (tp->rx_active && tp->rx_fc_pending && tp->tx_state == TX_IDLE) {
+        return 0; /* a held-back flow control can go */
+    }
+    if (tp->rx_active && !tp->rx_fc_pending) {
         wait = until(now, tp->rx_deadline, wait);
     }
     if (tp->tx_state == TX_WAIT_FC) {

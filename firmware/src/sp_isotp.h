@@ -1,5 +1,12 @@
 /* ISO-TP (ISO 15765-2) normal addressing, 11-bit IDs, classic CAN (docs/protocol.md 5.1).
- * One receive and one transmit channel, fixed buffers, bounded work per call. */
+ * One receive and one transmit channel, fixed buffers, bounded work per call.
+ *
+ * One transmit buffer: a reply still on its way (waiting for the host's flow control, or paced by
+ * STmin) would be cut short by the next one. So a first frame that arrives while the channel is
+ * sending gets its flow control only once the transmission has ended (rx_fc_pending): the request
+ * cannot complete before its predecessor's reply is out, and a host with several requests in
+ * flight (stream --window N) gets every reply, in order. The host waits for that flow control
+ * under its own N_Bs; ours ends a transmission within N_Bs too, so the wait is bounded. */
 #ifndef SP_ISOTP_H
 #define SP_ISOTP_H
 
@@ -38,6 +45,7 @@ typedef struct {
     size_t rx_expected;
     uint8_t rx_sn;
     bool rx_active;
+    bool rx_fc_pending; /* the first frame came while sending: its flow control waits for TX_IDLE */
     uint32_t rx_deadline;
     /* transmit */
     uint8_t tx_buf[SP_ISOTP_MAX_MESSAGE];
