@@ -260,26 +260,34 @@ static int section_layer_array(int tag, const uint8_t *d, uint32_t len, sp_dense
 static int accumulator_fits(const sp_dense_layer *L, int64_t x_max)
 {
     static const uint8_t col[4] = {0, 2, 1, 3}; /* input column of byte j of a row: (w0, w2, w1, w3) */
-    const uint32_t n_chunks = L->in_pad / 4u;
-    const uint8_t *w = (const uint8_t *)L->weight;
+    const uint32_t n_chunks = L->in_pad / 4u, full = L->n_in / 4u; /* chunks [0, full) have 4 real columns */
+    const int8_t *w = L->weight;
     const uint8_t *b = (const uint8_t *)L->bias;
     for (uint32_t g = 0; g < L->out_pad / 4u; g++) {
-        int32_t sum[4] = {0, 0, 0, 0}; /* <= 128 * in_pad <= 128 * 65532 < 2^31 */
-        for (uint32_t c = 0; c < n_chunks; c++) {
-            const int8_t *blk = (const int8_t *)(w + 16u * (g * n_chunks + c));
-            for (uint32_t r = 0; r < 4; r++) {
-                for (uint32_t j = 0; j < 4; j++) {
-                    const int32_t v = blk[4 * r + j];
-                    if (v != 0 && (4u * g + r >= L->n_out || 4u * c + col[j] >= L->n_in)) return 0;
-                    sum[r] += v < 0 ? -v : v;
-                }
-            }
-        }
         for (uint32_t r = 0; r < 4; r++) {
-            int64_t bias = (int32_t)rd32(b + 4u * (4u * g + r));
-            if (bias != 0 && 4u * g + r >= L->n_out) return 0;
+            const uint32_t row = 4u * g + r;
+            const int8_t *p = w + 16u * g * n_chunks + 4u * r; /* row r's 4 bytes of chunk 0, then every 16 */
+            int32_t sum = 0;                                   /* <= 128 * in_pad <= 128 * 65532 < 2^31 */
+            int32_t pad = 0;                                   /* OR of the padding weights */
+            if (row < L->n_out) {
+                for (uint32_t c = 0; c < full; c++, p += 16) {
+                    const int32_t v0 = p[0], v1 = p[1], v2 = p[2], v3 = p[3];
+                    sum += (v0 < 0 ? -v0 : v0) + (v1 < 0 ? -v1 : v1) + (v2 < 0 ? -v2 : v2) + (v3 < 0 ? -v3 : v3);
+                }
+                for (uint32_t c = full; c < n_chunks; c++, p += 16) {
+                    for (uint32_t j = 0; j < 4; j++) {
+                        const int32_t v = p[j];
+                        if (4u * c + col[j] >= L->n_in) pad |= v;
+                        sum += v < 0 ? -v : v;
+                    }
+                }
+            } else {
+                for (uint32_t c = 0; c < n_chunks; c++, p += 16) pad |= p[0] | p[1] | p[2] | p[3];
+            }
+            int64_t bias = (int32_t)rd32(b + 4u * row);
+            if (pad != 0 || (bias != 0 && row >= L->n_out)) return 0;
             if (bias < 0) bias = -bias;
-            if ((int64_t)sum[r] * x_max + bias > INT32_MAX) return 0;
+            if ((int64_t)sum * x_max + bias > INT32_MAX) return 0;
         }
     }
     return 1;

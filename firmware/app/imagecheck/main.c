@@ -6,12 +6,14 @@
  *   slot S header=R/D load=R/D selftest=R/D load_ticks=T selftest_ticks=T
  *   sig S hash=HEX kind=K n_sensors=N config=C pelvis=P macs=M k_max=K u=NF,NO,K,NP,D0:D1:.. l=...
  *   vectors S count=N mismatches=M
- * then switches A -> B -> factory -> A, checking one vector of each and the factory signature:
+ * (ticks: sp_port_cycles; the calib line first, app/common/sp_calib.h, gives instructions per tick
+ * under qemu -icount), then switches A -> B -> factory -> A, checking one vector of each and the factory signature:
  *   switch checks=N failures=F factory_hash=HEX
  * Exit status: the number of failures (load, self-test, vector, switch), at most 100. */
 #include <stdint.h>
 #include <string.h>
 
+#include "../common/sp_calib.h"
 #include "imagecheck.h"
 #include "sp_flash.h"
 #include "sp_image.h"
@@ -166,6 +168,7 @@ int main(int argc, char **argv)
         sp_port_exit(host);
         return host;
     }
+    sp_calib_print();
     const sp_model_signature *factory = sp_model_signature_get();
     print_sig("factory", factory);
     int bad = check_slot(0, "A", SP_FLASH_REGION_SLOT_A) + check_slot(1, "B", SP_FLASH_REGION_SLOT_B);
