@@ -37,9 +37,17 @@ static uint32_t hist_find(const uint16_t *hist, uint32_t need, uint32_t *below)
  * spells the scheme's angle-table and histogram constants; they are checked here. */
 void sp_nns_dist_armv7em(const int16_t *x, uint32_t n_features, const int16_t *protos, uint32_t n_protos,
                          const uint16_t *table, int32_t *dist, uint16_t *hist, int32_t out[3]);
+#define SP_NNS_DIST_ASM sp_nns_dist_armv7em
+#elif SP_NNS_ASM_ARMV6M
+/* firmware/src/sp_nns_armv6m.S: the same contract with ARMv6-M instructions (no CLZ, no SMLAD) */
+void sp_nns_dist_armv6m(const int16_t *x, uint32_t n_features, const int16_t *protos, uint32_t n_protos,
+                        const uint16_t *table, int32_t *dist, uint16_t *hist, int32_t out[3]);
+#define SP_NNS_DIST_ASM sp_nns_dist_armv6m
+#endif
+#if defined(SP_NNS_DIST_ASM)
 #if SP_PRODUCT_ONE != 0x10000000 || SP_ANGLE_DIRECT != 16 || SP_ANGLE_SEG_BITS + SP_ANGLE_INTERP_BITS != 16 || \
     SP_ANGLE_MIN_EXP != 4 || SP_ANGLE_KNOTS != 17 || SP_NNS_HIST_BITS != 9
-#error "sp_nns_armv7em.S assumes the angle table and histogram of the current scheme"
+#error "sp_nns_armv7em.S / sp_nns_armv6m.S assume the angle table and histogram of the current scheme"
 #endif
 #endif
 
@@ -53,10 +61,10 @@ int sp_nns_select(const int16_t *x, uint8_t n_features, const int16_t *protos, u
     uint16_t best_i = 0;
     /* the first radix-select histogram (D >> SP_NNS_HIST_BITS) is counted while the distances are
      * computed, which saves a pass over dist[] */
-#if defined(SP_USE_ASM) && SP_HAVE_SIMD
+#if defined(SP_NNS_DIST_ASM)
     for (int b = 0; b < SP_NNS_HIST_BINS; b++) hist[b] = 0;
     int32_t res[3];
-    sp_nns_dist_armv7em(x, n_features, protos, n_protos, angle_table, dist, hist, res);
+    SP_NNS_DIST_ASM(x, n_features, protos, n_protos, angle_table, dist, hist, res);
     worst = res[2];
     best_i = (uint16_t)res[1];
     (void)best;
@@ -113,6 +121,19 @@ int sp_nns_select(const int16_t *x, uint8_t n_features, const int16_t *protos, u
     return n;
 }
 
+#if SP_NNS_ASM_ARMV6M
+/* floor(a * b / 2^32) from 16-bit halves (ARMv6-M has no 32x32->64 multiply; libgcc's
+ * __aeabi_lmul costs about 40 instructions): a*b = p3 2^32 + (p1 + p2) 2^16 + p0, and the carry
+ * into the high word is that of (p1 & 0xffff) + (p2 & 0xffff) + (p0 >> 16) < 3 * 2^16. */
+static inline uint32_t mulhi_u32(uint32_t a, uint32_t b)
+{
+    const uint32_t al = a & 0xffffu, ah = a >> 16, bl = b & 0xffffu, bh = b >> 16;
+    const uint32_t p0 = al * bl, p1 = al * bh, p2 = ah * bl, p3 = ah * bh;
+    const uint32_t mid = (p0 >> 16) + (p1 & 0xffffu) + (p2 & 0xffffu);
+    return p3 + (p1 >> 16) + (p2 >> 16) + (mid >> 16);
+}
+#endif
+
 void sp_nns_weights(const int32_t *dist, const uint16_t *sel, uint16_t k, int32_t dmax, uint16_t *w)
 {
     uint64_t total = 0;
@@ -121,13 +142,34 @@ void sp_nns_weights(const int32_t *dist, const uint16_t *sel, uint16_t k, int32_
         for (int l = 0; l < k; l++) w[l] = (uint16_t)(SP_NNS_WEIGHT_ONE / k);
         return;
     }
+    /* w = (u * 2^15 + U/2) / U with 32-bit arithmetic whenever the numerator fits (the usual case:
+     * U < 2^32, u < 2^17 and no carry out of the sum), else the same quotient in 64 bits */
+    const int fits = (total >> 32) == 0;
+    const uint32_t u32 = (uint32_t)total, half = u32 >> 1;
+#if SP_NNS_ASM_ARMV6M
+    /* ARMv6-M has no divide instruction (libgcc's __udivsi3: about 55 instructions): one division
+     * gives r = floor((2^32 - 1) / U), then q' = floor(num * r / 2^32) satisfies q - 2 <= q' <= q
+     * for q = floor(num / U) and num < 2^32 (num * r / 2^32 < num / U, and
+     * > num / U - num / (U 2^32) - num / 2^32 > num / U - 2), so at most two corrections give q. */
+    const uint32_t recip = fits ? 0xffffffffu / u32 : 0u;
+#endif
     for (int l = 0; l < k; l++) {
-        const uint64_t num = ((uint64_t)(dmax - dist[sel[l]]) << SP_NNS_WEIGHT_BITS) + total / 2;
-        /* the same quotient with the hardware 32-bit divider whenever it fits (the usual case) */
-        if ((num >> 32) == 0 && (total >> 32) == 0) {
-            w[l] = (uint16_t)((uint32_t)num / (uint32_t)total);
+        const uint32_t u = (uint32_t)(dmax - dist[sel[l]]);
+        const uint32_t n32 = (u << SP_NNS_WEIGHT_BITS) + half;
+        if (fits && (u >> (32 - SP_NNS_WEIGHT_BITS)) == 0 && n32 >= half) {
+#if SP_NNS_ASM_ARMV6M
+            uint32_t q = mulhi_u32(n32, recip), rem = n32 - q * u32;
+            if (rem >= u32) {
+                q++;
+                rem -= u32;
+            }
+            if (rem >= u32) q++;
+            w[l] = (uint16_t)q;
+#else
+            w[l] = (uint16_t)(n32 / u32);
+#endif
         } else {
-            w[l] = (uint16_t)(num / total);
+            w[l] = (uint16_t)((((uint64_t)u << SP_NNS_WEIGHT_BITS) + total / 2) / total);
         }
     }
 }
