@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 from sparsepose.core.errors import SparseposeError
 
-from .base import RETRIES, Done
+from .base import RETRIES, Done, TaskStats, Timed, timed
 
 if TYPE_CHECKING:
     from distributed import Future
@@ -32,6 +32,7 @@ class DaskExecutor:
                 "the dask executor needs the distributed package: pip install 'dask[distributed]'"
             ) from e
         self.spec, self.retries = f"dask://{address}", retries
+        self.stats = TaskStats()
         try:
             self.client = Client(f"tcp://{address}", timeout=f"{CONNECT_TIMEOUT_S}s", set_as_default=False)
         except (OSError, TimeoutError) as e:
@@ -42,7 +43,7 @@ class DaskExecutor:
         self._pending = as_completed(loop=self.client.loop)  # submit adds futures, also while iterating
 
     def submit(self, key: str, fn: Callable[..., object], *args: object) -> None:
-        fut = self.client.submit(fn, *args, key=key, retries=self.retries, pure=False)
+        fut = self.client.submit(timed, fn, *args, key=key, retries=self.retries, pure=False)
         self._futures[key] = fut
         self._pending.add(fut)
 
@@ -51,7 +52,9 @@ class DaskExecutor:
             key = fut.key
             self._futures.pop(key, None)
             if fut.status == "finished":
-                yield Done(key, fut.result())
+                timing = fut.result()
+                assert isinstance(timing, Timed)
+                yield Done(key, self.stats.add(timing))
             else:
                 try:
                     error = fut.exception()

@@ -18,7 +18,7 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
-from .base import RETRIES, Done, worker_setup
+from .base import RETRIES, Done, TaskStats, Timed, timed, worker_setup
 
 #: Imported by the fork server before it forks the workers (the tasks and what they import).
 PRELOAD = "sparsepose.trainer.evaluate.experiments.tasks"
@@ -36,6 +36,7 @@ class ProcessExecutor:
     def __init__(self, workers: int, retries: int = RETRIES) -> None:
         self.workers, self.retries = workers, retries
         self.spec = f"local:{workers}"
+        self.stats = TaskStats()
         self._pool: ProcessPoolExecutor | None = None
         #: future -> (key, function, arguments, tries so far, the pool it runs in)
         self._running: dict[Future, tuple[str, Callable[..., object], tuple[object, ...], int, object]] = {}
@@ -49,7 +50,7 @@ class ProcessExecutor:
 
     def _start(self, key: str, fn: Callable[..., object], args: tuple[object, ...], tries: int) -> None:
         pool = self._get_pool()
-        self._running[pool.submit(fn, *args)] = (key, fn, args, tries, pool)
+        self._running[pool.submit(timed, fn, *args)] = (key, fn, args, tries, pool)
 
     def submit(self, key: str, fn: Callable[..., object], *args: object) -> None:
         self._start(key, fn, args, 0)
@@ -61,7 +62,9 @@ class ProcessExecutor:
                 key, fn, args, tries, pool = self._running.pop(fut)
                 error = fut.exception()
                 if error is None:
-                    yield Done(key, fut.result())
+                    timing = fut.result()
+                    assert isinstance(timing, Timed)
+                    yield Done(key, self.stats.add(timing))
                     continue
                 if isinstance(error, BrokenProcessPool) and pool is self._pool:
                     self._restart()

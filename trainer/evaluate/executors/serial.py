@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 
-from .base import RETRIES, Done, worker_setup
+from .base import RETRIES, Done, TaskStats, timed, worker_setup
 
 
 class SerialExecutor:
@@ -15,6 +15,7 @@ class SerialExecutor:
 
     def __init__(self, retries: int = RETRIES) -> None:
         self.retries = retries
+        self.stats = TaskStats()
         self._queue: list[tuple[str, Callable[..., object], tuple[object, ...]]] = []
 
     def submit(self, key: str, fn: Callable[..., object], *args: object) -> None:
@@ -27,7 +28,7 @@ class SerialExecutor:
             error: BaseException | None = None
             for _ in range(self.retries + 1):
                 try:
-                    result = fn(*args)
+                    result = self.stats.add(timed(fn, *args))
                 except Exception as e:  # noqa: BLE001 - reported by key to the caller
                     error = e
                     continue

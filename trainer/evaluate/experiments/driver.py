@@ -77,13 +77,14 @@ def run(
         raise
     finally:
         ex.close()
+    wall = time.perf_counter() - t0
     info = {"frames": ds.frames, "frame_rate": ds.frame_rate, "subjects": list(ds.subjects),
             "trials": len(ds.trials), "description": report.describe_dataset(dict(ds.meta)),
             **(dataset_info or {})}  # fmt: skip
     results = {"experiment": name, "command": command, "dataset": info, "settings": s.to_json(),
                **outcome.results, "models": dict(Lab.counts), "plots": outcome.plots,
-               "timing": {"seconds": time.perf_counter() - t0, "executor": ex.spec, "workers": ex.workers,
-                          "tasks": runtime.tasks_done}}  # fmt: skip
+               "timing": {"seconds": wall, "executor": ex.spec, "workers": ex.workers,
+                          "tasks": runtime.tasks_done, **ex.stats.summary(wall, ex.workers)}}  # fmt: skip
     report.write_json(out / "results.json", results)
     head = results["headline"]
     summary = (
