@@ -146,7 +146,7 @@ def test_device_writes_every_field(device_info: tuple) -> None:
     segs = [SEGMENTS.index(s) for s in model.config.segments]
     expect = {
         "protocol_version": P.PROTOCOL_VERSION,
-        "flags": 0,
+        "flags": P.INFO_FLAG_MODEL_UPDATE,  # the host port has a store: the update engine is linked
         "max_payload": P.MAX_PAYLOAD,
         "cpu_hz": 0,
         "firmware_version": _firmware_version().encode().ljust(16, b"\0"),
