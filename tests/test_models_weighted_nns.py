@@ -14,7 +14,7 @@ from sparsepose.core.dataset import save
 from sparsepose.core.errors import SparseposeError
 from sparsepose.trainer.models import nns_cv
 from sparsepose.trainer.models.temporal import MotionSpec
-from sparsepose.trainer.models.weighted_nns import FeatureWeights, build, predict_weighted
+from sparsepose.trainer.models.weighted_nns import FeatureWeights, build, database_bytes, predict_weighted, prune
 
 
 @pytest.fixture(scope="module")
@@ -80,3 +80,27 @@ def test_nested_cv_tool(ds, tmp_path) -> None:
     assert fold["chosen"] == min(fold["inner_cm"], key=fold["inner_cm"].get)
     assert fold["outer"]["paper"]["candidate"] == "none o=1"
     assert r["pooled_cm"]["paper"] > 0 and r["pooled_baseline_cm"] > 0
+
+    # the finished run's choices, remeasured with a pruned database
+    pruned = tmp_path / "p.json"
+    assert (
+        nns_cv.main([*argv[:-2], "--reuse", str(out), "--prototypes", "16", "--k-pruned", "3", "--out", str(pruned)])
+        == 0
+    )
+    rp = json.loads(pruned.read_text())
+    assert rp["folds"][0]["chosen"] == fold["chosen"]
+    sizes = {c: rp["folds"][0]["outer"][c]["database_bytes"] for c in ("paper", "chosen")}
+    assert sizes["chosen"] >= sizes["paper"] > 0  # motion features add bytes per prototype
+
+
+def test_label_round_trip_and_pruning(ds) -> None:
+    for text, w in (("none", FeatureWeights()), ("sensor:0.1", FeatureWeights((2.0, 1.0), 0.5))):
+        assert nns_cv.parse_label(nns_cv.label(text, w)) == (text, w if text != "none" else FeatureWeights())
+    model = build(ds, sensor_configuration("D"), MotionSpec((0.1,)), k=5)
+    small = prune(model, 16, 3)
+    lower = small.halves["lower"]
+    assert lower.prototype_inputs.shape == (16, 5, 4) and lower.prototype_outputs.shape[0] == 16
+    assert small.k == 3
+    n_out = {h: len(m.layout.outputs) for h, m in small.halves.items()}
+    n_in = {h: m.prototype_inputs.shape[1] for h, m in small.halves.items()}
+    assert database_bytes(small) == sum(2 * 16 * 4 * (n_in[h] + n_out[h]) for h in small.halves)

@@ -33,7 +33,7 @@ from ..evaluate import metrics
 from .recipe_cv import load_at_rate, trials_of
 from .temporal import MotionSpec
 from .temporal_cv import parse_spec, pooled, score_trials
-from .weighted_nns import FeatureWeights, WeightedNNSModel, build
+from .weighted_nns import FeatureWeights, WeightedNNSModel, build, database_bytes, prune
 
 PAPER = ("none", FeatureWeights())
 
@@ -79,6 +79,36 @@ def inner_errors(
             total[j] += metrics.compare(est, truth, off, end, ds.frame_rate).position_summary()["mean"] * len(truth)
         frames += len(truth)
     return total, frames
+
+
+def outer_pruned(ds: Dataset, fold: dict, args: argparse.Namespace, log: Callable[[str], None]) -> dict:
+    """Outer measurements of a finished fold's paper and chosen candidates with ``--prototypes`` P
+    prototypes and ``--k-pruned`` neighbours (the choice is the fold's, made on its inner folds)."""
+    test = fold["test"]
+    rest = {s for s in ds.subjects if s != test}
+    out = {}
+    for col in ("paper", "chosen"):
+        spec_text, w = parse_label(fold["outer"][col]["candidate"])
+        m = prune(build_on(ds, rest, parse_spec(spec_text), args.max_train_frames, args.config, args.k_pruned),
+                  args.prototypes, args.k_pruned, args.seed)  # fmt: skip
+
+        def predict(x: np.ndarray, m: WeightedNNSModel = m, w: FeatureWeights = w) -> np.ndarray:
+            return m.predict_trial(x, w, quantized=True)
+
+        out[col] = score_trials(predict, m.config, m.baseline, ds, trials_of(ds, {test}))
+        out[col]["candidate"] = fold["outer"][col]["candidate"]
+        out[col]["database_bytes"] = database_bytes(m)
+    cms = f"paper {out['paper']['cm']:.2f}, chosen {out['chosen']['cm']:.2f}"
+    log(f"[{test}] outer, {args.prototypes} prototypes: {cms}")
+    return {"test": test, "chosen": fold["chosen"], "outer": out}
+
+
+def parse_label(text: str) -> tuple[str, FeatureWeights]:
+    """Inverse of :func:`label`."""
+    parts = text.split(" ")
+    orient = () if parts[1] == "o=1" else parse_orientation(parts[1][2:])
+    motion = float(parts[2][2:]) if len(parts) > 2 else 1.0
+    return parts[0], FeatureWeights(orient, motion)
 
 
 def outer_fold(
@@ -129,6 +159,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-train-frames", type=int, default=20_000)
     p.add_argument("--inner-max-train-frames", type=int, default=8_000)
     p.add_argument("--inner-query-stride", type=int, default=4)
+    p.add_argument("--reuse", default=None, help="a finished run's JSON: remeasure its choices with --prototypes")
+    p.add_argument("--prototypes", type=int, default=1024)
+    p.add_argument("--k-pruned", type=int, default=20)
+    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
     try:
@@ -151,7 +185,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    folds = [outer_fold(ds, t, cands, args, lambda m: print(m, file=sys.stderr, flush=True)) for t in tests]
+    folds: list[dict] = []
+    done = {f["test"]: f for f in json.loads(Path(args.reuse).read_text())["folds"]} if args.reuse else {}
+
+    def log(m: str) -> None:
+        print(m, file=sys.stderr, flush=True)
+
+    for t in tests:
+        if args.reuse and t not in done:
+            continue
+        folds.append(outer_pruned(ds, done[t], args, log) if args.reuse else outer_fold(ds, t, cands, args, log))
+        Path(args.out).write_text(json.dumps({"partial": True, "folds": folds}, indent=1))  # a long run's progress
     summary = {
         "pooled_cm": {k: pooled([f["outer"][k] for f in folds]) for k in ("paper", "chosen")},
         "pooled_baseline_cm": pooled([f["outer"]["paper"] for f in folds], "baseline_cm"),

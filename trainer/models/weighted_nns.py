@@ -35,6 +35,7 @@ from sparsepose.core.features import (
 )
 from sparsepose.core.model import MeanPose
 
+from . import prototypes
 from .samples import select_frames
 from .temporal import MotionSpec, past_index, trial_starts
 
@@ -180,3 +181,22 @@ def build(
         y = to_reference(outs, out_ref).astype(np.float32) if layout.outputs else outs.astype(np.float32)
         halves[half] = WeightedNNSHalf(layout, in_ref, out_ref, feats, y)
     return WeightedNNSModel(config, spec, float(ds.frame_rate), halves, baseline, k)
+
+
+def prune(model: WeightedNNSModel, p: int, k: int, seed: int = 0) -> WeightedNNSModel:
+    """The model with each half's database pruned to ``p`` k-means prototypes (eq. 1 k-means over all
+    its features, motion included, :func:`.prototypes.select`; centre inputs, cluster-mean outputs)
+    and ``k`` neighbours: the size a microcontroller holds."""
+    halves = {}
+    for name, hm in model.halves.items():
+        if not hm.layout.outputs:
+            halves[name] = hm
+            continue
+        ins, outs, _info = prototypes.select(hm.prototype_inputs, hm.prototype_outputs, p, seed=seed)
+        halves[name] = WeightedNNSHalf(hm.layout, hm.input_ref, hm.output_ref, ins, outs)
+    return WeightedNNSModel(model.config, model.spec, model.frame_rate, halves, model.baseline, k)
+
+
+def database_bytes(model: WeightedNNSModel) -> int:
+    """Bytes of the prototype tables as int16 (Q14) components, both halves."""
+    return sum(2 * (h.prototype_inputs.size + h.prototype_outputs.size) for h in model.halves.values())
