@@ -83,10 +83,8 @@ def test_nested_cv_tool(ds, tmp_path) -> None:
 
     # the finished run's choices, remeasured with a pruned database
     pruned = tmp_path / "p.json"
-    assert (
-        nns_cv.main([*argv[:-2], "--reuse", str(out), "--prototypes", "16", "--k-pruned", "3", "--out", str(pruned)])
-        == 0
-    )
+    reuse = ["--data", str(data), "--folds", ds.subjects[0], "--reuse", str(out), "--prototypes", "16", "--k-pruned", "3"]
+    assert nns_cv.main([*reuse, "--out", str(pruned)]) == 0
     rp = json.loads(pruned.read_text())
     assert rp["folds"][0]["chosen"] == fold["chosen"]
     sizes = {c: rp["folds"][0]["outer"][c]["database_bytes"] for c in ("paper", "chosen")}
