@@ -112,6 +112,46 @@ def test_verify_cortex_m4_under_qemu(tiny: dict, tmp_path: Path) -> None:
         assert out["device"]["build_target"] == "mps2-an386" and out["device_cycles"]["unit"] == "cycles"
 
 
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far (/proc/PID/stat fields 14 and 15)."""
+    import os
+
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _qemu_boards() -> list[str]:
+    from sparsepose.codegen import build
+
+    return [b for b in build.emulated_boards() if b != "host"]
+
+
+@pytest.mark.parametrize("board", _qemu_boards())
+def test_idle_board_sleeps_until_input(tiny: dict, board: str) -> None:
+    """Every emulated board waits for input in WFI (sp_port_wait_input), not in a busy poll: idle
+    for 2 s between requests, qemu uses a few % of a CPU (a polling guest takes all the CPU it
+    gets: measured 33-35 % on a 2-core machine at load average 16, ~100 % when quiet), and the
+    board still answers at once."""
+    _need("make", "arm-none-eabi-gcc", "qemu-system-arm")
+    if not Path("/proc/self/stat").exists():
+        pytest.skip("needs Linux /proc for the CPU time")
+    import link_fixtures as testing
+
+    elf = testing.built_device(tiny["model"], board, tiny["root"])
+    with emulator.start_device(elf, board, "serial", tcp=True, timeout=20) as dev:
+        client = DeviceClient(open_transport(dev.url), timeout=3.0)
+        try:
+            client.hello()
+            cpu0, t0 = _cpu_seconds(dev.process.pid), time.monotonic()
+            time.sleep(2.0)
+            share = (_cpu_seconds(dev.process.pid) - cpu0) / (time.monotonic() - t0)
+            assert share < 0.1, f"{board}: qemu used {share:.0%} of a CPU while the device was idle"
+            assert client.ping(b"awake") < 1.0
+        finally:
+            client.close()
+
+
 @pytest.fixture(scope="module")
 def nns(tiny: dict) -> dict:
     """A small NNS (64 prototypes per half, k = 8) and its host build (shared with test_host_*)."""

@@ -11,10 +11,15 @@
  * The sleep needs no interrupt handler: PRIMASK is set around WFI (a pending enabled interrupt wakes
  * WFI even when masked), and the UART's and the timer's NVIC lines are enabled only while asleep and
  * cleared (device flag first, then the NVIC's pending bit) before PRIMASK is released. SysTick (the
- * cycle counter's wrap) is taken as usual once PRIMASK is cleared. The wake-up timer is the CMSDK
- * APB timer 0, counting SP_PORT_CYCLES_PER_MS per ms (the MPS2 system clock is the CPU clock); the
- * deadline itself is always checked on sp_port_cycles, the timer only ends the sleep. Boards whose
- * UART is not at 0x40004000 (AN505: other IRQ numbers and secure aliases) keep the busy poll. */
+ * cycle counter's wrap) is taken as usual once PRIMASK is cleared. The wake-up timer is a CMSDK
+ * APB timer counting SP_PORT_CYCLES_PER_MS per ms (its clock is the CPU clock on every MPS2 image);
+ * the deadline itself is always checked on sp_port_cycles, the timer only ends the sleep.
+ *
+ * Where the UART's RX interrupt and the timer are (NVIC numbers): the MPS2 images AN385/386/500
+ * (UART0 at 0x40004000: UARTRX0 is IRQ 0, TIMER0 at 0x40000000 is IRQ 8) by default; any other
+ * board names them in board.mk: SP_UART_RX_IRQ, SP_WAKE_TIMER_BASE, SP_WAKE_TIMER_IRQ (AN505: the
+ * SSE-200 has 32 interrupts of its own, so the FPGA's UART0 RX is IRQ 32, and its TIMER0 is IRQ 3
+ * at the Secure alias 0x50000000). */
 #include <stdint.h>
 
 #include "cortex_m.h"
@@ -32,20 +37,33 @@
 #define UART_CTRL_RXINT   8u
 #define UART_INT_RX       2u
 
-#if SP_UART_CMSDK_BASE == 0x40004000u /* MPS2 AN385/AN386/AN500: UART0 RX IRQ 0, TIMER0 IRQ 8 */
+#if !defined(SP_UART_RX_IRQ) && SP_UART_CMSDK_BASE == 0x40004000u /* MPS2 AN385/AN386/AN500 */
+#define SP_UART_RX_IRQ     0
+#define SP_WAKE_TIMER_BASE 0x40000000u
+#define SP_WAKE_TIMER_IRQ  8
+#endif
+
+#ifdef SP_UART_RX_IRQ
 #define SP_UART_SLEEP      1
-#define TIMER_BASE         0x40000000u
-#define TIMER_CTRL         REG(TIMER_BASE + 0x00u)
-#define TIMER_VALUE        REG(TIMER_BASE + 0x04u)
-#define TIMER_RELOAD       REG(TIMER_BASE + 0x08u)
-#define TIMER_INTCLEAR     REG(TIMER_BASE + 0x0Cu)
+#define TIMER_CTRL         REG(SP_WAKE_TIMER_BASE + 0x00u)
+#define TIMER_VALUE        REG(SP_WAKE_TIMER_BASE + 0x04u)
+#define TIMER_RELOAD       REG(SP_WAKE_TIMER_BASE + 0x08u)
+#define TIMER_INTCLEAR     REG(SP_WAKE_TIMER_BASE + 0x0Cu)
 #define TIMER_CTRL_RUN_IRQ 9u /* enable, interrupt enable */
-#define NVIC_ISER0         REG(0xE000E100u)
-#define NVIC_ICER0         REG(0xE000E180u)
-#define NVIC_ICPR0         REG(0xE000E280u)
-#define WAKE_IRQS          ((1u << 0) | (1u << 8)) /* UART0 RX, TIMER0 */
+/* NVIC set-enable, clear-enable and clear-pending registers: one bit per IRQ, 32 per word */
+#define NVIC_WORD(base, irq) REG((base) + 4u * ((unsigned)(irq) / 32u))
+#define NVIC_BIT(irq)        (1u << ((unsigned)(irq) % 32u))
+#define NVIC_ISER            0xE000E100u
+#define NVIC_ICER            0xE000E180u
+#define NVIC_ICPR            0xE000E280u
+
+static void nvic(uint32_t reg)
+{
+    NVIC_WORD(reg, SP_UART_RX_IRQ) = NVIC_BIT(SP_UART_RX_IRQ);
+    NVIC_WORD(reg, SP_WAKE_TIMER_IRQ) = NVIC_BIT(SP_WAKE_TIMER_IRQ);
+}
 #else
-#define SP_UART_SLEEP 0
+#define SP_UART_SLEEP 0 /* a board with neither: the wait polls */
 #endif
 
 void sp_board_uart_init(void)
@@ -69,18 +87,18 @@ static void sleep_for(uint32_t cycles)
     TIMER_CTRL = 0;
     TIMER_INTCLEAR = 1u;
     UART_INTCLEAR = UART_INT_RX;
-    NVIC_ICPR0 = WAKE_IRQS;
+    nvic(NVIC_ICPR);
     TIMER_VALUE = cycles;
     TIMER_RELOAD = cycles;
     TIMER_CTRL = TIMER_CTRL_RUN_IRQ;
-    NVIC_ISER0 = WAKE_IRQS;
+    nvic(NVIC_ISER);
     /* a byte that came after the caller's check set the RX flag above or after: WFI returns at once */
     if (!(UART_STATE & UART_STATE_RXFULL)) __asm volatile("dsb\n wfi" ::: "memory");
-    NVIC_ICER0 = WAKE_IRQS;
+    nvic(NVIC_ICER);
     TIMER_CTRL = 0;
     TIMER_INTCLEAR = 1u;
     UART_INTCLEAR = UART_INT_RX;
-    NVIC_ICPR0 = WAKE_IRQS;
+    nvic(NVIC_ICPR);
     __asm volatile("cpsie i\n isb" ::: "memory");
 }
 #endif

@@ -18,7 +18,10 @@ BOARD_RAM_SIZE := 2097152
 BOARD_LDSCRIPT := ports/cortex-m/cortex_m.ld
 BOARD_LINKS := uart
 BOARD_UART := UART0 0x50200000
-BOARD_CFLAGS := -DSP_UART_CMSDK_BASE=0x50200000u
+# the wait for input sleeps (ports/cortex-m/uart_cmsdk.c): UART0 RX is FPGA interrupt 0 = NVIC IRQ 32
+# (the SSE-200 has 32 of its own), TIMER0 of the SSE-200 (Secure alias 0x50000000) IRQ 3
+BOARD_CFLAGS := -DSP_UART_CMSDK_BASE=0x50200000u -DSP_UART_RX_IRQ=32 -DSP_WAKE_TIMER_BASE=0x50000000u \
+                -DSP_WAKE_TIMER_IRQ=3
 BOARD_SRCS := ports/cortex-m/startup.c ports/cortex-m/cortex_m.c ports/cortex-m/systick.c ports/cortex-m/uart_cmsdk.c
 BOARD_LINK_SRCS := ports/cortex-m/link_uart.c
 BOARD_QEMU_MACHINE := mps2-an505
