@@ -83,7 +83,8 @@ def test_nested_cv_tool(ds, tmp_path) -> None:
 
     # the finished run's choices, remeasured with a pruned database
     pruned = tmp_path / "p.json"
-    reuse = ["--data", str(data), "--folds", ds.subjects[0], "--reuse", str(out), "--prototypes", "16", "--k-pruned", "3"]
+    reuse = ["--data", str(data), "--folds", ds.subjects[0], "--reuse", str(out)]
+    reuse += ["--prototypes", "16", "--k-pruned", "3"]
     assert nns_cv.main([*reuse, "--out", str(pruned)]) == 0
     rp = json.loads(pruned.read_text())
     assert rp["folds"][0]["chosen"] == fold["chosen"]
