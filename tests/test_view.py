@@ -226,6 +226,16 @@ def _read_exactly(fd: int, n: int, timeout: float = 10.0) -> bytes:
     return out
 
 
+def _drain(t, done, copies: list[bytes] | None = None, timeout: float = 10.0) -> None:
+    """Read the tap's copies (into ``copies`` by direction) until ``done()`` or the timeout."""
+    deadline = time.monotonic() + timeout
+    while not done() and time.monotonic() < deadline:
+        for d, _, data, gap in t.read(0.2):
+            assert not gap
+            if copies is not None:
+                copies[d] += data
+
+
 def test_tap_forwards_every_byte_both_ways_unchanged_and_copies_them():
     import os
     import termios
@@ -249,17 +259,18 @@ def test_tap_forwards_every_byte_both_ways_unchanged_and_copies_them():
         got_dev = _read_exactly(dev.fileno(), len(up))
         got_client = _read_exactly(client, len(down))
         assert got_dev == up and got_client == down
-        time.sleep(0.1)
-        copies = [b"".join(c[2] for c in t.chunks if c[0] == d) for d in (T.TO_DEVICE, T.TO_CLIENT)]
+        copies = [b"", b""]  # what the forwarding process sent the view, in order
+        _drain(t, lambda: (len(copies[0]), len(copies[1])) == (len(up), len(down)), copies)
         assert copies == [up, down] and t.stats.bytes == [len(up), len(down)]
         assert t.stats.chunks_dropped == 0 and len(t.stats.forward_s) > 0
-        dev.close()  # the device goes away: the tap ends and says so
-        t.join(5)
-        assert not t.is_alive() and "closed" in (t.error or "")
+        dev.close()  # the device goes away: the forwarding process ends and says so
+        _drain(t, lambda: not t.reading)
+        assert not t.reading and "device went away" in (t.error or "")
     finally:
-        t.stop()
+        t.close()
         os.close(client)
         srv.close()
+    assert t.pid == 0 and not t.is_alive()  # the forwarding process is reaped
 
 
 def test_tap_tcp_endpoint_takes_one_client_and_refuses_a_busy_port():
@@ -289,11 +300,13 @@ def test_tap_tcp_endpoint_takes_one_client_and_refuses_a_busy_port():
         assert _read_exactly(dev.fileno(), 7) == b"\x00hello\x00"
         second.settimeout(5)
         assert second.recv(10) == b""  # closed at once: the link is one-to-one
+        _drain(t, lambda: t.stats.refused == 1)
         assert t.stats.refused == 1 and t.stats.client.startswith("client connected")
         first.close()
+        _drain(t, lambda: "disconnected" in t.stats.client)
         second.close()
     finally:
-        t.stop()
+        t.close()
         dev.close()
         srv.close()
 

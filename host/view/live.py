@@ -16,10 +16,9 @@ times a second and shows:
   (green 0 cm, red 15 cm), with the mean of ``d_j`` over time in the plot;
 * the link figures of :func:`live_text`.
 
-The forwarding thread waits in ``select`` and holds the GIL only to copy a chunk, but the render
-loop and viser's server are Python threads too; the interpreter's switch interval (how long
-another thread may keep the GIL before a woken one gets it, 5 ms by default) is set to
-``SWITCH_INTERVAL_S`` so that a woken forwarding thread waits at most that long.
+The forwarding runs in a process of its own (:class:`~.tap.Tap`), so the page's server, the render
+loop and the decoder — Python threads sharing one interpreter lock — cannot delay a byte: a browser
+that is slow to take the scene makes this process busier, never the link slower.
 """
 
 from __future__ import annotations
@@ -42,8 +41,6 @@ from .page import PLOT_SECONDS, ViewPage
 from .session import REFRESH_S
 from .sources import COLOURS
 from .tap import Tap
-
-SWITCH_INTERVAL_S = 0.0005
 
 
 def _ms(x: float) -> str:
@@ -184,6 +181,7 @@ class _Threads:
     def stop(self) -> None:
         self.tap.stop()
         self.decoder.stop()
+        self.tap.close()
         print(summary_line(self.feed, self.tap), file=sys.stderr, flush=True)
 
 
@@ -226,8 +224,8 @@ def run_live(args: argparse.Namespace) -> int:
         client.close()
     if model is not None:
         check_device_model(model, info, args.url)
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
     tap = Tap(target, args.listen, baudrate=args.baudrate)
+    tap.start()  # forked before the page's server starts any thread
     try:
         names = [("device", COLOURS["device"])] + ([("float", COLOURS["float"])] if model else [])
         title = (
@@ -248,11 +246,10 @@ def run_live(args: argparse.Namespace) -> int:
             player=False,
         )
     except BaseException:
-        tap.stop()
+        tap.close()
         raise
     feed = LiveFeed(info)
     decoder = DecoderThread(tap, feed, args.can_tx_id, args.can_rx_id)
-    tap.start()
     decoder.start()
     print(page.url(), flush=True)
     print(tap.client_url, flush=True)

@@ -199,20 +199,16 @@ class DecoderThread(threading.Thread):
         self._halt = threading.Event()
 
     def stop(self, timeout: float = 5.0) -> None:
+        """Stop after the copies already sent are decoded (call :meth:`Tap.stop` first)."""
         self._halt.set()
-        self.tap.wake.set()
         if self.is_alive():
             self.join(timeout)
 
     def run(self) -> None:
-        chunks, wake = self.tap.chunks, self.tap.wake
-        while True:
-            if not chunks:
-                if self._halt.is_set():
-                    return  # stopped, and every chunk seen is decoded
-                wake.wait(0.1)
-                wake.clear()
-                continue
-            direction, t, data, gap = chunks.popleft()
-            for ev in self.decoders[direction].feed(t, data, gap):
-                self.feed.handle(ev)
+        while self.tap.reading:
+            items = self.tap.read(0.1)
+            for direction, t, data, gap in items:
+                for ev in self.decoders[direction].feed(t, data, gap):
+                    self.feed.handle(ev)
+            if self._halt.is_set() and not items:
+                return

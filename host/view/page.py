@@ -155,14 +155,15 @@ class ViewPage:
         series += [
             {"label": f"{n} (cm)", "stroke": "#{:02x}{:02x}{:02x}".format(*COLOURS[n]), "width": 2} for n in estimates
         ]
-        self.plot = g.add_uplot(
-            tuple(np.zeros(2) for _ in series),
-            tuple(series),
-            title=plot_title,
-            scales={"x": {"time": False}},
-            aspect=1.6,
-            visible=bool(estimates),
-        )
+        self.plot: Any = None  # no estimates (the truth alone, a live tap without --model): no plot
+        if estimates:
+            self.plot = g.add_uplot(
+                tuple(np.zeros(2) for _ in series),
+                tuple(series),
+                title=plot_title,
+                scales={"x": {"time": False}},
+                aspect=1.6,
+            )
         self.link = g.add_markdown("", visible=False)
         self.status = g.add_markdown("")
         self.place()

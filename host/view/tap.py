@@ -3,17 +3,22 @@
 Serial and ISO-TP links are one-to-one, so a second program cannot just open the device's port.
 Like ``socat -v`` or a CAN bus monitor, the tap opens the device link itself and offers the real
 client a pass-through endpoint of the same kind: a pty it creates (``/dev/pts/N``; the default) or
-a TCP port (``--listen socket://127.0.0.1:PORT``). A forwarding thread moves every byte both ways,
-unchanged, as soon as it arrives: it waits in ``select`` on both sides, reads what is there
-(one chunk, never one byte per call), writes it to the other side and only then hands a copy
-``(direction, arrival time, bytes)`` to the decoder through a bounded queue. If the decoder falls
-``QUEUE_CHUNKS`` chunks behind, chunks are dropped *for the view* (counted, and the decoder is told
-there is a gap); the link never waits for the view.
+a TCP port (``--listen socket://127.0.0.1:PORT``).
+
+The forwarding runs in a **child process** of its own (forked before the page's server starts), so
+no thread of the view — viser's server, the render loop, the decoder — can hold the interpreter lock
+it needs: it waits in ``select`` on both sides, reads what is there (one chunk, never one byte per
+call), writes it to the other side, and only then sends a copy ``(direction, arrival time, bytes)``
+to the view as one datagram on a non-blocking ``SOCK_SEQPACKET`` socket pair. When the view is
+``SNDBUF_BYTES`` behind, the send would block: the copy is dropped *for the view* instead (counted,
+and the next copy of that direction says there was a gap); the link never waits for the view.
 
 Writes are non-blocking with one pending buffer per direction, so a side that stops reading holds
 back only the bytes meant for it (``select`` stops reading the other side once ``HOLD_BYTES`` are
-pending for it: back-pressure, as a plain serial line would give). The added delay of one chunk is
-the time from its read to the end of its write, ``forward_s`` (kept for the page).
+pending for it: back-pressure, as a plain serial line would give). The delay one chunk spends in
+the tap is the time from its read to the end of its write, ``forward_s`` (sent with each copy).
+The child exits when the view closes its end of the pair (or dies), when the device link closes,
+or on a link error, which it reports first.
 """
 
 from __future__ import annotations
@@ -23,8 +28,9 @@ import errno
 import os
 import re
 import select
+import signal
 import socket
-import threading
+import struct
 import time
 import tty
 from collections import deque
@@ -32,13 +38,18 @@ from dataclasses import dataclass
 
 from sparsepose.core.errors import SparseposeError
 
-#: chunks the decoder may fall behind before chunks are dropped for the view
-QUEUE_CHUNKS = 4096
+#: bytes of copies the view may fall behind (the socket pair's send buffer) before copies are dropped
+SNDBUF_BYTES = 1 << 20
 #: bytes pending for one side before the tap stops reading the other side (back-pressure)
 HOLD_BYTES = 1 << 16
 _CHUNK = 4096
 
 TO_DEVICE, TO_CLIENT = 0, 1
+#: record kinds from the forwarding process: a copied chunk, the client's state, a refused client, an error
+CHUNK, CLIENT, REFUSED, ERROR = 0, 1, 2, 3
+#: kind, direction, gap before this chunk, copies dropped so far, bytes to device, bytes to client,
+#: arrival time (time.perf_counter: CLOCK_MONOTONIC, the same clock in both processes), forward delay
+_RECORD = struct.Struct("<BBBxIQQdd")
 _TCP = re.compile(r"^socket://([^:/\[\]]+|\[[0-9a-fA-F:]+\]):(\d+)/?$")
 
 
@@ -183,22 +194,21 @@ class ClientEndpoint:
 
 
 class TapStats:
-    """What the forwarding thread counts (read by the page; plain ints, written by one thread)."""
+    """What the forwarding process reports, as the view last heard it."""
 
     def __init__(self) -> None:
         self.bytes = [0, 0]  # to device, to client
         self.chunks = [0, 0]
-        self.chunks_dropped = 0  # chunks the decoder was too far behind for (view only)
+        self.chunks_dropped = 0  # copies the view was too far behind for (the link got them all)
         self.forward_s: deque[float] = deque(maxlen=600)  # read -> written, per chunk
         self.client = "waiting for a client"
         self.refused = 0
 
 
-class Tap(threading.Thread):
-    """The forwarding thread: device link <-> client endpoint, and a copy of each chunk to ``chunks``."""
+class Tap:
+    """The tap: endpoint and device link opened here, forwarded by a child process, copies read back."""
 
     def __init__(self, target: TapTarget, listen: str | None, baudrate: int = 115200, timeout: float = 2.0) -> None:
-        super().__init__(name="sparsepose-tap", daemon=True)
         self.target = target
         self.endpoint = ClientEndpoint(listen)
         try:
@@ -208,55 +218,173 @@ class Tap(threading.Thread):
             raise
         self.client_url = target.client_url(self.endpoint.url)
         self.stats = TapStats()
-        #: (direction, arrival time (perf_counter), bytes, gap before it) for the decoder
-        self.chunks: deque[tuple[int, float, bytes, bool]] = deque()
-        self.wake = threading.Event()
-        self._gap = [False, False]
-        self._halt = threading.Event()
-        self._stop_r, self._stop_w = os.pipe()
         self.error: str | None = None
+        self.pid = 0
+        self.copies, self._child_end = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        self._child_end.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SNDBUF_BYTES)
+        self._child_end.setblocking(False)
+        self._open = True
+
+    # -- the view's side ------------------------------------------------------------------------
+    def start(self) -> None:
+        """Fork the forwarding process; this process keeps only its end of the copies' socket pair."""
+        pid = os.fork()
+        if pid == 0:  # the child: forward until told otherwise, never return into the caller
+            code = 0
+            try:
+                signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the view, which stops us
+                signal.signal(signal.SIGTERM, signal.SIG_DFL)
+                self.copies.close()
+                _close_fds_but(self._child_fds())
+                _Forwarder(self).loop()
+            except BaseException:  # noqa: BLE001 - the child must never run the parent's code after fork
+                code = 1
+            finally:
+                os._exit(code)
+        self.pid = pid
+        self._child_end.close()
+        self._close_links()
+
+    def _child_fds(self) -> set[int]:
+        ep = self.endpoint
+        fds = {0, 1, 2, self._dev_fd, self._child_end.fileno(), ep.master, ep.slave}
+        if ep.listen_sock is not None:
+            fds.add(ep.listen_sock.fileno())
+        return fds
+
+    def is_alive(self) -> bool:
+        if not self.pid:
+            return False
+        try:
+            done, _ = os.waitpid(self.pid, os.WNOHANG)
+        except ChildProcessError:
+            return False
+        if done:
+            self.pid = 0
+        return not done
+
+    def read(self, timeout: float) -> list[tuple[int, float, bytes, bool]]:
+        """Copies that arrived within ``timeout`` s as (direction, time, bytes, gap); updates the stats.
+
+        Returns [] on timeout; sets :attr:`error` (and returns what it had) when the forwarding ended.
+        """
+        out: list[tuple[int, float, bytes, bool]] = []
+        if not self._open:
+            return out
+        wait = timeout
+        while True:
+            if not select.select([self.copies], [], [], wait)[0]:
+                return out
+            try:
+                rec = self.copies.recv(_RECORD.size + _CHUNK + 512)
+            except OSError as exc:
+                rec = b""
+                self.error = self.error or f"the tap stopped: {exc}"
+            if not rec:
+                self._open = False
+                self.error = self.error or "the tap's forwarding process ended"
+                return out
+            kind, direction, gap, dropped, b0, b1, t, fwd = _RECORD.unpack_from(rec)
+            body = rec[_RECORD.size :]
+            st = self.stats
+            st.chunks_dropped, st.bytes = dropped, [b0, b1]
+            if kind == CHUNK:
+                st.chunks[direction] += 1
+                if fwd >= 0:
+                    st.forward_s.append(fwd)
+                out.append((direction, t, body, bool(gap)))
+            elif kind == CLIENT:
+                st.client = body.decode()
+            elif kind == REFUSED:
+                st.refused += 1
+            elif kind == ERROR:
+                self.error = body.decode()
+            wait = 0.0  # take whatever else is waiting, then return
+
+    @property
+    def reading(self) -> bool:
+        """False once the forwarding process has ended and every copy it sent has been read."""
+        return self._open
 
     def stop(self, timeout: float = 5.0) -> None:
-        self._halt.set()
+        """End the forwarding process (both links close with it); its last copies stay readable."""
         with contextlib.suppress(OSError):
-            os.write(self._stop_w, b"x")
-        if self.is_alive():
-            self.join(timeout)
-        self._close()
+            self.copies.shutdown(socket.SHUT_WR)  # the child sees EOF and exits
+        if self.pid:
+            deadline = time.monotonic() + timeout
+            while self.is_alive() and time.monotonic() < deadline:
+                time.sleep(0.02)
+            if self.pid:
+                with contextlib.suppress(OSError):
+                    os.kill(self.pid, signal.SIGKILL)
+                with contextlib.suppress(ChildProcessError):
+                    os.waitpid(self.pid, 0)
+                self.pid = 0
+        with contextlib.suppress(OSError):
+            self._child_end.close()
+        self._close_links()
 
-    def _close(self) -> None:
+    def close(self) -> None:
+        """:meth:`stop`, then drop the copies not read yet."""
+        self.stop()
+        self._open = False
+        with contextlib.suppress(OSError):
+            self.copies.close()
+
+    def _close_links(self) -> None:
         with contextlib.suppress(OSError):
             self._dev_close()
         self.endpoint.close()
-        for fd in (self._stop_r, self._stop_w):
+
+
+def _close_fds_but(keep: set[int]) -> None:
+    """In the forked child: close every descriptor it inherited but ``keep`` (as ``close_fds`` does for
+    subprocesses), so that a link the view's process closes is really closed, not held open here."""
+    try:
+        fds = [int(n) for n in os.listdir("/proc/self/fd")]
+    except OSError:
+        fds = list(range(3, 1024))
+    for fd in fds:
+        if fd not in keep:
             with contextlib.suppress(OSError):
                 os.close(fd)
-        self._stop_r = self._stop_w = -1
 
-    def run(self) -> None:
+
+class _Forwarder:
+    """The loop of the forwarding process (runs only in the child :meth:`Tap.start` forks)."""
+
+    def __init__(self, tap: Tap) -> None:
+        self.target, self.endpoint, self.out = tap.target, tap.endpoint, tap._child_end
+        self.dev = tap._dev_fd
+        self.bytes = [0, 0]
+        self.dropped = 0
+        self._gap = [False, False]
+
+    def _send(self, kind: int, direction: int, t: float, fwd: float, body: bytes) -> bool:
+        """One record to the view, never waiting: False when the view was too far behind."""
+        rec = _RECORD.pack(kind, direction, self._gap[direction], self.dropped, *self.bytes, t, fwd) + body
         try:
-            self._loop()
-        except OSError as exc:  # a link error the loop does not expect: say so on the page
-            self.error = f"the tap stopped: {exc}"
-        finally:
-            self.wake.set()
-
-    def _offer(self, direction: int, t: float, data: bytes) -> None:
-        if len(self.chunks) >= QUEUE_CHUNKS:
-            self.stats.chunks_dropped += 1
-            self._gap[direction] = True
-            return
-        self.chunks.append((direction, t, data, self._gap[direction]))
+            self.out.send(rec)
+        except BlockingIOError:
+            return False
         self._gap[direction] = False
-        self.wake.set()
+        return True
 
-    def _loop(self) -> None:
-        ep, st = self.endpoint, self.stats
-        dev = self._dev_fd
+    def _note(self, kind: int, text: str) -> None:
+        with contextlib.suppress(OSError):
+            self.out.setblocking(True)  # rare and small: these must arrive
+            self.out.settimeout(1.0)
+            self.out.send(
+                _RECORD.pack(kind, 0, 0, self.dropped, *self.bytes, time.perf_counter(), -1.0) + text.encode()
+            )
+            self.out.setblocking(False)
+
+    def loop(self) -> None:
+        ep, dev, out = self.endpoint, self.dev, self.out.fileno()
         pending = [bytearray(), bytearray()]  # bytes waiting for: device, client
-        while not self._halt.is_set():
+        while True:
             cli = ep.fd
-            rd = [self._stop_r]
+            rd = [out]  # readable only when the view closed its end: EOF, stop
             if len(pending[TO_CLIENT]) < HOLD_BYTES:
                 rd.append(dev)
             if cli >= 0 and len(pending[TO_DEVICE]) < HOLD_BYTES:
@@ -267,15 +395,15 @@ class Tap(threading.Thread):
             if pending[TO_CLIENT] and cli >= 0:
                 wr.append(cli)
             readable, writable, _ = select.select(rd, wr, [])
-            if self._stop_r in readable:
+            if out in readable:
                 return
             if ep.listen_sock is not None and ep.listen_sock.fileno() in readable:
                 what = ep.accept()
                 if what.startswith("refused"):
-                    st.refused += 1
+                    self._note(REFUSED, what)
                 elif what:
-                    st.client = what
                     pending[TO_CLIENT].clear()  # bytes for a client that left are not the new one's
+                    self._note(CLIENT, what)
                 continue
             for src, dst, d in ((dev, cli, TO_CLIENT), (cli, dev, TO_DEVICE)):
                 if src < 0 or src not in readable:
@@ -286,15 +414,17 @@ class Tap(threading.Thread):
                     return
                 if not data:
                     continue
-                st.bytes[d] += len(data)
-                st.chunks[d] += 1
-                if dst >= 0 or d == TO_DEVICE:
+                self.bytes[d] += len(data)
+                fwd = -1.0
+                if dst >= 0:
                     pending[d] += data
                     if not self._flush(dst, pending[d], d):
                         return
                     if not pending[d]:
-                        st.forward_s.append(time.perf_counter() - t)
-                self._offer(d, t, data)
+                        fwd = time.perf_counter() - t
+                if not self._send(CHUNK, d, t, fwd, data):
+                    self.dropped += 1
+                    self._gap[d] = True
             for dst, d in ((dev, TO_DEVICE), (ep.fd, TO_CLIENT)):
                 if dst >= 0 and dst in writable and pending[d] and not self._flush(dst, pending[d], d):
                     return
@@ -307,13 +437,13 @@ class Tap(threading.Thread):
             return b""
         except OSError as exc:
             if direction == TO_CLIENT:
-                self.error = f"the device link {self.target.url} closed: {exc.strerror or exc}"
+                self._note(ERROR, f"the device link {self.target.url} closed: {exc.strerror or exc}")
                 return None
             data = b""  # a pty client hung up (EIO) is the same as a closed TCP client
         if data:
             return data
         if direction == TO_CLIENT:
-            self.error = f"the device link {self.target.url} closed (the device went away)"
+            self._note(ERROR, f"the device link {self.target.url} closed (the device went away)")
             return None
         self._client_gone()
         return b""
@@ -321,7 +451,7 @@ class Tap(threading.Thread):
     def _client_gone(self) -> None:
         if self.endpoint.conn is not None:
             self.endpoint.drop_client()
-            self.stats.client = "client disconnected; waiting for a client"
+            self._note(CLIENT, "client disconnected; waiting for a client")
 
     def _flush(self, fd: int, buf: bytearray, direction: int) -> bool:
         """Write what ``fd`` takes now; False when the device side failed (the tap ends)."""
@@ -331,7 +461,7 @@ class Tap(threading.Thread):
             return True
         except OSError as exc:
             if direction == TO_DEVICE:
-                self.error = f"writing to the device link {self.target.url} failed: {exc.strerror or exc}"
+                self._note(ERROR, f"writing to the device link {self.target.url} failed: {exc.strerror or exc}")
                 return False
             self._client_gone()
             buf.clear()
