@@ -148,6 +148,52 @@ static void test_dense(void)
     }
 }
 
+static void test_dense_extremes(void)
+{
+    /* the requantisation at the corners of its range, through sp_dense (weights zero, so the
+     * accumulator is the bias): accumulator halves 0, 0x7fff, 0x8000, 0xffff and values next to
+     * +-2^31, multipliers at both ends of [2^30, 2^31) (the fused kernels: ARMv6-M's 16-bit partial
+     * products, ARMv7E-M's SMMUL) */
+    static const int32_t accs[] = {INT32_MIN,
+                                   INT32_MIN + 1,
+                                   -65536,
+                                   -65535,
+                                   -32769,
+                                   -1,
+                                   0,
+                                   1,
+                                   32767,
+                                   32768,
+                                   65535,
+                                   65536,
+                                   0x7fff,
+                                   0x7fff0000,
+                                   (int32_t)0x8000ffffu,
+                                   0x7fffffff,
+                                   0x1234ffff,
+                                   -0x1234ffff};
+    static const int32_t mults[] = {1 << 30, (1 << 30) + 1, 0x5a827999, 0x7fff0000, 0x7ffffffe, 0x7fffffff};
+    static const uint8_t shifts[] = {33, 34, 47, 62};
+    const int n_acc = (int)(sizeof accs / sizeof accs[0]), n_mult = (int)(sizeof mults / sizeof mults[0]);
+    const int n_shift = (int)(sizeof shifts / sizeof shifts[0]), total = n_acc * n_mult * n_shift;
+    memset(w_inter, 0, sizeof w_inter);
+    memset(w_plain, 0, sizeof w_plain);
+    for (int i = 0; i < IN_PAD; i++) x_in[i] = i < N_IN ? (int16_t)rnd_range(SP_ACT_MIN, SP_ACT_MAX) : 0;
+    for (int hidden = 0; hidden < 2; hidden++) {
+        for (int first = 0; first < total; first += N_OUT) {
+            for (int o = 0; o < OUT_PAD; o++) {
+                const int c = (first + o) % total;
+                bias[o] = accs[c % n_acc];
+                mult[o] = mults[(c / n_acc) % n_mult];
+                shift[o] = shifts[c / (n_acc * n_mult)];
+            }
+            const sp_dense_layer L = {N_IN, N_OUT, IN_PAD, OUT_PAD, w_inter, bias, mult, shift, (uint8_t)hidden, 33};
+            sp_dense(&L, x_in, y_b, acc_b);
+            for (int o = 0; o < N_OUT; o++) CHECK(y_b[o] == reference_output(o, hidden));
+        }
+    }
+}
+
 static void test_requant(void)
 {
     /* the high-word fast path equals the exact 64-bit formula */
@@ -238,6 +284,7 @@ int main(void)
     RUN(test_normalize);
     RUN(test_inclination);
     RUN(test_dense);
+    RUN(test_dense_extremes);
     RUN(test_requant);
     RUN(test_nns_select);
     RUN(test_angle_lookup);
