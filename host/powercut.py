@@ -108,6 +108,7 @@ class HostDevice:
         self.flash = Path(flash)
         self.timeout = timeout
         self.last_exit: int | None = None  # exit status of a device that died before it reported its link
+        self.last_error: str = ""  # what the last run's steps raised
 
     def start(self, cut: int | None = None) -> tuple[emulator.EmulatedDevice, DeviceClient]:
         argv = [str(self.binary), "--link", "serial", "--exit-with-parent", "--pty", "--flash", str(self.flash)]
@@ -126,9 +127,12 @@ class HostDevice:
                 proc.stderr.close()
             raise
         try:
-            client = DeviceClient(open_transport(dev.url), timeout=self.timeout, retries=0 if cut else 1)
+            # the pty exists once the link is reported: failing to open it means the device died
+            link = open_transport(dev.url, open_timeout=0.2)
+            client = DeviceClient(link, timeout=self.timeout, retries=0 if cut else 1)
         except BaseException:
-            dev.stop()
+            dev.stop()  # e.g. cut during boot after it reported its link: the pty is gone
+            self.last_exit = dev.process.returncode
             raise
         return dev, client
 
@@ -139,6 +143,7 @@ class HostDevice:
         dev = None
         client = None
         self.last_exit = None
+        self.last_error = ""
         try:
             dev, client = self.start(cut)
             for step in steps:
@@ -146,14 +151,14 @@ class HostDevice:
                     step(client)
             answered = True
             client.hello()
-        except DIED:
-            pass
+        except DIED as exc:
+            self.last_error = str(exc)
         finally:
             if client is not None:
                 client.close()
             if dev is not None:
-                code = dev.process.poll()
-                dev.stop()
+                dev.stop()  # a device that was cut is exiting (its link closed first): wait for its status
+                code = dev.process.returncode
             else:
                 code = self.last_exit  # it died before it reported its link: a cut during boot
         return answered, code == CUT_STATUS
@@ -282,7 +287,7 @@ def run_scenario(dev: HostDevice, known: Known, sc: Scenario, stride: int = 1, m
         if not was_cut:
             rep.finished_at = n
             if not answered:
-                rep.failures.append(f"{sc.name}: the action failed without a power cut at N = {n}")
+                rep.failures.append(f"{sc.name}: the action failed without a power cut at N = {n}: {dev.last_error}")
             break
         rep.cuts += 1
         rep.outcomes[outcome] += 1
@@ -293,11 +298,16 @@ def run_scenario(dev: HostDevice, known: Known, sc: Scenario, stride: int = 1, m
 
 
 # ------------------------------------------------------------------------------ the standard scenarios
+#: MODEL_DATA frames in flight in the harness's uploads: the pty loses nothing, and a cut at flash
+#: operation N leaves the same store whatever the host had queued (the device takes frames in order)
+WINDOW = 16
+
+
 def update_step(image: bytes, confirm: bool = True, chunk: int | None = None, confirm_timeout_s: int = 0) -> Step:
     """A whole update (BEGIN, DATA, COMMIT, INFO, and CONFIRM unless ``confirm`` is False)."""
 
     def step(client: DeviceClient) -> object:
-        return U.update(client, image, confirm=confirm, chunk=chunk, confirm_timeout_s=confirm_timeout_s)
+        return U.update(client, image, confirm=confirm, chunk=chunk, confirm_timeout_s=confirm_timeout_s, window=WINDOW)
 
     return step
 
@@ -320,6 +330,21 @@ def wait_step(seconds: float) -> Step:
     def step(client: DeviceClient) -> object:
         time.sleep(seconds)
         return client.hello()
+
+    return step
+
+
+def refused_step(image: bytes, code: P.ErrorCode, chunk: int | None = None) -> Step:
+    """An update the device must refuse with ``code`` (any other outcome raises)."""
+
+    def step(client: DeviceClient) -> object:
+        try:
+            U.update(client, image, chunk=chunk, window=WINDOW)
+        except U.UpdateRefused as exc:
+            if exc.error.code != code:
+                raise SparseposeError(f"refused with {exc.error.describe()}, expected {code.name}") from None
+            return exc
+        raise SparseposeError(f"an image the device must refuse ({code.name}) was accepted")
 
     return step
 
@@ -348,15 +373,28 @@ def standard_scenarios(
     windows: tuple[np.ndarray, np.ndarray],
     max_motion_q14: int,
     chunks: tuple[int | None, int | None] = (None, None),
+    foreign: Upload | None = None,
 ) -> list[Scenario]:
     """The scenarios of docs/hub.md ("Power cuts"): ``factory`` is the built-in model's hash, ``x``
     and ``y`` two updates, ``windows`` two still N-pose windows (old and new calibration),
-    ``chunks`` the MODEL_DATA sizes of the first and the second update."""
+    ``chunks`` the MODEL_DATA sizes of the first and the second update; ``foreign``: an image signed
+    with another key, refused at COMMIT (IMAGE_SIGNATURE) after its whole upload."""
     old_cal = gc.golden_calibrate(windows[0], max_motion_q14).mounts
     new_cal = gc.golden_calibrate(windows[1], max_motion_q14).mounts
     first = update_step(x.image, chunk=chunks[0])
     commit_y = update_step(y.image, confirm=False, chunk=chunks[1])
-    return [
+    refused = []
+    if foreign is not None:
+        refused.append(
+            Scenario(
+                "refused image",
+                refused_step(foreign.image, P.ErrorCode.IMAGE_SIGNATURE, chunk=chunks[1]),
+                x.model_hash,
+                x.model_hash,
+                prepare=first,
+            )
+        )
+    return refused + [
         Scenario("update factory->A", update_step(x.image, chunk=chunks[0]), factory, x.model_hash),
         Scenario("update A->B", update_step(y.image, chunk=chunks[1]), x.model_hash, y.model_hash, prepare=first),
         Scenario("confirm", confirm_step(y.model_hash), x.model_hash, y.model_hash, prepare=first, lead=commit_y),

@@ -29,6 +29,7 @@ from sparsepose.core.errors import SparseposeError
 
 from . import protocol as P
 from .client import DeviceClient, DeviceRejected
+from .transports.base import LinkClosed
 
 #: seconds a host waits at least for MODEL_BEGIN (slot erase) and MODEL_COMMIT (SHA-512, Ed25519,
 #: self-test): docs/protocol.md 3.12
@@ -125,6 +126,70 @@ def slots(client: DeviceClient, op: P.SlotOp | int = P.SlotOp.QUERY) -> P.SlotTa
     return client._decode(frame, P.unpack_slot_table, "slot table")
 
 
+def _checked_ack(client: DeviceClient, offset: int, ack: P.ModelAck, length: int) -> int:
+    """The next offset of a MODEL_ACK for data sent at ``offset``; an ACK that does not move forward
+    within the payload is a device error."""
+    if not offset < ack.next_offset <= length or ack.payload_length != length:
+        raise SparseposeError(
+            f"MODEL_DATA at offset {offset}: the device at {client.url} acknowledged offset {ack.next_offset} "
+            f"of {ack.payload_length}, for a payload of {length}"
+        )
+    return ack.next_offset
+
+
+def send_window(
+    client: DeviceClient, payload: bytes | memoryview, offset: int, step: int, window: int
+) -> tuple[int, int]:
+    """Send up to ``window`` MODEL_DATA from ``offset`` before reading their ACKs; (frames sent, the
+    device's next offset).
+
+    One round trip per window instead of per chunk. The device takes them in order, so what it
+    writes is what stop-and-wait writes; but a frame lost or damaged inside a window makes the
+    following ones UPDATE_OFFSET, which abandons the upload: use it only on links that do not lose
+    frames (the host build's pty and TCP links: the power-cut harness)."""
+    pending: dict[int, int] = {}
+    off = offset
+    while len(pending) < window and off < len(payload):
+        piece = bytes(payload[off : off + step])
+        seq = client.next_seq()
+        client._send(P.build_raw(P.MsgType.MODEL_DATA, seq, P.pack_model_data(off, piece)), P.MsgType.MODEL_DATA)
+        pending[seq] = off
+        off += len(piece)
+    sent = len(pending)
+    client.counters.requests += sent
+    after = offset
+    deadline = time.monotonic() + client.timeout * sent
+    while pending:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise SparseposeError(
+                f"no MODEL_ACK from the device at {client.url} for {len(pending)} of {sent} MODEL_DATA "
+                f"(offsets from {min(pending.values())}) within {client.timeout * sent:g} s"
+            )
+        try:
+            items = client.transport.recv(remaining)
+        except LinkClosed as exc:
+            raise SparseposeError(f"link to the device at {client.url} closed ({exc}) during MODEL_DATA") from exc
+        for item in items:
+            if isinstance(item, P.FrameError):
+                client.counters.note_rx_error(item)
+                continue
+            if item.seq not in pending:
+                client.counters.stale_replies += 1
+                continue
+            at = pending.pop(item.seq)
+            if item.type == P.MsgType.ERROR:
+                err = client._error_of(item, P.MsgType.MODEL_DATA)
+                client.counters.note_device_error(err.code)
+                raise UpdateRefused(client.url, f"MODEL_DATA at offset {at}", err)
+            if item.type != P.MsgType.MODEL_ACK:
+                raise SparseposeError(f"device at {client.url} answered MODEL_DATA with type 0x{item.type:02x}")
+            client.counters.answered += 1
+            ack = client._decode(item, P.unpack_model_ack, "MODEL_ACK")
+            after = max(after, _checked_ack(client, at, ack, len(payload)))
+    return sent, after
+
+
 @dataclass
 class UpdateResult:
     """What one update did and how long it took (``seconds``: BEGIN to COMMIT's reply)."""
@@ -198,6 +263,7 @@ def update(
     confirm_timeout_s: int = 0,
     progress: bool = False,
     chunk: int | None = None,
+    window: int = 1,
 ) -> UpdateResult:
     """Send ``image`` (a signed ``model.img``), check that the device runs it, then confirm it.
 
@@ -205,7 +271,8 @@ def update(
     is rolled back (MODEL_SLOTS ROLLBACK) and the error goes on. ``confirm=False`` leaves the model on
     trial: the device falls back by itself after ``confirm_timeout_s`` (0: its default, 30 s).
     ``chunk``: MODEL_DATA data size (default and at most the device's ``max_chunk``; any size is
-    allowed, the device buffers partial flash write units itself).
+    allowed, the device buffers partial flash write units itself). ``window`` > 1: that many
+    MODEL_DATA in flight (:func:`send_window`; only on links that neither lose nor damage frames).
     """
     do_confirm = confirm
     h = _header(image)
@@ -234,17 +301,16 @@ def update(
         if bar is not None:
             bar.update(P.IMAGE_HEADER_SIZE)
         while offset < len(payload):
-            piece = bytes(payload[offset : offset + step])
-            ack = send_data(client, offset, piece)
-            chunks += 1
-            if not offset < ack.next_offset <= len(payload) or ack.payload_length != len(payload):
-                raise SparseposeError(
-                    f"MODEL_DATA at offset {offset}: the device at {client.url} acknowledged offset "
-                    f"{ack.next_offset} of {ack.payload_length}, expected {offset + len(piece)} of {len(payload)}"
-                )
+            if window > 1:
+                sent, after = send_window(client, payload, offset, step, window)
+                chunks += sent
+            else:
+                piece = bytes(payload[offset : offset + step])
+                after = _checked_ack(client, offset, send_data(client, offset, piece), len(payload))
+                chunks += 1
             if bar is not None:
-                bar.update(ack.next_offset - offset)
-            offset = ack.next_offset
+                bar.update(after - offset)
+            offset = after
     finally:
         if bar is not None:
             bar.close()
