@@ -1,7 +1,7 @@
 # sparsepose firmware: the one build definition, for every board and application.
 #
 #   make -C firmware TARGET=<board> APP=<app> [MODEL_DIR=<codegen out>] [BUILD=<dir>]
-#        [SANITIZE=1] [PORTABLE=1] [SIMD_EMU=1] [NO_ASM=1] [OPT=-O2] [HOST_CC=gcc]
+#        [SANITIZE=1] [PORTABLE=1] [SIMD_EMU=1] [NO_ASM=1] [OPT=-O2] [HOST_CC=gcc] [WORKSPACE_MIN="K=N ..."]
 #   PORTABLE=1  plain C kernels (no SIMD);  SIMD_EMU=1  host: the SIMD kernel with emulated intrinsics
 #   NO_ASM=1    board: the ACLE-intrinsics inner loop instead of the ISA's hand-written one
 #   make -C firmware ... run            build, then run it (host binary, or the board's emulator through
@@ -122,6 +122,9 @@ BOARD_DEFS := -DSP_BOARD_NAME='"$(BOARD_NAME)"' -DSP_BOARD_CORE='"$(BOARD_CORE)"
 BOARD_INC := $(addprefix -I$(FW)/,$(patsubst %/,%,$(sort $(dir $(BOARD_SRCS) $(BOARD_LINK_SRCS)))))
 COMMON_CFLAGS := -std=c99 $(OPT) -g $(WARN) -I$(FW)/include -I$(FW)/src $(MODEL_INC) $(BOARD_DEFS) $(BOARD_CFLAGS) \
 	$(BOARD_INC) -MMD -MP
+# WORKSPACE_MIN="ACT_LEN=256 MAX_PROTOS=1024 ...": a workspace at least that large (sp_infer.h), for
+# models loaded from images (src/sp_image.h)
+COMMON_CFLAGS += $(foreach d,$(WORKSPACE_MIN),-DSP_WS_MIN_$(d))
 
 ifeq ($(BOARD_KIND),host)
 HOST_CC ?= gcc

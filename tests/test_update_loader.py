@@ -124,8 +124,7 @@ def store(slots: list[bytes]) -> bytes:
     return bytes(data)
 
 
-def run_slots(case: Case, target: str, sanitize: bool, slots: list[bytes], tmp: Path) -> tuple[int, str]:
-    app = case.app(target, sanitize)
+def run_slots(app: Path, target: str, slots: list[bytes], tmp: Path) -> tuple[int, str]:
     if target == "host":
         (tmp / "store.bin").write_bytes(store(slots))
         res = subprocess.run([str(app), "--flash", str(tmp / "store.bin")], capture_output=True, text=True, timeout=120)
@@ -225,7 +224,7 @@ def test_images_run_bit_exact_and_switch(case: Case, target: str, sanitize: bool
         slot_blob(img, *vectors(im, n, seed=10 + i))
         for i, (img, im) in enumerate(zip(case.images, case.ims, strict=True))
     ]
-    rc, out = run_slots(case, target, sanitize, slots, tmp_path)
+    rc, out = run_slots(case.app(target, sanitize), target, slots, tmp_path)
     got = lines(out)
     assert rc == 0, out
     assert got[("sig", "factory")]["hash"] == case.factory_im.content_hash
@@ -375,6 +374,27 @@ def test_the_other_kind_needs_its_workspace(case: Case, folder: Path, tmp_path: 
         assert got == [("load", TOO_BIG, 2), ("ok", 0, 0)]
     else:  # both kernels are linked: the NNS firmware's buffers (48 activations) hold the tiny MLP
         assert got == [("ok", 0, 0), ("ok", 0, 0)]
+
+
+def test_workspace_min_runs_the_other_kind(folder: Path, tmp_path: Path) -> None:
+    """An MLP firmware built with WORKSPACE_MIN (sp_infer.h) for NNS sizes runs NNS images bit-exact."""
+    mlp, nns = Case(folder, "mlp"), Case(folder, "nns")
+    ws = {k: max(workspace_sizes(im)[k] for im in nns.ims) for k in ("k_max", "max_protos", "hist_len")}
+    opts = {"SANITIZE": "1", "WORKSPACE_MIN": f"K_MAX={ws['k_max']} MAX_PROTOS={ws['max_protos']} HIST_LEN=512"}
+    app = build.make("host", "imagecheck", tmp_path / "build", model_dir=mlp.model_dir, options=opts)
+    slots = [
+        slot_blob(img, *vectors(im, 100, seed=20 + i))
+        for i, (img, im) in enumerate(zip(nns.images, nns.ims, strict=True))
+    ]
+    rc, out = run_slots(app, "host", slots, tmp_path)
+    got = lines(out)
+    assert rc == 0, out
+    assert got[("sig", "factory")]["kind"] == "mlp"
+    for name, im in zip("AB", nns.ims, strict=True):
+        assert got[("slot", name)]["load"] == got[("slot", name)]["selftest"] == "0/0", out
+        assert got[("sig", name)] == expected_sig(im)
+        assert got[("vectors", name)] == {"count": "100", "mismatches": "0"}
+    assert got[("switch", "")]["failures"] == "0"
 
 
 def test_random_byte_flips_are_refused_or_caught(case: Case, tmp_path: Path) -> None:
