@@ -103,3 +103,12 @@ def test_label_round_trip_and_pruning(ds) -> None:
     n_out = {h: len(m.layout.outputs) for h, m in small.halves.items()}
     n_in = {h: m.prototype_inputs.shape[1] for h, m in small.halves.items()}
     assert database_bytes(small) == sum(2 * 16 * 4 * (n_in[h] + n_out[h]) for h in small.halves)
+
+
+def test_rational_weights_are_repeated_features_of_the_unweighted_eq1() -> None:
+    """w = (1, 1, ½, ½, ½) gives the paper's eq. 1 over (o1, o1, o2, o2, m1, m2, m3) (docs/learners.md)."""
+    protos, outs, query = _quats((400, 5), 7), _quats((400, 3), 8), _quats((30, 5), 9)
+    (ours,) = predict_weighted(query, nns.as_database(protos), outs, 9, [np.array([1.0, 1.0, 0.5, 0.5, 0.5])])
+    rep = [0, 0, 1, 1, 2, 3, 4]
+    paper = nns.predict(query[:, rep], nns.as_database(protos[:, rep]), outs.astype(np.float32), 9)
+    np.testing.assert_allclose(ours, paper, atol=1e-5)
