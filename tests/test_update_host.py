@@ -256,3 +256,122 @@ def test_pubkey_option_checks_the_key(files) -> None:
     assert build.pubkey_options(files["pub"]) == {"PUBKEY": str(files["pub"].resolve())}
     with pytest.raises(SparseposeError, match="not a PEM Ed25519 key"):
         build.pubkey_options(files["img"])
+
+
+# ------------------------------------------------------------------------------ on the host device
+@pytest.fixture(scope="module")
+def keyed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """The tiny MLP's host device with the key ``powercut-key.pub`` built in (the power-cut test's
+    build, shared), one without a key, and an update of the same shape."""
+    import link_fixtures as testing
+
+    from sparsepose.codegen import synthetic
+    from sparsepose.core.keys import generate
+    from sparsepose.core.modelfile import save_model
+    from sparsepose.host import emulator
+
+    folder = testing.shared_folder(tmp_path_factory)
+    key = folder / "powercut-key"
+    if not key.exists():
+        generate(key)
+    factory = testing.tiny_model(folder)
+    other = folder / "update-cli-x.spz"
+    if not other.exists():
+        save_model(synthetic.random_pose_model("mlp", "D", hidden=(16, 8), pelvis_inclination=False, seed=21), other)
+    stranger, _ = generate(tmp_path_factory.mktemp("stranger") / "key")
+    return {
+        "binary": emulator.build_device(factory, "host", folder / "build", pubkey=f"{key}.pub"),
+        "nokey": testing.built_device(factory, "host", folder),
+        "factory": factory,
+        "model": other,
+        "key": key,
+        "stranger": stranger,
+        "data": testing.tiny_dataset(folder),
+    }
+
+
+@pytest.fixture
+def device_url(keyed, tmp_path: Path):
+    from sparsepose.host.powercut import HostDevice
+
+    host = HostDevice(keyed["binary"], tmp_path / "flash.bin")
+    dev, client = host.start()
+    client.close()
+    try:
+        yield dev.url
+    finally:
+        dev.stop()
+
+
+def _out(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    from sparsepose.cli import main
+
+    rc = main(list(argv))
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+@pytest.mark.slow
+def test_flash_device_updates_then_info_and_verify_see_the_new_model(keyed, device_url, capsys) -> None:
+    import json
+
+    from sparsepose.core.modelfile import load_model
+
+    new = load_model(keyed["model"]).content_hash
+    rc, out, _ = _out(capsys, "device", "info", device_url)
+    assert rc == 0 and "slots: active factory (confirmed)" in out and "A       empty" in out
+    rc, out, err = _out(capsys, "flash", str(keyed["model"]), "--device", device_url, "--key", str(keyed["key"]))
+    assert rc == 0, err
+    assert "into slot A" in out and f"model {new[:16]} confirmed" in out and "* A       mlp" in out
+    rc, out, _ = _out(capsys, "device", "info", device_url, "--json")
+    info = json.loads(out)
+    assert info["model_hash"] == new and info["slots"]["active"] == "A" and info["slots"]["state"] == "confirmed"
+    assert info["slots"]["slots"]["A"]["model_hash"] == new
+    rc, out, err = _out(capsys, "verify", device_url, "--model", str(keyed["model"]), "--frames", "20", "--json")
+    assert rc == 0 and json.loads(out)["bit_exact"], err
+    rc, out, _ = _out(
+        capsys,
+        "flash",
+        str(keyed["factory"]),
+        "--device",
+        device_url,
+        "--key",
+        str(keyed["key"]),
+        "--no-confirm",
+        "--json",
+    )
+    j = json.loads(out)
+    assert rc == 0 and j["slot"] == "B" and not j["confirmed"] and j["slots"]["state"] == "trial"
+    assert j["slots"]["fallback"] == "A" and 0 < j["slots"]["confirm_ms_left"] <= 30_000
+
+
+@pytest.mark.slow
+def test_refusals_exit_2_and_the_old_model_keeps_answering(keyed, device_url, capsys) -> None:
+    import json
+
+    rc, out, _ = _out(capsys, "device", "info", device_url, "--json")
+    before = json.loads(out)["model_hash"]
+    rc, _, err = _out(capsys, "flash", str(keyed["model"]), "--device", device_url, "--key", str(keyed["stranger"]))
+    assert rc == 2 and err.startswith("error: MODEL_COMMIT: the device at ")
+    assert "refused the image: the signature does not verify with the device's key (ERROR IMAGE_SIGNATURE" in err
+    rc, out, _ = _out(capsys, "device", "info", device_url, "--json")
+    assert json.loads(out)["model_hash"] == before and json.loads(out)["slots"]["slots"]["A"]["status"] == "invalid"
+
+
+@pytest.mark.slow
+def test_a_device_without_a_key_or_without_updates_says_so(keyed, capsys, tmp_path: Path) -> None:
+    from sparsepose.host.powercut import HostDevice
+
+    host = HostDevice(keyed["nokey"], tmp_path / "flash.bin")
+    dev, client = host.start()
+    client.close()
+    try:
+        rc, _, err = _out(capsys, "flash", str(keyed["model"]), "--device", dev.url, "--key", str(keyed["key"]))
+        assert rc == 2 and "the device has no signing key built in (build it with --key KEY.pub)" in err
+    finally:
+        dev.stop()
+    url = f"inproc://{keyed['factory']}"  # the in-process device links no update part
+    rc, out, _ = _out(capsys, "device", "info", url)
+    assert rc == 0 and "no model update support" in out
+    rc, _, err = _out(capsys, "flash", str(keyed["model"]), "--device", url, "--key", str(keyed["key"]))
+    assert rc == 2 and "has no model update support (INFO flags bit 0 is clear)" in err
