@@ -127,28 +127,33 @@ void sp_mac_layer_armv7em(const int16_t *x, const int8_t *w, uint32_t n_chunks, 
 #endif
 void sp_dense_fused_armv7em(const int16_t *x, const sp_fused_args *a);
 #else
-/* 4 output rows per pass with ACLE intrinsics: each pair of input words is loaded once for the 4
- * rows; per 4 inputs and row one weight word, SXTB16, SXTB16 ROR 8 and two SMLAD. */
+/* One chunk (4 inputs) of the 4 rows of a group with ACLE intrinsics: the inputs (x 4-byte aligned)
+ * and the 4 weight words (aligned by codegen) are loaded with LDRD, once for the 4 rows; per row
+ * SXTB16, SXTB16 ROR 8 and two SMLAD. gcc fuses the 32-bit loads only when it knows the
+ * alignment, hence __builtin_assume_aligned. */
+#define SP_ACLE_CHUNK()                                                                                     \
+    do {                                                                                                    \
+        const int16_t *xa = __builtin_assume_aligned(xp, 4);                                                \
+        const int8_t *wq = __builtin_assume_aligned(w, 4);                                                  \
+        const uint32_t x01 = sp_ld32(xa), x23 = sp_ld32(xa + 2);                                            \
+        const uint32_t w0 = sp_ld32(wq), w1 = sp_ld32(wq + 4), w2 = sp_ld32(wq + 8), w3 = sp_ld32(wq + 12); \
+        a0 = SP_SMLAD(SP_SXTB16_ROR8(w0), x23, SP_SMLAD(SP_SXTB16(w0), x01, a0));                           \
+        a1 = SP_SMLAD(SP_SXTB16_ROR8(w1), x23, SP_SMLAD(SP_SXTB16(w1), x01, a1));                           \
+        a2 = SP_SMLAD(SP_SXTB16_ROR8(w2), x23, SP_SMLAD(SP_SXTB16(w2), x01, a2));                           \
+        a3 = SP_SMLAD(SP_SXTB16_ROR8(w3), x23, SP_SMLAD(SP_SXTB16(w3), x01, a3));                           \
+        w += 16;                                                                                            \
+        xp += 4;                                                                                            \
+    } while (0)
+
+/* 4 output rows per pass with ACLE intrinsics, accumulators to acc[]; the chunk loop runs on the
+ * input pointer (no counter; unrolling it twice makes gcc 12 spill: 2 996 instead of 2 938 ticks). */
 static void sp_mac_layer_acle(const int16_t *x, const int8_t *w, uint32_t n_chunks, uint32_t n_groups,
                               const int32_t *bias, int32_t *acc)
 {
+    const int16_t *const xend = x + 4u * n_chunks;
     for (uint32_t g = 0; g < n_groups; g++) {
         int32_t a0 = bias[4 * g], a1 = bias[4 * g + 1], a2 = bias[4 * g + 2], a3 = bias[4 * g + 3];
-        const int16_t *xp = x;
-        for (uint32_t c = 0; c < n_chunks; c++) {
-            const uint32_t x01 = sp_ld32(xp), x23 = sp_ld32(xp + 2);
-            const uint32_t w0 = sp_ld32(w), w1 = sp_ld32(w + 4), w2 = sp_ld32(w + 8), w3 = sp_ld32(w + 12);
-            a0 = SP_SMLAD(SP_SXTB16(w0), x01, a0);
-            a0 = SP_SMLAD(SP_SXTB16_ROR8(w0), x23, a0);
-            a1 = SP_SMLAD(SP_SXTB16(w1), x01, a1);
-            a1 = SP_SMLAD(SP_SXTB16_ROR8(w1), x23, a1);
-            a2 = SP_SMLAD(SP_SXTB16(w2), x01, a2);
-            a2 = SP_SMLAD(SP_SXTB16_ROR8(w2), x23, a2);
-            a3 = SP_SMLAD(SP_SXTB16(w3), x01, a3);
-            a3 = SP_SMLAD(SP_SXTB16_ROR8(w3), x23, a3);
-            w += 16;
-            xp += 4;
-        }
+        for (const int16_t *xp = x; xp != xend;) SP_ACLE_CHUNK();
         acc[4 * g] = a0;
         acc[4 * g + 1] = a1;
         acc[4 * g + 2] = a2;
