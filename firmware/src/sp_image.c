@@ -64,7 +64,6 @@ enum {
 };
 
 static uint16_t rd16(const uint8_t *p) { return (uint16_t)(p[0] | (p[1] << 8)); }
-static int16_t rds16(const uint8_t *p) { return (int16_t)rd16(p); }
 static uint32_t rd32(const uint8_t *p)
 {
     return (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16) | ((uint32_t)p[3] << 24);
@@ -135,14 +134,13 @@ int sp_image_check_header(const uint8_t hdr[256], uint32_t slot_size, sp_image_h
 
 /* ------------------------------------------------------------------------------- section checks */
 
-/* n int16 values (little-endian) all within +-bound */
+/* n int16 values all within +-bound (p 2-byte aligned: every caller checked 4) */
 static int bounded16(const uint8_t *p, uint32_t n, int32_t bound)
 {
-    for (uint32_t i = 0; i < n; i++) {
-        const int32_t v = rds16(p + 2u * i);
-        if (v > bound || v < -bound) return 0;
-    }
-    return 1;
+    const int16_t *v = (const int16_t *)(const void *)p;
+    uint32_t out = 0;
+    for (uint32_t i = 0; i < n; i++) out |= (uint32_t)((int32_t)v[i] + bound) > (uint32_t)(2 * bound);
+    return out == 0;
 }
 
 /* n bytes all below limit */
