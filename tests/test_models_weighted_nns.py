@@ -85,6 +85,12 @@ def test_nested_cv_tool(ds, tmp_path) -> None:
     pruned = tmp_path / "p.json"
     reuse = ["--data", str(data), "--folds", ds.subjects[0], "--reuse", str(out)]
     reuse += ["--prototypes", "16", "--k-pruned", "3"]
+    fixed = ["--data", str(data), "--folds", ds.subjects[0], "--fixed", "0.1 o=2:1 m=4"]
+    fixed += ["--out", str(tmp_path / "f.json")]
+    assert nns_cv.main(fixed) == 0
+    ff = json.loads((tmp_path / "f.json").read_text())["folds"][0]
+    assert ff["chosen"] == "0.1 o=2:1 m=4" and ff["outer"]["chosen"]["candidate"] == "0.1 o=2:1 m=4"
+    assert nns_cv.main([*fixed[:-2], "--fixed", "0.1 m=4", "--out", str(tmp_path / "g.json")]) == 2
     assert nns_cv.main([*reuse, "--out", str(pruned)]) == 0
     rp = json.loads(pruned.read_text())
     assert rp["folds"][0]["chosen"] == fold["chosen"]

@@ -81,33 +81,41 @@ def inner_errors(
     return total, frames
 
 
-def outer_pruned(ds: Dataset, fold: dict, args: argparse.Namespace, log: Callable[[str], None]) -> dict:
-    """Outer measurements of a finished fold's paper and chosen candidates with ``--prototypes`` P
-    prototypes and ``--k-pruned`` neighbours (the choice is the fold's, made on its inner folds)."""
-    test = fold["test"]
+def outer_measure(
+    ds: Dataset, test: str, picks: dict[str, str], args: argparse.Namespace, log: Callable[[str], None]
+) -> dict:
+    """Outer measurements of given candidates (column → :func:`label`), no choice: with ``--prototypes``
+    P > 0 each database pruned to P prototypes and ``--k-pruned`` neighbours, else the full one."""
     rest = {s for s in ds.subjects if s != test}
     out = {}
-    for col in ("paper", "chosen"):
-        spec_text, w = parse_label(fold["outer"][col]["candidate"])
-        m = prune(build_on(ds, rest, parse_spec(spec_text), args.max_train_frames, args.config, args.k_pruned),
-                  args.prototypes, args.k_pruned, args.seed)  # fmt: skip
+    for col, cand in picks.items():
+        spec_text, w = parse_label(cand)
+        k = args.k_pruned if args.prototypes else args.k
+        m = build_on(ds, rest, parse_spec(spec_text), args.max_train_frames, args.config, k)
+        if args.prototypes:
+            m = prune(m, args.prototypes, k, args.seed)
 
         def predict(x: np.ndarray, m: WeightedNNSModel = m, w: FeatureWeights = w) -> np.ndarray:
             return m.predict_trial(x, w, quantized=True)
 
         out[col] = score_trials(predict, m.config, m.baseline, ds, trials_of(ds, {test}))
-        out[col]["candidate"] = fold["outer"][col]["candidate"]
+        out[col]["candidate"] = cand
         out[col]["database_bytes"] = database_bytes(m)
-    cms = f"paper {out['paper']['cm']:.2f}, chosen {out['chosen']['cm']:.2f}"
-    log(f"[{test}] outer, {args.prototypes} prototypes: {cms}")
-    return {"test": test, "chosen": fold["chosen"], "outer": out}
+    size = f"{args.prototypes} prototypes" if args.prototypes else "full database"
+    log(f"[{test}] outer, {size}: " + ", ".join(f"{c} {v['cm']:.2f}" for c, v in out.items()))
+    return {"test": test, "outer": out}
 
 
 def parse_label(text: str) -> tuple[str, FeatureWeights]:
-    """Inverse of :func:`label`."""
+    """Inverse of :func:`label`: ``"0.1 o=1 m=0.5"`` → ("0.1", FeatureWeights((), 0.5))."""
     parts = text.split(" ")
+    if len(parts) not in (2, 3) or not parts[1].startswith("o=") or (len(parts) == 3 and not parts[2].startswith("m=")):
+        raise SparseposeError(f"bad candidate label {text!r}; e.g. 'none o=1' or '0.1 o=1 m=0.5'")
     orient = () if parts[1] == "o=1" else parse_orientation(parts[1][2:])
-    motion = float(parts[2][2:]) if len(parts) > 2 else 1.0
+    try:
+        motion = float(parts[2][2:]) if len(parts) == 3 else 1.0
+    except ValueError as exc:
+        raise SparseposeError(f"bad candidate label {text!r}: {exc}") from None
     return parts[0], FeatureWeights(orient, motion)
 
 
@@ -159,8 +167,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-train-frames", type=int, default=20_000)
     p.add_argument("--inner-max-train-frames", type=int, default=8_000)
     p.add_argument("--inner-query-stride", type=int, default=4)
-    p.add_argument("--reuse", default=None, help="a finished run's JSON: remeasure its choices with --prototypes")
-    p.add_argument("--prototypes", type=int, default=1024)
+    p.add_argument("--reuse", default=None, help="a finished run's JSON: remeasure its choices (e.g. --prototypes)")
+    p.add_argument("--fixed", default=None, help="no choice: the paper's NNS and this candidate (a label)")
+    p.add_argument("--prototypes", type=int, default=0, help="with --reuse/--fixed: prune to P prototypes (0: none)")
     p.add_argument("--k-pruned", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True)
@@ -175,6 +184,9 @@ def main(argv: list[str] | None = None) -> int:
         for s in ["none", *[s for s in specs if s != "none"]]:
             ms = [1.0] if s == "none" else motion_w
             cands[s] = [FeatureWeights(o, m) for o in orient for m in ms]
+        if args.fixed:
+            spec_text, _ = parse_label(args.fixed)
+            parse_spec(spec_text)
         if not any(label("none", w) == label(*PAPER) for w in cands["none"]):
             cands["none"].insert(0, FeatureWeights())
         ds = load_at_rate(args.data)
@@ -194,7 +206,12 @@ def main(argv: list[str] | None = None) -> int:
     for t in tests:
         if args.reuse and t not in done:
             continue
-        folds.append(outer_pruned(ds, done[t], args, log) if args.reuse else outer_fold(ds, t, cands, args, log))
+        if args.reuse or args.fixed:
+            chosen = done[t]["chosen"] if args.reuse else args.fixed
+            fold = outer_measure(ds, t, {"paper": label(*PAPER), "chosen": chosen}, args, log)
+            folds.append({**fold, "chosen": chosen})
+        else:
+            folds.append(outer_fold(ds, t, cands, args, log))
         Path(args.out).write_text(json.dumps({"partial": True, "folds": folds}, indent=1))  # a long run's progress
     summary = {
         "pooled_cm": {k: pooled([f["outer"][k] for f in folds]) for k in ("paper", "chosen")},
