@@ -678,6 +678,8 @@ class DeviceError:
         what = f"{name} ({text}) for {req}, detail {self.detail}"
         if self.code == ErrorCode.BAD_INPUT and self.request_type == MsgType.STREAM_START:
             what += f": {STREAM_START_ERROR_TEXT.get(self.detail, 'the stream parameters were refused')}"
+        elif self.code == ErrorCode.BAD_INPUT and self.request_type in MODEL_REQUESTS:
+            what += f": {MODEL_BAD_INPUT_TEXT.get(self.detail, 'the request fields were refused')}"
         elif self.code == ErrorCode.BAD_INPUT and self.detail in INFER_ERROR_TEXT:
             what += f": {INFER_ERROR_TEXT[self.detail]}"
         elif self.code == ErrorCode.BAD_LENGTH and self.request_type != 0:
@@ -711,6 +713,8 @@ def pack_error(code: int, request_type: int, detail: int = 0) -> bytes:
 MODEL_REQUESTS = frozenset(
     {MsgType.MODEL_BEGIN, MsgType.MODEL_DATA, MsgType.MODEL_COMMIT, MsgType.MODEL_CONFIRM, MsgType.MODEL_SLOTS}
 )
+#: BAD_INPUT details of the MODEL_* requests' own fields (docs/protocol.md 3.12, SP_UPDATE_DETAIL_*)
+MODEL_BAD_INPUT_TEXT = {101: "MODEL_SLOTS op is not 0..2", 102: "a reserved field of the request is not 0"}
 IMAGE_HEADER_SIZE = 256  # codegen/image.py HEADER_SIZE: MODEL_BEGIN carries the whole header
 MODEL_BEGIN_SIZE = 4 + IMAGE_HEADER_SIZE  # 260
 MODEL_DATA_HEADER = 4  # u32 offset before the data

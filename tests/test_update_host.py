@@ -88,6 +88,13 @@ def test_refusals_name_the_problem(code: int, detail: int, text: str) -> None:
     assert msg.startswith("MODEL_COMMIT: the device at socket://x refused the image: ") and text in msg
 
 
+def test_bad_fields_of_model_requests_are_named() -> None:
+    assert "op is not 0..2" in P.DeviceError(P.ErrorCode.BAD_INPUT, P.MsgType.MODEL_SLOTS, 101).describe()
+    assert "reserved field" in P.DeviceError(P.ErrorCode.BAD_INPUT, P.MsgType.MODEL_BEGIN, 102).describe()
+    spec = _spec()
+    assert "op above 2 (`BAD_INPUT` 101)" in spec and "is not 0 (`BAD_INPUT` 102)" in spec.replace("\n   ", " ")
+
+
 def test_every_update_code_and_detail_has_a_text() -> None:
     for code, details in P.UPDATE_DETAIL_TEXT.items():
         for detail in list(details) + [0, 7]:
