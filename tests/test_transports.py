@@ -257,3 +257,51 @@ def test_fast_slcan_reads_whole_chunks_and_splits_lines() -> None:
         bus.shutdown()
         t.join(timeout=5)
         srv.close()
+
+
+def test_fast_slcan_stamps_a_message_when_it_arrived_not_when_it_was_read() -> None:
+    """On a socket:// channel under Linux a message's timestamp is the kernel's receive time of its
+    line (SO_TIMESTAMPNS), so a reader that comes late still sees when the frame came."""
+    import socket
+    import sys
+    import threading
+    import time
+
+    import can
+
+    from sparsepose.host.transports.slcan import FastSlcanBus
+
+    if sys.platform != "linux":
+        pytest.skip("kernel receive stamps are read on Linux")
+    srv = socket.create_server(("127.0.0.1", 0))
+    go, done = threading.Event(), threading.Event()
+    sent_at: list[float] = []
+
+    def device() -> None:
+        conn, _ = srv.accept()
+        with conn:
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            got = bytearray()
+            while b"O\r" not in got:
+                got.extend(conn.recv(64))
+            go.wait(5)
+            sent_at.append(time.time())
+            conn.sendall(b"t1238" + bytes(8).hex().encode() + b"\r")
+            done.wait(5)
+
+    t = threading.Thread(target=device, daemon=True)
+    t.start()
+    bus = FastSlcanBus(channel=f"socket://127.0.0.1:{srv.getsockname()[1]}", bitrate=500000, sleep_after_open=0)
+    try:
+        go.set()
+        time.sleep(0.3)  # the frame waits in the socket, unread
+        read_at = time.time()
+        msg = bus.recv(2.0)
+        assert isinstance(msg, can.Message) and msg.arbitration_id == 0x123
+        assert sent_at and sent_at[0] - 0.005 <= msg.timestamp <= sent_at[0] + 0.1, (sent_at, msg.timestamp)
+        assert msg.timestamp < read_at - 0.15  # python-can's own stamp would be the read time
+    finally:
+        bus.shutdown()  # before the peer hangs up: shutdown writes "C"
+        done.set()
+        t.join(timeout=5)
+        srv.close()
