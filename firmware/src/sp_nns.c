@@ -137,41 +137,47 @@ static inline uint32_t mulhi_u32(uint32_t a, uint32_t b)
 void sp_nns_weights(const int32_t *dist, const uint16_t *sel, uint16_t k, int32_t dmax, uint16_t *w)
 {
     uint64_t total = 0;
-    for (int l = 0; l < k; l++) total += (uint64_t)(dmax - dist[sel[l]]);
+    int32_t dmin = dmax;
+    for (int l = 0; l < k; l++) {
+        const int32_t d = dist[sel[l]];
+        total += (uint64_t)(dmax - d);
+        dmin = d < dmin ? d : dmin;
+    }
     if (total == 0) {
         for (int l = 0; l < k; l++) w[l] = (uint16_t)(SP_NNS_WEIGHT_ONE / k);
         return;
     }
-    /* w = (u * 2^15 + U/2) / U with 32-bit arithmetic whenever the numerator fits (the usual case:
-     * U < 2^32, u < 2^17 and no carry out of the sum), else the same quotient in 64 bits */
-    const int fits = (total >> 32) == 0;
-    const uint32_t u32 = (uint32_t)total, half = u32 >> 1;
+    /* w = (u * 2^15 + U/2) / U with 32-bit arithmetic when every numerator fits (the usual case:
+     * U < 2^32 and the largest u, that of the smallest distance, below 2^17 with no carry out of
+     * the sum), in a loop without the 64-bit fallback; else each quotient in 64 bits */
+    const uint32_t umax = (uint32_t)(dmax - dmin), u32 = (uint32_t)total, half = u32 >> 1;
+    if ((total >> 32) != 0 || (umax >> (32 - SP_NNS_WEIGHT_BITS)) != 0 || (umax << SP_NNS_WEIGHT_BITS) + half < half) {
+        for (int l = 0; l < k; l++) {
+            const uint64_t num = ((uint64_t)(uint32_t)(dmax - dist[sel[l]]) << SP_NNS_WEIGHT_BITS) + total / 2;
+            w[l] = (uint16_t)(num / total);
+        }
+        return;
+    }
 #if SP_NNS_ASM_ARMV6M
     /* ARMv6-M has no divide instruction (libgcc's __udivsi3: about 55 instructions): one division
      * gives r = floor((2^32 - 1) / U), then q' = floor(num * r / 2^32) satisfies q - 2 <= q' <= q
      * for q = floor(num / U) and num < 2^32 (num * r / 2^32 < num / U, and
      * > num / U - num / (U 2^32) - num / 2^32 > num / U - 2), so at most two corrections give q. */
-    const uint32_t recip = fits ? 0xffffffffu / u32 : 0u;
-#endif
+    const uint32_t recip = 0xffffffffu / u32;
     for (int l = 0; l < k; l++) {
-        const uint32_t u = (uint32_t)(dmax - dist[sel[l]]);
-        const uint32_t n32 = (u << SP_NNS_WEIGHT_BITS) + half;
-        if (fits && (u >> (32 - SP_NNS_WEIGHT_BITS)) == 0 && n32 >= half) {
-#if SP_NNS_ASM_ARMV6M
-            uint32_t q = mulhi_u32(n32, recip), rem = n32 - q * u32;
-            if (rem >= u32) {
-                q++;
-                rem -= u32;
-            }
-            if (rem >= u32) q++;
-            w[l] = (uint16_t)q;
-#else
-            w[l] = (uint16_t)(n32 / u32);
-#endif
-        } else {
-            w[l] = (uint16_t)((((uint64_t)u << SP_NNS_WEIGHT_BITS) + total / 2) / total);
+        const uint32_t num = ((uint32_t)(dmax - dist[sel[l]]) << SP_NNS_WEIGHT_BITS) + half;
+        uint32_t q = mulhi_u32(num, recip), rem = num - q * u32;
+        if (rem >= u32) {
+            q++;
+            rem -= u32;
         }
+        if (rem >= u32) q++;
+        w[l] = (uint16_t)q;
     }
+#else
+    for (int l = 0; l < k; l++)
+        w[l] = (uint16_t)((((uint32_t)(dmax - dist[sel[l]]) << SP_NNS_WEIGHT_BITS) + half) / u32);
+#endif
 }
 
 /* Eq. 2 for one neighbour: acc[4o + c] += s_o * p[4o + c] with s_o = +-wl, the sign making
