@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -244,7 +245,9 @@ def main(argv: list[str] | None = None) -> int:
             except SparseposeError as exc:
                 print(f"error: {exc}", file=sys.stderr)
                 return 2
-        print(json.dumps(rows, indent=2) if args.json else transfer_table(rows))
+        load = " ".join(f"{x:.1f}" for x in os.getloadavg())
+        print(json.dumps({"rows": rows, "load_average": load}, indent=2) if args.json else transfer_table(rows))
+        print(f"load average at the end: {load} ({os.cpu_count()} cores)", file=sys.stderr)
         return 0
     with tempfile.TemporaryDirectory() as tmp:
         try:
