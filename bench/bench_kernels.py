@@ -21,6 +21,11 @@ ratio now/before, and for the MLP emlearn's generated float C on the same shape
 (``firmware/app/emlearn_bench``, Cortex-M4 with the FPU, measured in the same run when the
 ``emlearn`` package is installed, else the figure of docs/firmware.md).
 
+``--profile nns BOARD VARIANT`` (e.g. ``--profile nns nrf51822 assembly``) runs that one NNS image
+under qemu with ``-singlestep -d exec`` (one log line per executed instruction) and prints the
+instructions per function divided by the 5 inferences the cycles app runs (4 frames, then the two
+halves once): where an inference's instructions go. The MLP's split is the per-layer table.
+
 ``--firmware DIR`` builds another firmware tree (e.g. ``git archive 595519f firmware sparsepose
 codegen host | tar -x -C /tmp/old`` then ``--firmware /tmp/old/firmware``): how ``BEFORE`` was
 measured.
@@ -29,7 +34,11 @@ measured.
 from __future__ import annotations
 
 import argparse
+import bisect
+import collections
 import json
+import re
+import subprocess
 import sys
 import tempfile
 from dataclasses import asdict, dataclass
@@ -102,6 +111,7 @@ class Row:
     ram_bytes: int
     flash_ratio: float | None  # now / before
     ram_ratio: float | None
+    layers: list[dict]  # MLP: per dense layer {half, index, macs, instructions}
 
 
 def models() -> dict:
@@ -123,13 +133,28 @@ def model_dir(root: Path, model) -> tuple[golden.IntegerModel, Path]:
     return im, out
 
 
-def measure(board: str, mdir: Path, options: dict, build_dir: Path) -> budget.Measurement:
-    """Build ``APP=cycles`` with ``options`` and measure it on ``board``."""
+def measure(board: str, mdir: Path, options: dict, build_dir: Path) -> tuple[budget.Measurement, list[dict]]:
+    """Build ``APP=cycles`` with ``options`` and measure it on ``board``; with the MLP's per-layer
+    figures (the app's ``layer`` lines: 8 repetitions of one ``sp_dense``)."""
     elf = build.make(board, "cycles", build_dir, mdir, options)
     rc, out = build.run(board, elf)
     if rc != 0:
         raise SparseposeError(f"the measurement firmware failed on {board} {options} (exit {rc}):\n{out}")
-    return budget._parse(out, elf, build_dir, simd="PORTABLE" not in options, board=board)
+    m = budget._parse(out, elf, build_dir, simd="PORTABLE" not in options, board=board)
+    layers = []
+    for line in out.splitlines():
+        if line.startswith("layer"):
+            kv = build.parse_kv(line)
+            instr = int(kv["ticks_x8"]) * m.instructions_per_tick / 8
+            layers.append(
+                {
+                    "half": int(kv["half"]),
+                    "index": int(kv["index"]),
+                    "macs": int(kv["macs"]),
+                    "instructions": round(instr),
+                }
+            )
+    return m, layers
 
 
 def emlearn_instructions(model, work: Path) -> tuple[int, str]:
@@ -159,7 +184,7 @@ def run(firmware: Path | None = None, with_emlearn: bool = True, log=print) -> d
             for core, board, variant, options in VARIANTS:
                 if board not in available:
                     continue
-                m = measure(board, mdir, options, root / f"{kind}_{board}_{variant}")
+                m, layers = measure(board, mdir, options, root / f"{kind}_{board}_{variant}")
                 before, flash0, ram0 = BEFORE.get((kind, board, variant), (0, 0, 0))
                 ram = m.ram["bss"] + m.ram["data"] + m.ram["stack"]
                 row = Row(
@@ -176,6 +201,7 @@ def run(firmware: Path | None = None, with_emlearn: bool = True, log=print) -> d
                     ram_bytes=ram,
                     flash_ratio=round(m.flash_bytes / flash0, 3) if flash0 else None,
                     ram_ratio=round(ram / ram0, 3) if ram0 else None,
+                    layers=layers,
                 )
                 rows.append(row)
                 log(json.dumps(asdict(row)))
@@ -210,6 +236,14 @@ def format_table(result: dict) -> str:
             f"{_n(r.before) if r.before else '-'} | {r.ratio if r.ratio else '-'} | {per} | "
             f"{_n(r.flash_bytes)} ({r.flash_ratio}) | {_n(r.ram_bytes)} ({r.ram_ratio}) | {vs} |"
         )
+    mlp = [r for r in result["rows"] if r.model == "mlp" and r.layers]
+    if mlp:
+        first = [lay for lay in mlp[0].layers if lay["half"] == 0]
+        head = " | ".join(f"upper {lay['macs']} MACs" for lay in first)
+        lines += ["", f"| MLP instructions/MAC per layer (upper half) | {head} |", "|---|" + "---:|" * len(first)]
+        for r in mlp:
+            cells = " | ".join(f"{lay['instructions'] / lay['macs']:.2f}" for lay in r.layers if lay["half"] == 0)
+            lines.append(f"| {r.board} {r.variant} | {cells} |")
     if eml:
         lines.append(
             f"\nemlearn 0.23.2, same MLP shape, float on the Cortex-M4 ({EMLEARN_BOARD}) with the FPU: "
@@ -218,11 +252,57 @@ def format_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+#: the inferences APP=cycles runs with an NNS: 4 frames, then each half once
+PROFILE_INFERENCES = 5
+
+
+def profile(kind: str, board: str, variant: str, log=print) -> dict[str, int]:
+    """Instructions per function of one cycles image, per inference (see --profile)."""
+    options = next((o for c, b, v, o in VARIANTS if b == board and v == variant), None)
+    if options is None:
+        raise SparseposeError(f"no variant {variant!r} on board {board!r} (VARIANTS: {[v[1:3] for v in VARIANTS]})")
+    with tempfile.TemporaryDirectory(prefix="bench-kernels-profile-") as tmp:
+        root = Path(tmp)
+        _, mdir = model_dir(root, models()[kind])
+        elf = build.make(board, "cycles", root / "build", mdir, options)
+        syms = []
+        nm = subprocess.run(
+            ["arm-none-eabi-nm", "-n", "-S", "--defined-only", str(elf)], capture_output=True, text=True
+        )
+        for line in nm.stdout.splitlines():
+            f = line.split()
+            if len(f) >= 4 and f[2] in "tTwW":
+                syms.append((int(f[0], 16), int(f[1], 16), f[3]))
+        syms.sort()
+        starts = [a for a, _, _ in syms]
+        logfile = root / "exec.log"
+        cmd = [*build.qemu_command(board, elf, serial="null"), "-singlestep", "-d", "exec", "-D", str(logfile)]
+        subprocess.run(cmd, capture_output=True, timeout=900, check=False)
+        pc_re = re.compile(r"\[[0-9a-f]+/([0-9a-f]+)/")
+        counts: collections.Counter[str] = collections.Counter()
+        with open(logfile) as fh:
+            for line in fh:
+                m = pc_re.search(line)
+                if not m:
+                    continue
+                pc = int(m.group(1), 16)
+                i = bisect.bisect_right(starts, pc) - 1
+                inside = i >= 0 and pc < syms[i][0] + max(syms[i][1], 2)
+                counts[syms[i][2] if inside else "?"] += 1
+    counts.pop("sp_port_known_loop", None)  # the cycle counter's calibration loop, run once
+    per = {name: n // PROFILE_INFERENCES for name, n in counts.most_common()}
+    for name, n in per.items():
+        if n >= 500:
+            log(f"{n:>10}  {name}")
+    return per
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", help="write the rows as JSON here")
     ap.add_argument("--firmware", help="build this firmware tree instead of the repository's (how BEFORE was measured)")
     ap.add_argument("--no-emlearn", action="store_true", help="skip the emlearn build")
+    ap.add_argument("--profile", nargs=3, metavar=("KIND", "BOARD", "VARIANT"), help="instructions per function")
     args = ap.parse_args(argv)
     if not build.have_arm_toolchain():
         print("error: needs arm-none-eabi-gcc and qemu-system-arm", file=sys.stderr)
@@ -230,8 +310,24 @@ def main(argv: list[str] | None = None) -> int:
     if args.firmware and not (Path(args.firmware) / "Makefile").is_file():
         print(f"error: --firmware {args.firmware}: no Makefile there", file=sys.stderr)
         return 2
+    if args.firmware:
+        build.FIRMWARE_DIR = Path(args.firmware).resolve()
+    if args.profile:
+        if args.profile[0] != "nns":
+            print(
+                f"error: --profile KIND: nns only, not {args.profile[0]!r} (the MLP's per-layer figures "
+                "are in the table: the cycles app repeats each layer, so a per-function split would mislead)",
+                file=sys.stderr,
+            )
+            return 2
+        try:
+            profile(*args.profile)
+        except SparseposeError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        return 0
     try:
-        result = run(Path(args.firmware) if args.firmware else None, with_emlearn=not args.no_emlearn)
+        result = run(with_emlearn=not args.no_emlearn)
     except SparseposeError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
