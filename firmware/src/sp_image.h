@@ -79,7 +79,8 @@ int sp_image_check_header(const uint8_t hdr[256], uint32_t slot_size, sp_image_h
  * SP_PERR_IMAGE_SECTIONS (detail: the index of the offending section, n_sections for one that is
  * missing), or SP_PERR_IMAGE_TOO_BIG detail 2 (the model does not fit this firmware's workspace
  * SP_WS_ACT_LEN / SP_MAX_INPUTS / SP_MAX_OUTPUTS / SP_K_MAX / SP_MAX_PROTOS / SP_WS_HIST_LEN or
- * SP_IMAGE_MAX_LAYERS), or a header code. image must be 8-byte aligned (else IMAGE_SECTIONS 0). */
+ * SP_IMAGE_MAX_LAYERS), or a header code. image must be 8-byte aligned (else IMAGE_SECTIONS 0).
+ * *m is cleared first, so it must not be the selected model (load into the other slot's). */
 int sp_image_load(const uint8_t *image, uint32_t len, sp_loaded_model *m, int16_t *detail);
 
 /* Run the image's self-test vectors through sp_infer with m active (the selection is restored
