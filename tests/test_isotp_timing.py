@@ -1,9 +1,10 @@
 """ISO-TP timing follows wall time on the host build and on the Cortex-M4 under qemu (run without
 -icount for the link): STmin between the device's consecutive frames, and the N_Bs / N_Cr timeouts
 of 1000 ms (bench/bench_isotp_timing.py drives ISO-TP by hand over SLCAN; the bench reports the
-same with a tighter window). Tolerances are for a shared, loaded 2-core machine: the median gap
-within 1 ms of STmin on host and 2.5 ms under qemu (whose vCPU competes with the reader for a
-core), and each timeout neither before 900 ms nor after 1100 ms."""
+same with a tighter window). Gaps are taken from the frames' kernel receive stamps (FastSlcanBus),
+so the reading thread's own scheduling is not in them. Tolerances are for a shared, loaded 2-core
+machine: the median gap within 1 ms of STmin on host and 2.5 ms under qemu (whose vCPU competes
+with the reader for a core), and each timeout neither before 900 ms nor after 1100 ms."""
 
 from __future__ import annotations
 
@@ -30,7 +31,27 @@ def _bench():
     return mod
 
 
-@pytest.mark.parametrize("target,slack_ms", [("host", 1.0), ("mps2-an386", 2.5)])
+@pytest.mark.parametrize(
+    "target,slack_ms",
+    # every wake-up timer of the ports: CMSDK TIMER0 (AN386; AN505 at other IRQs), nRF51 TIMER0
+    # COMPARE[1], STM32 TIM2; AN385/AN500 share AN386's port
+    [
+        ("host", 1.0),
+        ("mps2-an386", 2.5),
+        ("mps2-an505", 2.5),
+        ("nrf51822", 2.5),
+        pytest.param(
+            "stm32f405",
+            2.5,
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="under qemu 7.2 TIM2's update interrupt wakes the sleep only a few times after reset, "
+                "then the wake-ups come from SysTick's wrap (every 99.9 ms at 168 MHz): CF gaps ~100 ms "
+                "for any STmin (docs/protocol.md section 7)",
+            ),
+        ),
+    ],
+)
 def test_stmin_and_timeouts_follow_wall_time(
     target: str, slack_ms: float, tmp_path_factory: pytest.TempPathFactory
 ) -> None:
