@@ -21,6 +21,7 @@ void sp_port_exit(int code);
 /* Board facts, from ports/<board>/board.mk through the Makefile's -D flags (no app tests which
  * board it runs on):
  *   SP_BOARD_NAME        the board's name ("host", "mps2-an386", ...), INFO's build target
+ *   SP_BOARD_CORE        its core ("host", "cortex-m4", ...): what a model image's core must match
  *   SP_BOARD_CPU_HZ      the clock sp_port_cycles counts (0 on host)
  *   SP_BOARD_CYCLES_US   1 when sp_port_cycles counts microseconds (host), 0 for processor cycles */
 #define SP_PORT_CYCLES_PER_MS (SP_BOARD_CYCLES_US ? 1000u : SP_BOARD_CPU_HZ / 1000u)
