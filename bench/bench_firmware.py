@@ -127,6 +127,13 @@ def emlearn_measure(model, work: Path) -> dict:
     }
 
 
+def kernel_name(isa: str, simd: bool) -> str:
+    """What the default build of a board runs (sources.mk: SP_KERNEL_ASM_<isa>)."""
+    if simd:
+        return "SIMD + asm"
+    return "ARMv6-M asm" if isa == "armv6m" else "portable C"
+
+
 PER_CORE_BOARDS = ("nrf51822", "mps2-an385", "mps2-an386", "stm32f405", "mps2-an500", "mps2-an505")
 
 
@@ -157,7 +164,7 @@ def per_core(out: str | None) -> int:
                     flash_bytes=m.flash_bytes,
                     ram_bytes=sum(m.ram.values()),
                     stack_bytes=m.ram["stack"],
-                    kernel="simd" if m.simd else "portable C",
+                    kernel=kernel_name(info.isa, m.simd),
                 )
             rows.append(row)
             print(json.dumps(row), flush=True)
