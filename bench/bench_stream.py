@@ -2,7 +2,7 @@
 
     python bench/bench_stream.py [--model M.spz] [--rate 60] [--seconds 30] [--window 2]
                                  [--targets host mps2-an386] [--modes raw isotp serial]
-                                 [--qemu plain pinned buffered] [--json]
+                                 [--qemu plain pinned buffered] [--breakdown] [--json]
 
 Builds the device for the model on each target (without --model a tiny 16-8 MLP is trained on the
 toy generator), starts it on TCP (host: ``--link can``; qemu: its automatic UART link, without
@@ -19,6 +19,16 @@ before/after): ``plain`` (the UART on a plain socket, threads left to the schedu
 12's second round), ``pinned`` (qemu's threads on one CPU, ``emulator.pin_to_one_cpu``),
 ``buffered`` (pinned, and the socket read through qemu's 32-byte receive buffer,
 ``emulator.uart_socket``: what ``emulator.start_device`` does, the default).
+
+``--breakdown`` splits each pose's latency into phases from the times of its CAN frames (sent:
+when python-can writes the line; received: the kernel's receive stamp of the line, FastSlcanBus):
+raw mode *request* (the schedule to the last sensor frame written), *device in* (the last sensor
+frame to the first segment frame: the UART bytes into the device, the inference) and *device out*
+(the 24 reply frames); ISO-TP the request's first frame to the device's flow control, the host's
+consecutive frames, the device's reply first frame, the host's flow control and the reply's
+consecutive frames (meaningful with ``--window 1``: the phases are grouped in order). For a qemu
+target it adds the CPU time and context switches of qemu's main-loop and vCPU threads
+(/proc/PID/task) over the stream.
 """
 
 from __future__ import annotations
@@ -27,6 +37,7 @@ import argparse
 import json
 import os
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -119,6 +130,93 @@ class BusMeter:
         }
 
 
+class PhaseTrace:
+    """Every CAN frame of a stream with its time (see ``--breakdown``), and the phases per pose."""
+
+    def __init__(self, transport: CanTransport) -> None:
+        import can
+
+        self.events: list[tuple[float, str, int, int]] = []  # (time.time(), "tx"/"rx", id, PCI or -1)
+        bus_send = transport.bus.send
+
+        def send(msg: can.Message, timeout: float | None = None) -> None:
+            bus_send(msg, timeout)
+            self._add(time.time(), "tx", msg)
+
+        transport.bus.send = send  # type: ignore[method-assign]
+        transport.notifier.add_listener(lambda msg: self._add(msg.timestamp, "rx", msg))
+
+    def _add(self, t: float, way: str, msg: object) -> None:
+        data = bytes(msg.data)  # type: ignore[attr-defined]
+        self.events.append((t, way, msg.arbitration_id, data[0] >> 4 if data else -1))  # type: ignore[attr-defined]
+
+    def raw_phases(self, n_sensors: int) -> dict:
+        rows, last_in, first_out = [], None, None
+        for t, way, cid, _ in self.events:
+            if way == "tx" and cid == 0x100 + n_sensors - 1:
+                last_in, first_out = t, None
+            elif way == "rx" and cid == 0x120 and last_in is not None:
+                first_out = t
+            elif way == "rx" and cid == 0x140 and last_in is not None and first_out is not None:
+                rows.append({"device in": first_out - last_in, "device out": t - first_out})
+                last_in = None
+        return _percentiles(rows)
+
+    def isotp_phases(self) -> dict:
+        steps = [("tx", 1, "request FF"), ("rx", 3, "device FC"), ("tx", 2, "host CFs"), ("rx", 1, "reply FF"),
+                 ("tx", 3, "host FC"), ("rx", 2, "reply CFs")]  # fmt: skip
+        rows: list[dict] = []
+        cur: dict = {}
+        stage = 0
+        for t, way, cid, pci in [*self.events, (0.0, "tx", 0x6A0, 1)]:  # a last FF closes the last row
+            if cid not in (0x6A0, 0x6A8):
+                continue
+            if (way, pci) == ("tx", 1):
+                if len(cur) == len(steps):
+                    rows.append(cur)
+                cur, stage = {"request FF": t}, 1
+            elif cur and stage < len(steps) and (way, pci) == steps[stage][:2]:
+                cur[steps[stage][2]] = t
+                stage += 1
+            elif cur and steps[stage - 1][1] == 2 and (way, pci) == steps[stage - 1][:2]:
+                cur[steps[stage - 1][2]] = t  # consecutive frames: the last one counts
+        names = [step[2] for step in steps]
+        return _percentiles(
+            [{f"{a} -> {b}": r[b] - r[a] for a, b in zip(names, names[1:], strict=False)} for r in rows]
+        )
+
+
+def _percentiles(rows: list[dict]) -> dict:
+    if not rows:
+        return {}
+    return {
+        key: {
+            q: round(float(np.percentile([r[key] for r in rows], p)) * 1e3, 2)
+            for q, p in (("p50", 50), ("p90", 90), ("p99", 99))
+        }
+        for key in rows[0]
+    } | {"poses": len(rows)}
+
+
+def qemu_threads(pid: int) -> dict:
+    """CPU seconds and voluntary / involuntary context switches of qemu's threads so far: the main
+    loop (the thread whose id is the process id) and the vCPU (the busiest other)."""
+    out = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        with open(f"/proc/{pid}/task/{tid}/stat") as fh:
+            f = fh.read().rsplit(")", 1)[1].split()
+        with open(f"/proc/{pid}/task/{tid}/status") as fh:
+            st = dict(line.split(":", 1) for line in fh.read().splitlines() if "ctxt_switches" in line)
+        out[int(tid)] = {
+            "cpu_s": round((int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK"), 2),
+            "voluntary": int(st["voluntary_ctxt_switches"]),
+            "involuntary": int(st["nonvoluntary_ctxt_switches"]),
+        }
+    main = out.pop(pid)
+    vcpu = max(out.values(), key=lambda v: v["cpu_s"]) if out else {}
+    return {"main_loop": main, "vcpu": vcpu}
+
+
 #: docs/protocol.md 5.4: frames per pose, bits per pose without / with worst-case stuffing
 SPEC_ESTIMATE = {"raw": (29, 3219, 3915), "isotp": (38, 4218, 5130)}
 
@@ -150,11 +248,17 @@ def stream_can(binary: Path, target: str, data: np.ndarray, args: argparse.Names
         try:
             client.hello()
             meter = BusMeter(tr)
+            trace = PhaseTrace(tr) if args.breakdown else None
             res = run_stream(client, data, args.rate, raw=mode == "raw", window=args.window)
+            threads = qemu_threads(dev.process.pid) if args.breakdown and target != "host" else None
         finally:
             client.close()
     spec = dict(zip(("frames_per_pose", "bits_plain", "bits_worst"), SPEC_ESTIMATE[mode], strict=True))
-    return {**res.to_json(), "bus": meter.to_json(res.answered, len(data) / args.rate), "spec_estimate": spec}
+    out = {**res.to_json(), "bus": meter.to_json(res.answered, len(data) / args.rate), "spec_estimate": spec}
+    if trace is not None:
+        out["phases_ms"] = trace.raw_phases(data.shape[1]) if mode == "raw" else trace.isotp_phases()
+        out["qemu_threads"] = threads
+    return out
 
 
 def main() -> None:
@@ -166,6 +270,7 @@ def main() -> None:
     ap.add_argument("--targets", nargs="+", default=["host", "mps2-an386"])
     ap.add_argument("--modes", nargs="+", choices=("raw", "isotp", "serial"), default=["raw", "isotp"])
     ap.add_argument("--qemu", nargs="+", choices=tuple(QEMU_SETUPS), default=["buffered"])
+    ap.add_argument("--breakdown", action="store_true", help="latency phases per pose, qemu thread times")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="sparsepose-bench-stream-"))
@@ -211,6 +316,14 @@ def main() -> None:
             f"| {r['target']} | {r['qemu']} | {r['mode']} | {b['frames_per_pose']} ({e['frames_per_pose']}) | "
             f"{b['bits_per_pose']} ({e['bits_plain']} / {e['bits_worst']}) | {b['bus_load_500k_pct']} % |"
         )
+    for r in rows:
+        if r.get("phases_ms"):
+            print(f"\n{r['target']} {r['qemu']} {r['mode']}: phases ms (p50 / p90 / p99), qemu threads")
+            for name, q in r["phases_ms"].items():
+                if isinstance(q, dict):
+                    print(f"  {name}: {q['p50']} / {q['p90']} / {q['p99']}")
+            if r.get("qemu_threads"):
+                print(f"  {r['qemu_threads']}")
 
 
 if __name__ == "__main__":
