@@ -335,6 +335,63 @@ def test_repeated_data_is_acknowledged_again_and_not_written(models: Models, hos
     answers_as(c, models.other)
 
 
+def test_a_power_cut_at_any_flash_operation_of_an_update_leaves_the_old_or_the_new_model(
+    models: Models, tmp_path: Path
+) -> None:
+    """Cut the device (``--cut-after N``) at every flash operation of an update and its confirm, in
+    turn, on a store where slot A is active and confirmed. Until CONFIRM's commit unit is written the
+    update is not permanent, so a restart after any cut runs A's model (a trial found at boot falls
+    back), bit-exact, confirmed; the run without a cut ends with B's. The harness over the host
+    tools is the host side's (docs/hub.md); this one checks the engine's own writes: slot erase,
+    header, data, magic, and the boot state's erase, record and commit unit."""
+    base = tmp_path / "base.bin"
+    d = HostDevice(models.binary, base)
+    assert d.client is not None
+    U.update(d.client, image(models.other, models.key))
+    d.stop()
+    img = image(models.factory, models.key)
+    n = fell_back = 0
+    while True:
+        n += 1
+        flash = tmp_path / f"cut{n}.bin"
+        flash.write_bytes(base.read_bytes())
+        proc = subprocess.Popen(
+            [str(models.binary), "--exit-with-parent", "--pty", "--flash", str(flash), "--cut-after", str(n)],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            start_new_session=True,
+        )
+        dev = emulator.EmulatedDevice(proc, emulator._read_url(proc, 10.0), "host", "serial")
+        client = DeviceClient(open_transport(dev.url), timeout=0.5, retries=0)
+        try:
+            U.update(client, img)
+            cut = False
+        except Exception:  # the link dies with the device
+            cut = True
+        finally:
+            client.close()
+            if cut:
+                proc.wait(timeout=10)
+            dev.stop()
+        if cut:
+            assert proc.returncode == 3, f"cut {n}: the device exited with {proc.returncode}"
+        after = HostDevice(models.binary, flash)
+        try:
+            c = after.client
+            assert c is not None
+            want = models.other if cut else models.factory
+            answers_as(c, want)
+            t = U.slots(c)
+            assert (t.active, t.state) == ((1, 0) if cut else (2, 0)), f"cut {n}: {t}"
+            fell_back += bool(t.flags & P.SLOTS_FLAG_ROLLED_BACK)
+        finally:
+            after.stop()
+        if not cut:
+            break
+    assert n > 10 and fell_back >= 3, (n, fell_back)  # cuts after COMMIT's record: boot fell back
+
+
 # ---------------------------------------------------------------------------------- refusals
 
 
