@@ -66,7 +66,10 @@ def data_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def _run(data_file: Path, out: Path, executor: str) -> dict:
     assert main([*EXPERIMENT, "--data", str(data_file), "--out", str(out), "--executor", executor]) == 0
     results = json.loads((out / "results.json").read_text())
-    assert results["timing"]["executor"] == executor and results["timing"]["tasks"] == TASKS
+    timing = results["timing"]
+    assert timing["executor"] == executor and timing["tasks"] == TASKS
+    assert 0 < timing["task_seconds"] and 0 < timing["busy"] <= 1  # measured inside the tasks, on their hosts
+    assert 1 <= timing["worker_processes"] <= max(2, timing["workers"])  # 2 with a worker killed and one rerun
     assert [p.name for p in out.iterdir() if p.name.startswith(".")] == []  # the model hand-off folder is gone
     return results
 
@@ -189,10 +192,12 @@ def _process_group(pgid: int) -> list[int]:
     return found
 
 
-def _interrupt(data_file: Path, out: Path, executor: str) -> tuple[subprocess.CompletedProcess, float, int]:
-    """Start the command in its own session over an earlier run's files, Ctrl-C its process group
-    (what a terminal does) once the first model is in the hand-off folder: (result, seconds to exit,
-    process group)."""
+def _interrupt(
+    data_file: Path, out: Path, executor: str, sig: int = signal.SIGINT, group: bool = True
+) -> tuple[subprocess.CompletedProcess, float, int]:
+    """Start the command in its own session over an earlier run's files and, once the first model is
+    in the hand-off folder, send ``sig`` to its process group (Ctrl-C: what a terminal does) or to the
+    command alone: (result, seconds to exit, process group)."""
     out.mkdir()
     for name, text in OLD.items():
         (out / name).write_text(text)
@@ -205,7 +210,7 @@ def _interrupt(data_file: Path, out: Path, executor: str) -> tuple[subprocess.Co
         while proc.poll() is None and not list(out.glob(".models-*/*.spz")) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert proc.poll() is None, f"the run ended before it was interrupted: {err.read_text()}"
-        os.killpg(proc.pid, signal.SIGINT)
+        (os.killpg if group else os.kill)(proc.pid, sig)
         t0 = time.monotonic()
         try:
             rc = proc.wait(60)
@@ -227,10 +232,25 @@ def _assert_interrupted_cleanly(res: subprocess.CompletedProcess, seconds: float
 def test_ctrl_c_stops_local_processes_and_leaves_no_worker(data_file: Path, tmp_path: Path) -> None:
     res, seconds, group = _interrupt(data_file, tmp_path / "o", "local:2")
     _assert_interrupted_cleanly(res, seconds, tmp_path / "o", "local:2")
-    deadline = time.monotonic() + 15  # the fork server and resource tracker exit when they see the parent gone
+    assert _wait_gone(group) == []  # no worker, fork server or resource tracker left
+
+
+def _wait_gone(group: int, seconds: float = 15) -> list[int]:
+    """Wait until no process of ``group`` is left (the fork server and resource tracker exit once the
+    command and the workers are gone): what is still there after ``seconds``."""
+    deadline = time.monotonic() + seconds
     while _process_group(group) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert _process_group(group) == []  # no worker, fork server or resource tracker left
+    return _process_group(group)
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads process groups from /proc")
+def test_local_workers_exit_when_the_command_is_killed(data_file: Path, tmp_path: Path) -> None:
+    """SIGKILL of the command alone (no chance to cancel anything): its workers notice and exit."""
+    res, _, group = _interrupt(data_file, tmp_path / "o", "local:2", signal.SIGKILL, group=False)
+    assert res.returncode == -signal.SIGKILL
+    assert _wait_gone(group) == []
+    assert {p.name: p.read_text() for p in (tmp_path / "o").iterdir() if p.is_file()} == OLD
 
 
 def test_ctrl_c_cancels_the_clusters_tasks(cluster: tuple[str, list], data_file: Path, tmp_path: Path) -> None:

@@ -5,7 +5,8 @@ so torch) once but run nothing, never from this process: a fork of a process who
 pool has started can deadlock, and spawning N fresh interpreters pays the import N times. Each
 worker pins torch's threads (:func:`base.worker_setup`) and ignores SIGINT: Ctrl-C in a terminal
 reaches the whole process group, and only this process handles it (``cancel`` terminates the
-workers), so an interrupted run prints no worker tracebacks and leaves no worker behind.
+workers), so an interrupted run prints no worker tracebacks and leaves no worker behind. A worker
+whose command ended without that (SIGTERM, SIGKILL) exits within a second on its own.
 A task whose worker dies (killed, out of memory) breaks the pool; the pool is then started again and
 the unfinished tasks are resubmitted, each counting one try.
 """
@@ -13,7 +14,10 @@ the unfinished tasks are resubmitted, each counting one try.
 from __future__ import annotations
 
 import multiprocessing
+import os
 import signal
+import threading
+import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -24,10 +28,28 @@ from .base import RETRIES, Done, TaskStats, Timed, timed, worker_setup
 PRELOAD = "sparsepose.trainer.evaluate.experiments.tasks"
 
 
-def _worker_init() -> None:
-    """A pool worker: Ctrl-C is the parent's to handle (see the module docstring); torch threads set."""
+#: How often a worker checks that the command that started it is still there (seconds).
+PARENT_CHECK_S = 1.0
+
+
+def _worker_init(parent: int) -> None:
+    """A pool worker: Ctrl-C is the parent's to handle (see the module docstring); torch threads set;
+    and it exits when ``parent`` (the command) is gone, however that ended (SIGTERM, SIGKILL, out of
+    memory): its pool can no longer send it work, and a worker left computing would be an orphan."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     worker_setup()
+    threading.Thread(target=_exit_without, args=(parent,), daemon=True, name="sparsepose-parent-check").start()
+
+
+def _exit_without(parent: int) -> None:
+    while True:
+        time.sleep(PARENT_CHECK_S)
+        try:
+            os.kill(parent, 0)
+        except ProcessLookupError:
+            os._exit(1)
+        except PermissionError:  # pragma: no cover - the pid was reused by another user's process
+            os._exit(1)
 
 
 class ProcessExecutor:
@@ -45,7 +67,9 @@ class ProcessExecutor:
         if self._pool is None:
             ctx = multiprocessing.get_context("forkserver")
             ctx.set_forkserver_preload([PRELOAD])
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_worker_init)
+            self._pool = ProcessPoolExecutor(
+                self.workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),)
+            )
         return self._pool
 
     def _start(self, key: str, fn: Callable[..., object], args: tuple[object, ...], tries: int) -> None:
