@@ -1,6 +1,6 @@
 # nRF51822 (Cortex-M0 at 16 MHz, 256 KB flash at 0x0, 16 KB RAM at 0x20000000): UART0 at 0x40002000
-# and TIMER0 (32-bit, 16 MHz) as the cycle counter; ARMv6-M, so the portable C kernels. Emulated by
-# qemu -M microbit (the BBC micro:bit's nRF51822).
+# and TIMER0 (32-bit, 16 MHz) as the cycle counter; ARMv6-M: no DSP extension, the ARMv6-M assembly kernels
+# (sources.mk SP_KERNEL_ASM_armv6m; PORTABLE=1: the portable C). Emulated by qemu -M microbit (the BBC micro:bit's nRF51822).
 BOARD_DESCRIPTION := nRF51822 (Cortex-M0, 256 KB flash, 16 KB RAM), emulated by qemu microbit
 BOARD_KIND := cross
 BOARD_CORE := cortex-m0
