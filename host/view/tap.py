@@ -43,6 +43,8 @@ SNDBUF_BYTES = 1 << 20
 #: bytes pending for one side before the tap stops reading the other side (back-pressure)
 HOLD_BYTES = 1 << 16
 _CHUNK = 4096
+#: how much lower the forwarding process's nice value is than the view's (where it is allowed)
+PRIORITY_BOOST = 10
 
 TO_DEVICE, TO_CLIENT = 0, 1
 #: record kinds from the forwarding process: a copied chunk, the client's state, a refused client, an error
@@ -236,6 +238,7 @@ class Tap:
                 signal.signal(signal.SIGTERM, signal.SIG_DFL)
                 self.copies.close()
                 _close_fds_but(self._child_fds())
+                _raise_priority()
                 _Forwarder(self).loop()
             except BaseException:  # noqa: BLE001 - the child must never run the parent's code after fork
                 code = 1
@@ -335,6 +338,24 @@ class Tap:
         with contextlib.suppress(OSError):
             self._dev_close()
         self.endpoint.close()
+
+
+def _raise_priority() -> int:
+    """In the forked child: ask to be scheduled before the view's process (nice ``PRIORITY_BOOST`` lower).
+
+    The forwarding process sleeps in ``select`` and uses about 1 % of a core at 60 Hz, but on a loaded
+    machine each wake-up waits for a time slice; a lower nice value makes the scheduler run it first
+    when bytes arrive. Allowed for root or with CAP_SYS_NICE; otherwise it keeps the view's priority.
+    Returns the nice value it runs at.
+    """
+    now = os.getpriority(os.PRIO_PROCESS, 0)
+    for target in range(max(-20, now - PRIORITY_BOOST), now):
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, target)
+            return target
+        except OSError:
+            continue
+    return now
 
 
 def _close_fds_but(keep: set[int]) -> None:
