@@ -39,6 +39,7 @@ INFO_KEYS = {
     "sensor_config",
     "sensor_segments",
     "halves",
+    "slots",  # the slot table (docs/hub.md), null on a device without model updates
 }
 HALF_KEYS = {"n_features", "n_outputs", "k", "n_prototypes", "dims"}
 
