@@ -164,8 +164,10 @@ void sp_nns_weights(const int32_t *dist, const uint16_t *sel, uint16_t k, int32_
      * for q = floor(num / U) and num < 2^32 (num * r / 2^32 < num / U, and
      * > num / U - num / (U 2^32) - num / 2^32 > num / U - 2), so at most two corrections give q. */
     const uint32_t recip = 0xffffffffu / u32;
+    /* num = (dmax - d) 2^15 + U/2 = top - d 2^15 modulo 2^32, exact since num < 2^32 (checked) */
+    const uint32_t top = ((uint32_t)dmax << SP_NNS_WEIGHT_BITS) + half;
     for (int l = 0; l < k; l++) {
-        const uint32_t num = ((uint32_t)(dmax - dist[sel[l]]) << SP_NNS_WEIGHT_BITS) + half;
+        const uint32_t num = top - ((uint32_t)dist[sel[l]] << SP_NNS_WEIGHT_BITS);
         uint32_t q = mulhi_u32(num, recip), rem = num - q * u32;
         if (rem >= u32) {
             q++;
