@@ -553,7 +553,12 @@ static int on_commit(const sp_update_req *q, uint8_t *reply, size_t *reply_len, 
     U.bs = want;
     U.deadline_ms = q->now_ms + 1000u * (uint32_t)U.timeout_s;
     U.deadline_set = true;
-    (void)slot_check(target);
+    slot_info *s = &U.slots[target - 1u]; /* checked above: no second SHA-512 of the slot */
+    s->known = true;
+    s->status = SLOT_VALID;
+    s->kind = m->header.kind;
+    s->payload_len = m->header.payload_len;
+    memcpy(s->hash, m->header.hash, sizeof s->hash);
     select_model(target);
     *reply_len = slot_table(reply, q->now_ms);
     return 0;
