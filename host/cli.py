@@ -305,6 +305,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     from . import calibrate_cli
 
     calibrate_cli.register(dsub, _link_args)
+    from . import update_cli
+
+    update_cli.register_slots(dsub, _link_args)
     dev.set_defaults(func=lambda a: (dev.print_help(), 2)[1])
 
     ver = sub.add_parser("verify", help="check a device against a model: bit-exact and float tolerance")

@@ -44,8 +44,9 @@ class UpdateRefused(SparseposeError):
             name = P.ErrorCode(error.code).name
         except ValueError:
             name = str(error.code)
+        what = "the image" if step.startswith(("MODEL_BEGIN", "MODEL_DATA", "MODEL_COMMIT")) else "the request"
         super().__init__(
-            f"{step}: the device at {url} refused the image: {P.update_error_text(error.code, error.detail)} "
+            f"{step}: the device at {url} refused {what}: {P.update_error_text(error.code, error.detail)} "
             f"(ERROR {name}, detail {error.detail}); the model that was active keeps answering"
         )
         self.step = step

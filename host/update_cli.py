@@ -146,3 +146,50 @@ def add_flash_args(f: argparse.ArgumentParser) -> None:
         help="--device: retries of an unanswered request (default 2)",
     )
     f.add_argument("--json", action="store_true", help="--device: print one JSON object")
+
+
+def _cmd_slots(args: argparse.Namespace) -> int:
+    """``sparsepose device slots URL [--confirm | --rollback | --factory]``: the slot table, after one op."""
+    from . import update as U
+    from .cli import open_client
+
+    client = open_client(args)
+    try:
+        U.require_support(client)
+        if args.confirm:
+            table = U.slots(client)
+            if not table.on_trial:
+                raise SparseposeError(
+                    f"no model is on trial on the device at {client.url} (active {P.SLOT_NAMES[table.active]}, "
+                    f"confirmed): nothing to confirm"
+                )
+            table = U.confirm(client, table.active_entry.model_hash)
+        elif args.rollback:
+            table = U.slots(client, P.SlotOp.ROLLBACK)
+        elif args.factory:
+            table = U.slots(client, P.SlotOp.FACTORY)
+        else:
+            table = U.slots(client)
+    finally:
+        client.close()
+    if args.json:
+        print(json.dumps(table.to_json(), indent=1))
+    else:
+        for line in U.describe_table(table):
+            print(line)
+    return 0
+
+
+def register_slots(dsub: argparse._SubParsersAction, link_args) -> None:
+    """``sparsepose device slots``: show the slot table; confirm, roll back or go to the factory model."""
+    s = dsub.add_parser(
+        "slots",
+        help="a device's model slots (factory, A, B); confirm or roll back a trial, or switch to the factory model",
+    )
+    link_args(s)
+    op = s.add_mutually_exclusive_group()
+    op.add_argument("--confirm", action="store_true", help="confirm the model on trial (after your own checks)")
+    op.add_argument("--rollback", action="store_true", help="end the trial now: back to its fallback")
+    op.add_argument("--factory", action="store_true", help="make the factory model active (confirmed)")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=_cmd_slots)

@@ -382,3 +382,28 @@ def test_a_device_without_a_key_or_without_updates_says_so(keyed, capsys, tmp_pa
     assert rc == 0 and "no model update support" in out
     rc, _, err = _out(capsys, "flash", str(keyed["model"]), "--device", url, "--key", str(keyed["key"]))
     assert rc == 2 and "has no model update support (INFO flags bit 0 is clear)" in err
+
+
+@pytest.mark.slow
+def test_device_slots_confirms_after_your_own_verify(keyed, device_url, capsys) -> None:
+    import json
+
+    from sparsepose.core.modelfile import load_model
+
+    new = load_model(keyed["model"]).content_hash
+    rc, _, err = _out(capsys, "device", "slots", device_url, "--confirm")
+    assert rc == 2 and "no model is on trial" in err
+    argv = ("flash", str(keyed["model"]), "--device", device_url, "--key", str(keyed["key"]), "--no-confirm")
+    assert _out(capsys, *argv)[0] == 0
+    rc, out, _ = _out(capsys, "verify", device_url, "--model", str(keyed["model"]), "--frames", "10", "--json")
+    assert rc == 0 and json.loads(out)["bit_exact"]
+    rc, out, _ = _out(capsys, "device", "slots", device_url, "--confirm", "--json")
+    t = json.loads(out)
+    assert rc == 0 and (t["active"], t["state"], t["slots"]["A"]["model_hash"]) == ("A", "confirmed", new)
+    rc, _, err = _out(capsys, "device", "slots", device_url, "--rollback")
+    assert rc == 2 and "refused the request: no model is on trial to roll back (ERROR UPDATE_STATE, detail 4)" in err
+    rc, out, _ = _out(capsys, "device", "slots", device_url, "--factory")
+    from sparsepose.codegen import golden, image
+
+    payload = len(image.build_image(golden.integer_model(load_model(keyed["model"])))) - image.HEADER_SIZE
+    assert rc == 0 and "active factory (confirmed)" in out and f"A       mlp, {payload} bytes, {new}" in out
