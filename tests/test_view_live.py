@@ -395,3 +395,269 @@ def test_stream_view_port_in_use(shared, device):
         timeout=60,
     )
     assert res.returncode == 2 and "error: --model is shown beside the device by the view" in res.stderr
+
+
+# ---------------------------------------------------------------------------------- view --live
+class LiveView(View):
+    """``sparsepose view --live``: the page's URL, then the tap's client URL, on stdout."""
+
+    def __init__(self, *args: str) -> None:
+        super().__init__("--live", *args)
+        assert self.proc.stdout is not None
+        self.client_url = self.proc.stdout.readline().strip()
+        assert self.client_url, self.proc.stderr.read() if self.proc.stderr else ""
+
+
+#: frames of the trial streamed through the tap at 60 Hz (24 s): the page, two screenshots and the
+#: figures fit while it runs even when the shared machine is loaded
+LIVE_FRAMES = 1440
+
+
+def _live_trial(shared: Path) -> Path:
+    from sparsepose.core import toy
+    from sparsepose.core.dataset import save
+
+    path = shared / "toy-live.spd"
+    if not path.exists():
+        save(toy.generate(subjects=1, frames_per_subject=2 * LIVE_FRAMES, rate=60.0, seed=6), path)
+    return path
+
+
+def test_live_tap_shows_another_clients_stream_and_changes_nothing(browser, shared, device):
+    """A stream through the tap, watched in chromium, then the same stream straight to a second device.
+
+    The view runs at ``--max-fps 15`` (the browser's load on the shared cores; the link does not care),
+    the page is left while the rest of the stream runs, and the direct stream runs after the tapped
+    one, not beside it, for the same reason: this checks what the tap forwards and shows, not how a
+    loaded 2-core machine schedules (the latency test below measures that).
+    """
+    from sparsepose.host import emulator
+
+    data, model = _live_trial(shared), L.tiny_model(shared, "mlp")
+    plain_dev = emulator.start_device(L.built_device(model, "host", shared), "host", "serial")
+    plain_out, tapped_out = shared / "live-plain.npz", shared / "live-tapped.npz"
+    live = LiveView("--device", device.url, "--model", str(model), "--max-fps", "15")
+    browser.set_window_size(960, 600)  # a quarter fewer pixels for the software renderer
+    try:
+        _open(browser, live.url)
+        _wait_text(browser, "tapped link")
+        tapped = subprocess.Popen(
+            _stream_cmd(live.client_url, data, tapped_out, "--force"),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            body = _wait_text(browser, "inferences passing", timeout=30)
+            a = _scene(browser)
+            background = a[0, 0]
+            assert int(np.count_nonzero(np.abs(a - background).max(axis=-1) > 0.1)) > 2000, "blank 3-D view"
+            time.sleep(0.5)
+            b = _scene(browser)
+            body = browser.execute_script("return document.body.innerText")
+            if tapped.poll() is not None:
+                raise AssertionError(f"the stream through the tap ended early: {tapped.communicate()}")
+            assert _changed(a, b) > 200, "the skeletons did not move between two screenshots while the stream ran"
+            rate = re.search(r"rate ([0-9.]+) Hz answered", body)
+            assert rate and 40.0 < float(rate.group(1)) < 80.0, body  # the client's 60 Hz, seen at the tap
+            for figure in ("latency request→reply at the tap p50", "CRC errors 0", "dropped for view", "STREAM_FRAME"):
+                assert figure in body, figure
+            assert "device vs float model" in body and "device (cm)" in body
+            # Leave the page while the rest of the stream runs: a software-rendering chromium takes
+            # both shared cores from the stream's client and the devices (docs/view.md has the
+            # figures with the browser watching throughout), and come back when the stream is done.
+            browser.get("about:blank")
+            t_out, t_err = tapped.communicate(timeout=60)
+            _open(browser, live.url)
+            body = _wait_text(browser, f"STREAM_FRAME {LIVE_FRAMES}", timeout=20)
+            assert f"STREAM_POSE {LIVE_FRAMES}" in body and f"{LIVE_FRAMES} in all" in body, body
+            # The page just reopened draws the scene it is sent; once that has settled (two equal
+            # screenshots), nothing may move any more: no poses come after the stream.
+            deadline = time.monotonic() + 15
+            c = _scene(browser)
+            while True:
+                time.sleep(0.5)
+                d = _scene(browser)
+                if _changed(c, d) == 0 or time.monotonic() > deadline:
+                    break
+                c = d
+            assert _changed(c, d) == 0, f"the reopened page never settled ({_changed(c, d)} pixels changed)"
+            time.sleep(1.0)
+            e = _scene(browser)
+            assert _changed(d, e) == 0, f"{_changed(d, e)} pixels changed after the stream ended"
+            errors = _console_errors(browser)
+        finally:
+            if tapped.poll() is None:
+                tapped.kill()
+                tapped.communicate()
+        browser.get("about:blank")
+        plain = subprocess.run(
+            _stream_cmd(plain_dev.url, data, plain_out, "--force"), capture_output=True, text=True, timeout=120
+        )
+    finally:
+        browser.get("about:blank")
+        browser.set_window_size(1280, 800)
+        rc, err = live.stop()
+        plain_dev.stop()
+    assert errors == [], errors
+    assert rc == 0 and "Traceback" not in err, err
+    assert f"answered {LIVE_FRAMES};" in err and "undecodable to device 0, to client 0" in err, err
+    assert tapped.returncode in (0, 1) and plain.returncode in (0, 1), (t_err, plain.stderr)
+    import json
+
+    through, direct = json.loads(t_out), json.loads(plain.stdout)
+    print(f"\nthrough the tap: {_stream_line(through)}\ndirect, after it: {_stream_line(direct)}")
+    # Nothing lost on the way: every reply reached the client, in time (answered) or after the stream's
+    # 1 s reply timeout (stale: a loaded 2-core machine with a browser open can delay a reply that
+    # long, through the tap or not), with no damaged or undecodable frame.
+    for r in (through, direct):
+        assert r["sent"] == LIVE_FRAMES and r["answered"] + r["link"]["stale_replies"] == LIVE_FRAMES, r
+        assert r["restarts"] == r["device_errors"] == 0 and r["device_stats"]["dropped"] == 0, r
+        assert r["link"]["crc_errors"] == r["link"]["decode_errors"] == 0, r
+    a_npz, b_npz = np.load(tapped_out), np.load(plain_out)
+    both = np.isfinite(a_npz["poses"]).all(axis=(1, 2)) & np.isfinite(b_npz["poses"]).all(axis=(1, 2))
+    assert both.sum() >= through["answered"] + direct["answered"] - LIVE_FRAMES
+    assert np.array_equal(a_npz["poses"][both], b_npz["poses"][both])  # every pose bit-exact
+    if through["lost"] == direct["lost"] == 0:
+        assert np.array_equal(a_npz["poses"], b_npz["poses"])
+
+
+def _stream_line(r: dict) -> str:
+    return (
+        f"sent {r['sent']}, answered {r['answered']}, late {r['late']}, lost {r['lost']} "
+        f"(stale replies {r['link']['stale_replies']}), latency p50 {r['latency_ms_p50']:.1f} ms, "
+        f"p99 {r['latency_ms_p99']:.1f} ms"
+    )
+
+
+def _percentiles(ms: list[float]) -> tuple[float, float]:
+    return float(np.percentile(ms, 50)), float(np.percentile(ms, 99))
+
+
+def test_live_tap_added_latency(browser, shared, device):
+    """INFER round trips through the tap vs straight to a second device of the same build, interleaved.
+
+    Printed (``-s``) for docs/view.md: without and then with chromium watching the page.
+    """
+    from sparsepose.core.dataset import load
+    from sparsepose.host import emulator
+    from sparsepose.host.client import DeviceClient
+    from sparsepose.host.transports import open_url
+    from sparsepose.host.view.producer import sensor_inputs
+
+    model = L.tiny_model(shared, "mlp")
+    ds = load(_long_trial(shared))
+    plain_dev = emulator.start_device(L.built_device(model, "host", shared), "host", "serial")
+    live = LiveView("--device", device.url)
+    direct = through = None
+    rows = {}
+    try:
+        direct = DeviceClient(open_url(plain_dev.url), timeout=2.0, retries=0)
+        through = DeviceClient(open_url(live.client_url), timeout=2.0, retries=0)
+        sensors = sensor_inputs(np.asarray(ds.quat[:LATENCY_INFERS]), direct.hello())
+        assert through.hello().model_hash == direct.hello().model_hash
+        for phase in ("no browser", "chromium watching"):
+            if phase == "chromium watching":
+                _open(browser, live.url)
+                _wait_text(browser, "tapped link")
+            ms: dict[str, list[float]] = {"direct": [], "tap": []}
+            for q in sensors:
+                for name, client in (("direct", direct), ("tap", through)):
+                    t0 = time.perf_counter()
+                    pose = client.infer(q)
+                    ms[name].append((time.perf_counter() - t0) * 1e3)
+                    if name == "direct":
+                        expected = pose.pose
+                    else:
+                        assert np.array_equal(pose.pose, expected)  # the tap changes no bit
+            rows[phase] = {k: _percentiles(v) for k, v in ms.items()}
+    finally:
+        for c in (direct, through):
+            if c is not None:
+                c.close()
+        browser.get("about:blank")
+        rc, err = live.stop()
+        plain_dev.stop()
+    assert rc == 0 and "Traceback" not in err, err
+    assert f"INFER {2 * LATENCY_INFERS}" in err, err
+    for phase, r in rows.items():
+        print(
+            f"\n{phase}: INFER p50/p99 direct {r['direct'][0]:.3f}/{r['direct'][1]:.3f} ms, "
+            f"through the tap {r['tap'][0]:.3f}/{r['tap'][1]:.3f} ms ({LATENCY_INFERS} each, interleaved)"
+        )
+    added_p50 = rows["no browser"]["tap"][0] - rows["no browser"]["direct"][0]
+    # Two more pty hops and one more process to wake per direction: a few ms on a loaded 2-core
+    # machine; a tap that polled, or waited on the view, would add a frame period or more.
+    assert added_p50 < 5.0, rows
+
+
+#: INFER round trips per client and phase in the latency test
+LATENCY_INFERS = 400
+
+
+def test_live_bad_input(shared, device):
+    data_less = ["--port", "0"]
+    runs = []
+    free = _free_port()
+    runs.append(
+        (
+            ["--device", f"socket://127.0.0.1:{free}", "--timeout", "0.3", "--retries", "0"],
+            f"127.0.0.1:{free}",
+        )
+    )
+    runs.append((["--device", device.url, "--model", str(L.tiny_model(shared, "nns"))], "runs another model"))
+    runs.append((["--device", "inproc:///x.spz"], "cannot tap inproc:///x.spz"))
+    runs.append((["--device", device.url, "--data", str(L.tiny_dataset(shared))], "--data is for a recording"))
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        runs.append(
+            (
+                ["--device", device.url, "--listen", f"socket://127.0.0.1:{port}"],
+                f"port {port} on 127.0.0.1 is already in use",
+            )
+        )
+        for args, message in runs:
+            res = subprocess.run(
+                [sys.executable, "-m", "sparsepose.cli", "view", "--live", *args, *data_less],
+                capture_output=True,
+                text=True,
+                timeout=60,
+            )
+            assert res.returncode == 2, (args, res.stderr)
+            assert "error: " in res.stderr and message in res.stderr, (args, res.stderr)
+            assert "Traceback" not in res.stderr and res.stdout == "", (args, res.stderr, res.stdout)
+
+
+def test_live_tap_on_slcan(shared):
+    """The tap on an SLCAN line: ISO-TP and raw-CAN streams pass unchanged and are decoded (no browser)."""
+    import json
+
+    from sparsepose.host import emulator
+
+    data, model = L.tiny_dataset(shared), L.tiny_model(shared, "mlp")
+    can_dev = emulator.start_device(L.built_device(model, "host", shared), "host", "can")
+    try:
+        live = LiveView("--device", can_dev.url)
+        try:
+            assert live.client_url.startswith("can://slcan//dev/pts/"), live.client_url
+            reports = []
+            for extra in ((), ("--raw",)):
+                res = subprocess.run(
+                    _stream_cmd(live.client_url, data, shared / "slcan.npz", "--force", *extra),
+                    capture_output=True,
+                    text=True,
+                    timeout=120,
+                )
+                assert res.returncode == 0, res.stderr
+                reports.append(json.loads(res.stdout))
+        finally:
+            rc, err = live.stop()
+    finally:
+        can_dev.stop()
+    n = reports[0]["sent"]
+    assert all(r["answered"] == r["sent"] == n and r["lost"] == 0 for r in reports), reports
+    assert rc == 0 and "Traceback" not in err, err
+    assert f"STREAM_FRAME {n}" in err and f"raw CAN sensor set {n}" in err and f"raw CAN pose {n}" in err, err
+    assert f"answered {2 * n};" in err and "undecodable to device 0, to client 0" in err, err
