@@ -250,6 +250,23 @@ def test_flash_device_refuses_bad_input(files, capsys, argv: tuple[str, ...], me
     assert rc == 2 and err.startswith("error: ") and message in err and "Traceback" not in err
 
 
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ("device", "start", "--model", "{spz}", "--key", "{img}", "--build-dir", "{dir}/b"),
+        ("flash", "--model", "{spz}", "--board", "mps2-an386", "--gdb", "127.0.0.1:1", "--key", "{img}"),
+    ],
+)
+def test_a_key_for_the_build_that_is_not_ed25519_is_refused_before_make(files, capsys, argv) -> None:
+    import shutil
+
+    if "mps2-an386" in argv and shutil.which("arm-none-eabi-gcc") is None:
+        pytest.skip("needs arm-none-eabi-gcc (the toolchain is checked before the key)")
+    rc, err = _cli(capsys, *(a.format(**files) for a in argv))
+    assert rc == 2 and "model.img is not a PEM Ed25519 key" in err
+    assert not (files["dir"] / "b").exists()
+
+
 def test_flash_device_on_a_missing_link_is_an_error(files, capsys) -> None:
     rc, err = _cli(capsys, "flash", str(files["spz"]), "--device", "socket://127.0.0.1:1", "--key", str(files["key"]))
     assert rc == 2 and err.startswith("error: ")
