@@ -16,6 +16,7 @@ import threading
 
 import numpy as np
 
+from sparsepose.core import cliargs
 from sparsepose.core.errors import SparseposeError
 
 DEFAULT_PORT = 8080
@@ -165,7 +166,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="with --live: the client endpoint, pty (default: a new /dev/pts/N) or socket://HOST:PORT",
     )
-    v.add_argument("--baudrate", type=int, default=115200, help="with --live: serial port speed (default 115200)")
+    v.add_argument(
+        "--baudrate",
+        type=cliargs.positive_int(10_000_000),
+        default=115200,
+        help="with --live: serial port speed of the device side (default 115200)",
+    )
     _link_args(v)
     add_view_args(v)
     v.set_defaults(func=_cmd_view)
