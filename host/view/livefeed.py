@@ -9,7 +9,8 @@ put into a :class:`~.slot.LatestSlot` for the view — overwritten if the view h
 previous one (*dropped for view*). CALIBRATE and model-update requests (docs/protocol.md 3.11,
 3.12) are only counted, as is every other message type.
 
-:class:`DecoderThread` runs the decoders and the feed off the forwarding thread, so the figures
+:class:`DecoderThread` reads the copies the forwarding process sends (:meth:`.tap.Tap.read`) and
+runs the decoders and the feed in the view's process, apart from the render loop, so the figures
 are exact whatever the browser does; only poses are dropped for the view.
 """
 
