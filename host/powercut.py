@@ -13,9 +13,10 @@ with status 3, as a power loss would (``firmware/ports/host/flash_file.c``). For
    power cut ends it;
 3. the device restarts on the same file, without a cut, and :func:`check` asks it: it boots and
    answers HELLO; INFO's model hash is the old or the new one (never a mix, never none); INFER
-   gives that model's golden pose bit for bit; the slot table is consistent with INFO; the
-   calibration is the old or the new one. An action that was answered to its end must have left
-   the new state (a reply means the state is durable);
+   gives that model's golden pose bit for bit; the slot table is consistent with INFO (the active
+   entry valid with INFO's hash, no trial, no open upload, fallback = active when confirmed, no
+   valid slot with an unknown model); the calibration is the old or the new one. An action that
+   was answered to its end must have left the new state (a reply means the state is durable);
 4. the loop ends with the first N at which the action ran to its end with no cut (N − ``first``
    cut points: every flash operation of the scenario).
 
@@ -247,6 +248,8 @@ def check(client: DeviceClient, known: Known, sc: Scenario) -> tuple[str, list[s
             bad.append("a trial survived the restart (a trial at boot falls back)")
         if table.flags & P.SLOTS_FLAG_UPLOAD:
             bad.append("an upload is open after the restart")
+        if not table.on_trial and table.fallback != table.active:
+            bad.append(f"confirmed, but the fallback {table.fallback} is not the active model {table.active}")
         if not entry.valid or entry.model_hash != info.model_hash:
             bad.append(
                 f"the slot table's active {P.SLOT_NAMES.get(table.active)} is {entry.to_json()['status']} "
