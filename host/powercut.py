@@ -89,13 +89,15 @@ class Report:
     outcomes: Counter = field(default_factory=Counter)
     failures: list[str] = field(default_factory=list)
     finished_at: int = 0  # the N at which the action ran to its end (its flash operations: N - 1)
+    stride: int = 1  # > 1: a sample; the operation count is then only bounded by finished_at - 1
 
     def to_json(self) -> dict:
         return {
             "scenario": self.scenario,
             "first_cut": self.first,
+            "stride": self.stride,
             "cut_points": self.cuts,
-            "flash_operations": self.finished_at - 1,
+            "flash_operations": self.finished_at - 1 if self.stride == 1 else None,
             "outcomes": dict(self.outcomes),
             "failures": list(self.failures),
         }
@@ -265,7 +267,7 @@ def run_scenario(dev: HostDevice, known: Known, sc: Scenario, stride: int = 1, m
     """Cut ``sc`` at each of its flash operations in turn (``stride`` > 1: every stride-th, a quick
     sample that still runs to the scenario's end); see the module docstring."""
     base = dev.snapshot(sc.prepare, sc.snapshot_running)
-    rep = Report(sc.name, first=first_cut(dev, base, sc.lead))
+    rep = Report(sc.name, first=first_cut(dev, base, sc.lead), stride=stride)
     n = rep.first
     while n < rep.first + max_ops:
         dev.flash.write_bytes(base)
