@@ -424,3 +424,44 @@ def test_device_slots_confirms_after_your_own_verify(keyed, device_url, capsys) 
 
     payload = len(image.build_image(golden.integer_model(load_model(keyed["model"])))) - image.HEADER_SIZE
     assert rc == 0 and "active factory (confirmed)" in out and f"A       mlp, {payload} bytes, {new}" in out
+
+
+@pytest.mark.slow
+def test_update_checks_the_trial_and_rolls_it_back_when_the_check_fails(keyed, tmp_path: Path) -> None:
+    from sparsepose.codegen import golden, image
+    from sparsepose.core.errors import SparseposeError
+    from sparsepose.core.keys import load_private
+    from sparsepose.core.modelfile import load_model
+    from sparsepose.host import protocol as P
+    from sparsepose.host import verify as V
+    from sparsepose.host.powercut import HostDevice
+
+    model = load_model(keyed["model"])
+    img = image.build_image(golden.integer_model(model), private_key=load_private(keyed["key"]))
+    frames = V.load_check_frames(model, str(keyed["data"]), 10)
+    dev, client = HostDevice(keyed["binary"], tmp_path / "flash.bin").start()
+    try:
+        seen: list[tuple[bool, str]] = []
+
+        def failing(c) -> None:
+            t = U.slots(c)
+            seen.append((t.on_trial, t.active_entry.model_hash))
+            raise SparseposeError("the owner's check failed")
+
+        with pytest.raises(SparseposeError, match="the owner's check failed"):
+            U.update(client, img, check=failing)
+        assert seen == [(True, model.content_hash)]
+        t = U.slots(client)
+        assert t.active == 0 and not t.on_trial and t.flags & P.SLOTS_FLAG_ROLLED_BACK
+
+        def verified(c) -> None:
+            result = V.verify(c, model, frames, pings=1)
+            if not (result["passed"] and result["bit_exact"]):
+                raise SparseposeError(f"verify failed: {result['failures']}")
+
+        res = U.update(client, img, check=verified)
+        assert res.confirmed and res.table.active_entry.model_hash == model.content_hash
+        assert not res.table.on_trial and client.hello().model_hash == model.content_hash
+    finally:
+        client.close()
+        dev.stop()
