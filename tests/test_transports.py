@@ -293,6 +293,7 @@ def test_fast_slcan_stamps_a_message_when_it_arrived_not_when_it_was_read() -> N
     t.start()
     bus = FastSlcanBus(channel=f"socket://127.0.0.1:{srv.getsockname()[1]}", bitrate=500000, sleep_after_open=0)
     try:
+        time.sleep(0.1)  # Linux switches stamping on a moment after the request (net_enable_timestamp defers it)
         go.set()
         time.sleep(0.3)  # the frame waits in the socket, unread
         read_at = time.time()

@@ -16,7 +16,9 @@ and gives a message the stamp of the chunk that held the end of its line, as pyt
 socketcan interface does with the kernel's stamp. Where TCP merged several segments that waited
 unread, the kernel's stamp is that of the newest, so a stamp is the arrival of the line's end or
 later, never later than the read (bench/bench_isotp_timing.py separates the device's STmin from
-the reader's delay this way). Elsewhere the stamp stays python-can's.
+the reader's delay this way). Elsewhere, and for what arrives in the moment after the bus opened
+before Linux has switched stamping on (``net_enable_timestamp`` defers it), the stamp stays
+python-can's.
 """
 
 from __future__ import annotations
@@ -57,10 +59,13 @@ class FastSlcanBus(slcanBus):
     """``slcanBus`` whose ``_read`` returns one line from a buffer filled a chunk at a time."""
 
     def __init__(self, *args: object, **kwargs: object) -> None:
-        self._stamping: bool | None = None  # kernel receive stamps: decided on the first read
+        self._stamping: bool | None = None  # kernel receive stamps: on as soon as the socket exists
         self._stamps: deque[list] = deque()  # [bytes of the chunk still in _buffer, its stamp], in order
         self._line_time: float | None = None  # the stamp of the line _read returned last
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        if self._stamping is None:  # (a read during the set-up may have decided already)
+            # now, not at the first read: the kernel stamps only what arrives after this
+            self._stamping = _enable_stamps(_tcp_socket(self.serialPortOrig))
 
     def _next_line(self) -> str | None:
         buf = self._buffer
