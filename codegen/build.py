@@ -203,6 +203,7 @@ def qemu_command(
     halted: bool = False,
     gdb_port: int | None = None,
     wall_clock: bool = False,
+    monitor: str = "none",
 ) -> list[str]:
     """The command that runs ``image`` on the emulated ``board``, its first UART on ``serial``
     (a qemu chardev: ``stdio``, ``tcp:127.0.0.1:PORT,server=on,wait=on``, ...). ``halted``: start
@@ -212,7 +213,11 @@ def qemu_command(
     ``wall_clock``: drop the board's ``-icount`` so that the virtual clock (SysTick, the device's
     milliseconds) follows wall time, as a peer on the link expects of ISO-TP's STmin, N_Cr and N_Bs;
     ``-icount shift=0`` (one instruction per virtual ns) stays for cycle and budget measurements,
-    where time must count instructions (docs/budget.md)."""
+    where time must count instructions (docs/budget.md).
+
+    ``monitor``: a chardev for qemu's human monitor (``unix:PATH,server=on,wait=off``), e.g. for
+    ``system_reset`` (a reboot that keeps RAM, so the qemu boards' flash store, docs/hub.md) or
+    ``pmemsave``; ``none`` by default."""
     b = board_info(board) if isinstance(board, str) else board
     if not b.emulated:
         raise SparseposeError(f"board {b.name} has no qemu machine (BOARD_QEMU_MACHINE in its board.mk)")
@@ -220,7 +225,7 @@ def qemu_command(
     while wall_clock and "-icount" in args:
         i = args.index("-icount")
         del args[i : i + 2]
-    cmd = [QEMU, "-M", b.qemu_machine, "-display", "none", "-monitor", "none", "-nodefaults", "-serial", serial, *args]
+    cmd = [QEMU, "-M", b.qemu_machine, "-display", "none", "-monitor", monitor, "-nodefaults", "-serial", serial, *args]
     if halted:
         cmd.append("-S")
     if gdb_port is not None:

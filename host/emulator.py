@@ -181,13 +181,16 @@ def start_device(
     can_tx_id: int | None = None,
     pin: bool = True,
     rx_buffer: bool = True,
+    qemu_extra: tuple[str, ...] = (),
+    monitor: str = "none",
 ) -> EmulatedDevice:
     """Start a built device. Host: pty (default) or TCP; an emulated board: qemu with the UART on TCP.
 
     ``pin``: an emulated board's qemu threads are put on one CPU (:func:`pin_to_one_cpu`, which
     says why); ``rx_buffer``: its UART socket is read through qemu's receive buffer
     (:func:`uart_socket`). ``False`` gives the plain set-up (for the before/after of
-    bench/bench_stream.py).
+    bench/bench_stream.py). ``qemu_extra``: more qemu options (e.g. a ``-device loader`` that puts a
+    saved flash store back); ``monitor``: qemu's monitor chardev (:func:`sparsepose.codegen.build.qemu_command`).
 
     ``can_rx_id``/``can_tx_id`` are the ISO-TP identifiers the *device* receives and sends on
     (defaults 0x6A0/0x6A8; host build only). The device runs in its own process group, so a Ctrl-C
@@ -231,7 +234,8 @@ def start_device(
         # must have booted before the first request; BOOT_S below gives it that head start.
         serial, extra = uart_socket(port, rx_buffer)
         # device time = wall time on a link (-icount is for budgets)
-        args = build.qemu_command(board, binary, serial=serial, wall_clock=True) + extra
+        args = build.qemu_command(board, binary, serial=serial, wall_clock=True, monitor=monitor) + extra
+        args += list(qemu_extra)
         proc = subprocess.Popen(
             args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
         )

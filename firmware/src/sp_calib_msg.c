@@ -7,7 +7,8 @@
 size_t sp_calib_reply(const sp_calib *c, uint8_t *out)
 {
     out[0] = c->collecting ? 2u : (c->calibrated ? 1u : 0u);
-    out[1] = (uint8_t)((c->persistent ? 1u : 0u) | (sp_calstore_available() ? 2u : 0u) | (c->raw_can ? 4u : 0u));
+    out[1] = (uint8_t)((c->persistent ? 1u : 0u) | (sp_calstore_available() ? 2u : 0u) |
+                       (c->collecting && c->raw_can ? 4u : 0u));
     out[2] = c->n_sensors;
     out[3] = 0u;
     sp_put_u16(out + 4, c->got);
