@@ -289,6 +289,24 @@ class Measurement:
     stack_usage: dict[str, int]
     simd: bool
     board: str = DEFAULT_BOARD
+    kernel: str = "portable C"  # the kernel variant the measured build ran (kernel_label)
+
+
+def _portable(board: str, simd: bool) -> bool:
+    """PORTABLE=1 for a target without the DSP extension measured on a core that has it (the board
+    would otherwise run the SMLAD kernels); a core without DSP builds its own default kernels."""
+    return not simd and build.board_info(board).isa in ("armv7em", "armv8m.main")
+
+
+def kernel_label(board: str, portable: bool, ran_simd: bool) -> str:
+    """The MLP kernel variant a measurement build ran: the DSP (SMLAD) loop, the ARMv6-M assembly
+    that the Cortex-M0 boards build unless PORTABLE=1 (sources.mk ``SP_KERNEL_ASM_armv6m``), or the
+    portable C."""
+    if ran_simd:
+        return "simd (SXTB16/SMLAD, 4 rows per pass)"
+    if not portable and build.board_info(board).isa == "armv6m":
+        return "ARMv6-M assembly (MULS, 4 rows per pass)"
+    return "portable C"
 
 
 def measure(
@@ -301,7 +319,7 @@ def measure(
     board: str = DEFAULT_BOARD,
 ) -> Measurement:
     """Build APP=cycles for ``board``, run it under its qemu machine, read sizes; needs the ARM
-    toolchain + qemu. ``simd=False`` builds the portable C kernels (PORTABLE=1)."""
+    toolchain + qemu. ``simd=False`` on a DSP core builds the portable C kernels (PORTABLE=1)."""
     if not build.have_arm_toolchain():
         raise SparseposeError(
             "budget needs arm-none-eabi-gcc and qemu-system-arm "
@@ -317,7 +335,7 @@ def measure(
             (model_dir / name).write_text(text)
         (model_dir / "sp_golden_vectors.h").write_text(codegen.render_vectors(im, _vectors(im, frames, seed)))
         try:
-            elf = build.make(board, "cycles", build_dir, model_dir, {} if simd else {"PORTABLE": 1})
+            elf = build.make(board, "cycles", build_dir, model_dir, {"PORTABLE": 1} if _portable(board, simd) else {})
         except SparseposeError as exc:
             if "will not fit in region" in str(exc) or "overflowed by" in str(exc):
                 raise SparseposeError(
@@ -337,6 +355,7 @@ def measure(
 def _parse(out: str, elf: Path, build_dir: Path, simd: bool, board: str = DEFAULT_BOARD) -> Measurement:
     calib = infer = None
     ticks, halves, stack = [], {}, 0
+    portable = _portable(board, simd)
     for line in out.splitlines():
         kv = build.parse_kv(line)
         if line.startswith("calib"):
@@ -383,6 +402,7 @@ def _parse(out: str, elf: Path, build_dir: Path, simd: bool, board: str = DEFAUL
         stack_usage=stack_usage(build_dir / "obj" / "src"),
         simd=simd,
         board=board,
+        kernel=kernel_label(board, portable, simd),
     )
 
 
@@ -418,7 +438,7 @@ def report(model, target: Target, m: Measurement) -> dict:
         "measured_board": m.board,
         "measured_core": build.board_info(m.board).core,
         "note": NOTE,
-        "kernel": "simd (SXTB16/SMLAD, 4 rows per pass)" if m.simd else "portable C",
+        "kernel": m.kernel,
         "instructions_per_tick": round(m.instructions_per_tick, 4),
         "learners": learners,
         "total": _entry(m.flash_bytes, ram_total, im.macs, m.instructions, target),

@@ -261,6 +261,6 @@ def test_budget_measures_each_core(tmp_path, models, capsys):
     m0, m4 = reps["nrf51822"], reps["stm32f405"]
     assert m0["measured_core"] == "cortex-m0" and "-M microbit" in m0["measured_on"]
     assert m4["measured_core"] == "cortex-m4" and "-M netduinoplus2" in m4["measured_on"]
-    assert m0["kernel"] == "portable C" and m4["kernel"].startswith("simd")
+    assert m0["kernel"].startswith("ARMv6-M assembly") and m4["kernel"].startswith("simd")
     assert m0["total"]["instructions_per_inference"] > m4["total"]["instructions_per_inference"] > 0
     assert m0["total"]["macs"] == m4["total"]["macs"]
