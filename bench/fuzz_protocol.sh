@@ -7,6 +7,9 @@
 # 2. with MODEL_DIR (a folder written by `sparsepose codegen MODEL --out DIR`): fuzz_device, the
 #    whole device side with that real model linked in (dispatcher, sp_infer, serial and CAN links,
 #    raw CAN streaming; invariants in firmware/fuzz/device/fuzz_device.c), DEVICE_SECONDS.
+# Environment for fuzz_device: PUBKEY=KEY.pub builds that key in (firmware/update.mk: the update engine
+# accepts images signed with it), DEVICE_SEEDS=DIR adds its files to the seed corpus (e.g. signed
+# update sessions, tests/test_protocol_fuzz.py), DEVICE_MAX_LEN (default 4096) the longest input.
 # Both are built through the firmware Makefile (APP=fuzz/frame, APP=fuzz/device; HOST_CC=clang
 # SANITIZE=1), so they compile exactly the library parts (firmware/sources.mk) the device app does.
 # Exit 0 when no crash was found; a crash leaves its input in WORKDIR (crash-*), non-zero exit.
@@ -21,8 +24,8 @@ command -v "$CLANG" >/dev/null || { echo "fuzz_protocol: $CLANG not found" >&2; 
 WORK="$(mkdir -p "$WORK" && cd "$WORK" && pwd)"
 FW="$ROOT/firmware"
 
-run_fuzzer() { # name seconds corpus
-  (cd "$WORK" && "./$1" -max_total_time="$2" -max_len=4096 -timeout=5 -print_final_stats=1 "$3" 2>&1 | tail -n 8)
+run_fuzzer() { # name seconds corpus [max_len]
+  (cd "$WORK" && "./$1" -max_total_time="$2" -max_len="${4:-4096}" -timeout=5 -print_final_stats=1 "$3" 2>&1 | tail -n 8)
   if compgen -G "$WORK/crash-*" >/dev/null || compgen -G "$WORK/timeout-*" >/dev/null; then
     echo "fuzz_protocol: $1 found a crash (inputs in $WORK)" >&2
     exit 1
@@ -37,7 +40,7 @@ fw_make() { # app build-dir [make args...]
 }
 if [ -n "$MODEL_DIR" ]; then
   [ -f "$MODEL_DIR/sp_model.h" ] || { echo "fuzz_protocol: $MODEL_DIR has no sp_model.h" >&2; exit 3; }
-  fw_make fuzz/device "$WORK/device-build" MODEL_DIR="$(cd "$MODEL_DIR" && pwd)" &
+  fw_make fuzz/device "$WORK/device-build" MODEL_DIR="$(cd "$MODEL_DIR" && pwd)" ${PUBKEY:+PUBKEY="$PUBKEY"} &
   MAKE_PID=$!
 fi
 fw_make fuzz/frame "$WORK/frame-build" || { echo "fuzz_protocol: building fuzz_frame failed" >&2; exit 3; }
@@ -71,6 +74,7 @@ raw_set() { local i; for ((i = 0; i < N; i++)); do printf '\x85'; printf "\\x$(p
   printf '\x40\x00\xa8\x00\x3c\x00\x00\xb0\x00\x02\x00'; quats; printf '\x40\x00'; } > "$WORK/device-corpus/can-session"
 printf '\x00\x10\x00\x04\x01\x02\x01\x02\x03\x01\x05\x68\x69\x48\x55\x00' > "$WORK/device-corpus/serial-raw"
 printf '\x01\x10S8\rO\rt6A0810300102030405\rV\r' > "$WORK/device-corpus/slcan-raw"
-run_fuzzer fuzz_device "$DEVICE_SECONDS" device-corpus
+if [ -n "${DEVICE_SEEDS:-}" ]; then cp "$DEVICE_SEEDS"/* "$WORK/device-corpus/"; fi
+run_fuzzer fuzz_device "$DEVICE_SECONDS" device-corpus "${DEVICE_MAX_LEN:-4096}"
 echo "fuzz_protocol: fuzz_device ($MODEL_DIR, $N sensors): no crash in ${DEVICE_SECONDS}s"
 echo "fuzz_protocol: no crash (work dir $WORK)"

@@ -286,6 +286,12 @@ void sp_update_boot(void)
     U.bs = want;
 }
 
+void sp_update_reboot(void)
+{
+    memset(&U, 0, sizeof U);
+    select_model(SP_UPDATE_FACTORY);
+}
+
 /* ---------------------------------------------------------------------------------- replies */
 
 static void put_entry(uint8_t *e, uint8_t status, uint8_t kind, uint32_t len, const uint8_t *hash)

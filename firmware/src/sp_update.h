@@ -87,5 +87,9 @@ int sp_update_poll(uint32_t now_ms);
 void sp_update_abandon(void);
 /* INFO flags bits of the update engine (SP_INFO_FLAG_MODEL_UPDATE when it works on this board). */
 uint8_t sp_update_info_flags(void);
+/* Forget the engine's RAM state and run the factory model, as an MCU reset does; the next call boots
+ * from the store again. For harnesses that reboot a device inside one process (the device fuzzer,
+ * firmware/fuzz/device); sp_update.c only. */
+void sp_update_reboot(void);
 
 #endif /* SP_UPDATE_H */

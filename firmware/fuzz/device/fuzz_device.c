@@ -10,6 +10,11 @@
  *   4        structured CAN session: records become ISO-TP messages (segmented by a host-side sp_isotp
  *            channel, which also reassembles the device's replies and sends flow control) or raw
  *            CAN frames, all as SLCAN lines
+ *   5        model update session over serial (update_session): records become MODEL_BEGIN / DATA /
+ *            COMMIT / CONFIRM / SLOTS requests with the input's payloads, INFER requests, reboots
+ *            (the store kept, the engine booted again) and clock steps (trial timeouts)
+ * Every input starts on an erased flash store (fuzz_flash.c, RAM) with the update engine booted
+ * afresh, so it replays alone.
  * Invariants (trap on violation; the link checks are the host peer's, host_peer.c):
  *   - serial link: every byte the device writes belongs to a well-formed frame (COBS, good CRC,
  *     version 1, a device->host type, that type's payload size);
@@ -19,14 +24,20 @@
  *     request's reply type or ERROR; an unknown type gets ERROR UNKNOWN_TYPE; a POSE/STREAM_POSE
  *     carries exactly the pose sp_infer computes for the same inputs, and every ERROR BAD_INPUT
  *     carries sp_infer's own code; raw CAN streaming answers each complete set with the 23 segment
- *     frames + status of that same inference (or the 0x141 rejection).
+ *     frames + status of that same inference (or the 0x141 rejection);
+ *   - update session: every MODEL_* request gets exactly one reply with its seq, of its reply type
+ *     (READY, ACK, SLOT_TABLE) or ERROR naming the request; every SLOT_TABLE names a valid active
+ *     model whose hash is that of the model sp_infer runs, and (confirmed) its own fallback; the
+ *     flash store's NOR rules hold for every write (fuzz_flash.c).
  */
 #include <stdint.h>
 #include <string.h>
 
+#include "fuzz_flash.h"
 #include "host_peer.h"
 #include "sp_fixed.h"
 #include "sp_protocol_device.h"
+#include "sp_update.h"
 
 static sp_device dev;
 static sp_workspace ref_ws;
@@ -412,18 +423,100 @@ static void structured_can(cursor *c)
     }
 }
 
+/* ------------------------------------------------------------------------- update session */
+static void check_slot_table(const uint8_t *t)
+{
+    CHECK(t[0] <= 2u && t[1] <= 1u && t[2] <= 2u);
+    const uint8_t *active = t + 12u + 40u * t[0];
+    CHECK(active[0] == 1u);                                             /* a valid model is active */
+    CHECK(memcmp(active + 8, sp_model_signature_get()->hash, 32) == 0); /* and it is the one that answers */
+    CHECK(t[12] == 1u);                                                 /* the factory entry is always valid */
+    if (t[1] == 0u) {
+        CHECK(t[2] == t[0]);
+    }
+}
+
+static void send_model_request(uint8_t type, uint16_t seq, const uint8_t *payload, size_t len)
+{
+    static const uint8_t reply_of[5] = {SP_MSG_MODEL_READY, SP_MSG_MODEL_ACK, SP_MSG_SLOT_TABLE, SP_MSG_SLOT_TABLE,
+                                        SP_MSG_SLOT_TABLE};
+    uint8_t raw[SP_PROTO_MAX_RAW];
+    uint8_t enc[SP_PROTO_MAX_ENCODED + 2];
+    size_t n = sp_frame_build(raw, sizeof raw, type, seq, payload, len);
+    CHECK(n > 0);
+    enc[0] = 0;
+    size_t e = sp_frame_encode_serial(raw, n, enc + 1, sizeof enc - 1);
+    CHECK(e > 0);
+    peer.n_replies = 0;
+    sp_device_feed(&dev, enc, e + 1);
+    CHECK(peer.n_replies == 1 && peer.reply.seq == seq);
+    if (peer.reply.type == SP_MSG_ERROR) {
+        CHECK(peer.reply_payload[1] == type);
+        return;
+    }
+    CHECK(peer.reply.type == reply_of[type - SP_MSG_MODEL_BEGIN]);
+    if (peer.reply.type == SP_MSG_SLOT_TABLE) {
+        check_slot_table(peer.reply_payload);
+    }
+}
+
+/* Records: op, then by op % 8
+ *   0..4  MODEL_BEGIN + op: u16 length (mod 513), that many payload bytes
+ *   5     INFER: n_sensors unit quaternions (make_quat), the reply checked as in the other sessions
+ *   6     reboot: the engine's RAM state is forgotten and it boots from the store (a trial falls back)
+ *   7     u16 steps of 100 ms of the device clock, then a poll (a trial's confirm timeout) */
+static void update_session(cursor *c)
+{
+    device_reset(SP_LINK_SERIAL);
+    uint8_t ns = sp_model_signature_get()->n_sensors;
+    uint16_t seq = 1;
+    for (int guard = 0; c->n > 0 && guard < 256; guard++) {
+        uint8_t op = take(c);
+        uint8_t kind = op % 8u;
+        if (kind <= 4u) {
+            uint8_t payload[SP_PROTO_MAX_PAYLOAD];
+            size_t len = (uint16_t)take16(c) % (SP_PROTO_MAX_PAYLOAD + 1u);
+            for (size_t i = 0; i < len; i++) {
+                payload[i] = take(c);
+            }
+            send_model_request((uint8_t)(SP_MSG_MODEL_BEGIN + kind), seq++, payload, len);
+        } else if (kind == 5u) {
+            request rq;
+            rq.type = SP_MSG_INFER;
+            rq.seq = seq++;
+            rq.exact = 1;
+            rq.len = 8u * ns;
+            memset(rq.payload, 0, sizeof rq.payload);
+            for (uint8_t s = 0; s < ns; s++) {
+                make_quat(c, 1, rq.payload + 8 * s);
+            }
+            send_serial_request(&rq);
+        } else if (kind == 6u) {
+            sp_update_reboot();
+            sp_update_boot();
+            device_reset(SP_LINK_SERIAL);
+        } else {
+            now_ms += (uint32_t)(uint16_t)take16(c) * 100u;
+            sp_device_poll(&dev, now_ms);
+        }
+    }
+}
+
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {
     if (size == 0) {
         return 0;
     }
+    fuzz_flash_erase_all();
+    sp_update_reboot();
+    sp_update_boot();
     cursor c = {data + 1, size - 1};
-    switch (data[0] % 5u) {
+    switch (data[0] % 6u) {
     case 0:
     case 1:
     case 2: {
         static const uint8_t links[3] = {SP_LINK_SERIAL, SP_LINK_CAN, SP_LINK_AUTO};
-        device_reset(links[data[0] % 5u]);
+        device_reset(links[data[0] % 6u]);
         /* arbitrary splits and time steps between chunks */
         while (c.n > 0) {
             size_t chunk = 1u + take(&c) % 64u;
@@ -438,7 +531,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         break;
     }
     case 3: structured_serial(&c); break;
-    default: structured_can(&c); break;
+    case 4: structured_can(&c); break;
+    default: update_session(&c); break;
     }
     return 0;
 }

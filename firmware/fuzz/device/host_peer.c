@@ -8,6 +8,7 @@
 #include <string.h>
 
 #include "host_peer.h"
+#include "sp_calib_msg.h"
 
 host_peer peer;
 
@@ -23,6 +24,10 @@ static int is_reply_type(uint8_t t, size_t len)
     case SP_MSG_RESET_ACK: return len == 4;
     case SP_MSG_LINK_STATS: return len == SP_PROTO_LINK_STATS_SIZE;
     case SP_MSG_ERROR: return len == SP_PROTO_ERROR_SIZE;
+    case SP_MSG_CALIBRATED: return len == SP_CALIB_REPLY_HEADER + 8u * sp_model_signature_get()->n_sensors;
+    case SP_MSG_MODEL_READY: return len == 8;
+    case SP_MSG_MODEL_ACK: return len == 8;
+    case SP_MSG_SLOT_TABLE: return len == FUZZ_SLOT_TABLE_SIZE;
     default: return 0;
     }
 }

@@ -16,7 +16,8 @@
         }                     \
     } while (0)
 
-#define PEER_PENDING_MAX 160
+#define PEER_PENDING_MAX     160
+#define FUZZ_SLOT_TABLE_SIZE 132u /* SLOT_TABLE: 12-byte header, 3 entries of 40 (docs/protocol.md 3.12) */
 
 typedef struct {
     sp_frame_rx rx;     /* serial: the host's frame receiver */
