@@ -21,7 +21,8 @@ SP_LINK_SRCS = $(BOARD_LINK_SRCS)
 ED25519_REF ?= build/third_party/ed25519-1.5/src/ed25519-supercop-ref
 SP_ED25519_SRCS := $(addprefix $(ED25519_REF)/,fe25519.c ge25519.c sc25519.c sha512-blocks.c sha512-hash.c \
 	ed25519.c verify.c)
-SP_UPDATE_SRCS := src/sp_update.c src/sp_sig.c $(SP_ED25519_SRCS)
+SP_SIG_SRCS := src/sp_sig.c $(SP_ED25519_SRCS) # the verifier alone (also app/sigbench)
+SP_UPDATE_SRCS := src/sp_update.c $(SP_SIG_SRCS)
 
 # Hand-written inner loops per instruction set (BOARD_ISA of board.mk), linked with KERNEL unless
 # PORTABLE=1 or NO_ASM=1.
