@@ -93,3 +93,15 @@ def calibrate_raw_can(
             f"{want.mounts.tolist()}: the device's calibration is not the golden one"
         )
     return state
+
+
+def calibrate_in_raw_stream(
+    client: DeviceClient, window_q14: np.ndarray, max_motion_q14: int, rate_hz: int = 50
+) -> CalibrationState:
+    """The whole raw-CAN flow on an idle device (``sparsepose device calibrate --raw-can``): start a
+    raw-CAN stream, calibrate through it (:func:`calibrate_raw_can`), stop the stream."""
+    client.stream_start(rate_hz, raw_can=True)
+    try:
+        return calibrate_raw_can(client, window_q14, max_motion_q14)
+    finally:
+        client.stream_stop()

@@ -97,7 +97,12 @@ def calibrate_from_args(
     window = _window_world(args, subject)[:, idx]
     check = np.zeros((0, len(idx), 4)) if world is None else np.asarray(world, dtype=np.float64)[:, idx]
     raw = C.raw_inputs(check, window, _noise(args), args.seed, args.mount_deg)
-    state = C.calibrate(client, raw.window_q14, gc.motion_q14_of_deg(args.still_deg))
+    if getattr(args, "raw_can", False):  # device calibrate --raw-can: the window as raw-CAN sets
+        from .calibrate_can import calibrate_in_raw_stream
+
+        state = calibrate_in_raw_stream(client, raw.window_q14, gc.motion_q14_of_deg(args.still_deg))
+    else:
+        state = C.calibrate(client, raw.window_q14, gc.motion_q14_of_deg(args.still_deg))
     return raw, state
 
 
@@ -143,6 +148,11 @@ def register(dsub: argparse._SubParsersAction, link_args) -> None:
     add_raw_args(cal, with_switch=False)
     cal.add_argument("--query", action="store_true", help="only report the device's calibration")
     cal.add_argument("--clear", action="store_true", help="forget the device's calibration")
+    cal.add_argument(
+        "--raw-can",
+        action="store_true",
+        help="send the window as the sets of a raw-CAN stream (docs/protocol.md 3.11; CAN links only)",
+    )
     cal.add_argument("--json", action="store_true")
     cal.set_defaults(func=lambda a: cmd_calibrate(a, _open_client()))
 

@@ -193,6 +193,17 @@ def _cli(*args: str) -> dict:
     return json.loads(res.stdout)
 
 
+def _cli_mounts(hub: Hub, seed: int) -> np.ndarray:
+    """What ``device calibrate --data toy --npose-frames 24 --seed S`` sends, simulated again here:
+    the mounts golden_calibrate gives for it."""
+    from sparsepose.core.dataset import load
+
+    segs = [int(s) for s in hub.factory.sensor_segments]  # segment indices
+    window = C.npose_window(load(hub.data), 0, NPOSE_FRAMES)[:, segs]
+    raw = C.raw_inputs(np.zeros((0, len(segs), 4)), window, S.PAPER_MEASURED_NOISE, seed)
+    return gc.golden_calibrate(raw.window_q14, LIMIT).mounts
+
+
 def _inputs(im: golden.IntegerModel, seed: int = 7) -> np.ndarray:
     """Valid sensor inputs (Q14) that are none of an image's self-test vectors."""
     rng = np.random.default_rng(seed)
@@ -226,15 +237,8 @@ def test_calibrate_then_verify_raw_sensors_bit_exact_and_a_reboot_keeps_it(hub: 
     qemu_hub.client.close()  # the CLI runs connect to qemu's one-client UART socket
     common = ["--data", str(hub.data), "--npose-frames", str(NPOSE_FRAMES), "--seed", "3"]
     st = _cli("device", "calibrate", url, *common, "--json", "--timeout", "3")
-    # what the CLI sent, simulated again here: its mounts must be golden_calibrate's
-    from sparsepose.core.dataset import load
-
-    segs = [int(s) for s in hub.factory.sensor_segments]  # segment indices
-    window = C.npose_window(load(hub.data), 0, NPOSE_FRAMES)[:, segs]
-    raw = C.raw_inputs(np.zeros((0, len(segs), 4)), window, S.PAPER_MEASURED_NOISE, 3)
-    want = gc.golden_calibrate(raw.window_q14, LIMIT)
     assert st["state"] == "calibrated" and st["persistent"] and st["store"] and st["frames"] == NPOSE_FRAMES
-    np.testing.assert_array_equal(np.array(st["mounts_q14"]), want.mounts)
+    np.testing.assert_array_equal(np.array(st["mounts_q14"]), _cli_mounts(hub, 3))
 
     out = _cli(
         "verify", url, "--model", str(hub.model), *common, "--raw-sensors", "--frames", str(VERIFY_FRAMES),
@@ -367,6 +371,13 @@ def test_raw_can_calibration_flow_over_slcan(hub: Hub, tmp_path: Path) -> None:
             calibrate_raw_can(client, moved, LIMIT)
         client.stream_stop()
         np.testing.assert_array_equal(C.query(client).mounts, st.mounts)
+
+        # the same flow from the command line: device calibrate --raw-can
+        client.close()
+        args = ["--data", str(hub.data), "--npose-frames", str(NPOSE_FRAMES), "--seed", "5", "--raw-can"]
+        out = _cli("device", "calibrate", f"can://slcan/{dev.url}", *args, "--json", "--timeout", "3")
+        assert out["state"] == "calibrated" and not out["raw_can"] and out["record_seq"] == st.seq + 1
+        np.testing.assert_array_equal(np.array(out["mounts_q14"]), _cli_mounts(hub, 5))
     finally:
         client.close()
         dev.stop()
