@@ -152,8 +152,13 @@ class QemuHub:
         sock = self._dir / "monitor"
         extra = ("-device", f"loader,file={store},addr=0x{STORE_BASE:08x},force-raw=on") if store else ()
         self.dev = emulator.start_device(elf, BOARD, monitor=f"unix:{sock},server=on,wait=off", qemu_extra=extra)
-        self.monitor = Monitor(sock)
-        self.client = DeviceClient(open_transport(self.dev.url), timeout=3.0)
+        try:
+            self.monitor = Monitor(sock)
+            self.client = DeviceClient(open_transport(self.dev.url), timeout=3.0)
+        except BaseException:
+            self.dev.stop()
+            shutil.rmtree(self._dir, ignore_errors=True)
+            raise
 
     def reconnect(self) -> DeviceClient:
         """A new client (qemu's UART socket takes one at a time: close it to let a CLI run connect)."""
