@@ -85,7 +85,8 @@ LEARNERS: dict[str, Learner] = {
     ),
 }
 #: ``best``: the most accurate deployable learner measured on held-out subjects (docs/results/beyond-paper.md):
-#: still the paper's MLP — neither recipe beat it pooled over the CMU or the Bandai-Namco folds.
+#: still the paper's MLP — neither recipe beat it pooled over the CMU or the Bandai-Namco folds, and the
+#: motion NNS that beats it on Bandai-Namco (:mod:`.weighted_nns`) has no model file or firmware path yet.
 ALIASES: dict[str, str] = {"best": "mlp"}
 
 
