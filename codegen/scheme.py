@@ -120,6 +120,7 @@ def scheme_groups() -> list[tuple[str, tuple[Macro, ...]]]:
             Macro("SP_PROTO_INFO_SIZE", proto.INFO_SIZE, "bytes of the INFO payload", "u"),
             Macro("SP_INFO_MAX_DIMS", proto.INFO_MAX_DIMS, "layer widths per half shape"),
             Macro("SP_INFO_SEGMENT_SLOTS", proto.INFO_SEGMENT_SLOTS, "sensor segment index slots"),
+            Macro("SP_INFO_FLAG_MODEL_UPDATE", proto.INFO_FLAG_MODEL_UPDATE, "flags bit: model updates (3.12)", "u"),
             *_field_macros("SP_INFO", proto.INFO_LAYOUT),
             *_field_macros("SP_INFO_HALF", proto.INFO_HALF_LAYOUT),
         ),

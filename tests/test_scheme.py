@@ -69,6 +69,7 @@ def expected() -> dict[str, int]:
         "SP_PROTO_INFO_SIZE": P.INFO_SIZE,
         "SP_INFO_MAX_DIMS": P.INFO_MAX_DIMS,
         "SP_INFO_SEGMENT_SLOTS": P.INFO_SEGMENT_SLOTS,
+        "SP_INFO_FLAG_MODEL_UPDATE": P.INFO_FLAG_MODEL_UPDATE,
     }
     for prefix, fields in (("SP_INFO", P.INFO_LAYOUT), ("SP_INFO_HALF", P.INFO_HALF_LAYOUT)):
         for f in fields.values():

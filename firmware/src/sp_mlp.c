@@ -109,7 +109,7 @@ static inline sp_fused_args fused_args(const sp_dense_layer *L, int16_t *y)
 #if SP_ASM_ARMV6M
 /* firmware/src/sp_mac_armv6m.S: MULS inner loop, 4 rows per pass, the requantisation with 16-bit
  * partial products (ARMv6-M has no 64-bit multiply); its clamps are the scheme's limits */
-#if SP_ACT_MIN != -SP_ACT_MAX || SP_ACT_MAX != 16384
+#if SP_ACT_MIN != -SP_ACT_MAX || SP_ACT_MAX != SP_Q_ONE
 #error "sp_dense_fused_armv6m: the hidden clamp is [-2^14, 2^14]"
 #endif
 void sp_dense_fused_armv6m(const int16_t *x, const sp_fused_args *a);

@@ -27,9 +27,9 @@ static uint32_t hist_find(const uint16_t *hist, uint32_t need, uint32_t *below)
 
 /* the ARMv6-M (Cortex-M0/M0+) assembly: firmware/src/sp_nns_armv6m.S */
 #if defined(SP_USE_ASM) && defined(__ARM_ARCH_6M__) && !defined(SP_PORTABLE)
-#define SP_NNS_ASM_ARMV6M 1
+#define NNS_ASM_ARMV6M 1
 #else
-#define SP_NNS_ASM_ARMV6M 0
+#define NNS_ASM_ARMV6M 0
 #endif
 
 #if defined(SP_USE_ASM) && SP_HAVE_SIMD
@@ -37,14 +37,14 @@ static uint32_t hist_find(const uint16_t *hist, uint32_t need, uint32_t *below)
  * spells the scheme's angle-table and histogram constants; they are checked here. */
 void sp_nns_dist_armv7em(const int16_t *x, uint32_t n_features, const int16_t *protos, uint32_t n_protos,
                          const uint16_t *table, int32_t *dist, uint16_t *hist, int32_t out[3]);
-#define SP_NNS_DIST_ASM sp_nns_dist_armv7em
-#elif SP_NNS_ASM_ARMV6M
+#define NNS_DIST_ASM sp_nns_dist_armv7em
+#elif NNS_ASM_ARMV6M
 /* firmware/src/sp_nns_armv6m.S: the same contract with ARMv6-M instructions (no CLZ, no SMLAD) */
 void sp_nns_dist_armv6m(const int16_t *x, uint32_t n_features, const int16_t *protos, uint32_t n_protos,
                         const uint16_t *table, int32_t *dist, uint16_t *hist, int32_t out[3]);
-#define SP_NNS_DIST_ASM sp_nns_dist_armv6m
+#define NNS_DIST_ASM sp_nns_dist_armv6m
 #endif
-#if defined(SP_NNS_DIST_ASM)
+#if defined(NNS_DIST_ASM)
 #if SP_PRODUCT_ONE != 0x10000000 || SP_ANGLE_DIRECT != 16 || SP_ANGLE_SEG_BITS + SP_ANGLE_INTERP_BITS != 16 || \
     SP_ANGLE_MIN_EXP != 4 || SP_ANGLE_KNOTS != 17 || SP_NNS_HIST_BITS != 9
 #error "sp_nns_armv7em.S / sp_nns_armv6m.S assume the angle table and histogram of the current scheme"
@@ -61,10 +61,10 @@ int sp_nns_select(const int16_t *x, uint8_t n_features, const int16_t *protos, u
     uint16_t best_i = 0;
     /* the first radix-select histogram (D >> SP_NNS_HIST_BITS) is counted while the distances are
      * computed, which saves a pass over dist[] */
-#if defined(SP_NNS_DIST_ASM)
+#if defined(NNS_DIST_ASM)
     for (int b = 0; b < SP_NNS_HIST_BINS; b++) hist[b] = 0;
     int32_t res[3];
-    SP_NNS_DIST_ASM(x, n_features, protos, n_protos, angle_table, dist, hist, res);
+    NNS_DIST_ASM(x, n_features, protos, n_protos, angle_table, dist, hist, res);
     worst = res[2];
     best_i = (uint16_t)res[1];
     (void)best;
@@ -121,7 +121,7 @@ int sp_nns_select(const int16_t *x, uint8_t n_features, const int16_t *protos, u
     return n;
 }
 
-#if SP_NNS_ASM_ARMV6M
+#if NNS_ASM_ARMV6M
 /* floor(a * b / 2^32) from 16-bit halves (ARMv6-M has no 32x32->64 multiply; libgcc's
  * __aeabi_lmul costs about 40 instructions): a*b = p3 2^32 + (p1 + p2) 2^16 + p0, and the carry
  * into the high word is that of (p1 & 0xffff) + (p2 & 0xffff) + (p0 >> 16) < 3 * 2^16. */
@@ -158,7 +158,7 @@ void sp_nns_weights(const int32_t *dist, const uint16_t *sel, uint16_t k, int32_
         }
         return;
     }
-#if SP_NNS_ASM_ARMV6M
+#if NNS_ASM_ARMV6M
     /* ARMv6-M has no divide instruction (libgcc's __udivsi3: about 55 instructions): one division
      * gives r = floor((2^32 - 1) / U), then q' = floor(num * r / 2^32) satisfies q - 2 <= q' <= q
      * for q = floor(num / U) and num < 2^32 (num * r / 2^32 < num / U, and
@@ -228,7 +228,7 @@ static void blend_one(const int16_t *p, const int16_t *first, uint32_t n_outputs
     }
 }
 
-#if SP_NNS_ASM_ARMV6M
+#if NNS_ASM_ARMV6M
 /* firmware/src/sp_nns_armv6m.S: the neighbour loop below (and blend_one's plain form) in assembly,
  * its arguments read by offset (0, 4, ..., 24) */
 typedef struct {
@@ -250,7 +250,7 @@ void sp_nns_blend(const int16_t *proto_out, uint8_t n_outputs, const uint16_t *s
     const uint32_t stride = 4u * n_outputs;
     for (uint32_t i = 0; i < stride; i++) acc[i] = 0;
     const int16_t *first = proto_out + nearest * stride;
-#if SP_NNS_ASM_ARMV6M
+#if NNS_ASM_ARMV6M
     if (k > 0 && n_outputs > 0) {
         const sp_blend_args a = {proto_out, sel, w, k, first, acc, n_outputs};
         sp_nns_blend_armv6m(&a);

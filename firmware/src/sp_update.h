@@ -44,8 +44,8 @@
 #define SP_UPDATE_TABLE_SIZE        132u
 #define SP_UPDATE_DEFAULT_TIMEOUT_S 30u
 
-/* INFO flags bit 0: this device takes model updates (it has a store and the update part). */
-#define SP_INFO_FLAG_MODEL_UPDATE 1u
+/* INFO flags bit 0 (SP_INFO_FLAG_MODEL_UPDATE, sp_scheme.h): this device takes model updates (it
+ * has a store and the update part). */
 
 /* slot numbers of the slot table, the boot state and MODEL_READY */
 enum sp_update_model { SP_UPDATE_FACTORY = 0, SP_UPDATE_SLOT_A = 1, SP_UPDATE_SLOT_B = 2 };

@@ -163,7 +163,7 @@ static void test_dense_extremes(void)
                                    0,
                                    1,
                                    32767,
-                                   32768,
+                                   0x8000,
                                    65535,
                                    65536,
                                    0x7fff,
