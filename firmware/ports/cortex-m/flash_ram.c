@@ -8,8 +8,12 @@
  * saved image of the region back before reset (`-device loader,file=STORE,addr=0x21000000,
  * force-raw=on`, docs/hub.md).
  *
- * Layout: pages of 4 KB, 4-byte write unit (word programming, as on STM32F4 at 2.7-3.6 V):
- *   slot A 256 KB, slot B 256 KB, boot state 2 pages, calibration 2 pages. */
+ * Layout (the defaults: the mps2 boards' PSRAM), each overridable from the board's BOARD_CFLAGS:
+ *   SP_FLASH_RAM_PAGE_SIZE 4096 (the erase unit), SP_FLASH_RAM_WRITE_UNIT 4 (word programming, as
+ *   on STM32F4 at 2.7-3.6 V), SP_FLASH_RAM_SLOT_SIZE 256 KB (a multiple of the page size);
+ *   the region holds the format-mark page, slot A, slot B, boot state 2 pages, calibration 2 pages.
+ * The STM32F405 port (qemu netduinoplus2) puts a small store in the top 32 KB of its SRAM: 2 KB
+ * pages, 10 KB slots, 30 KB in all (ports/stm32f405/board.mk). */
 #include <stdint.h>
 #include <string.h>
 
@@ -19,11 +23,26 @@
 #error "ports/cortex-m/flash_ram.c needs -DSP_FLASH_RAM_BASE=ADDR in the board's BOARD_CFLAGS"
 #endif
 
-#define PAGE       4096u
-#define WUNIT      4u
-#define SLOT_SIZE  (256u * 1024u)
+#ifndef SP_FLASH_RAM_PAGE_SIZE
+#define SP_FLASH_RAM_PAGE_SIZE 4096u
+#endif
+#ifndef SP_FLASH_RAM_WRITE_UNIT
+#define SP_FLASH_RAM_WRITE_UNIT 4u
+#endif
+#ifndef SP_FLASH_RAM_SLOT_SIZE
+#define SP_FLASH_RAM_SLOT_SIZE (256u * 1024u)
+#endif
+
+#define PAGE       ((uint32_t)SP_FLASH_RAM_PAGE_SIZE)
+#define WUNIT      ((uint32_t)SP_FLASH_RAM_WRITE_UNIT)
+#define SLOT_SIZE  ((uint32_t)SP_FLASH_RAM_SLOT_SIZE)
 #define STORE_SIZE (2u * SLOT_SIZE + 4u * PAGE)
 #define MARK       0x53504631u /* "SPF1" */
+
+#if SP_FLASH_RAM_SLOT_SIZE % SP_FLASH_RAM_PAGE_SIZE != 0 || SP_FLASH_RAM_PAGE_SIZE % 8 != 0 || \
+    SP_FLASH_RAM_PAGE_SIZE % SP_FLASH_RAM_WRITE_UNIT != 0
+#error "flash_ram.c: the slot size must be whole pages, the page size a multiple of 8 and of the write unit"
+#endif
 
 static volatile uint32_t *const mark = (volatile uint32_t *)SP_FLASH_RAM_BASE;
 #define STORE ((uint8_t *)(SP_FLASH_RAM_BASE + PAGE))
