@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from update_fixtures import answers_as, other_mlp
 
 from sparsepose.codegen import golden
 from sparsepose.codegen import golden_calib as gc
@@ -70,24 +71,6 @@ class Hub:
     folder: Path
 
 
-def _other_mlp(folder: Path) -> Path:
-    """The tiny MLP trained with seed 2 (the file name test_update_device.py caches it under)."""
-    import link_fixtures as testing
-
-    from sparsepose.core.body import sensor_configuration
-    from sparsepose.core.dataset import load
-    from sparsepose.core.modelfile import save_model
-    from sparsepose.trainer.models import train
-
-    path = folder / "tiny-mlp-D-seed2.spz"
-    if not path.exists():
-        opts = train.TrainOptions(
-            kind="mlp", hidden=(16, 8), max_epochs=3, qat_epochs=1, seed=2, exclude_subjects=testing.HELD_OUT
-        )
-        save_model(train.train(load(testing.tiny_dataset(folder)), sensor_configuration("D"), opts), path)
-    return path
-
-
 @pytest.fixture(scope="module")
 def hub(tmp_path_factory: pytest.TempPathFactory) -> Hub:
     import link_fixtures as testing
@@ -102,7 +85,7 @@ def hub(tmp_path_factory: pytest.TempPathFactory) -> Hub:
         model=model,
         data=testing.tiny_dataset(folder),
         factory=golden.integer_model(load_model(model)),
-        other=golden.integer_model(load_model(_other_mlp(folder))),
+        other=golden.integer_model(load_model(other_mlp(folder))),
         key=load_private(key),
         elf=elf,
         folder=folder,
@@ -209,26 +192,6 @@ def _cli_mounts(hub: Hub, seed: int) -> np.ndarray:
     return gc.golden_calibrate(raw.window_q14, LIMIT).mounts
 
 
-def _inputs(im: golden.IntegerModel, seed: int = 7) -> np.ndarray:
-    """Valid sensor inputs (Q14) that are none of an image's self-test vectors."""
-    rng = np.random.default_rng(seed)
-    out: list[np.ndarray] = []
-    while len(out) < 3:
-        s = golden.sensors_from_world(im, rng.normal(size=(1, len(im.sensor_segments), 4)))
-        if int(golden.validate(s.astype(np.int64))[0]) == golden.SP_OK:
-            out.append(s[0])
-    return np.stack(out).astype(np.int16)
-
-
-def _answers_as(client: DeviceClient, im: golden.IntegerModel, mounts: np.ndarray | None = None) -> None:
-    """INFO names ``im``; INFER is bit-exact with its golden model (on raw readings: with ``mounts``)."""
-    assert client.hello().model_hash == im.content_hash
-    x = _inputs(im)
-    want = golden.infer(im, x.astype(np.int64)) if mounts is None else gc.infer_raw(im, mounts, x)
-    for i in range(len(x)):
-        np.testing.assert_array_equal(client.infer(x[i]).pose, want[i])
-
-
 def _image(hub: Hub, im: golden.IntegerModel) -> bytes:
     return I.build_image(im, core="cortex-m4", board=BOARD, private_key=hub.key)
 
@@ -258,7 +221,7 @@ def test_calibrate_then_verify_raw_sensors_bit_exact_and_a_reboot_keeps_it(hub: 
     after = C.query(c)
     assert after.calibrated and after.persistent and after.seq == before.seq
     np.testing.assert_array_equal(after.mounts, before.mounts)
-    _answers_as(c, hub.factory, after.mounts)  # raw readings through the stored mounts, bit-exact
+    answers_as(c, hub.factory, after.mounts)  # raw readings through the stored mounts, bit-exact
 
 
 @needs_qemu
@@ -274,7 +237,7 @@ def test_a_reboot_keeps_a_confirmed_update_and_a_trial_falls_back(hub: Hub, qemu
     t = U.slots(c)
     assert t.boot_count == writes  # a confirmed model boots without a boot-state write
     assert (t.active, t.state) == (slot, 0) and t.entries[slot].model_hash == hub.other.content_hash
-    _answers_as(c, hub.other)
+    answers_as(c, hub.other)
 
     trial = U.update(c, _image(hub, hub.factory), confirm=False, confirm_timeout_s=600)
     assert trial.table.on_trial and trial.table.active != slot and trial.table.fallback == slot
@@ -283,7 +246,7 @@ def test_a_reboot_keeps_a_confirmed_update_and_a_trial_falls_back(hub: Hub, qemu
     t = U.slots(c)
     assert t.boot_count == trial.table.boot_count + 1  # the fallback, written at boot
     assert (t.active, t.state) == (slot, 0) and t.flags & P.SLOTS_FLAG_ROLLED_BACK
-    _answers_as(c, hub.other)
+    answers_as(c, hub.other)
 
     # persistence across qemu runs: the store saved from this qemu, loaded into a new one
     store = tmp_path / "store.bin"
@@ -299,7 +262,7 @@ def test_a_reboot_keeps_a_confirmed_update_and_a_trial_falls_back(hub: Hub, qemu
         back = C.query(fresh.client)
         assert back.calibrated and back.seq == st.seq
         np.testing.assert_array_equal(back.mounts, st.mounts)
-        _answers_as(fresh.client, hub.other, st.mounts)
+        answers_as(fresh.client, hub.other, st.mounts)
     finally:
         fresh.stop()
     # and without the loader image a new qemu starts with an empty store: the factory model

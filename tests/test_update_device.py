@@ -19,8 +19,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import pytest
+from update_fixtures import answers_as, other_mlp
 
 from sparsepose.codegen import golden
 from sparsepose.codegen import image as I
@@ -54,25 +54,6 @@ class Models:
     folder: Path
 
 
-def _other_mlp(folder: Path) -> Path:
-    """The tiny MLP of link_fixtures trained with another seed: same shape, other weights and hash."""
-    import link_fixtures as testing
-
-    from sparsepose.core.body import sensor_configuration
-    from sparsepose.core.dataset import load
-    from sparsepose.core.modelfile import save_model
-    from sparsepose.trainer.models import train
-
-    path = folder / "tiny-mlp-D-seed2.spz"
-    if not path.exists():
-        opts = train.TrainOptions(
-            kind="mlp", hidden=(16, 8), max_epochs=3, qat_epochs=1, seed=2, exclude_subjects=testing.HELD_OUT
-        )
-        ds = load(testing.tiny_dataset(folder))
-        save_model(train.train(ds, sensor_configuration("D"), opts), path)
-    return path
-
-
 @pytest.fixture(scope="module")
 def models(tmp_path_factory: pytest.TempPathFactory) -> Models:
     import link_fixtures as testing
@@ -85,7 +66,7 @@ def models(tmp_path_factory: pytest.TempPathFactory) -> Models:
     build = folder / "update-build"
     return Models(
         factory=golden.integer_model(load_model(factory)),
-        other=golden.integer_model(load_model(_other_mlp(folder))),
+        other=golden.integer_model(load_model(other_mlp(folder))),
         nns=golden.integer_model(load_model(testing.tiny_model(folder, kind="nns"))),
         key=load_private(key),
         pub=pub,
@@ -188,26 +169,6 @@ def upload(client: DeviceClient, img: bytes, timeout_s: int = 0, chunk: int = P.
     for off in range(0, len(payload), chunk):
         U.send_data(client, off, payload[off : off + chunk])
     return U.commit(client)
-
-
-def inputs(im: golden.IntegerModel, seed: int = 7) -> np.ndarray:
-    """Valid sensor inputs (Q14) for the device, none of them an image's own self-test vectors."""
-    rng = np.random.default_rng(seed)
-    out = []
-    while len(out) < 3:
-        s = golden.sensors_from_world(im, rng.normal(size=(1, len(im.sensor_segments), 4)))
-        if int(golden.validate(s.astype(np.int64))[0]) == golden.SP_OK:
-            out.append(s[0])
-    return np.stack(out).astype(np.int16)
-
-
-def answers_as(client: DeviceClient, im: golden.IntegerModel) -> None:
-    """INFO names ``im`` and INFER is bit-exact with its golden model."""
-    assert client.hello().model_hash == im.content_hash
-    x = inputs(im)
-    want = golden.infer(im, x.astype(np.int64))
-    for i in range(len(x)):
-        np.testing.assert_array_equal(client.infer(x[i]).pose, want[i])
 
 
 def refused(call: Callable[[], object]) -> tuple[str, int, int]:

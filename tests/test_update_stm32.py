@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import shutil
 
-import numpy as np
 import pytest
+from update_fixtures import answers_as, other_mlp
 
 from sparsepose.codegen import golden
 from sparsepose.codegen import image as I
@@ -33,36 +33,15 @@ BOARD = "stm32f405"
 SLOT_SIZE = 10 * 1024  # ports/stm32f405/board.mk: SP_FLASH_RAM_SLOT_SIZE
 
 
-def _inputs(im: golden.IntegerModel) -> np.ndarray:
-    """Three valid sensor inputs (Q14), none of them an image's own self-test vectors."""
-    rng = np.random.default_rng(11)
-    out = []
-    while len(out) < 3:
-        s = golden.sensors_from_world(im, rng.normal(size=(1, len(im.sensor_segments), 4)))
-        if int(golden.validate(s.astype(np.int64))[0]) == golden.SP_OK:
-            out.append(s[0])
-    return np.stack(out).astype(np.int16)
-
-
-def _answers_as(client: DeviceClient, im: golden.IntegerModel) -> None:
-    """HELLO names ``im`` and INFER is bit-exact with its golden model."""
-    assert client.hello().model_hash == im.content_hash
-    x = _inputs(im)
-    want = golden.infer(im, x.astype(np.int64))
-    for i in range(len(x)):
-        np.testing.assert_array_equal(client.infer(x[i]).pose, want[i])
-
-
 def test_signed_update_on_the_stm32f405_under_qemu(tmp_path_factory: pytest.TempPathFactory) -> None:
     import link_fixtures as testing
-    from test_update_device import _other_mlp  # the same second-seed MLP, cached in the shared folder
 
     folder = testing.shared_folder(tmp_path_factory)
     key_file, pub = generate(tmp_path_factory.mktemp("stm32-keys") / "owner")
     key = load_private(key_file)
     factory_path = testing.tiny_model(folder)
     factory = golden.integer_model(load_model(factory_path))
-    other = golden.integer_model(load_model(_other_mlp(folder)))
+    other = golden.integer_model(load_model(other_mlp(folder)))
     img = I.build_image(other, core="cortex-m4", board=BOARD, private_key=key)
     assert len(img) <= SLOT_SIZE, f"the {len(img)}-byte image does not fit a {SLOT_SIZE}-byte slot"
     bad = bytearray(img)
@@ -86,16 +65,16 @@ def test_signed_update_on_the_stm32f405_under_qemu(tmp_path_factory: pytest.Temp
             assert got == ("MODEL_COMMIT", P.ErrorCode.IMAGE_HASH, 0), got
             t = U.slots(c)
             assert (t.active, t.state) == (0, 0) and not t.flags & P.SLOTS_FLAG_UPLOAD and not t.entries[1].valid
-            _answers_as(c, factory)
+            answers_as(c, factory)
             # the signed update: on trial in slot A, bit-exact with its golden model, then confirmed
             r = U.update(c, img, confirm=False)
             t = r.table
             assert r.slot == "A" and t.on_trial and (t.active, t.state, t.fallback) == (1, 1, 0)
             assert t.entries[1].valid and t.entries[1].model_hash == other.content_hash
             assert t.entries[1].payload_length == len(img) - I.HEADER_SIZE
-            _answers_as(c, other)
+            answers_as(c, other)
             t = U.confirm(c, other.content_hash)
             assert (t.active, t.state, t.fallback, t.confirm_ms_left) == (1, 0, 1, 0)
-            _answers_as(c, other)
+            answers_as(c, other)
         finally:
             c.close()
