@@ -9,7 +9,8 @@
  *     of it, and stays inside the store.
  * A violation returns SP_FLASH_E_RULE and changes nothing (the tests check for it). Implementations:
  * ports/host/flash_file.c (a file, --flash FILE, with the power-cut hook --cut-after N) and
- * ports/cortex-m/flash_ram.c (a RAM region on the qemu boards). */
+ * ports/cortex-m/flash_ram.c (a RAM region on the qemu boards); the layout and the rule checks they
+ * share are src/sp_flash_nor.h. */
 #ifndef SP_FLASH_H
 #define SP_FLASH_H
 

@@ -9,18 +9,12 @@
 #include "fuzz_flash.h"
 #include "host_peer.h"
 #include "sp_flash.h"
+#include "sp_flash_nor.h"
 
 #define PAGE       4096u
 #define WUNIT      8u
 #define SLOT_SIZE  (256u * 1024u)
-#define STORE_SIZE (2u * SLOT_SIZE + 4u * PAGE)
-
-static const sp_flash_region_info regions[SP_FLASH_REGION_COUNT] = {
-    {0u, SLOT_SIZE, PAGE, WUNIT},
-    {SLOT_SIZE, SLOT_SIZE, PAGE, WUNIT},
-    {2u * SLOT_SIZE, 2u * PAGE, PAGE, WUNIT},
-    {2u * SLOT_SIZE + 2u * PAGE, 2u * PAGE, PAGE, WUNIT},
-};
+#define STORE_SIZE SP_NOR_STORE_SIZE(SLOT_SIZE, PAGE)
 
 static uint8_t store[STORE_SIZE] __attribute__((aligned(8)));
 unsigned fuzz_flash_ops;
@@ -33,9 +27,7 @@ void fuzz_flash_erase_all(void)
 
 int sp_port_flash_region(enum sp_flash_region r, sp_flash_region_info *info)
 {
-    if ((unsigned)r >= SP_FLASH_REGION_COUNT) return SP_FLASH_E_NONE;
-    *info = regions[r];
-    return SP_FLASH_OK;
+    return sp_nor_region(r, SLOT_SIZE, PAGE, WUNIT, info);
 }
 
 int sp_port_flash_erase(uint32_t offset)
@@ -48,20 +40,16 @@ int sp_port_flash_erase(uint32_t offset)
 
 int sp_port_flash_write(uint32_t offset, const void *src, uint32_t len)
 {
-    CHECK(offset <= STORE_SIZE && len <= STORE_SIZE - offset);
-    CHECK(offset % WUNIT == 0u && len % WUNIT == 0u);
     const uint8_t *s = (const uint8_t *)src;
-    for (uint32_t i = 0; i < len; i++) {
-        CHECK((store[offset + i] & s[i]) == s[i]); /* only 1 -> 0 */
-        store[offset + i] &= s[i];
-    }
+    CHECK(sp_nor_check_write(store, STORE_SIZE, WUNIT, offset, s, len) == SP_FLASH_OK);
+    for (uint32_t i = 0; i < len; i++) store[offset + i] &= s[i];
     fuzz_flash_ops++;
     return SP_FLASH_OK;
 }
 
 int sp_port_flash_read(uint32_t offset, void *dst, uint32_t len)
 {
-    CHECK(offset <= STORE_SIZE && len <= STORE_SIZE - offset);
+    CHECK(sp_nor_check_range(STORE_SIZE, offset, len) == SP_FLASH_OK);
     memcpy(dst, store + offset, len);
     return SP_FLASH_OK;
 }

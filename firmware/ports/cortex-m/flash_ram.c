@@ -18,6 +18,7 @@
 #include <string.h>
 
 #include "sp_flash.h"
+#include "sp_flash_nor.h"
 
 #ifndef SP_FLASH_RAM_BASE
 #error "ports/cortex-m/flash_ram.c needs -DSP_FLASH_RAM_BASE=ADDR in the board's BOARD_CFLAGS"
@@ -36,7 +37,7 @@
 #define PAGE       ((uint32_t)SP_FLASH_RAM_PAGE_SIZE)
 #define WUNIT      ((uint32_t)SP_FLASH_RAM_WRITE_UNIT)
 #define SLOT_SIZE  ((uint32_t)SP_FLASH_RAM_SLOT_SIZE)
-#define STORE_SIZE (2u * SLOT_SIZE + 4u * PAGE)
+#define STORE_SIZE SP_NOR_STORE_SIZE(SLOT_SIZE, PAGE)
 #define MARK       0x53504631u /* "SPF1" */
 
 #if SP_FLASH_RAM_SLOT_SIZE % SP_FLASH_RAM_PAGE_SIZE != 0 || SP_FLASH_RAM_PAGE_SIZE % 8 != 0 || \
@@ -46,13 +47,6 @@
 
 static volatile uint32_t *const mark = (volatile uint32_t *)SP_FLASH_RAM_BASE;
 #define STORE ((uint8_t *)(SP_FLASH_RAM_BASE + PAGE))
-
-static const sp_flash_region_info regions[SP_FLASH_REGION_COUNT] = {
-    {0u, SLOT_SIZE, PAGE, WUNIT},
-    {SLOT_SIZE, SLOT_SIZE, PAGE, WUNIT},
-    {2u * SLOT_SIZE, 2u * PAGE, PAGE, WUNIT},
-    {2u * SLOT_SIZE + 2u * PAGE, 2u * PAGE, PAGE, WUNIT},
-};
 
 static void format_once(void)
 {
@@ -64,10 +58,8 @@ static void format_once(void)
 
 int sp_port_flash_region(enum sp_flash_region r, sp_flash_region_info *info)
 {
-    if ((unsigned)r >= SP_FLASH_REGION_COUNT) return SP_FLASH_E_NONE;
     format_once();
-    *info = regions[r];
-    return SP_FLASH_OK;
+    return sp_nor_region(r, SLOT_SIZE, PAGE, WUNIT, info);
 }
 
 int sp_port_flash_erase(uint32_t offset)
@@ -81,13 +73,10 @@ int sp_port_flash_erase(uint32_t offset)
 int sp_port_flash_write(uint32_t offset, const void *src, uint32_t len)
 {
     format_once();
-    if (offset > STORE_SIZE || len > STORE_SIZE - offset) return SP_FLASH_E_RANGE;
-    if (offset % WUNIT != 0 || len % WUNIT != 0) return SP_FLASH_E_RULE;
     const uint8_t *s = (const uint8_t *)src;
+    const int rc = sp_nor_check_write(STORE, STORE_SIZE, WUNIT, offset, s, len);
+    if (rc != SP_FLASH_OK) return rc;
     uint8_t *d = STORE + offset;
-    for (uint32_t i = 0; i < len; i++) {
-        if ((d[i] & s[i]) != s[i]) return SP_FLASH_E_RULE;
-    }
     for (uint32_t i = 0; i < len; i++) d[i] &= s[i];
     return SP_FLASH_OK;
 }
@@ -95,7 +84,7 @@ int sp_port_flash_write(uint32_t offset, const void *src, uint32_t len)
 int sp_port_flash_read(uint32_t offset, void *dst, uint32_t len)
 {
     format_once();
-    if (offset > STORE_SIZE || len > STORE_SIZE - offset) return SP_FLASH_E_RANGE;
+    if (sp_nor_check_range(STORE_SIZE, offset, len) != SP_FLASH_OK) return SP_FLASH_E_RANGE;
     memcpy(dst, STORE + offset, len);
     return SP_FLASH_OK;
 }

@@ -21,18 +21,12 @@
 
 #include "flash_file.h"
 #include "sp_flash.h"
+#include "sp_flash_nor.h"
 
 #define PAGE       4096u
 #define WUNIT      8u
 #define SLOT_SIZE  (256u * 1024u)
-#define STORE_SIZE (2u * SLOT_SIZE + 4u * PAGE)
-
-static const sp_flash_region_info regions[SP_FLASH_REGION_COUNT] = {
-    {0u, SLOT_SIZE, PAGE, WUNIT},
-    {SLOT_SIZE, SLOT_SIZE, PAGE, WUNIT},
-    {2u * SLOT_SIZE, 2u * PAGE, PAGE, WUNIT},
-    {2u * SLOT_SIZE + 2u * PAGE, 2u * PAGE, PAGE, WUNIT},
-};
+#define STORE_SIZE SP_NOR_STORE_SIZE(SLOT_SIZE, PAGE)
 
 /* the store without --flash, and the cache of the file; 8-byte aligned so that sp_port_flash_map
  * gives the loader aligned sections */
@@ -132,9 +126,8 @@ static void maybe_cut(uint32_t off, uint32_t torn_len)
 
 int sp_port_flash_region(enum sp_flash_region r, sp_flash_region_info *info)
 {
-    if ((unsigned)r >= SP_FLASH_REGION_COUNT || open_store() != SP_FLASH_OK) return SP_FLASH_E_NONE;
-    *info = regions[r];
-    return SP_FLASH_OK;
+    if (open_store() != SP_FLASH_OK) return SP_FLASH_E_NONE;
+    return sp_nor_region(r, SLOT_SIZE, PAGE, WUNIT, info);
 }
 
 int sp_port_flash_erase(uint32_t offset)
@@ -151,12 +144,9 @@ int sp_port_flash_erase(uint32_t offset)
 int sp_port_flash_write(uint32_t offset, const void *src, uint32_t len)
 {
     if (open_store() != SP_FLASH_OK) return SP_FLASH_E_IO;
-    if (offset > STORE_SIZE || len > STORE_SIZE - offset) return SP_FLASH_E_RANGE;
-    if (offset % WUNIT != 0 || len % WUNIT != 0) return SP_FLASH_E_RULE;
     const uint8_t *s = (const uint8_t *)src;
-    for (uint32_t i = 0; i < len; i++) {
-        if ((ram[offset + i] & s[i]) != s[i]) return SP_FLASH_E_RULE; /* a 0 -> 1 bit: needs erase */
-    }
+    const int rc = sp_nor_check_write(ram, STORE_SIZE, WUNIT, offset, s, len);
+    if (rc != SP_FLASH_OK) return rc;
     const uint32_t torn = (len / 2u) - (len / 2u) % WUNIT;
     for (uint32_t i = 0; i < torn; i++) ram[offset + i] &= s[i];
     maybe_cut(offset, torn);
@@ -167,7 +157,7 @@ int sp_port_flash_write(uint32_t offset, const void *src, uint32_t len)
 int sp_port_flash_read(uint32_t offset, void *dst, uint32_t len)
 {
     if (open_store() != SP_FLASH_OK) return SP_FLASH_E_IO;
-    if (offset > STORE_SIZE || len > STORE_SIZE - offset) return SP_FLASH_E_RANGE;
+    if (sp_nor_check_range(STORE_SIZE, offset, len) != SP_FLASH_OK) return SP_FLASH_E_RANGE;
     memcpy(dst, ram + offset, len);
     return SP_FLASH_OK;
 }
