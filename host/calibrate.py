@@ -166,7 +166,19 @@ def calibrate(
             state = _request(client, pack_samples(w[i : i + step]))
     except DeviceRejected as exc:
         raise SparseposeError(f"device at {client.url} refused the calibration: {describe_refusal(exc)}") from exc
-    want = gc.golden_calibrate(w, max_motion_q14, reference)
+    return check_golden(client, state, w, max_motion_q14, reference)
+
+
+def check_golden(
+    client: DeviceClient,
+    state: CalibrationState,
+    window_q14: np.ndarray,
+    max_motion_q14: int,
+    reference: np.ndarray | None = None,
+) -> CalibrationState:
+    """``state`` when the device is calibrated with exactly the mounts ``golden_calibrate`` gives for
+    the window it was sent; else SparseposeError naming both."""
+    want = gc.golden_calibrate(window_q14, max_motion_q14, reference)
     if not state.calibrated or not np.array_equal(state.mounts, want.mounts):
         raise SparseposeError(
             f"device at {client.url} reports mounts {state.mounts.tolist()} ({state.state}), the golden model "

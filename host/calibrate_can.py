@@ -23,7 +23,7 @@ from sparsepose.codegen import golden_calib as gc
 from sparsepose.core.errors import SparseposeError
 
 from . import protocol as P
-from .calibrate import CalibrationState, describe_refusal, pack_begin, unpack_calibrated
+from .calibrate import CalibrationState, check_golden, describe_refusal, pack_begin, unpack_calibrated
 from .client import DeviceClient, DeviceRejected
 
 
@@ -86,13 +86,7 @@ def calibrate_raw_can(
         state = _await_reply(client, frame.seq, n, timeout)
     except DeviceRejected as exc:
         raise SparseposeError(f"device at {client.url} refused the calibration: {describe_refusal(exc)}") from exc
-    want = gc.golden_calibrate(w, max_motion_q14, reference)
-    if not state.calibrated or not np.array_equal(state.mounts, want.mounts):
-        raise SparseposeError(
-            f"device at {client.url} reports mounts {state.mounts.tolist()} ({state.state}), the golden model "
-            f"{want.mounts.tolist()}: the device's calibration is not the golden one"
-        )
-    return state
+    return check_golden(client, state, w, max_motion_q14, reference)
 
 
 def calibrate_in_raw_stream(
