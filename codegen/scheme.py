@@ -124,6 +124,26 @@ def scheme_groups() -> list[tuple[str, tuple[Macro, ...]]]:
             *_field_macros("SP_INFO", proto.INFO_LAYOUT),
             *_field_macros("SP_INFO_HALF", proto.INFO_HALF_LAYOUT),
         ),
+        _group(
+            "Model update messages (host/protocol.py MODEL_*, SLOT_TABLE_FIELDS; docs/protocol.md 3.12)",
+            Macro(
+                "SP_UPDATE_BEGIN_SIZE", proto.MODEL_BEGIN_SIZE, "MODEL_BEGIN: u16 timeout, u16 0, the image header", "u"
+            ),
+            Macro("SP_UPDATE_DATA_HEADER", proto.MODEL_DATA_HEADER, "MODEL_DATA: the u32 offset before the data", "u"),
+            Macro("SP_UPDATE_MAX_CHUNK", proto.MAX_CHUNK, "the largest MODEL_DATA data part", "u"),
+            Macro(
+                "SP_UPDATE_CONFIRM_SIZE", proto.MODEL_HASH_SIZE, "MODEL_CONFIRM: the hash of the model on trial", "u"
+            ),
+            Macro("SP_UPDATE_SLOTS_SIZE", proto.MODEL_SLOTS_SIZE, "MODEL_SLOTS: u8 op, u8 0, u16 0", "u"),
+            Macro("SP_UPDATE_READY_SIZE", proto.MODEL_READY_SIZE, "bytes of MODEL_READY", "u"),
+            Macro("SP_UPDATE_ACK_SIZE", proto.MODEL_ACK_SIZE, "bytes of MODEL_ACK", "u"),
+            Macro("SP_UPDATE_TABLE_SIZE", proto.SLOT_TABLE_SIZE, "bytes of SLOT_TABLE", "u"),
+            Macro("SP_UPDATE_ENTRY_SIZE", proto.SLOT_ENTRY_SIZE, "bytes of one slot entry", "u"),
+            *_field_macros("SP_READY", proto.MODEL_READY_LAYOUT),
+            *_field_macros("SP_ACK", proto.MODEL_ACK_LAYOUT),
+            *_field_macros("SP_SLOTS", proto.SLOT_TABLE_LAYOUT),
+            *_field_macros("SP_SLOT_ENTRY", proto.SLOT_ENTRY_LAYOUT),
+        ),
     ]
 
 

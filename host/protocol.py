@@ -770,6 +770,8 @@ SLOT_TABLE_FIELDS: tuple[tuple[str, str], ...] = (
 )
 _SLOTS, SLOT_TABLE_LAYOUT = layout(SLOT_TABLE_FIELDS)
 SLOT_TABLE_SIZE = _SLOTS.size  # 132
+MODEL_READY_SIZE, MODEL_ACK_SIZE, SLOT_ENTRY_SIZE = _READY.size, _ACK.size, _ENTRY.size  # 8, 8, 40
+MODEL_SLOTS_SIZE = struct.calcsize("<BBH")  # the MODEL_SLOTS request: u8 op, u8 0, u16 0
 
 
 def _name(table: dict[int, str], value: int) -> str:
@@ -875,7 +877,7 @@ def pack_model_confirm(model_hash: bytes) -> bytes:
 
 def pack_model_slots(op: SlotOp | int) -> bytes:
     """MODEL_SLOTS: ``u8 op, u8 0, u16 0``."""
-    return struct.pack("<BBH", int(op), 0, 0)
+    return struct.pack("<BBH", int(op), 0, 0)  # MODEL_SLOTS_SIZE bytes
 
 
 def unpack_model_ready(payload: bytes) -> ModelReady:

@@ -70,8 +70,24 @@ def expected() -> dict[str, int]:
         "SP_INFO_MAX_DIMS": P.INFO_MAX_DIMS,
         "SP_INFO_SEGMENT_SLOTS": P.INFO_SEGMENT_SLOTS,
         "SP_INFO_FLAG_MODEL_UPDATE": P.INFO_FLAG_MODEL_UPDATE,
+        "SP_UPDATE_BEGIN_SIZE": 260,
+        "SP_UPDATE_DATA_HEADER": 4,
+        "SP_UPDATE_MAX_CHUNK": 496,
+        "SP_UPDATE_CONFIRM_SIZE": 32,
+        "SP_UPDATE_SLOTS_SIZE": 4,
+        "SP_UPDATE_READY_SIZE": 8,
+        "SP_UPDATE_ACK_SIZE": 8,
+        "SP_UPDATE_TABLE_SIZE": 132,
+        "SP_UPDATE_ENTRY_SIZE": 40,
     }
-    for prefix, fields in (("SP_INFO", P.INFO_LAYOUT), ("SP_INFO_HALF", P.INFO_HALF_LAYOUT)):
+    for prefix, fields in (
+        ("SP_INFO", P.INFO_LAYOUT),
+        ("SP_INFO_HALF", P.INFO_HALF_LAYOUT),
+        ("SP_READY", P.MODEL_READY_LAYOUT),
+        ("SP_ACK", P.MODEL_ACK_LAYOUT),
+        ("SP_SLOTS", P.SLOT_TABLE_LAYOUT),
+        ("SP_SLOT_ENTRY", P.SLOT_ENTRY_LAYOUT),
+    ):
         for f in fields.values():
             out[f"{prefix}_OFF_{f.name.upper()}"] = f.offset
             out[f"{prefix}_LEN_{f.name.upper()}"] = f.size

@@ -296,30 +296,31 @@ void sp_update_reboot(void)
 
 static void put_entry(uint8_t *e, uint8_t status, uint8_t kind, uint32_t len, const uint8_t *hash)
 {
-    e[0] = status;
-    e[1] = kind;
-    sp_put_u32(e + 4, len);
-    if (hash != NULL) memcpy(e + 8, hash, 32);
+    e[SP_SLOT_ENTRY_OFF_STATUS] = status;
+    e[SP_SLOT_ENTRY_OFF_KIND] = kind;
+    sp_put_u32(e + SP_SLOT_ENTRY_OFF_PAYLOAD_LENGTH, len);
+    if (hash != NULL) memcpy(e + SP_SLOT_ENTRY_OFF_MODEL_HASH, hash, SP_SLOT_ENTRY_LEN_MODEL_HASH);
 }
 
 static size_t slot_table(uint8_t *out, uint32_t now_ms)
 {
     memset(out, 0, SP_UPDATE_TABLE_SIZE);
-    out[0] = U.bs.active;
-    out[1] = U.bs.state;
-    out[2] = U.bs.state == STATE_TRIAL ? U.bs.fallback : U.bs.active;
-    out[3] = (uint8_t)((U.store ? SP_UPDATE_TF_STORE : 0u) | (have_key() ? SP_UPDATE_TF_KEY : 0u) |
-                       ((U.bs.flags & BS_ROLLED_BACK) ? SP_UPDATE_TF_ROLLED_BACK : 0u) |
-                       (U.open ? SP_UPDATE_TF_UPLOAD : 0u));
+    out[SP_SLOTS_OFF_ACTIVE] = U.bs.active;
+    out[SP_SLOTS_OFF_STATE] = U.bs.state;
+    out[SP_SLOTS_OFF_FALLBACK] = U.bs.state == STATE_TRIAL ? U.bs.fallback : U.bs.active;
+    out[SP_SLOTS_OFF_FLAGS] = (uint8_t)((U.store ? SP_UPDATE_TF_STORE : 0u) | (have_key() ? SP_UPDATE_TF_KEY : 0u) |
+                                        ((U.bs.flags & BS_ROLLED_BACK) ? SP_UPDATE_TF_ROLLED_BACK : 0u) |
+                                        (U.open ? SP_UPDATE_TF_UPLOAD : 0u));
     if (U.bs.state == STATE_TRIAL && U.deadline_set) {
         const int32_t left = (int32_t)(U.deadline_ms - now_ms);
-        sp_put_u32(out + 4, left > 0 ? (uint32_t)left : 0u);
+        sp_put_u32(out + SP_SLOTS_OFF_CONFIRM_MS_LEFT, left > 0 ? (uint32_t)left : 0u);
     }
-    sp_put_u32(out + 8, U.bs.seq);
-    put_entry(out + 12, SLOT_VALID, U.factory_kind, 0u, U.factory_hash);
+    sp_put_u32(out + SP_SLOTS_OFF_BOOT_COUNT, U.bs.seq);
+    put_entry(out + SP_SLOTS_OFF_FACTORY, SLOT_VALID, U.factory_kind, 0u, U.factory_hash);
     for (uint8_t slot = SP_UPDATE_SLOT_A; U.store && slot <= SP_UPDATE_SLOT_B; slot++) {
         const slot_info *s = slot_get(slot);
-        put_entry(out + 12 + 40u * slot, s->status, s->kind, s->payload_len, s->status == SLOT_VALID ? s->hash : NULL);
+        put_entry(out + (slot == SP_UPDATE_SLOT_A ? SP_SLOTS_OFF_SLOT_A : SP_SLOTS_OFF_SLOT_B), s->status, s->kind,
+                  s->payload_len, s->status == SLOT_VALID ? s->hash : NULL);
     }
     return SP_UPDATE_TABLE_SIZE;
 }
@@ -403,10 +404,10 @@ static int on_begin(const sp_update_req *q, uint8_t *reply, size_t *reply_len, i
     U.next = 0;
     U.fill = 0;
     U.open = true;
-    reply[0] = target;
-    reply[1] = 0;
-    sp_put_u16(reply + 2, (uint16_t)SP_UPDATE_MAX_CHUNK);
-    sp_put_u32(reply + 4, h.payload_len);
+    reply[SP_READY_OFF_SLOT] = target;
+    reply[SP_READY_OFF_RESERVED] = 0;
+    sp_put_u16(reply + SP_READY_OFF_MAX_CHUNK, (uint16_t)SP_UPDATE_MAX_CHUNK);
+    sp_put_u32(reply + SP_READY_OFF_PAYLOAD_LENGTH, h.payload_len);
     *reply_len = SP_UPDATE_READY_SIZE;
     return 0;
 }
@@ -446,8 +447,8 @@ static int append(const uint8_t *data, uint32_t n)
 
 static void ack(uint8_t *reply, size_t *reply_len)
 {
-    sp_put_u32(reply, U.next);
-    sp_put_u32(reply + 4, U.payload_len);
+    sp_put_u32(reply + SP_ACK_OFF_NEXT_OFFSET, U.next);
+    sp_put_u32(reply + SP_ACK_OFF_PAYLOAD_LENGTH, U.payload_len);
     *reply_len = SP_UPDATE_ACK_SIZE;
 }
 

@@ -34,14 +34,8 @@
 
 #include "sp_infer.h" /* sp_workspace */
 
-#define SP_UPDATE_BEGIN_SIZE        260u /* u16 confirm_timeout_s, u16 0, the 256-byte image header */
-#define SP_UPDATE_DATA_HEADER       4u   /* u32 offset before the data */
-#define SP_UPDATE_MAX_CHUNK         496u /* the largest MODEL_DATA data part */
-#define SP_UPDATE_CONFIRM_SIZE      32u  /* the hash of the model on trial */
-#define SP_UPDATE_SLOTS_SIZE        4u   /* u8 op, u8 0, u16 0 */
-#define SP_UPDATE_READY_SIZE        8u
-#define SP_UPDATE_ACK_SIZE          8u
-#define SP_UPDATE_TABLE_SIZE        132u
+/* The message sizes and field offsets (SP_UPDATE_*_SIZE, SP_READY_OFF_*, SP_ACK_OFF_*, SP_SLOTS_OFF_*,
+ * SP_SLOT_ENTRY_OFF_*) are generated into sp_scheme.h from host/protocol.py's tables. */
 #define SP_UPDATE_DEFAULT_TIMEOUT_S 30u
 
 /* INFO flags bit 0 (SP_INFO_FLAG_MODEL_UPDATE, sp_scheme.h): this device takes model updates (it
