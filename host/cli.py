@@ -79,21 +79,22 @@ def _cmd_start(args: argparse.Namespace) -> int:
     dev = emulator.start_device(
         binary, args.target, args.link, tcp=args.tcp, port=args.port, can_rx_id=args.can_rx_id, can_tx_id=args.can_tx_id
     )
-    print(dev.url, flush=True)
     ids = ""
     if args.link == "can" and (args.can_rx_id is not None or args.can_tx_id is not None):
         ids = (
             f"; connect with --can-tx-id 0x{0x6A0 if args.can_rx_id is None else args.can_rx_id:03X} "
             f"--can-rx-id 0x{0x6A8 if args.can_tx_id is None else args.can_tx_id:03X}"
         )
-    print(f"device {args.target} ({args.link}) running{ids}; Ctrl-C stops it", file=sys.stderr, flush=True)
     stop = {"now": False}
 
     def _term(*_: object) -> None:
         stop["now"] = True
 
+    # the handlers are in place before the URL is out: a client may signal as soon as it has read it
     signal.signal(signal.SIGTERM, _term)
     try:
+        print(dev.url, flush=True)
+        print(f"device {args.target} ({args.link}) running{ids}; Ctrl-C stops it", file=sys.stderr, flush=True)
         while not stop["now"]:
             try:
                 code = dev.process.wait(timeout=0.2)
