@@ -32,7 +32,7 @@ from ..data.preprocess import relative_to_pelvis
 from ..evaluate import metrics
 from .recipe_cv import load_at_rate, trials_of
 from .temporal import MotionSpec
-from .temporal_cv import parse_spec, pooled, score_trials
+from .temporal_cv import parse_spec, pooled, score_trials, write_result
 from .weighted_nns import FeatureWeights, WeightedNNSModel, build, database_bytes, prune
 
 PAPER = ("none", FeatureWeights())
@@ -219,14 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         "pooled_jitter_m_s3": {k: pooled([f["outer"][k] for f in folds], "jitter_m_s3") for k in ("paper", "chosen")},
         "pooled_truth_jitter_m_s3": pooled([f["outer"]["paper"] for f in folds], "truth_jitter_m_s3"),
     }
-    result = {
-        "command": " ".join([p.prog, *(sys.argv[1:] if argv is None else argv)]),
-        "folds": folds,
-        **summary,
-        "seconds": time.perf_counter() - t0,
-    }
-    Path(args.out).write_text(json.dumps(result, indent=1))
-    print(json.dumps(summary))
+    write_result(p.prog, argv, args.out, folds, summary, t0)
     return 0
 
 

@@ -134,6 +134,19 @@ def pooled(rows: list[dict], field: str = "cm") -> float:
     return sum(r[field] * r["frames"] for r in rows) / sum(r["frames"] for r in rows)
 
 
+def write_result(prog: str, argv: list[str] | None, out: str, folds: list[dict], summary: dict, t0: float) -> None:
+    """Save a nested-CV run (its command, per-fold rows, the pooled summary, the wall time) as JSON
+    and print the summary: the one output format of the CV tools."""
+    result = {
+        "command": " ".join([prog, *(sys.argv[1:] if argv is None else argv)]),
+        "folds": folds,
+        **summary,
+        "seconds": time.perf_counter() - t0,
+    }
+    Path(out).write_text(json.dumps(result, indent=1))
+    print(json.dumps(summary))
+
+
 def outer_fold(
     runner: Runner, test: str, cands: list[MotionSpec], args: argparse.Namespace, log: Callable[[str], None]
 ) -> dict:
@@ -207,14 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     if not args.no_inner:
         summary["pooled_chosen_cm"] = pooled([f["outer"][f["chosen"]] for f in folds])
-    result = {
-        "command": " ".join([p.prog, *(sys.argv[1:] if argv is None else argv)]),
-        "folds": folds,
-        **summary,
-        "seconds": time.perf_counter() - t0,
-    }
-    Path(args.out).write_text(json.dumps(result, indent=1))
-    print(json.dumps(summary))
+    write_result(p.prog, argv, args.out, folds, summary, t0)
     return 0
 
 
