@@ -72,3 +72,28 @@ def inproc_library(model: str | Path, folder: str | Path) -> Path:
     from sparsepose.host.transports.inproc import library_for
 
     return library_for(model, Path(folder) / "build")
+
+
+def sample_device_info(**change: object):
+    """A DeviceInfo of a plausible host device (an MLP of one or more sensors), with fields changed as
+    given: for tests of INFO's layout and of what consumes a device's INFO without a device."""
+    from sparsepose.host import protocol as P
+
+    base: dict[str, object] = dict(
+        protocol_version=1,
+        max_payload=512,
+        firmware_version="0.1.0",
+        build_target="host",
+        model_hash="ab" * 32,
+        kind="mlp",
+        q_frac_bits=14,
+        pelvis_inclination=False,
+        cycle_unit="us",
+        cpu_hz=0,
+        sensor_segments=("Pelvis",),
+        config_name="A",
+        halves={"upper": P.HalfShape(1, 2, 0, 0, ()), "lower": P.HalfShape(1, 2, 0, 0, ())},
+        flags=0,
+    )
+    base.update(change)
+    return P.DeviceInfo(**base)  # type: ignore[arg-type]

@@ -40,25 +40,10 @@ def test_table_matches_the_specification() -> None:
     assert [(f.offset, f.size) for f in half.values()] == [(0, 1), (1, 1), (2, 1), (3, 1), (4, 2), (6, 16)]
 
 
-def _info(**change) -> P.DeviceInfo:
-    base = dict(
-        protocol_version=1,
-        max_payload=512,
-        firmware_version="0.1.0",
-        build_target="host",
-        model_hash="ab" * 32,
-        kind="mlp",
-        q_frac_bits=14,
-        pelvis_inclination=False,
-        cycle_unit="us",
-        cpu_hz=0,
-        sensor_segments=("Pelvis",),
-        config_name="A",
-        halves={"upper": P.HalfShape(1, 2, 0, 0, ()), "lower": P.HalfShape(1, 2, 0, 0, ())},
-        flags=0,
-    )
-    base.update(change)
-    return P.DeviceInfo(**base)  # type: ignore[arg-type]
+def _info(**change: object) -> P.DeviceInfo:
+    from link_fixtures import sample_device_info
+
+    return sample_device_info(**change)
 
 
 #: one distinct value per field; the bytes each must change (relative to the field's offset)

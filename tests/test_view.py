@@ -77,24 +77,12 @@ def test_bones_cover_the_tree_with_side_colours():
 def _device_info(
     segments: tuple[str, ...] = ("Pelvis", "LeftForeArm", "RightForeArm", "LeftLowerLeg", "RightLowerLeg"),
 ):
+    from link_fixtures import sample_device_info
+
     from sparsepose.host import protocol as P
 
     half = P.HalfShape(len(segments), 4, 0, 0, ())
-    return P.DeviceInfo(
-        protocol_version=1,
-        max_payload=512,
-        firmware_version="0.1.0",
-        build_target="host",
-        model_hash="ab" * 32,
-        kind="mlp",
-        q_frac_bits=14,
-        pelvis_inclination=False,
-        cycle_unit="us",
-        cpu_hz=0,
-        sensor_segments=segments,
-        config_name="D",
-        halves={"upper": half, "lower": half},
-    )
+    return sample_device_info(sensor_segments=segments, config_name="D", halves={"upper": half, "lower": half})
 
 
 def _quats(n: int, seed: int) -> np.ndarray:
