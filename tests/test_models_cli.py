@@ -85,7 +85,7 @@ def test_train_nns_with_prototypes(dataset: Path, tmp_path: Path) -> None:
         (["--config", "Z"], "unknown sensor configuration"),
         (["--config", "A", "--exclude-subject", "nobody"], "subjects are: toy0"),
         (["--config", "A", "--hidden", "10,x"], "--hidden"),
-        (["--config", "A", "--prototypes", "5"], "--learner nns only"),
+        (["--config", "A", "--prototypes", "5"], "the nns learners only"),
     ],
 )
 def test_train_errors(dataset: Path, tmp_path: Path, capsys, extra: list[str], message: str) -> None:

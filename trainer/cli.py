@@ -10,7 +10,7 @@ from sparsepose.cliopts import deprecated_alias, joined
 from sparsepose.core import cliargs
 from sparsepose.core.errors import SparseposeError
 
-from .models.recipes import describe, learner_names
+from .models.recipes import describe, learner_names, resolve
 
 HIGH_RATE_HZ = 100.0
 #: The learners of ``train --learner`` (``--model`` is its deprecated old spelling): models/recipes.py.
@@ -55,6 +55,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=cliargs.positive_int(),
         default=None,
         help="NNS neighbours (default: 500, or 20 with --prototypes; clipped to P)",
+    )
+    p.add_argument(
+        "--motion-delta",
+        type=cliargs.positive(1.0),
+        default=None,
+        metavar="S",
+        help="nns-motion: the motion features' Δ in seconds (default 0.1; max(1, round(Δ·rate)) frames)",
     )
     p.add_argument("--hidden", default="250,100", help="MLP hidden layer sizes (default: %(default)s)")
     p.add_argument(
@@ -166,8 +173,8 @@ def _train(args: argparse.Namespace) -> int:
     for name, value in (("--epochs", args.epochs), ("--k", args.k)):
         if value is not None and value < 1:
             raise SparseposeError(f"{name} must be at least 1, not {value}")
-    if args.prototypes is not None and args.learner != "nns":
-        raise SparseposeError("--prototypes applies to --learner nns only")
+    if args.prototypes is not None and resolve(args.learner).kind != "nns":
+        raise SparseposeError("--prototypes applies to the nns learners only (nns, nns-motion)")
     if args.augment_heading_deg < 0:
         raise SparseposeError(f"--augment-heading-deg must not be negative, not {args.augment_heading_deg}")
     ds = load(args.data)
@@ -191,6 +198,7 @@ def _train(args: argparse.Namespace) -> int:
         augment_heading_deg=args.augment_heading_deg,
         k=args.k,
         prototypes=args.prototypes,
+        motion_delta_s=args.motion_delta,
         prototype_method=args.prototype_method,
         prototype_output=args.prototype_output,
         seed=args.seed,

@@ -18,7 +18,15 @@ from sparsepose.core import fakequant, nns
 from sparsepose.core import quaternion as qt
 from sparsepose.core.body import HALVES, NUM_SEGMENTS, SEGMENT_INDEX, SensorConfiguration
 from sparsepose.core.errors import SparseposeError
-from sparsepose.core.features import HalfLayout, from_reference, input_quaternions, mean_pose, to_reference
+from sparsepose.core.features import (
+    HalfLayout,
+    from_reference,
+    input_quaternions,
+    mean_pose,
+    motion_quaternions,
+    to_reference,
+)
+from sparsepose.core.motion import MotionFeatures
 from sparsepose.core.nnsindex import MIN_INDEXED
 from sparsepose.core.quantisation import QuantizedLayer, quantize_layer
 
@@ -65,6 +73,9 @@ class HalfModel:
     prototype_inputs: np.ndarray | None = None  # NNS: (P, n_features, 4), reference-relative canonical
     prototype_outputs: np.ndarray | None = None  # NNS: (P, n_out, 4), reference-relative canonical
     k: int = 0
+    #: NNS with motion: the feature quaternions after the orientation features, one per input sensor
+    #: (``motion_quaternions``, :mod:`.motion`); 0 without motion.
+    n_motion: int = 0
     _db: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
@@ -78,12 +89,18 @@ class HalfModel:
     def quantized_layers(self) -> list[QuantizedLayer]:
         return [quantize_layer(layer.weight, layer.bias, layer.hidden) for layer in self.layers]
 
-    def features(self, inputs: np.ndarray) -> np.ndarray:
-        """Reference-relative canonical feature quaternions (N, n_features, 4) of world inputs.
+    def features(self, inputs: np.ndarray, past: np.ndarray | None = None) -> np.ndarray:
+        """Reference-relative canonical feature quaternions (N, n_features, 4) of world inputs, then,
+        with motion, each input sensor's ``canonical(past⁻¹ ⊗ now)`` (N, n_features + n_motion, 4).
 
-        ``inputs``: (N, 23, 4) or (N, len(layout.inputs), 4) world orientations, pelvis first.
+        ``inputs``/``past``: (N, 23, 4) or (N, len(layout.inputs), 4) world orientations, pelvis
+        first, at t and t − Δ; ``past=None``: zero motion (a stateless prediction).
         """
-        return to_reference(input_quaternions(self.layout, inputs), self.input_ref)
+        x = to_reference(input_quaternions(self.layout, inputs), self.input_ref)
+        if not self.n_motion:
+            return x
+        m = motion_quaternions(self.layout, inputs, inputs if past is None else past)
+        return np.concatenate([x, m], axis=1)
 
     def _database(self, quantized: bool, queries: int) -> tuple[nns.Database, np.ndarray]:
         """The NNS search structure and the prototype outputs (float, or on the Q14 grid).
@@ -129,9 +146,9 @@ class HalfModel:
         db, outs = self._database(quantized, len(feats))
         return nns.predict(feats, db, outs, self.k)
 
-    def predict(self, inputs: np.ndarray, quantized: bool = False) -> np.ndarray:
-        """Pelvis-relative unit output quaternions (N, n_out, 4), w >= 0."""
-        y = self.predict_reference(self.features(inputs), quantized)
+    def predict(self, inputs: np.ndarray, quantized: bool = False, past: np.ndarray | None = None) -> np.ndarray:
+        """Pelvis-relative unit output quaternions (N, n_out, 4), w >= 0 (``past``: :meth:`features`)."""
+        y = self.predict_reference(self.features(inputs, past), quantized)
         return from_reference(y, self.output_ref)
 
 
@@ -177,6 +194,7 @@ class PoseModel:
     meta: dict = field(default_factory=dict)
     content_hash: str = ""
     baseline: MeanPose | None = None  # None: a model file from before format version 2
+    motion: MotionFeatures | None = None  # None: the paper's single-frame features
 
     def _sensed(self, world: np.ndarray) -> np.ndarray:
         """World orientations of the sensed segments, (N, len(config.segments), 4) in config order."""
@@ -195,8 +213,11 @@ class PoseModel:
             f"({', '.join(self.config.segments)}), got {world.shape[1]} columns"
         )
 
-    def _predict(self, world: np.ndarray, quantized: bool) -> np.ndarray:
+    def _predict(self, world: np.ndarray, quantized: bool, past: np.ndarray | None) -> np.ndarray:
         sensed = self._sensed(world)
+        sensed_past = None if past is None or self.motion is None else self._sensed(past)
+        if sensed_past is not None and sensed_past.shape != sensed.shape:
+            raise SparseposeError(f"past orientations have shape {sensed_past.shape}, the frames {sensed.shape}")
         n = sensed.shape[0]
         out = np.zeros((n, NUM_SEGMENTS, 4))
         out[..., 0] = 1.0
@@ -210,15 +231,19 @@ class PoseModel:
             hm = self.halves[half]
             if not hm.layout.outputs:
                 continue
-            inputs = sensed[:, [col[s] for s in hm.layout.inputs]]
-            pred = hm.predict(inputs, quantized)
+            cols = [col[s] for s in hm.layout.inputs]
+            pred = hm.predict(sensed[:, cols], quantized, None if sensed_past is None else sensed_past[:, cols])
             out[:, [SEGMENT_INDEX[s] for s in hm.layout.outputs]] = pred
         return out
 
-    def predict(self, world: np.ndarray) -> np.ndarray:
-        """(N, 23, 4) or (N, len(config.segments), 4) world orientations → (N, 23, 4) pelvis-relative."""
-        return self._predict(world, quantized=False)
+    def predict(self, world: np.ndarray, past: np.ndarray | None = None) -> np.ndarray:
+        """(N, 23, 4) or (N, len(config.segments), 4) world orientations → (N, 23, 4) pelvis-relative.
 
-    def predict_fake_quant(self, world: np.ndarray) -> np.ndarray:
+        ``past``: the same frames' orientations Δ earlier (:mod:`.motion`; a model with motion only),
+        None for zero motion (each frame on its own, as a device's INFER).
+        """
+        return self._predict(world, quantized=False, past=past)
+
+    def predict_fake_quant(self, world: np.ndarray, past: np.ndarray | None = None) -> np.ndarray:
         """As :meth:`predict`, with Q14 inputs and the MLP's integer scheme emulated in float."""
-        return self._predict(world, quantized=True)
+        return self._predict(world, quantized=True, past=past)

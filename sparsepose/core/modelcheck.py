@@ -13,7 +13,9 @@ NaN weights or a ``k`` larger than its database hashes just as well and then fai
 * MLP: weights ``W_i`` of shape (out_i, in_i) with ``in_0 = 4·n_features``, ``in_i = out_{i-1}``,
   ``out_last = 4·n_out``; biases (out_i,); hidden flags on all but the last layer; every hidden
   width within 1..``MAX_HIDDEN`` and at most ``MAX_LAYERS`` layers; all finite;
-* NNS: prototypes (P, n_features, 4) and (P, n_out, 4) with the same P ≥ 1, components within
+* motion (:mod:`.motion`): NNS models only, one motion feature per input sensor of a half that
+  estimates segments;
+* NNS: prototypes (P, n_features + n_motion, 4) and (P, n_out, 4) with the same P ≥ 1, components within
   [-1 - tol, 1 + tol], ``1 ≤ k ≤ P``;
 * the baseline mean pose, when present: (23, 4), finite, unit norm;
 * with the manifest: its declared ``shape``, ``n_inputs``, ``n_outputs`` and ``prototypes``
@@ -46,7 +48,12 @@ def check_model(
     arrays: dict[str, np.ndarray] | None = None,
 ) -> PoseModel:
     """Raise :class:`SparseposeError` naming the file, half and array at the first inconsistency."""
+    if model.motion is not None and model.kind != "nns":
+        raise SparseposeError(f"{source}: motion features are supported for nns models only, not {model.kind}")
     for name, hm in model.halves.items():
+        want = len(hm.layout.inputs) if model.motion is not None and hm.layout.outputs else 0
+        if hm.n_motion != want:
+            raise SparseposeError(f"{source}: {name} half has {hm.n_motion} motion features, expected {want}")
         entry = manifest.get("halves", {}).get(name) if isinstance(manifest, dict) else None
         _check_half(f"{source}: {name} half", model.kind, hm, entry if isinstance(entry, dict) else None, arrays or {})
     if model.baseline is not None:
@@ -133,9 +140,12 @@ def _check_stored_layer(what: str, hm: HalfModel, i: int, entry: dict, arrays: d
 def _check_prototypes(where: str, hm: HalfModel, entry: dict | None) -> None:
     assert hm.prototype_inputs is not None and hm.prototype_outputs is not None
     pin, pout = np.asarray(hm.prototype_inputs), np.asarray(hm.prototype_outputs)
-    n_feat, n_out = hm.layout.n_features, len(hm.layout.outputs)
+    n_feat, n_out = hm.layout.n_features + hm.n_motion, len(hm.layout.outputs)
     if pin.ndim != 3 or pin.shape[1:] != (n_feat, 4) or pin.shape[0] < 1:
-        raise SparseposeError(f"{where}: prototype inputs have shape {pin.shape}, expected (P >= 1, {n_feat}, 4)")
+        with_motion = f" ({hm.layout.n_features} orientation + {hm.n_motion} motion)" if hm.n_motion else ""
+        raise SparseposeError(
+            f"{where}: prototype inputs have shape {pin.shape}, expected (P >= 1, {n_feat}{with_motion}, 4)"
+        )
     if pout.shape != (pin.shape[0], n_out, 4):
         raise SparseposeError(
             f"{where}: prototype outputs have shape {pout.shape}, expected ({pin.shape[0]}, {n_out}, 4) "

@@ -22,6 +22,7 @@ from sparsepose.core.errors import SparseposeError
 from sparsepose.core.features import HalfLayout
 from sparsepose.core.fileio import atomic_path
 from sparsepose.core.model import KINDS, DenseLayer, HalfModel, MeanPose, PoseModel
+from sparsepose.core.motion import MotionFeatures
 from sparsepose.core.quantisation import (
     ACT_MAX,
     ACT_MIN,
@@ -32,9 +33,12 @@ from sparsepose.core.quantisation import (
 
 FORMAT_NAME = "sparsepose-model"
 #: Version 2 added the ``baseline`` entry (the mean pose of the training data); version 1 files
-#: still load, without it.
-FORMAT_VERSION = 2
-READABLE_VERSIONS = (1, 2)
+#: still load, without it. Version 3 adds ``motion`` (:mod:`.motion`) and each half's
+#: ``motion_segments``; it is written only for a model with motion (readers before it refuse such a
+#: file by its version), every other model is still written as version 2.
+FORMAT_VERSION = 3
+PLAIN_VERSION = 2
+READABLE_VERSIONS = (1, 2, 3)
 BASELINE_MEMBER = "baseline/mean_pose.npy"
 MANIFEST = "model.json"
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
@@ -78,6 +82,8 @@ def _half_manifest(name: str, hm: HalfModel, arrays: dict[str, np.ndarray]) -> d
         entry["prototype_outputs"] = put("prototype_outputs", hm.prototype_outputs.astype(np.float32))
         entry["prototype_inputs_q14"] = put("prototype_inputs_q14", quantize_q14(hm.prototype_inputs))
         entry["prototype_outputs_q14"] = put("prototype_outputs_q14", quantize_q14(hm.prototype_outputs))
+    if hm.n_motion:
+        entry["motion_segments"] = list(hm.layout.inputs)
     return entry
 
 
@@ -88,7 +94,7 @@ def to_manifest(model: PoseModel) -> tuple[dict, dict[str, np.ndarray]]:
     arrays: dict[str, np.ndarray] = {}
     manifest = {
         "format": FORMAT_NAME,
-        "version": FORMAT_VERSION,
+        "version": FORMAT_VERSION if model.motion is not None else PLAIN_VERSION,
         "kind": model.kind,
         "config": model.config.to_json(),
         "pelvis_inclination": bool(model.pelvis_inclination),
@@ -113,6 +119,8 @@ def to_manifest(model: PoseModel) -> tuple[dict, dict[str, np.ndarray]]:
         "baseline": _baseline_manifest(model.baseline, arrays),
         "meta": _jsonable(model.meta),
     }
+    if model.motion is not None:
+        manifest["motion"] = model.motion.to_json()
     return manifest, arrays
 
 
@@ -211,7 +219,13 @@ def _array(path: Path, arrays: dict[str, np.ndarray], member: str | None, what: 
 
 
 def _half(
-    path: Path, name: str, entry: dict, config: SensorConfiguration, incl: bool, arrays: dict[str, np.ndarray]
+    path: Path,
+    name: str,
+    entry: dict,
+    config: SensorConfiguration,
+    incl: bool,
+    arrays: dict[str, np.ndarray],
+    motion: MotionFeatures | None,
 ) -> HalfModel:
     layout = HalfLayout.of(config, name, incl)
     if list(layout.inputs) != entry.get("inputs") or list(layout.outputs) != entry.get("outputs"):
@@ -234,6 +248,13 @@ def _half(
         layers=layers,
         k=int(entry.get("k", 0)),
     )
+    if motion is not None and layout.outputs:
+        if entry.get("motion_segments") != list(layout.inputs):
+            raise SparseposeError(
+                f"{path}: the {name} half's motion segments {entry.get('motion_segments')} are not its inputs "
+                f"{list(layout.inputs)}"
+            )
+        hm.n_motion = len(layout.inputs)
     if entry.get("prototypes") is not None:
         hm.prototype_inputs = _array(path, arrays, entry.get("prototype_inputs"), f"{name} prototype inputs")
         hm.prototype_outputs = _array(path, arrays, entry.get("prototype_outputs"), f"{name} prototype outputs")
@@ -252,6 +273,13 @@ def _baseline(path: Path, entry: object, arrays: dict[str, np.ndarray]) -> MeanP
     return MeanPose(rel, tuple(str(s) for s in entry.get("fitted_on", [])), int(entry.get("frames", 0)))
 
 
+def _motion(path: Path, manifest: dict) -> MotionFeatures | None:
+    try:
+        return MotionFeatures.from_json(manifest.get("motion"))
+    except SparseposeError as exc:
+        raise SparseposeError(f"{path}: corrupt model manifest (motion: {exc})") from None
+
+
 def load_model(path: str | Path, expect_config: str | None = None) -> PoseModel:
     """Read and verify a model file; ``expect_config`` ("A".."F" or a segment list) must match."""
     path = Path(path)
@@ -268,7 +296,10 @@ def load_model(path: str | Path, expect_config: str | None = None) -> PoseModel:
             raise SparseposeError(f"{path}: unknown model kind {kind!r}")
         if manifest.get("segments") != list(SEGMENTS):
             raise SparseposeError(f"{path}: the model's segment list differs from the 23-segment model")
-        halves = {h: _half(path, h, manifest["halves"][h], config, incl, arrays) for h in HALVES}
+        motion = _motion(path, manifest) if manifest.get("version") == 3 else None
+        if manifest.get("version") == 3 and motion is None:
+            raise SparseposeError(f"{path}: corrupt model manifest (format version 3 without a motion entry)")
+        halves = {h: _half(path, h, manifest["halves"][h], config, incl, arrays, motion) for h in HALVES}
         baseline = _baseline(path, manifest.get("baseline"), arrays)
         meta = dict(manifest.get("meta") or {})
     except (KeyError, TypeError, AttributeError, ValueError, OverflowError) as exc:
@@ -280,5 +311,5 @@ def load_model(path: str | Path, expect_config: str | None = None) -> PoseModel:
                 f"{path}: the model was trained for sensor configuration {config.name} "
                 f"({', '.join(config.segments)}), not {want.name} ({', '.join(want.segments)})"
             )
-    model = PoseModel(kind, config, incl, halves, meta, str(stored), baseline)
+    model = PoseModel(kind, config, incl, halves, meta, str(stored), baseline, motion)
     return modelcheck.check_model(model, path, manifest, arrays)

@@ -16,6 +16,7 @@ import numpy as np
 from sparsepose.core.body import SEGMENT_INDEX, SensorConfiguration
 from sparsepose.core.dataset import Dataset
 from sparsepose.core.errors import SparseposeError
+from sparsepose.core.motion import past_rows
 
 from ..data.preprocess import relative_to_pelvis
 from ..data.sensors import NoiseModel, apply_noise
@@ -94,12 +95,32 @@ def sensed_inputs(
 
 
 def predict_all(
-    model: Predictor, inputs: np.ndarray, chunk: int = PREDICT_CHUNK, fake_quant: bool = False
+    model: Predictor,
+    inputs: np.ndarray,
+    chunk: int = PREDICT_CHUNK,
+    fake_quant: bool = False,
+    past: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Predictions for all frames, chunked to bound memory (NNS distance blocks)."""
+    """Predictions for all frames, chunked to bound memory (NNS distance blocks); ``past``: the
+    inputs Δ earlier, for a model with motion features (:func:`past_inputs`)."""
     fn = model.predict_fake_quant if fake_quant else model.predict  # type: ignore[attr-defined]
-    parts = [np.asarray(fn(inputs[a : a + chunk]), dtype=np.float64) for a in range(0, len(inputs), chunk)]
+    if past is None:
+        parts = [np.asarray(fn(inputs[a : a + chunk]), dtype=np.float64) for a in range(0, len(inputs), chunk)]
+    else:
+        parts = [
+            np.asarray(fn(inputs[a : a + chunk], past[a : a + chunk]), dtype=np.float64)
+            for a in range(0, len(inputs), chunk)
+        ]
     return np.concatenate(parts)
+
+
+def past_inputs(model: Predictor, inputs: np.ndarray, data: TestData) -> np.ndarray | None:
+    """The sensed inputs Δ before each frame, per trial in time order (its first frame before Δ
+    frames), for a model with motion features (``PoseModel.motion``); None for any other predictor."""
+    motion = getattr(model, "motion", None)
+    if motion is None:
+        return None
+    return inputs[past_rows(data.segments, len(inputs), motion.frames(data.frame_rate))]
 
 
 def estimated_columns(config: SensorConfiguration) -> list[int]:
@@ -120,7 +141,8 @@ def evaluate(
     ``smooth``: parameters of the causal output smoother (applied to the estimated segments only,
     restarting at every trial), or None for the paper's snapshot estimate.
     """
-    est = predict_all(model, sensed_inputs(data, model.config, noise, seed), fake_quant=fake_quant)
+    inputs = sensed_inputs(data, model.config, noise, seed)
+    est = predict_all(model, inputs, fake_quant=fake_quant, past=past_inputs(model, inputs, data))
     if smooth is not None:
         est = smooth_sequence(est, data.frame_rate, data.segments, estimated_columns(model.config), **smooth)
     truth = relative_to_pelvis(data.world)

@@ -12,6 +12,10 @@ the firmware run it unchanged. ``sparsepose train``'s learner choices are :func:
 * ``mlp-mix`` — the paper's MLP trained on the recording plus other movement databases: the synthetic
   default data, and any passed with ``sparsepose train --mix`` (e.g. another rig's recordings),
   each up to 8000 frames (:mod:`.mixing`).
+* ``nns-motion`` — the paper's NNS with each input sensor's rotation over the last Δ (0.1 s) as
+  extra, unweighted feature quaternions, pruned to 1024 k-means prototypes with k = 20
+  (:mod:`.nns_motion`): an ``nns`` model file with a motion spec (format version 3), which the
+  firmware runs with its per-stream history (docs/learners.md).
 * ``best`` — an alias of the most accurate deployable learner measured there.
 """
 
@@ -22,6 +26,7 @@ from dataclasses import dataclass, field
 from sparsepose.core.errors import SparseposeError
 
 from .mixing import MIX_MAX_FRAMES
+from .nns_motion import DEFAULT_DELTA_S, DEFAULT_PROTOTYPES
 
 
 @dataclass(frozen=True)
@@ -61,6 +66,10 @@ class Learner:
     kind: str  # the model file's (and the firmware's) kind
     help: str
     recipe: Recipe = field(default_factory=Recipe)
+    #: Motion features (:mod:`.nns_motion`): the default Δ in seconds, None for none.
+    motion_delta_s: float | None = None
+    #: Prototypes the database is pruned to unless ``--prototypes`` says otherwise (None: unpruned).
+    default_prototypes: int | None = None
 
 
 #: The augmented MLP recipe (docs/results/beyond-paper.md has the measurements behind each value).
@@ -83,10 +92,19 @@ LEARNERS: dict[str, Learner] = {
         "MLP trained with the synthetic default data and any --mix databases mixed in (a standard mlp model file)",
         MIXED,
     ),
+    "nns-motion": Learner(
+        "nns-motion",
+        "nns",
+        "NNS with each sensor's rotation over the last --motion-delta seconds (default 0.1) as extra "
+        "features, 1024 k-means prototypes, k = 20 (an nns model file with motion)",
+        motion_delta_s=DEFAULT_DELTA_S,
+        default_prototypes=DEFAULT_PROTOTYPES,
+    ),
 }
 #: ``best``: the most accurate deployable learner measured on held-out subjects (docs/results/beyond-paper.md):
-#: still the paper's MLP — neither recipe beat it pooled over the CMU or the Bandai-Namco folds, and the
-#: motion NNS that beats it on Bandai-Namco (:mod:`.weighted_nns`) has no model file or firmware path yet.
+#: still the paper's MLP — neither recipe beat it pooled over the CMU or the Bandai-Namco folds; the
+#: motion NNS (``nns-motion``) beats it on Bandai-Namco but is worse on CMU, whose held-out subjects are
+#: new people (docs/results/beyond-paper.md sections 6-8).
 ALIASES: dict[str, str] = {"best": "mlp"}
 
 

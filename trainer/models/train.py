@@ -20,9 +20,10 @@ from sparsepose.core.errors import SparseposeError
 from sparsepose.core.features import HalfLayout, input_quaternions, mean_pose, to_reference
 from sparsepose.core.model import KINDS, HalfModel, MeanPose, PoseModel
 from sparsepose.core.modelfile import content_hash
+from sparsepose.core.motion import MotionFeatures
 
 from ..data.sensors import NoiseModel
-from . import augment, mixing, mlp, prototypes, recipes
+from . import augment, mixing, mlp, nns_motion, prototypes, recipes
 from .progress import Progress, as_progress
 from .recipes import Recipe
 from .samples import HalfSamples, samples_from_world, select_frames, validation_split
@@ -52,6 +53,7 @@ class TrainOptions:
     seed: int = 0
     frame_stride: int = 1
     recipe: Recipe | None = None  # None: the learner's own recipe
+    motion_delta_s: float | None = None  # None: the learner's own Δ (a learner with motion only)
     extra_meta: dict = field(default_factory=dict)
 
 
@@ -112,31 +114,45 @@ def _train_mlp_half(
 
 
 def _train_nns_half(
-    samples: HalfSamples, in_ref: np.ndarray, out_ref: np.ndarray, opts: TrainOptions, progress: Progress
+    samples: HalfSamples,
+    in_ref: np.ndarray,
+    out_ref: np.ndarray,
+    opts: TrainOptions,
+    progress: Progress,
+    past: np.ndarray | None = None,
+    n_prototypes: int | None = None,
 ) -> tuple[HalfModel, dict]:
+    """``past``: the half's inputs Δ earlier (motion features, :mod:`.nns_motion`), None for none;
+    ``n_prototypes``: prune to that many (None: the full database)."""
     feats = _features(samples, samples.inputs, in_ref).astype(np.float32)
+    n_motion = 0
+    if past is not None:
+        motion = nns_motion.motion_features(samples.layout, samples.inputs, past)
+        feats, n_motion = np.concatenate([feats, motion], axis=1), motion.shape[1]
     outs = to_reference(samples.outputs, out_ref).astype(np.float32)
     info: dict = {"database": int(len(feats))}
-    if opts.prototypes is not None:
+    if n_prototypes is not None:
         name = "k-means" if opts.prototype_method == "kmeans" else "farthest points"
         feats, outs, pinfo = prototypes.select(
             feats,
             outs,
-            opts.prototypes,
+            n_prototypes,
             opts.prototype_method,
             opts.prototype_output,
             opts.seed,
             progress=progress.counter(name),
         )
         info["pruning"] = pinfo
-    k = int(opts.k if opts.k is not None else (DEFAULT_K if opts.prototypes is None else DEFAULT_K_PRUNED))
+    k = int(opts.k if opts.k is not None else (DEFAULT_K if n_prototypes is None else DEFAULT_K_PRUNED))
     if k < 1:
         raise SparseposeError(f"k must be at least 1, not {k}")
     if k > len(feats):
         info["k_clipped_from"] = k
         k = len(feats)
     info["k"] = k
-    hm = HalfModel(samples.layout, in_ref, out_ref, prototype_inputs=feats, prototype_outputs=outs, k=k)
+    hm = HalfModel(
+        samples.layout, in_ref, out_ref, prototype_inputs=feats, prototype_outputs=outs, k=k, n_motion=n_motion
+    )
     return hm, info
 
 
@@ -192,8 +208,11 @@ def train(
     learner = recipes.resolve(opts.kind)
     assert learner.kind in KINDS
     recipe = opts.recipe if opts.recipe is not None else learner.recipe
+    motion = _motion(learner, opts, recipe, mix)
+    n_prototypes = opts.prototypes if opts.prototypes is not None else learner.default_prototypes
     t0 = time.perf_counter()
     frames = select_frames(ds, exclude_subjects=opts.exclude_subjects, stride=opts.frame_stride)
+    past = None if motion is None else nns_motion.past_world(ds, frames, motion)
     used = sorted({ds.subjects[s] for s in np.unique(ds.frame_subject()[frames])})
     clean = np.asarray(ds.quat[frames], dtype=np.float64)
     baseline = MeanPose.fit(clean, used)
@@ -213,16 +232,18 @@ def train(
         t_half = time.perf_counter()
         layout = HalfLayout.of(config, half, opts.pelvis_inclination)
         samples = samples_from_world(layout, world, subject, source)
+        past_in = None if past is None else samples_from_world(layout, past, subject, source).inputs
         in_ref, out_ref = _references(samples)
         if not layout.outputs:
             hm, info = HalfModel(layout, in_ref, out_ref), {"note": "no unsensed segments"}
         elif learner.kind == "mlp":
             hm, info = _train_mlp_half(samples, in_ref, out_ref, opts, recipe, len(frames), report.prefixed(half))
         else:
-            hm, info = _train_nns_half(samples, in_ref, out_ref, opts, report.prefixed(half))
+            hm, info = _train_nns_half(samples, in_ref, out_ref, opts, report.prefixed(half), past_in, n_prototypes)
         info["seconds"] = time.perf_counter() - t_half
         halves[half], half_info[half] = hm, info
     opt_meta = {k: v for k, v in asdict(opts).items() if k not in ("extra_meta", "recipe")}
+    opt_meta["prototypes"] = n_prototypes
     meta = {
         "dataset": dict(ds.meta),
         "frame_rate": float(ds.frame_rate),
@@ -237,9 +258,23 @@ def train(
         "training_seconds": time.perf_counter() - t0,
         **opts.extra_meta,
     }
-    model = PoseModel(learner.kind, config, opts.pelvis_inclination, halves, meta, baseline=baseline)
+    model = PoseModel(learner.kind, config, opts.pelvis_inclination, halves, meta, baseline=baseline, motion=motion)
     model.content_hash = content_hash(model)
     return model
+
+
+def _motion(
+    learner: recipes.Learner, opts: TrainOptions, recipe: Recipe, mix: Sequence[Dataset]
+) -> MotionFeatures | None:
+    """The learner's motion spec (``opts.motion_delta_s`` overriding its Δ), refusing what it cannot
+    train on: frames without a trial around them (mixed-in or augmented copies)."""
+    if learner.motion_delta_s is None:
+        if opts.motion_delta_s is not None:
+            raise SparseposeError(f"--motion-delta applies to learners with motion features, not {learner.name}")
+        return None
+    if not recipe.is_plain or mix:
+        raise SparseposeError(f"{learner.name} trains on the recording's trials only (no --mix, no augmentation)")
+    return MotionFeatures(opts.motion_delta_s if opts.motion_delta_s is not None else learner.motion_delta_s)
 
 
 def training_subjects(ds: Dataset, exclude: Iterable[str]) -> list[str]:
