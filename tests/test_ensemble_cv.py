@@ -1,0 +1,107 @@
+"""The combination rule of :mod:`sparsepose.trainer.models.ensemble` and the member grammar of
+:mod:`sparsepose.trainer.models.ensemble_cv` (no real data, no training)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sparsepose.core import quaternion as qt
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.model import DenseLayer
+from sparsepose.trainer.models import ensemble_cv
+from sparsepose.trainer.models.ensemble import combine, mlp_data_bytes
+
+
+def _unit(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    q = rng.normal(size=shape + (4,))
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return 2 * np.arccos(np.minimum(1.0, np.abs(np.sum(a * b, axis=-1))))
+
+
+def test_alpha_one_returns_the_first_member_exactly() -> None:
+    rng = np.random.default_rng(0)
+    a, b = _unit(rng, (50, 23)), _unit(rng, (50, 23))
+    assert np.array_equal(combine([a, b], [1.0, 0.0]), a)
+    assert np.array_equal(combine([a, b], [0.0, 1.0]), b)
+
+
+def test_sign_alignment_makes_a_flipped_member_irrelevant() -> None:
+    rng = np.random.default_rng(1)
+    a, b = _unit(rng, (40, 5)), _unit(rng, (40, 5))
+    flips = np.where(rng.random((40, 5, 1)) < 0.5, -1.0, 1.0)
+    assert np.allclose(combine([a, b * flips], [0.3, 0.7]), combine([a, b], [0.3, 0.7]), atol=1e-12)
+    # the same rotation with opposite signs averages to itself, not to zero
+    assert np.allclose(combine([a, -a], [0.5, 0.5]), a, atol=1e-12)
+
+
+def test_result_is_normalised_and_between_the_members() -> None:
+    rng = np.random.default_rng(2)
+    a = _unit(rng, (200,))
+    # b: a rotated by a known angle θ about a random axis
+    axis = rng.normal(size=(200, 3))
+    theta = 0.6
+    b = qt.multiply(a, qt.from_axis_angle(axis / np.linalg.norm(axis, axis=-1, keepdims=True), np.full(200, theta)))
+    for alpha in (0.25, 0.5, 0.75):
+        q = combine([a, b], [alpha, 1 - alpha])
+        assert np.allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-12)
+        # on the geodesic between a and b (the two angles add up to θ), nearer the heavier member
+        da, db = _angle(q, a), _angle(q, b)
+        assert np.allclose(da + db, theta, atol=1e-9)
+        if alpha > 0.5:
+            assert (da < db).all()
+        if alpha < 0.5:
+            assert (da > db).all()
+    assert np.allclose(_angle(combine([a, b], [0.5, 0.5]), a), theta / 2, atol=1e-9)
+
+
+def test_equal_weights_of_several_members_ignore_their_order_after_the_first() -> None:
+    rng = np.random.default_rng(3)
+    a, b, c = (_unit(rng, (30, 23)) for _ in range(3))
+    w = [1 / 3] * 3
+    assert np.allclose(combine([a, b, c], w), combine([a, c, b], w), atol=1e-12)
+
+
+def test_bad_weights_and_shapes_are_clear_errors() -> None:
+    q = np.array([[1.0, 0.0, 0.0, 0.0]])
+    with pytest.raises(SparseposeError, match="one weight per member"):
+        combine([q, q], [1.0])
+    with pytest.raises(SparseposeError, match="≥ 0"):
+        combine([q, q], [1.5, -0.5])
+    with pytest.raises(SparseposeError, match="equally shaped"):
+        combine([q, np.ones((2, 4))], [0.5, 0.5])
+    with pytest.raises(SparseposeError, match="zero norm"):
+        combine([np.zeros((1, 4)), np.zeros((1, 4))], [0.5, 0.5])
+
+
+def test_mlp_data_bytes_follow_the_codegen_layout() -> None:
+    # 8 → 250 → 100 → 48: int8 weights padded to 4 (8·252 + 252·100 + 100·48), 9 bytes per padded row
+    # (bias, multiplier, shift: 252 + 100 + 48 rows), the 2 + 12 int16 reference quaternions
+    dims = [8, 250, 100, 48]
+    layers = [DenseLayer(np.zeros((o, i)), np.zeros(o), True) for i, o in zip(dims[:-1], dims[1:], strict=True)]
+    expected = 8 * 252 + 252 * 100 + 100 * 48 + 9 * (252 + 100 + 48) + 8 * (2 + 12)
+    assert mlp_data_bytes(layers, 2, 12) == expected
+
+
+def test_member_labels_round_trip_and_bad_members_are_errors() -> None:
+    for text in ("mlp", "mlp:h160x64:s1", "mlp:m0.1", "nns:p768:k20", "nns:p512:k20:m0.1:s2", "mix:s1"):
+        assert ensemble_cv.parse_member(text).label == text
+    assert ensemble_cv.parse_member("nns").label == "nns:p1024:k20"
+    for bad, msg in (("rnn", "kind"), ("mlp:p5", "option"), ("nns:kx", "option"), ("mlp:mfoo", "motion candidate")):
+        with pytest.raises(SparseposeError, match=msg):
+            ensemble_cv.parse_member(bad)
+    with pytest.raises(SparseposeError, match="two or more different"):
+        ensemble_cv.parse_combo("mlp+mlp")
+
+
+def test_cli_reports_bad_arguments_without_a_traceback(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
+    out = str(tmp_path / "r.json")
+    assert ensemble_cv.main(["--data", "x.spd", "--combos", "mlp+rnn", "--out", out]) == 2
+    assert "error: bad member 'rnn'" in capsys.readouterr().err
+    assert ensemble_cv.main(["--data", "x.spd", "--nested", "mlp+nns+mix", "--out", out]) == 2
+    assert "error: --nested takes pairs" in capsys.readouterr().err
+    assert ensemble_cv.main(["--data", str(tmp_path / "none.spd"), "--combos", "mlp+nns", "--out", out]) == 2
+    assert "error:" in capsys.readouterr().err

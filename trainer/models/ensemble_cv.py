@@ -1,0 +1,364 @@
+"""Cross-validation of combined learners (:mod:`.ensemble`): MLP + NNS pairs and seed ensembles of MLPs.
+
+``python3 -m sparsepose.trainer.models.ensemble_cv --data D.spd --combos mlp+nns:p768 --out R.json``
+trains every member learner of the combinations on each outer fold's training subjects (leave one
+subject out), predicts the held-out subject's frames (the quantised model: the integer scheme
+emulated in float), and measures each member alone and each combination (:func:`.ensemble.combine`,
+equal weights: α = 0.5 for a pair, fixed beforehand). For the pairs of ``--nested`` the weight α of
+the first member is also chosen per outer fold from ``--alphas`` by the pooled error of the inner
+folds (the outer training subjects split into ``--inner-folds`` subject groups, each held out in
+turn, the members trained on the others with at most ``--inner-max-train-frames`` frames), then
+measured once on the held-out subject; the outer numbers of every α are written too (for the table;
+no choice reads them). Each number is scored by the same code as ``temporal_cv`` and ``nns_cv``
+(joint position error with the test subject's own offsets, jitter against the recording's) against
+the mean pose of the first member's own training data.
+
+Members (``KIND[:OPTION...]``):
+
+* ``mlp[:hA x B][:sN][:mΔ]`` — :func:`.temporal.train_temporal`: the paper's MLP (250-100, QAT, early
+  stopping) with hidden sizes ``hAxB``, seed ``sN`` (weights and validation subject) and motion
+  inputs ``mΔ`` (a ``temporal_cv.parse_spec`` text, e.g. ``m0.1``); ``mlp`` alone is the paper's MLP.
+* ``nns[:pP][:kK][:mΔ][:sN]`` — :func:`.weighted_nns.build` then :func:`.weighted_nns.prune` to P
+  k-means prototypes per half (default 1024; ``p0``: the full database) with k neighbours (default
+  20), unweighted eq. 1 over the orientation and (with ``mΔ``) motion features, k-means seed ``sN``.
+* ``mix[:sN]`` — the ``mlp-mix`` learner (:mod:`.recipes`; the synthetic default data mixed in).
+
+Combinations join members with ``+``; more than two members get equal weights. Every member's
+predictions are cached per (data, configuration, member, training subjects, test subjects, frame cap)
+as ``.npz`` under ``--cache``, so a new combination of trained members costs only the scoring.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sparsepose.core.body import SensorConfiguration, sensor_configuration
+from sparsepose.core.dataset import Dataset
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.model import MeanPose
+
+from ..evaluate.runner import evaluate, gather
+from . import mlp
+from .ensemble import combine, mlp_data_bytes
+from .recipe_cv import QUICK, load_at_rate, trials_of
+from .temporal import TemporalOptions, train_temporal
+from .temporal_cv import parse_spec, pooled, score_trials, write_result
+from .train import TrainOptions, train
+from .weighted_nns import FeatureWeights, build, database_bytes, prune
+
+KINDS = ("mlp", "nns", "mix")
+
+
+@dataclass(frozen=True)
+class Member:
+    """One learner of a combination (see the module doc for the text form)."""
+
+    kind: str
+    hidden: tuple[int, ...] = mlp.DEFAULT_HIDDEN
+    seed: int = 0
+    motion: str = "none"
+    prototypes: int = 1024
+    k: int = 20
+
+    @property
+    def label(self) -> str:
+        parts = [self.kind]
+        if self.kind == "mlp" and tuple(self.hidden) != tuple(mlp.DEFAULT_HIDDEN):
+            parts.append("h" + "x".join(str(h) for h in self.hidden))
+        if self.kind == "nns":
+            parts += [f"p{self.prototypes}", f"k{self.k}"]
+        if self.motion != "none":
+            parts.append("m" + self.motion)
+        if self.seed:
+            parts.append(f"s{self.seed}")
+        return ":".join(parts)
+
+
+def parse_member(text: str) -> Member:
+    """``mlp:h160x64:s1``, ``nns:p768:k20:m0.1``, ``mix`` … → :class:`Member` (module doc)."""
+    kind, *opts = text.strip().split(":")
+    if kind not in KINDS:
+        raise SparseposeError(f"bad member {text!r}: the kind must be one of {', '.join(KINDS)}")
+    fields: dict = {"kind": kind}
+    allowed = {"mlp": "hsm", "nns": "pkms", "mix": "s"}[kind]
+    for opt in opts:
+        key, value = opt[:1], opt[1:]
+        if key not in allowed or not value:
+            raise SparseposeError(f"bad member {text!r}: option {opt!r} (a {kind} takes {', '.join(allowed)})")
+        try:
+            if key == "h":
+                fields["hidden"] = tuple(int(v) for v in value.split("x"))
+                if any(h < 1 for h in fields["hidden"]):
+                    raise ValueError("hidden sizes must be ≥ 1")
+            elif key == "m":
+                try:
+                    parse_spec(value)
+                except SparseposeError as exc:
+                    raise ValueError(str(exc)) from None
+                fields["motion"] = value
+            else:
+                number = int(value)
+                if number < (1 if key == "k" else 0):
+                    raise ValueError(f"{key} must be ≥ {1 if key == 'k' else 0}")
+                fields[{"s": "seed", "p": "prototypes", "k": "k"}[key]] = number
+        except ValueError as exc:
+            raise SparseposeError(f"bad member {text!r}: option {opt!r}: {exc}") from None
+    return Member(**fields)
+
+
+def parse_combo(text: str) -> tuple[Member, ...]:
+    members = tuple(parse_member(m) for m in text.split("+"))
+    if len(members) < 2 or len({m.label for m in members}) != len(members):
+        raise SparseposeError(f"bad combination {text!r}: it needs two or more different members joined by '+'")
+    return members
+
+
+def combo_label(members: tuple[Member, ...]) -> str:
+    return "+".join(m.label for m in members)
+
+
+@dataclass
+class Prediction:
+    """A member's quantised estimates of the test trials (concatenated in trial order), the mean pose
+    of its own training data and its facts (training seconds, flash of its parameters)."""
+
+    est: np.ndarray  # (N, 23, 4) float32, pelvis-relative
+    mean_rel: np.ndarray  # (23, 4)
+    info: dict
+
+
+def _stride(frames: int, cap: int) -> int:
+    return 1 if frames <= cap else int(math.ceil(frames / cap))
+
+
+def fit_predict(
+    member: Member, ds: Dataset, train_subjects: set[str], test: list[int], cap: int, a: argparse.Namespace
+) -> Prediction:
+    """Train ``member`` on ``train_subjects`` (strided to ≤ ``cap`` frames) and predict the ``test`` trials."""
+    config = sensor_configuration(a.config)
+    part = ds.select_trials(trials_of(ds, train_subjects))
+    stride = _stride(part.frames, cap)
+    t0 = time.perf_counter()
+    if member.kind == "mlp":
+        quick = dict(QUICK) if a.quick else {"hidden": member.hidden}
+        opts = TemporalOptions(seed=member.seed, frame_stride=stride, **quick)
+        tm = train_temporal(part, config, parse_spec(member.motion), opts)
+        est = np.concatenate([tm.predict_trial(_world(ds, i), quantized=True) for i in test])
+        flash = sum(mlp_data_bytes(h.layers, h.layout.n_features, len(h.layout.outputs)) for h in tm.halves.values())
+        mean = tm.baseline
+    elif member.kind == "nns":
+        nm = build(part, config, parse_spec(member.motion), member.k, stride)
+        if member.prototypes:
+            nm = prune(nm, member.prototypes, member.k, member.seed)
+        est = np.concatenate([nm.predict_trial(_world(ds, i), FeatureWeights(), quantized=True) for i in test])
+        flash, mean = database_bytes(nm), nm.baseline
+    else:
+        extra = dict(QUICK) if a.quick else {}
+        topts = TrainOptions(kind="mlp-mix", seed=member.seed, frame_stride=stride, **extra)  # type: ignore[arg-type]
+        pm = train(part, config, topts)
+        est = evaluate(pm, gather(ds, test), fake_quant=True)[1]
+        flash = sum(mlp_data_bytes(h.layers, h.layout.n_features, len(h.layout.outputs)) for h in pm.halves.values())
+        if pm.baseline is None:
+            raise SparseposeError("the mlp-mix model has no stored mean pose")
+        mean = pm.baseline
+    info = {"seconds": time.perf_counter() - t0, "flash_data_bytes": int(flash), "train_frames_stride": stride}
+    return Prediction(est.astype(np.float32), np.asarray(mean.rel, dtype=np.float32), info)
+
+
+def _world(ds: Dataset, trial: int) -> np.ndarray:
+    t = ds.trials[trial]
+    return np.asarray(ds.quat[t.start : t.stop], dtype=np.float64)
+
+
+class PredictionCache:
+    """Members' predictions on disk, one ``.npz`` (+ its facts in ``.json``) per training run."""
+
+    def __init__(self, ds: Dataset, args: argparse.Namespace, log: Callable[[str], None]) -> None:
+        self.ds, self.args, self.log = ds, args, log
+        self.root = Path(args.cache)
+        self.root.mkdir(parents=True, exist_ok=True)
+
+    def get(self, member: Member, train_subjects: set[str], test_subjects: set[str], cap: int) -> Prediction:
+        a = self.args
+        src = [
+            str(Path(a.data).resolve()),
+            a.config,
+            member.label,
+            sorted(train_subjects),
+            sorted(test_subjects),
+            cap,
+            a.quick,
+        ]
+        key = hashlib.sha256(json.dumps(src).encode()).hexdigest()[:24]
+        npz, meta = self.root / f"{key}.npz", self.root / f"{key}.json"
+        if npz.exists() and meta.exists():
+            with np.load(npz) as z:
+                return Prediction(z["est"], z["mean_rel"], json.loads(meta.read_text())["info"])
+        pred = fit_predict(member, self.ds, train_subjects, trials_of(self.ds, test_subjects), cap, a)
+        tmp = self.root / f"{key}.tmp.npz"
+        np.savez(tmp, est=pred.est, mean_rel=pred.mean_rel)
+        tmp.replace(npz)
+        meta.write_text(json.dumps({"key": src, "info": pred.info}))
+        self.log(f"  trained {member.label} on {len(train_subjects)} subjects in {pred.info['seconds']:.0f} s")
+        return pred
+
+
+def score(est: np.ndarray, mean_rel: np.ndarray, config: SensorConfiguration, ds: Dataset, trials: list[int]) -> dict:
+    """``temporal_cv.score_trials`` of precomputed estimates (concatenated in the order of ``trials``)."""
+    bounds = np.cumsum([0] + [ds.trials[i].frames for i in trials])
+    if bounds[-1] != len(est):
+        raise SparseposeError(f"cached estimates have {len(est)} frames, the test trials {bounds[-1]}")
+    chunks: Iterator[np.ndarray] = (est[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True))
+    mean = MeanPose(np.asarray(mean_rel, dtype=np.float32), (), 0)
+    return score_trials(lambda _w: np.asarray(next(chunks), dtype=np.float64), config, mean, ds, trials)
+
+
+def combined(preds: list[Prediction], weights: list[float]) -> Prediction:
+    est = combine([p.est for p in preds], weights).astype(np.float32)
+    flash = sum(p.info["flash_data_bytes"] for p, w in zip(preds, weights, strict=True) if w > 0)
+    return Prediction(est, preds[0].mean_rel, {"flash_data_bytes": int(flash)})
+
+
+def pair_weights(alpha: float) -> list[float]:
+    return [alpha, 1.0 - alpha]
+
+
+def outer_fold(
+    cache: PredictionCache,
+    test: str,
+    combos: list[tuple[Member, ...]],
+    nested: list[tuple[Member, ...]],
+    args: argparse.Namespace,
+    log: Callable[[str], None],
+) -> dict:
+    ds, config = cache.ds, sensor_configuration(args.config)
+    rest = [s for s in ds.subjects if s != test]
+    test_trials = trials_of(ds, {test})
+    members = {m.label: m for c in combos + nested for m in c}
+    preds = {lab: cache.get(m, set(rest), {test}, args.max_train_frames) for lab, m in members.items()}
+    outer: dict[str, dict] = {}
+
+    def put(col: str, p: Prediction) -> None:
+        outer[col] = {
+            **score(p.est, p.mean_rel, config, ds, test_trials),
+            "flash_data_bytes": p.info["flash_data_bytes"],
+        }
+
+    for lab, p in preds.items():
+        put(lab, p)
+    for c in combos + nested:
+        w = [1.0 / len(c)] * len(c)
+        put(combo_label(c), combined([preds[m.label] for m in c], w))
+    inner: dict[str, dict[str, float]] = {}
+    chosen: dict[str, float] = {}
+    if nested:
+        groups = [rest[i :: args.inner_folds] for i in range(min(args.inner_folds, len(rest)))]
+        for c in nested:
+            name = combo_label(c)
+            rows: dict[str, list[dict]] = {}
+            for g in groups:
+                held = trials_of(ds, set(g))
+                ps = [cache.get(m, set(rest) - set(g), set(g), args.inner_max_train_frames) for m in c]
+                for m, p in zip(c, ps, strict=True):
+                    rows.setdefault(m.label, []).append(score(p.est, p.mean_rel, config, ds, held))
+                for alpha in args.alphas:
+                    p = combined(ps, pair_weights(alpha))
+                    rows.setdefault(f"@{alpha:g}", []).append(score(p.est, p.mean_rel, config, ds, held))
+            inner[name] = {k: pooled(v) for k, v in rows.items()}
+            chosen[name] = min(args.alphas, key=lambda al: inner[name][f"@{al:g}"])
+            for alpha in args.alphas:
+                put(f"{name} @{alpha:g}", combined([preds[m.label] for m in c], pair_weights(alpha)))
+            outer[f"{name} nested"] = {**outer[f"{name} @{chosen[name]:g}"], "alpha": chosen[name]}
+            log(
+                f"[{test}] inner {name}: "
+                + ", ".join(f"{k} {v:.2f}" for k, v in inner[name].items())
+                + f"; chosen α = {chosen[name]:g}"
+            )
+    log(f"[{test}] outer " + ", ".join(f"{k} {v['cm']:.2f}" for k, v in outer.items() if "@" not in k))
+    return {"test": test, "inner_cm": inner, "chosen_alpha": chosen, "outer": outer}
+
+
+def summarise(folds: list[dict], reference: str) -> dict:
+    """Pooled error and jitter per column, the folds where a column beats ``reference``, the largest
+    flash of its parameters over the folds."""
+    cols = [k for k in folds[0]["outer"] if all(k in f["outer"] for f in folds)]
+    return {
+        "pooled_cm": {k: pooled([f["outer"][k] for f in folds]) for k in cols},
+        "pooled_jitter_m_s3": {k: pooled([f["outer"][k] for f in folds], "jitter_m_s3") for k in cols},
+        "folds_lower_than_reference": {
+            k: sum(f["outer"][k]["cm"] < f["outer"][reference]["cm"] for f in folds) for k in cols if k != reference
+        },
+        "reference": reference,
+        "flash_data_bytes": {k: max(f["outer"][k]["flash_data_bytes"] for f in folds) for k in cols},
+        "pooled_baseline_cm": pooled([f["outer"][reference] for f in folds], "baseline_cm"),
+        "pooled_truth_jitter_m_s3": pooled([f["outer"][reference] for f in folds], "truth_jitter_m_s3"),
+        "folds_n": len(folds),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python3 -m sparsepose.trainer.models.ensemble_cv", description=__doc__)
+    p.add_argument("--data", required=True)
+    p.add_argument("--config", default="D")
+    p.add_argument("--combos", default="", help="combinations with equal weights, comma-separated (A+B,...)")
+    p.add_argument("--nested", default="", help="pairs whose α is also chosen on the inner folds (A+B,...)")
+    p.add_argument("--alphas", default="0.25,0.5,0.75", help="the nested choices of α (the first member's weight)")
+    p.add_argument("--reference", default="mlp", help="the member the folds are compared with")
+    p.add_argument("--inner-folds", type=int, default=3)
+    p.add_argument("--folds", default=None, help="only these outer folds (comma-separated subjects)")
+    p.add_argument("--max-train-frames", type=int, default=20_000)
+    p.add_argument("--inner-max-train-frames", type=int, default=8_000)
+    p.add_argument("--quick", action="store_true", help="tiny MLPs for a few epochs (tests)")
+    p.add_argument("--cache", default="/tmp/acc/ens/cache", help="folder of cached member predictions")
+    p.add_argument("--out", required=True)
+    args = p.parse_args(argv)
+
+    def log(m: str) -> None:
+        print(m, file=sys.stderr, flush=True)
+
+    try:
+        combos = [parse_combo(c) for c in args.combos.split(",") if c.strip()]
+        nested = [parse_combo(c) for c in args.nested.split(",") if c.strip()]
+        if not combos and not nested:
+            raise SparseposeError("nothing to measure: give --combos and/or --nested")
+        if any(len(c) != 2 for c in nested):
+            raise SparseposeError("--nested takes pairs (two members each)")
+        try:
+            args.alphas = [float(v) for v in args.alphas.split(",") if v.strip()]
+        except ValueError as exc:
+            raise SparseposeError(f"bad --alphas: {exc}") from None
+        if not args.alphas or any(not 0 <= al <= 1 for al in args.alphas):
+            raise SparseposeError(f"--alphas must be values in [0, 1], got {args.alphas}")
+        labels = {m.label for c in combos + nested for m in c}
+        reference = parse_member(args.reference).label
+        if reference not in labels:
+            raise SparseposeError(f"--reference {reference} is not a member of any combination")
+        for name, value in (("--inner-folds", args.inner_folds), ("--max-train-frames", args.max_train_frames)):
+            if value < 1:
+                raise SparseposeError(f"{name} must be ≥ 1, got {value}")
+        ds = load_at_rate(args.data)
+        tests = ds.subjects if args.folds is None else [s.strip() for s in args.folds.split(",")]
+        for s in tests:
+            ds.subject_index(s)
+        cache = PredictionCache(ds, args, log)
+        t0 = time.perf_counter()
+        folds = [outer_fold(cache, t, combos, nested, args, log) for t in tests]
+    except (SparseposeError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    write_result(p.prog, argv, args.out, folds, summarise(folds, reference), t0)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
