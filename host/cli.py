@@ -30,7 +30,10 @@ def _link_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--can-tx-id", type=_int_id, default=None, help="ISO-TP id host -> device (default 0x6A0)")
     p.add_argument("--can-rx-id", type=_int_id, default=None, help="ISO-TP id device -> host (default 0x6A8)")
     p.add_argument(
-        "--timeout", type=cliargs.positive(3600.0), default=1.0, help="seconds to wait for each reply (default 1)"
+        "--timeout",
+        type=cliargs.positive(3600.0),
+        default=1.0,
+        help="seconds to wait for each reply (default 1; stream: a frame not answered within it is lost)",
     )
     p.add_argument(
         "--retries", type=cliargs.non_negative_int(100), default=2, help="retries of an unanswered request (default 2)"
@@ -236,6 +239,7 @@ def _stream(args: argparse.Namespace, closing) -> int:
             args.rate,
             reference=reference,
             display=not args.json,
+            reply_timeout=args.timeout,
             raw=args.raw,
             window=args.window,
             on_pose=None if view is None else view.on_pose,

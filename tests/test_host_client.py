@@ -452,3 +452,43 @@ def test_tcp_transport_switches_nagle_off(tcp_device: emulator.EmulatedDevice) -
         assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) != 0
     finally:
         tr.close()
+
+
+# ------------------------------------------------------------------------------------------ stream timeout
+def test_stream_counts_a_reply_not_there_within_reply_timeout_as_lost(proxied) -> None:
+    """``run_stream(reply_timeout=T)`` (``stream --timeout T``): a frame whose reply is dropped is
+    lost once T has passed, and the stream goes on; the others are answered."""
+    from sparsepose.host.stream import run_stream
+
+    link, c = proxied
+    info = c.hello()
+    frames = np.repeat(identity(info.n_sensors)[None], 12, axis=0)
+    keep = lambda seg: seg + b"\x00"  # noqa: E731
+    link.faults["to_host"].extend([keep, keep, keep, drop, drop])  # STARTED, poses 0-1, drop 2-3
+    t0 = time.monotonic()
+    res = run_stream(c, frames, 100.0, reply_timeout=0.15, window=1)
+    elapsed = time.monotonic() - t0
+    assert res.sent == 12 and res.lost == 2 and res.answered == 10, res.to_json()
+    assert elapsed < 2.0  # two waits of 0.15 s, not the default second each
+
+
+def test_stream_cli_passes_timeout_as_the_reply_timeout(shared: dict, library: Path, monkeypatch) -> None:
+    """``sparsepose stream URL --timeout 0.25`` reaches run_stream as its reply_timeout."""
+    import link_fixtures as testing
+
+    from sparsepose import cli
+    from sparsepose.host import stream
+
+    seen: dict[str, float] = {}
+    real = stream.run_stream
+
+    def spy(*args, **kwargs):
+        seen["reply_timeout"] = kwargs["reply_timeout"]
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(stream, "run_stream", spy)
+    data = testing.tiny_dataset(shared["root"])
+    url = f"inproc://{shared['model']}"
+    argv = ["stream", url, "--data", str(data), "--frames", "3", "--rate", "200", "--timeout", "0.25", "--json"]
+    code = cli.main(argv)
+    assert code == 0 and seen == {"reply_timeout": 0.25}
