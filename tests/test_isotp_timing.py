@@ -45,9 +45,9 @@ def _bench():
             2.5,
             marks=pytest.mark.xfail(
                 strict=True,
-                reason="under qemu 7.2 TIM2's update interrupt wakes the sleep only a few times after reset, "
-                "then the wake-ups come from SysTick's wrap (every 99.9 ms at 168 MHz): CF gaps ~100 ms "
-                "for any STmin (docs/protocol.md section 7)",
+                reason="qemu 7.2's STM32F2xx timer arms TIM2's alarm at now + the absolute hit time, so its "
+                "update interrupt comes later by the uptime and the sleep ends at SysTick's 99.9 ms wrap: CF "
+                "gaps ~100 ms for any STmin (docs/protocol.md section 7, fourth round)",
             ),
         ),
     ],
