@@ -34,22 +34,14 @@ def _bench():
 @pytest.mark.parametrize(
     "target,slack_ms",
     # every wake-up timer of the ports: CMSDK TIMER0 (AN386; AN505 at other IRQs), nRF51 TIMER0
-    # COMPARE[1], STM32 TIM2; AN385/AN500 share AN386's port
+    # COMPARE[1]; the STM32F405 polls the last stretch before a deadline (qemu's TIM2 model
+    # does not wake it); AN385/AN500 share AN386's port
     [
         ("host", 1.0),
         ("mps2-an386", 2.5),
         ("mps2-an505", 2.5),
         ("nrf51822", 2.5),
-        pytest.param(
-            "stm32f405",
-            2.5,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="qemu 7.2's STM32F2xx timer arms TIM2's alarm at now + the absolute hit time, so its "
-                "update interrupt comes later by the uptime and the sleep ends at SysTick's 99.9 ms wrap: CF "
-                "gaps ~100 ms for any STmin (docs/protocol.md section 7, fourth round)",
-            ),
-        ),
+        ("stm32f405", 2.5),
     ],
 )
 def test_stmin_and_timeouts_follow_wall_time(

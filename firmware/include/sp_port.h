@@ -12,6 +12,9 @@ int sp_port_read(uint8_t *buf, int max); /* non-blocking, returns bytes read (0 
  * idle device does not spin. Host: poll(2) on the link; boards: the receive flag against
  * sp_port_cycles (a board whose UART interrupt is wired may WFI instead). */
 int sp_port_wait_input(uint32_t timeout_ms);
+/* timeout_ms meaning "no protocol timer is due": only for a port that says so in its board.mk
+ * (SP_BOARD_IDLE_MAX_MS, app/device/main.c); it returns at input or at its own periodic wake-up. */
+#define SP_PORT_WAIT_NO_DEADLINE 0xFFFFFFFFu
 void sp_port_write(const uint8_t *buf, int n);
 /* SysTick-derived tick counter on the board (under qemu -icount: proportional to instructions,
  * see docs/budget.md), a monotonic counter (microseconds) on host. */

@@ -17,7 +17,12 @@ typedef char
                             : -1];
 
 static sp_device dev;
-#define SP_IDLE_MAX_MS 20u /* longest wait for input: the host port checks its parent and link this often */
+/* Longest wait for input when no protocol timer is due: the host port checks its parent and link
+ * this often. A board whose wait has a periodic wake-up of its own may set SP_PORT_WAIT_NO_DEADLINE
+ * (ports/stm32f405/board.mk, which says why). */
+#ifndef SP_BOARD_IDLE_MAX_MS
+#define SP_BOARD_IDLE_MAX_MS 20u
+#endif
 
 static void write_link(void *ctx, const uint8_t *data, size_t n)
 {
@@ -70,8 +75,8 @@ int main(int argc, char **argv)
         } else if (r != SP_PORT_RUN) {
             return r;
         } else {
-            /* sleep until input or the next protocol timer; 20 ms at most (the host's watch) */
-            (void)sp_port_wait_input(sp_device_idle_ms(&dev, SP_IDLE_MAX_MS));
+            /* sleep until input or the next protocol timer, SP_BOARD_IDLE_MAX_MS at most */
+            (void)sp_port_wait_input(sp_device_idle_ms(&dev, SP_BOARD_IDLE_MAX_MS));
         }
     }
 }

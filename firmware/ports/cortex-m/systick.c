@@ -10,7 +10,7 @@
 #define SYST_CSR    (*(volatile uint32_t *)0xE000E010u)
 #define SYST_RVR    (*(volatile uint32_t *)0xE000E014u)
 #define SYST_CVR    (*(volatile uint32_t *)0xE000E018u)
-#define SYST_RELOAD 0x00FFFFFFu
+#define SYST_RELOAD (SP_SYSTICK_PERIOD - 1u)
 
 static volatile uint32_t systick_wraps;
 

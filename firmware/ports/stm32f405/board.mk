@@ -25,7 +25,9 @@ BOARD_UART := USART1 0x40011000
 # the CCM RAM at 0x10000000 (its netduinoplus2 maps only flash and 192 KB of SRAM), and a real chip
 # needs a driver for its 16/64/128 KB flash sectors. 2 KB pages, word writes, slots A/B of 10 KB,
 # boot state and calibration 4 KB each: 30 KB with the format-mark page.
-BOARD_CFLAGS := -DSP_USART_BASE=0x40011000u -DSP_FLASH_RAM_BASE=0x20018000u -DSP_FLASH_RAM_PAGE_SIZE=2048u \
+# The device loop's idle wait has no 20 ms cap here: with nothing due it sleeps until input or
+# SysTick's wrap (ports/stm32f405/usart.c says why the board has no other wake-up timer).
+BOARD_CFLAGS := -DSP_USART_BASE=0x40011000u -DSP_BOARD_IDLE_MAX_MS=SP_PORT_WAIT_NO_DEADLINE -DSP_FLASH_RAM_BASE=0x20018000u -DSP_FLASH_RAM_PAGE_SIZE=2048u \
 	-DSP_FLASH_RAM_WRITE_UNIT=4u -DSP_FLASH_RAM_SLOT_SIZE=10240u
 BOARD_SRCS := ports/cortex-m/startup.c ports/cortex-m/cortex_m.c ports/cortex-m/systick.c ports/stm32f405/usart.c \
 	ports/cortex-m/flash_ram.c

@@ -5,11 +5,19 @@
  *
  * The wait for input sleeps in WFI (as ports/cortex-m/uart_cmsdk.c, which says why: a guest that
  * busy-polls the status register under qemu without -icount starves qemu's I/O thread and the host
- * on a small machine). Wake-ups: USART1's RXNE interrupt (IRQ 37) and TIM2's update (IRQ 28), both
- * enabled in the NVIC only while PRIMASK is set around WFI and cleared before it is released, so no
- * handler is needed. TIM2 counts its APB1 timer clock (84 MHz on the part, SYSCLK / 2; qemu's model:
- * 1 GHz), so it is armed for half the remaining CPU cycles: on the part it fires at the deadline,
- * under qemu earlier (the loop checks the deadline on sp_port_cycles and sleeps again). */
+ * on a small machine). The wake-ups are USART1's RXNE interrupt (IRQ 37, enabled in the NVIC only
+ * while PRIMASK is set around WFI and cleared before it is released, so no handler is needed) and
+ * SysTick's wrap (every SP_SYSTICK_PERIOD cycles, 99.9 ms at 168 MHz). So a wait with a deadline
+ * sleeps only while the deadline is more than one SysTick period away and polls the last stretch,
+ * which keeps ISO-TP's STmin (<= 127 ms) and N_Bs/N_Cr exact; an idle device (no timer due: the
+ * device loop passes SP_PORT_WAIT_NO_DEADLINE, board.mk) sleeps until input or the wrap.
+ *
+ * Not TIM2, which would end the sleep at the deadline on the part: qemu 7.2's STM32F2xx timer model
+ * arms its alarm at the current time plus the absolute hit time (stm32f2xx_timer_set_alarm:
+ * timer_mod(now + hit_time), hit_time counted from the start of the virtual clock), so its update
+ * interrupt comes later by the uptime and stops ending the sleep a few seconds after reset. A
+ * shorter SysTick period as a tick was measured too: the cycle counter then depends on every wrap
+ * interrupt being taken, and under load qemu missed some (docs/protocol.md section 7). */
 #include <stdint.h>
 
 #include "cortex_m.h"
@@ -26,25 +34,12 @@
 #define USART_CR1_RE     (1u << 2)
 #define USART_CR1_RXNEIE (1u << 5)
 
-#define TIM2_CR1       (*(volatile uint32_t *)0x40000000u)
-#define TIM2_DIER      (*(volatile uint32_t *)0x4000000Cu)
-#define TIM2_SR        (*(volatile uint32_t *)0x40000010u)
-#define TIM2_CNT       (*(volatile uint32_t *)0x40000024u)
-#define TIM2_PSC       (*(volatile uint32_t *)0x40000028u)
-#define TIM2_ARR       (*(volatile uint32_t *)0x4000002Cu)
-#define TIM_CR1_CEN    1u
-#define TIM_DIER_UIE   1u
-#define NVIC_ISER0     (*(volatile uint32_t *)0xE000E100u)
 #define NVIC_ISER1     (*(volatile uint32_t *)0xE000E104u)
-#define NVIC_ICER0     (*(volatile uint32_t *)0xE000E180u)
 #define NVIC_ICER1     (*(volatile uint32_t *)0xE000E184u)
-#define NVIC_ICPR0     (*(volatile uint32_t *)0xE000E280u)
 #define NVIC_ICPR1     (*(volatile uint32_t *)0xE000E284u)
-#define IRQ_TIM2_BIT   (1u << 28)        /* IRQ 28: ISER0 */
 #define IRQ_USART1_BIT (1u << (37 - 32)) /* IRQ 37: ISER1 */
 
 #define RCC_AHB1ENR (*(volatile uint32_t *)0x40023830u)
-#define RCC_APB1ENR (*(volatile uint32_t *)0x40023840u)
 #define RCC_APB2ENR (*(volatile uint32_t *)0x40023844u)
 #define GPIOA_MODER (*(volatile uint32_t *)0x40020000u)
 #define GPIOA_AFRH  (*(volatile uint32_t *)0x40020024u)
@@ -56,13 +51,10 @@ void sp_board_uart_init(void)
 {
     RCC_AHB1ENR |= 1u << 0;                                     /* GPIOA */
     RCC_APB2ENR |= 1u << 4;                                     /* USART1 */
-    RCC_APB1ENR |= 1u << 0;                                     /* TIM2 (the wait's wake-up timer) */
     GPIOA_MODER = (GPIOA_MODER & ~(0xFu << 18)) | (0xAu << 18); /* PA9, PA10: alternate function */
     GPIOA_AFRH = (GPIOA_AFRH & ~(0xFFu << 4)) | (0x77u << 4);   /* AF7 = USART1 */
     USART_BRR = USART_BRR_115200;
     USART_CR1 = USART_CR1_UE | USART_CR1_TE | USART_CR1_RE | USART_CR1_RXNEIE;
-    TIM2_PSC = 0;
-    TIM2_DIER = TIM_DIER_UIE;
 }
 
 int sp_port_read(uint8_t *buf, int max)
@@ -72,37 +64,30 @@ int sp_port_read(uint8_t *buf, int max)
     return n;
 }
 
-/* Halt until a byte is in DR or TIM2 reaches `ticks` (see the top of the file). */
-static void sleep_for(uint32_t ticks)
+/* Halt until a byte is in DR or SysTick wraps (see the top of the file). */
+static void sleep_until_input_or_wrap(void)
 {
     __asm volatile("cpsid i" ::: "memory");
-    TIM2_CR1 = 0;
-    TIM2_SR = 0;
-    NVIC_ICPR0 = IRQ_TIM2_BIT;
     NVIC_ICPR1 = IRQ_USART1_BIT;
-    TIM2_CNT = 0;
-    TIM2_ARR = ticks ? ticks : 1u;
-    TIM2_CR1 = TIM_CR1_CEN;
-    NVIC_ISER0 = IRQ_TIM2_BIT;
     NVIC_ISER1 = IRQ_USART1_BIT;
     /* a byte that came after the caller's check holds the USART line high: WFI returns at once */
     if (!(USART_SR & USART_SR_RXNE)) __asm volatile("dsb\n wfi" ::: "memory");
-    NVIC_ICER0 = IRQ_TIM2_BIT;
     NVIC_ICER1 = IRQ_USART1_BIT;
-    TIM2_CR1 = 0;
-    TIM2_SR = 0;
-    NVIC_ICPR0 = IRQ_TIM2_BIT;
     NVIC_ICPR1 = IRQ_USART1_BIT;
-    __asm volatile("cpsie i\n isb" ::: "memory");
+    __asm volatile("cpsie i\n isb" ::: "memory"); /* SysTick_Handler runs here if it woke us */
 }
 
 int sp_port_wait_input(uint32_t timeout_ms)
 {
+    if (timeout_ms == SP_PORT_WAIT_NO_DEADLINE) {
+        if (!(USART_SR & USART_SR_RXNE)) sleep_until_input_or_wrap();
+        return (USART_SR & USART_SR_RXNE) ? 1 : 0;
+    }
     const uint32_t t0 = sp_port_cycles(), span = timeout_ms * SP_PORT_CYCLES_PER_MS;
     while (!(USART_SR & USART_SR_RXNE)) {
         const uint32_t spent = sp_port_cycles() - t0;
         if (spent >= span) return 0;
-        sleep_for((span - spent) / 2u);
+        if (span - spent > SP_SYSTICK_PERIOD) sleep_until_input_or_wrap(); /* else poll: see the top */
     }
     return 1;
 }
