@@ -150,7 +150,7 @@ def _env() -> jinja2.Environment:
 def workspace_sizes(im: IntegerModel) -> dict[str, int]:
     act = 4
     for h in im.halves:
-        act = max(act, pad4(4 * h.n_features), pad4(4 * h.n_outputs))
+        act = max(act, pad4(4 * h.n_nns_features), pad4(4 * h.n_outputs))
         for layer in h.layers:
             act = max(act, pad4(layer.shape[0]), pad4(layer.shape[1]))
     return {
@@ -191,6 +191,7 @@ def _half_context(h: IntegerHalf) -> dict:
         "input_segments": c_values(h.input_segments),
         "input_names": ", ".join(SEGMENTS[i] for i in h.input_segments),
         "n_features": h.n_features,
+        "n_motion": h.n_motion,
         "inclination": int(h.inclination),
         "n_outputs": h.n_outputs,
         "output_segments": c_values(h.output_segments) if h.n_outputs else "    0",
@@ -235,6 +236,7 @@ def render(im: IntegerModel, command: str) -> dict[str, str]:
         "n_prototypes": int(im.halves[0].proto_in.shape[0]) if im.halves[0].proto_in is not None else 0,
         "angle_table": c_values(golden.ANGLE_TABLE) if im.kind == "nns" else "",
         "angle_len": len(golden.ANGLE_TABLE),
+        "motion_delta_us": im.motion_delta_us,
         "segments": c_values(range(len(SEGMENTS))),
         "segment_names": [c_string(s) for s in SEGMENTS],
     }

@@ -12,7 +12,11 @@ Pipeline for one frame (``docs/quantisation.md`` has the formats and rounding):
 2. per half: pelvis-relative ``r_s = q_p* ⊗ q_s`` (:func:`qmul`, Q28 sums, round half up, int16
    saturation), optionally the pelvis inclination (:func:`inclination`), then the reference
    transform ``x = canonical(ref* ⊗ r)``;
-3. MLP (``sparsepose.core.quantisation.run_layer`` per layer) or NNS (:func:`nns_half`);
+3. MLP (``sparsepose.core.quantisation.run_layer`` per layer) or NNS (:func:`nns_half`); an NNS with
+   motion (``IntegerModel.motion_delta_us`` > 0) reads after the orientation features one more
+   feature quaternion per input sensor of the half, ``m_s = canonical(past_s* ⊗ q_s)``
+   (:func:`motion_q14`) with ``past`` the stream's sensor frame Δ earlier (:mod:`.golden_history`
+   keeps it); a stateless call has ``past = now`` (zero motion);
 4. per output quaternion: integer normalisation (:func:`normalize`), ``canonical(ref ⊗ y)``;
 5. the 23-segment pose: pelvis = identity, sensed segments = their pelvis-relative inputs.
 """
@@ -60,6 +64,10 @@ from sparsepose.core.quantisation import (
 
 NUM_SEGMENTS = len(SEGMENTS)
 K_MAX_DEFAULT = 1024  # the workspace holds exactly the model's k; this only bounds it
+#: The device's stream history (SP_HISTORY_MAX_DEPTH / SP_HISTORY_MAX_SENSORS of firmware/src/sp_history.h,
+#: checked by tests/test_nns_motion_golden.py): frames (Δ = 0.1 s at up to 84 Hz) and sensors per frame.
+HISTORY_MAX_DEPTH = 8
+HISTORY_MAX_SENSORS = 8
 # The scheme's constants (Q formats, input checks and sp_infer codes, the angle table's parameters,
 # the NNS weight format) are defined in sparsepose.core.quantisation; they are imported above and
 # re-exported for the callers of this module.
@@ -286,10 +294,17 @@ class IntegerHalf:
     proto_in: np.ndarray | None  # NNS (P, F, 4) int16 Q14
     proto_out: np.ndarray | None  # NNS (P, O, 4) int16 Q14
     k: int
+    n_motion: int = 0  # NNS with motion: one feature per input sensor after the F orientation features
 
     @property
     def n_features(self) -> int:
+        """Orientation feature quaternions (the ``input_ref`` rows)."""
         return int(self.input_ref.shape[0])
+
+    @property
+    def n_nns_features(self) -> int:
+        """Feature quaternions the NNS compares (``proto_in`` columns): orientation, then motion."""
+        return self.n_features + self.n_motion
 
     @property
     def n_outputs(self) -> int:
@@ -314,6 +329,7 @@ class IntegerModel:
     halves: tuple[IntegerHalf, ...]  # upper, lower
     content_hash: str
     k_max: int
+    motion_delta_us: int = 0  # motion Δ in µs (sparsepose.core.motion), 0 without motion
 
     @property
     def macs(self) -> int:
@@ -340,6 +356,14 @@ def integer_model(model, k_max: int = K_MAX_DEFAULT) -> IntegerModel:
     if not segments or segments[0] != "Pelvis":
         raise SparseposeError("the sensor configuration must list the pelvis first")
     sensor_of = {s: i for i, s in enumerate(segments)}
+    motion = getattr(model, "motion", None)
+    if motion is not None and kind != "nns":
+        raise SparseposeError(f"motion features are supported for nns models only, not {kind}")
+    if motion is not None and len(segments) > HISTORY_MAX_SENSORS:
+        raise SparseposeError(
+            f"a model with motion features reads at most {HISTORY_MAX_SENSORS} sensors (the device's stream "
+            f"history), not {len(segments)}"
+        )
     halves = []
     for name in ("upper", "lower"):
         if name not in model.halves:
@@ -357,6 +381,7 @@ def integer_model(model, k_max: int = K_MAX_DEFAULT) -> IntegerModel:
         layers: tuple[QuantizedLayer, ...] = ()
         proto_in = proto_out = None
         k = int(getattr(hm, "k", 0) or 0)
+        n_motion = len(inputs) if motion is not None and lay.outputs else 0
         if not lay.outputs:
             pass  # nothing to estimate in this half (every segment sensed)
         elif kind == "mlp":
@@ -377,13 +402,14 @@ def integer_model(model, k_max: int = K_MAX_DEFAULT) -> IntegerModel:
         else:
             proto_in = _q14(hm.prototype_inputs, f"{name} prototype_inputs")
             proto_out = _q14(hm.prototype_outputs, f"{name} prototype_outputs")
-            if proto_in.ndim != 3 or proto_in.shape[1:] != (n_feat, 4) or proto_out.shape[1:] != (len(lay.outputs), 4):
+            n_all = n_feat + n_motion
+            if proto_in.ndim != 3 or proto_in.shape[1:] != (n_all, 4) or proto_out.shape[1:] != (len(lay.outputs), 4):
                 raise SparseposeError(f"{name} half: prototype shapes do not fit its layout")
             if proto_in.shape[0] != proto_out.shape[0] or proto_in.shape[0] < 1 or proto_in.shape[0] > 65535:
                 raise SparseposeError(f"{name} half: need 1..65535 prototypes with matching inputs and outputs")
-            if n_feat > MAX_NNS_FEATURES:
+            if n_all > MAX_NNS_FEATURES:
                 raise SparseposeError(
-                    f"{name} half: {n_feat} feature quaternions; the firmware NNS supports at most {MAX_NNS_FEATURES}"
+                    f"{name} half: {n_all} feature quaternions; the firmware NNS supports at most {MAX_NNS_FEATURES}"
                 )
             k = min(k, proto_in.shape[0])
             if k < 1 or k > k_max:
@@ -403,6 +429,7 @@ def integer_model(model, k_max: int = K_MAX_DEFAULT) -> IntegerModel:
                 proto_in=proto_in,
                 proto_out=proto_out,
                 k=k,
+                n_motion=n_motion,
             )
         )
     return IntegerModel(
@@ -413,6 +440,7 @@ def integer_model(model, k_max: int = K_MAX_DEFAULT) -> IntegerModel:
         halves=tuple(halves),
         content_hash=str(model.content_hash),
         k_max=int(k_max),
+        motion_delta_us=0 if motion is None else int(motion.delta_us),
     )
 
 
@@ -427,6 +455,11 @@ def features(h: IntegerHalf, sensors: np.ndarray) -> tuple[np.ndarray, np.ndarra
         feats = np.concatenate([rel, inclination(pelvis)[:, None, :]], axis=1)
     x = canonical(qmul(conj(h.input_ref)[None], feats))
     return rel, x
+
+
+def motion_q14(past: np.ndarray, now: np.ndarray) -> np.ndarray:
+    """``canonical(past* ⊗ now)`` per sensor, Q14 (the integer ``features.motion_quaternions``)."""
+    return canonical(qmul(conj(past), now))
 
 
 def mlp_half(h: IntegerHalf, x: np.ndarray) -> np.ndarray:
@@ -476,11 +509,19 @@ def nns_half(h: IntegerHalf, x: np.ndarray) -> np.ndarray:
     return sat16(round_shift(acc, NNS_WEIGHT_BITS))
 
 
-def infer(im: IntegerModel, sensors: np.ndarray) -> np.ndarray:
-    """(N, n_sensors, 4) Q14 sensor quaternions → (N, 23, 4) int16 Q14 pelvis-relative pose."""
+def infer(im: IntegerModel, sensors: np.ndarray, past: np.ndarray | None = None) -> np.ndarray:
+    """(N, n_sensors, 4) Q14 sensor quaternions → (N, 23, 4) int16 Q14 pelvis-relative pose.
+
+    ``past``: (N, n_sensors, 4) the sensor frames the motion features compare with (a model with
+    motion: :func:`.golden_history.infer_stream` gives each frame its stream's), None = ``sensors``
+    (zero motion: a stateless INFER, the first frame of a stream).
+    """
     s = _i64(sensors)
     if s.ndim != 3 or s.shape[1:] != (len(im.sensor_segments), 4):
         raise SparseposeError(f"sensors must be (N, {len(im.sensor_segments)}, 4), got {s.shape}")
+    p = s if past is None else _i64(past)
+    if p.shape != s.shape:
+        raise SparseposeError(f"past sensors must have the shape of the sensors {s.shape}, got {p.shape}")
     codes = validate(s)
     if np.any(codes != SP_OK):
         bad = int(np.flatnonzero(codes != SP_OK)[0])
@@ -494,6 +535,9 @@ def infer(im: IntegerModel, sensors: np.ndarray) -> np.ndarray:
             pose[:, seg] = canonical(rel[:, j])
         if h.n_outputs == 0:
             continue
+        if h.n_motion:
+            cols = list(h.input_sensors)
+            x = np.concatenate([x, motion_q14(p[:, cols], s[:, cols])], axis=1)
         y = mlp_half(h, x) if im.kind == "mlp" else nns_half(h, x)
         out = canonical(qmul(_i64(h.output_ref)[None], normalize(y)))
         pose[:, list(h.output_segments)] = out

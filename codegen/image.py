@@ -36,6 +36,12 @@ offset size field
 A section is ``u16 tag, u16 half (0 upper, 1 lower, 0xFFFF model-wide), u32 length`` then the data,
 zero-padded to 8 bytes. Arrays keep the C element types of the headers, so a section's data is the
 C array's bytes.
+
+A model with motion features (an NNS, :mod:`sparsepose.core.motion`) has a ``T_MOTION`` section
+after ``T_WORKSPACE`` (Δ in µs) and its halves' ``n_motion`` in the byte of ``T_HALF`` that is 0
+otherwise; ``T_PROTO_IN`` then holds n_features + n_motion quaternions per prototype. The image of
+a model without motion is unchanged (same format version): a loader from before motion refuses a
+motion image (unknown tag, non-zero byte) with IMAGE_SECTIONS.
 """
 
 from __future__ import annotations
@@ -73,7 +79,7 @@ assert _HEADER.size == SIGNED_LEN
 T_MODEL = 1  # u8 n_sensors, u8 pelvis_inclination, u16 k_max, then config (NUL-terminated)
 T_SENSOR_SEGMENTS = 2  # u8[n_sensors]
 T_WORKSPACE = 3  # u32 act_len, max_inputs, max_outputs, k_max, max_protos, hist_len
-T_HALF = 4  # u8 n_inputs, n_features, inclination, n_outputs, n_layers, pad; u16 n_protos, k
+T_HALF = 4  # u8 n_inputs, n_features, inclination, n_outputs, n_layers, n_motion; u16 n_protos, k
 T_INPUT_SENSORS, T_INPUT_SEGMENTS, T_OUTPUT_SEGMENTS = 5, 6, 7  # u8[]
 T_INPUT_REF, T_OUTPUT_REF = 8, 9  # int16[][4]
 T_LAYER = 10  # u16 n_in, n_out, in_pad, out_pad; u8 hidden, min_shift, pad[2]; per layer, in order
@@ -81,6 +87,7 @@ T_WEIGHT, T_BIAS, T_MULT, T_SHIFT = 11, 12, 13, 14  # int8 interleaved, int32, i
 T_PROTO_IN, T_PROTO_OUT = 15, 16  # int16
 T_ANGLE_TABLE = 17  # uint16
 T_SELFTEST_IN, T_SELFTEST_OUT = 18, 19  # int16 (N, n_sensors, 4), int16 (N, 23, 4)
+T_MOTION = 20  # u32 delta_us, u8 frame (0: sensor), 3 reserved bytes (0); models with motion only
 
 
 @dataclass(frozen=True)
@@ -139,7 +146,7 @@ def _half_sections(i: int, h: IntegerHalf) -> Iterator[Section]:
             int(h.inclination),
             h.n_outputs,
             len(h.layers),
-            0,
+            h.n_motion,
             n_protos,
             h.k,
         ),
@@ -185,6 +192,8 @@ def sections(im: IntegerModel, n_selftest: int = SELFTEST_VECTORS) -> list[Secti
             ),
         ),
     ]
+    if im.motion_delta_us:
+        out.append(Section(T_MOTION, ANY_HALF, struct.pack("<IB3x", im.motion_delta_us, 0)))
     for i, h in enumerate(im.halves):
         out.extend(_half_sections(i, h))
     if im.kind == "nns":

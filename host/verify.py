@@ -3,7 +3,9 @@
 Checks, in order: the device's model signature equals the model file's (else a clear refusal);
 every test frame's device pose equals the golden integer model's bit for bit; the device poses are
 within ``tolerance_deg`` of the float model (quaternion angle; joint position delta reported); the
-link was healthy (CRC errors, retries, timeouts reported). docs/protocol.md 6.1 has the JSON schema.
+link was healthy (CRC errors, retries, timeouts reported); for a model with motion features, one
+trial streamed through STREAM_FRAME equals the golden model with the golden history bit for bit
+(:mod:`.verify_stream`, the result's ``stream`` block). docs/protocol.md 6.1 has the JSON schema.
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ class CheckFrames:
     world: np.ndarray  # (N, 23, 4) float world orientations
     offsets: np.ndarray  # (N, 23, 3) segment offsets for forward kinematics
     source: str
+    trial: np.ndarray | None = None  # (T, 23, 4) contiguous frames of one trial, in time order (stream check)
+    rate_hz: float = 0.0  # the trial's frame rate
 
 
 def signature_mismatch(model, info: P.DeviceInfo) -> list[str]:
@@ -65,19 +69,25 @@ def load_check_frames(model, data: str | None, frames: int, seed: int = 0) -> Ch
         if len(idx) == 0:
             raise SparseposeError(f"{data} has no frames")
         pick = idx[np.linspace(0, len(idx) - 1, min(frames, len(idx))).round().astype(int)]
+        first = next(t for t in ds.trials if t.subject == subj[idx[0]] and t.start <= idx[0] < t.stop)
         return CheckFrames(
             np.asarray(ds.quat[pick], dtype=np.float64),
             np.asarray(ds.offsets[subj[pick]]),
             f"{data} ({what}, {len(pick)} frames)",
+            np.asarray(ds.quat[first.start : min(first.stop, first.start + frames)], dtype=np.float64),
+            float(ds.frame_rate),
         )
     from sparsepose.core import toy
 
     ds = toy.generate(subjects=1, frames_per_subject=max(frames, 2), seed=1000 + seed)
     pick = np.arange(min(frames, ds.frames))
+    t0 = ds.trials[0]
     return CheckFrames(
         np.asarray(ds.quat[pick], dtype=np.float64),
         np.asarray(ds.offsets[ds.frame_subject()[pick]]),
         f"generated movement (toy generator, seed {1000 + seed}, {len(pick)} frames)",
+        np.asarray(ds.quat[t0.start : min(t0.stop, t0.start + frames)], dtype=np.float64),
+        float(ds.frame_rate),
     )
 
 
@@ -188,6 +198,12 @@ def verify(
         failures.append(f"{int(mismatch.sum())} of {n} frames differ from the golden integer model (first: {first})")
     if not max_ang <= tolerance_deg:  # fail closed: a NaN angle is a failure, never a pass
         failures.append(f"max quaternion angle to the float model {max_ang:.3f} deg > tolerance {tolerance_deg} deg")
+    stream = None
+    if getattr(model, "motion", None) is not None and prepare is None and frames.trial is not None:
+        from .verify_stream import stream_rate, verify_stream
+
+        stream = verify_stream(client, im, frames.trial, stream_rate(frames.rate_hz))
+        failures += stream["failures"]
     c = client.counters
     if c.timeouts:
         failures.append(f"{c.timeouts} request timeouts")
@@ -221,6 +237,8 @@ def verify(
         "url": client.url,
         "failures": failures,
     }
+    if stream is not None:
+        result["stream"] = stream
     return result
 
 
@@ -229,6 +247,11 @@ def write_junit(result: dict, path: str | Path, overwrite: bool = True) -> Path:
 
     cases = [
         ("model_signature", None),
+        *(
+            [("stream_bit_exact_vs_golden", None if r_stream["bit_exact"] else "; ".join(r_stream["failures"]))]
+            if (r_stream := result.get("stream")) is not None
+            else []
+        ),
         (
             "bit_exact_vs_golden",
             None if result["bit_exact"] else f"{result['mismatched_frames']} of {result['frames']} frames differ",
@@ -273,5 +296,12 @@ def summary_text(r: dict) -> str:
         f"  link: crc errors {r['crc_errors']}, retries {r['retries']}, timeouts {r['timeouts']}, "
         f"device errors {r['device_errors']}",
     ]
+    if "stream" in r:
+        st = r["stream"]
+        lines.append(
+            f"  stream ({st['frames']} frames of one trial at {st['rate_hz']} Hz, motion over {st['history_frames']} "
+            f"frames): bit-exact vs golden model + history: {'yes' if st['bit_exact'] else 'NO'} "
+            f"({st['mismatched_frames']} frames differ)"
+        )
     lines += [f"  failure: {f}" for f in r["failures"]]
     return "\n".join(lines)

@@ -114,8 +114,16 @@ typedef struct sp_workspace {
 /* Check one input quaternion: SP_OK or an SP_ERR_INPUT_* code. */
 int sp_check_quaternion(const int16_t q[4]);
 
-/* One inference. Returns SP_OK, or an SP_ERR_* code (pose untouched) naming the first bad input. */
+/* One inference. Returns SP_OK, or an SP_ERR_* code (pose untouched) naming the first bad input.
+ * Stateless: a model with motion features sees zero motion (sp_infer_stream with hist NULL). */
 int sp_infer(const int16_t sensors_q14[][4], int16_t pose_q14[SP_NUM_SEGMENTS][4], sp_workspace *ws);
+
+/* One frame of a stream: as sp_infer, a model with motion features (sp_model_desc.motion_delta_us)
+ * reading each input sensor's rotation since the frame hist->depth back (src/sp_history.h; NULL:
+ * zero motion). The caller pushes the frame into hist after an SP_OK (docs/protocol.md 3.5). */
+struct sp_history;
+int sp_infer_stream(const int16_t sensors_q14[][4], const struct sp_history *hist, int16_t pose_q14[SP_NUM_SEGMENTS][4],
+                    sp_workspace *ws);
 
 #ifdef __cplusplus
 }

@@ -10,6 +10,7 @@
 #include <stdint.h>
 
 #include "sp_calib_device.h"
+#include "sp_history.h"
 #include "sp_infer.h"
 #include "sp_isotp.h"
 #include "sp_protocol.h"
@@ -66,6 +67,7 @@ typedef struct {
     uint32_t received, answered, dropped, out_of_order, bad_input;
     uint32_t raw_mask;
     uint32_t raw_sets;
+    bool motion; /* the model has motion features: frames read and feed sp_device.hist */
 } sp_stream_state;
 
 typedef struct sp_device {
@@ -90,7 +92,8 @@ typedef struct sp_device {
     int16_t sensors[SP_PROTO_MAX_SENSORS][4];
     int16_t pose[SP_NUM_SEGMENTS][4];
     sp_workspace ws;
-    sp_calib calib; /* N-pose mounting offsets (sp_calib_device.h) */
+    sp_calib calib;  /* N-pose mounting offsets (sp_calib_device.h) */
+    sp_history hist; /* the stream's last frames, for a model with motion features (stream.motion) */
 } sp_device;
 
 void sp_device_init(sp_device *dev, const sp_device_config *cfg, sp_link_write_fn write, void *write_ctx,

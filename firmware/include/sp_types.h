@@ -36,8 +36,11 @@ typedef struct {
     /* NNS */
     uint16_t n_protos;
     uint16_t k;
-    const int16_t *proto_in;  /* n_protos * n_features * 4, Q14 */
+    const int16_t *proto_in;  /* n_protos * (n_features + n_motion) * 4, Q14 */
     const int16_t *proto_out; /* n_protos * n_outputs * 4, Q14 */
+    /* NNS with motion: after the n_features orientation features, one feature per input sensor,
+     * canonical(q(t - delta)* (x) q(t)) from the stream's history (sp_history.h); 0 without motion */
+    uint8_t n_motion;
 } sp_half_desc;
 
 typedef struct {
@@ -45,6 +48,7 @@ typedef struct {
     uint8_t n_sensors;
     const sp_half_desc *halves[2]; /* upper, lower */
     const uint16_t *angle_table;   /* NNS: 2*arccos table (SP_ANGLE_TABLE_LEN entries), else NULL */
+    uint32_t motion_delta_us;      /* motion features' delta in microseconds (1..10^6), 0 without motion */
 } sp_model_desc;
 
 const sp_model_desc *sp_model_desc_get(void);

@@ -5,6 +5,7 @@
 
 #include "sp_calib_msg.h"
 #include "sp_crc16.h"
+#include "sp_types.h"
 #include "sp_update.h"
 
 #define VIA_SERIAL 0
@@ -140,18 +141,39 @@ static void load_sensors(sp_device *dev, const uint8_t *src, uint8_t n)
     }
 }
 
-/* Runs sp_infer on dev->sensors; writes cycles + pose at out (188 bytes). Returns the sp_infer code. */
-static int run_inference(sp_device *dev, uint8_t *out)
+/* The stream's history when the model has motion features (a stream frame or raw-CAN set), else
+ * NULL: INFER and every frame of a model without motion are stateless (docs/protocol.md 3.4). */
+static sp_history *stream_history(sp_device *dev)
+{
+    return dev->stream.running && dev->stream.motion ? &dev->hist : NULL;
+}
+
+/* A (re)started stream, or a new model during one: an empty history of the model's delta in frames
+ * at the stream's rate (stream_start_check refused a rate whose delta does not fit). */
+static void start_history(sp_device *dev)
+{
+    const sp_model_desc *m = sp_model_desc_get();
+    dev->stream.motion =
+        m->motion_delta_us != 0u &&
+        sp_history_init(&dev->hist, sp_motion_depth(m->motion_delta_us, dev->stream.rate_hz), m->n_sensors) == 0;
+}
+
+/* Runs sp_infer on dev->sensors (with the motion of hist, NULL: none); writes cycles + pose at out
+ * (188 bytes); an answered frame is then pushed into hist. Returns the sp_infer code. */
+static int run_inference(sp_device *dev, uint8_t *out, sp_history *hist)
 {
     uint32_t t0 = dev->cycles();
     int rc = sp_calib_apply(&dev->calib, dev->sensors, n_sensors()); /* raw readings -> segments */
     if (rc == SP_OK) {
-        rc = sp_infer((const int16_t(*)[4])dev->sensors, dev->pose, &dev->ws);
+        rc = sp_infer_stream((const int16_t(*)[4])dev->sensors, hist, dev->pose, &dev->ws);
     }
     uint32_t t1 = dev->cycles();
     if (rc != SP_OK) {
         dev->counters[SP_CNT_BAD_INPUT]++;
         return rc;
+    }
+    if (hist != NULL) {
+        sp_history_push(hist, (const int16_t(*)[4])dev->sensors); /* calibrated, after its features */
     }
     dev->counters[SP_CNT_INFERENCES]++;
     sp_put_u32(out, t1 - t0);
@@ -168,6 +190,7 @@ static int run_inference(sp_device *dev, uint8_t *out)
 static void reset_state(sp_device *dev)
 {
     memset(&dev->stream, 0, sizeof dev->stream);
+    sp_history_reset(&dev->hist);
     memset(dev->counters, 0, sizeof dev->counters);
     sp_frame_rx_init(&dev->rx);
     dev->isotp.rx_active = false;
@@ -203,7 +226,7 @@ static void on_stream_frame(sp_device *dev, int via, const sp_frame *f, uint8_t 
         st->out_of_order++;
     }
     load_sensors(dev, f->payload + 4, ns);
-    int rc = run_inference(dev, dev->payload + 4);
+    int rc = run_inference(dev, dev->payload + 4, stream_history(dev));
     if (rc != SP_OK) {
         st->bad_input++;
         send_error(dev, via, f->seq, SP_PERR_BAD_INPUT, f->type, (int16_t)rc);
@@ -238,14 +261,16 @@ static int request_size(uint8_t type, uint8_t ns, size_t *want)
     }
 }
 
-/* STREAM_START's checks, in this order (docs/protocol.md 3.4): rate, flag bits 1-7 and the
- * reserved byte (must be 0, so later versions can give them a meaning), raw mode off the CAN link.
- * Returns 0 or the BAD_INPUT detail. */
+/* STREAM_START's checks, in this order (docs/protocol.md 3.4): rate (1..1000, and for a model with
+ * motion features a rate whose delta in frames fits the history), flag bits 1-7 and the reserved
+ * byte (must be 0, so later versions can give them a meaning), raw mode off the CAN link. Returns 0
+ * or the BAD_INPUT detail. */
 static int16_t stream_start_check(const sp_frame *f, int via)
 {
     uint16_t rate = sp_get_u16(f->payload);
     uint8_t flags = f->payload[2];
-    if (rate == 0 || rate > 1000) {
+    const uint32_t delta_us = sp_model_desc_get()->motion_delta_us;
+    if (rate == 0 || rate > 1000 || (delta_us != 0u && sp_motion_depth(delta_us, rate) > SP_HISTORY_MAX_DEPTH)) {
         return SP_DETAIL_STREAM_RATE;
     }
     if ((flags & ~1u) != 0 || f->payload[3] != 0) {
@@ -263,6 +288,9 @@ static void model_changed(sp_device *dev)
 {
     if (dev->calib.n_sensors != n_sensors()) {
         sp_calib_init(&dev->calib, n_sensors());
+    }
+    if (dev->stream.running) {
+        start_history(dev); /* the new model's delta (a too long one: zero motion) */
     }
 }
 
@@ -323,7 +351,7 @@ static void dispatch(sp_device *dev, int via, const sp_frame *f)
             return;
         }
         load_sensors(dev, f->payload, ns);
-        int rc = run_inference(dev, dev->payload);
+        int rc = run_inference(dev, dev->payload, NULL); /* stateless: zero motion */
         if (rc != SP_OK) {
             send_error(dev, via, f->seq, SP_PERR_BAD_INPUT, f->type, (int16_t)rc);
             return;
@@ -342,6 +370,7 @@ static void dispatch(sp_device *dev, int via, const sp_frame *f)
         dev->stream.running = true;
         dev->stream.raw_can = (f->payload[2] & 1u) != 0;
         dev->stream.rate_hz = sp_get_u16(f->payload);
+        start_history(dev);
         memmove(dev->payload, f->payload, 4);
         send_message(dev, via, SP_MSG_STREAM_STARTED, f->seq, 4);
         return;
@@ -481,7 +510,7 @@ static void raw_can_frame(sp_device *dev, const sp_can_frame *cf)
         calib_raw_set(dev); /* a raw-CAN calibration window takes the set (docs/protocol.md 3.11) */
         return;
     }
-    int rc = complete ? run_inference(dev, dev->payload) : SP_ERR_INPUT_NAN_LIKE;
+    int rc = complete ? run_inference(dev, dev->payload, stream_history(dev)) : SP_ERR_INPUT_NAN_LIKE;
     if (!complete) {
         st->dropped++;
     } else if (rc != SP_OK) {

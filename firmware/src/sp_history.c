@@ -50,3 +50,9 @@ void sp_motion_inputs(const int16_t m[4], unsigned gain_shift, int16_t out[3])
     unsigned c;
     for (c = 0u; c < 3u; c++) out[c] = sp_sat16((int64_t)m[c + 1u] * ((int64_t)1 << (gain_shift & 15u)));
 }
+
+unsigned sp_motion_depth(uint32_t delta_us, uint16_t rate_hz)
+{
+    const uint64_t n = ((uint64_t)delta_us * rate_hz + 500000u) / 1000000u;
+    return n < 1u ? 1u : (n > 65535u ? 65535u : (unsigned)n);
+}

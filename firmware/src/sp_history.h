@@ -17,7 +17,7 @@
 #define SP_HISTORY_MAX_SENSORS 8
 #endif
 
-typedef struct {
+typedef struct sp_history {
     int16_t ring[SP_HISTORY_MAX_DEPTH][SP_HISTORY_MAX_SENSORS][4];
     uint8_t depth;     /* frames held (the largest delta) */
     uint8_t n_sensors; /* quaternions per frame */
@@ -36,6 +36,9 @@ void sp_history_push(sp_history *h, const int16_t q[][4]);
 const int16_t *sp_history_past(const sp_history *h, unsigned d, unsigned sensor, const int16_t now[4]);
 /* m[s] = canonical(past(d, s)* (x) now[s]) for every sensor. */
 void sp_history_motion(const sp_history *h, unsigned d, const int16_t now[][4], int16_t m[][4]);
+/* Delta in frames at rate_hz: max(1, (delta_us * rate_hz + 500000) / 1000000), integer division
+ * (sparsepose/core/motion.py MotionFeatures.frames, codegen/golden_history.py delta_frames). */
+unsigned sp_motion_depth(uint32_t delta_us, uint16_t rate_hz);
 /* An MLP's motion inputs: the vector part of m times 2^gain_shift (0..14), int16-saturated. */
 void sp_motion_inputs(const int16_t m[4], unsigned gain_shift, int16_t out[3]);
 

@@ -13,6 +13,9 @@
  *     then the previous layer's clamp: the int32 accumulator never overflows (the bound of
  *     sparsepose/core/quantisation.py check_accumulator, over the padded rows and columns);
  *   - every half's input segments are its input sensors' segments (SENSOR_SEGMENTS), pelvis first;
+ *   - motion features (NNS only): a half's n_motion is 0 or its n_inputs, n_features + n_motion <=
+ *     SP_MAX_NNS_FEATURES, the MOTION section is there exactly when a half has motion, its delta in
+ *     1..10^6 us, and the sensors fit the stream history (SP_HISTORY_MAX_SENSORS, else TOO_BIG 2);
  *   - weights of padded rows and columns and biases of padded rows zero (accumulator_fits);
  *   - the angle table entries the lookup reaches for T <= 2^28 (indices 0..SP_IMAGE_ANGLE_LAST: the
  *     knot of T = 2^28; the entry after it gets weight 0 there) <= 2^SP_NNS_DIST_BITS /
@@ -25,6 +28,7 @@
 #include <stddef.h>
 #include <string.h>
 
+#include "sp_history.h"
 #include "sp_kernels.h"
 
 #if defined(__BYTE_ORDER__) && __BYTE_ORDER__ != __ORDER_LITTLE_ENDIAN__
@@ -60,7 +64,8 @@ enum {
     T_ANGLE_TABLE = 17,
     T_SELFTEST_IN = 18,
     T_SELFTEST_OUT = 19,
-    T_COUNT = 20
+    T_MOTION = 20, /* u32 delta_us, u8 frame (0: sensor), 3 reserved bytes (0) */
+    T_COUNT = 21
 };
 
 static uint16_t rd16(const uint8_t *p) { return (uint16_t)(p[0] | (p[1] << 8)); }
@@ -153,7 +158,7 @@ static int below8(const uint8_t *p, uint32_t n, uint32_t limit)
 
 /* What the parse collects beyond the descriptors: section indices for later details. */
 typedef struct {
-    int16_t model, sensor_segments, workspace, angle, st_in, st_out;
+    int16_t model, sensor_segments, workspace, angle, st_in, st_out, motion;
     int16_t half[2];
     int16_t half_tag[2][T_COUNT]; /* HALF-level sections seen (index), -1 absent */
     int16_t layer[2][SP_IMAGE_MAX_LAYERS];
@@ -182,7 +187,8 @@ static int section_model(parse_state *st, const uint8_t *d, uint32_t len, sp_loa
 
 static int section_half(const uint8_t *d, uint32_t len, uint8_t kind, sp_half_desc *h, int *too_big)
 {
-    if (len != 10 || d[5] != 0) return 0;
+    if (len != 10) return 0;
+    h->n_motion = d[5];
     h->n_inputs = d[0];
     h->n_features = d[1];
     h->inclination = d[2];
@@ -192,11 +198,13 @@ static int section_half(const uint8_t *d, uint32_t len, uint8_t kind, sp_half_de
     h->k = rd16(d + 8);
     if (h->n_inputs < 1 || h->inclination > 1 || h->n_outputs > SP_NUM_SEGMENTS) return 0;
     if (h->n_features != h->n_inputs - 1 + h->inclination) return 0;
+    if (h->n_motion != 0 && (kind != SP_KIND_NNS || h->n_motion != h->n_inputs || h->n_outputs == 0)) return 0;
     if (kind == SP_KIND_MLP) {
         if (h->n_protos != 0 || h->k != 0 || (h->n_outputs > 0 && h->n_layers == 0)) return 0;
         if (h->n_layers > SP_IMAGE_MAX_LAYERS) *too_big = 1;
     } else {
-        if (h->n_layers != 0 || h->n_protos == 0 || h->k == 0 || h->n_features > SP_MAX_NNS_FEATURES) return 0;
+        if (h->n_layers != 0 || h->n_protos == 0 || h->k == 0 || h->n_features + h->n_motion > SP_MAX_NNS_FEATURES)
+            return 0;
     }
     return 1;
 }
@@ -294,7 +302,7 @@ static int accumulator_fits(const sp_dense_layer *L, int64_t x_max)
 /* One HALF-level section (tags 5..9, 15, 16) of half h. */
 static int section_half_array(int tag, const uint8_t *d, uint32_t len, uint8_t n_sensors, sp_half_desc *h)
 {
-    const uint32_t nf = h->n_features, no = h->n_outputs, np = h->n_protos;
+    const uint32_t nf = h->n_features, no = h->n_outputs, np = h->n_protos, nq = nf + h->n_motion;
     switch (tag) {
     case T_INPUT_SENSORS:
         if (len != h->n_inputs || !below8(d, len, n_sensors)) return 0;
@@ -317,7 +325,7 @@ static int section_half_array(int tag, const uint8_t *d, uint32_t len, uint8_t n
         h->output_ref = (const int16_t(*)[4])(const void *)d;
         return 1;
     case T_PROTO_IN:
-        if (np == 0 || len != 8u * np * nf || !aligned(d, 4) || !bounded16(d, 4u * np * nf, SP_IMAGE_Q14_BOUND))
+        if (np == 0 || len != 8u * np * nq || !aligned(d, 4) || !bounded16(d, 4u * np * nq, SP_IMAGE_Q14_BOUND))
             return 0;
         h->proto_in = (const int16_t *)(const void *)d;
         return 1;
@@ -342,6 +350,9 @@ static int finish(const parse_state *st, sp_loaded_model *m, int16_t *detail)
         return fail(SP_PERR_IMAGE_SECTIONS, st->angle < 0 ? n_sec : st->angle, detail);
     uint32_t need[6] = {4, 0, 1, 1, 1, kind == SP_KIND_NNS ? SP_NNS_HIST_BINS : 1u};
     uint32_t macs = 0;
+    const int motion = m->halves[0].n_motion != 0 || m->halves[1].n_motion != 0;
+    if (motion != (st->motion >= 0)) return fail(SP_PERR_IMAGE_SECTIONS, st->motion < 0 ? n_sec : st->motion, detail);
+    if (motion && st->n_sensors > SP_HISTORY_MAX_SENSORS) return fail(SP_PERR_IMAGE_TOO_BIG, 2, detail);
     for (int i = 0; i < 2; i++) {
         if (st->half[i] < 0) return fail(SP_PERR_IMAGE_SECTIONS, n_sec, detail);
         const sp_half_desc *h = &m->halves[i];
@@ -354,7 +365,7 @@ static int finish(const parse_state *st, sp_loaded_model *m, int16_t *detail)
             if (m->sig.sensor_segments[h->input_sensors[j]] != h->input_segments[j] || h->input_segments[0] != 0)
                 return fail(SP_PERR_IMAGE_SECTIONS, st->sensor_segments, detail);
         }
-        need[0] = umax(need[0], umax(pad4(4u * h->n_features), pad4(4u * h->n_outputs)));
+        need[0] = umax(need[0], umax(pad4(4u * (h->n_features + h->n_motion)), pad4(4u * h->n_outputs)));
         need[1] = umax(need[1], h->n_inputs);
         need[2] = umax(need[2], h->n_outputs);
         if (kind == SP_KIND_NNS) {
@@ -363,7 +374,7 @@ static int finish(const parse_state *st, sp_loaded_model *m, int16_t *detail)
             need[3] = umax(need[3], h->k);
             need[4] = umax(need[4], h->n_protos);
             /* sel[] holds min(k, n_protos) <= k indices */
-            macs += 4u * h->n_protos * h->n_features + 4u * h->k * h->n_outputs;
+            macs += 4u * h->n_protos * (uint32_t)(h->n_features + h->n_motion) + 4u * h->k * h->n_outputs;
             m->sig.halves[i].k = h->k;
             m->sig.halves[i].n_prototypes = h->n_protos;
         } else {
@@ -428,7 +439,7 @@ int sp_image_load(const uint8_t *image, uint32_t len, sp_loaded_model *m, int16_
             return fail(SP_PERR_IMAGE_SECTIONS, idx, detail);
         pos = d + padded;
         const int model_wide = tag == T_MODEL || tag == T_SENSOR_SEGMENTS || tag == T_WORKSPACE ||
-                               tag == T_ANGLE_TABLE || tag == T_SELFTEST_IN || tag == T_SELFTEST_OUT;
+                               tag == T_ANGLE_TABLE || tag == T_SELFTEST_IN || tag == T_SELFTEST_OUT || tag == T_MOTION;
         if (tag == 0 || tag >= T_COUNT || (model_wide ? half != ANY_HALF : half > 1))
             return fail(SP_PERR_IMAGE_SECTIONS, idx, detail);
         if (tag != T_MODEL && st.model < 0) return fail(SP_PERR_IMAGE_SECTIONS, idx, detail);
@@ -457,6 +468,13 @@ int sp_image_load(const uint8_t *image, uint32_t len, sp_loaded_model *m, int16_
             m->desc.angle_table = (const uint16_t *)(const void *)d;
             st.angle = idx;
             break;
+        case T_MOTION: {
+            const uint32_t us = slen == 8 ? rd32(d) : 0u;
+            ok = st.motion < 0 && kind == SP_KIND_NNS && slen == 8 && us >= 1u && us <= 1000000u && all_zero(d + 4, 4);
+            m->desc.motion_delta_us = us;
+            st.motion = idx;
+            break;
+        }
         case T_SELFTEST_IN:
             ok = st.st_in < 0 && slen == 8u * m->header.n_selftest * st.n_sensors && aligned(d, 4);
             m->selftest_in = (const int16_t *)(const void *)d;

@@ -4,6 +4,7 @@
 #include <stddef.h>
 
 #include "sp_fixed.h"
+#include "sp_history.h"
 #include "sp_kernels.h"
 #include "sp_types.h"
 
@@ -30,7 +31,7 @@ int sp_check_quaternion(const int16_t q[4])
     return SP_OK;
 }
 
-static void run_half(const sp_model_desc *m, const sp_half_desc *h, const int16_t sensors[][4],
+static void run_half(const sp_model_desc *m, const sp_half_desc *h, const int16_t sensors[][4], const sp_history *hist,
                      int16_t pose[SP_NUM_SEGMENTS][4], sp_workspace *ws)
 {
     const int16_t *pelvis = sensors[h->input_sensors[0]];
@@ -50,6 +51,15 @@ static void run_half(const sp_model_desc *m, const sp_half_desc *h, const int16_
         int16_t inc[4];
         sp_inclination(pelvis, inc);
         sp_qmul_conj_bounded(h->input_ref[nf], inc, feat + 4 * nf);
+        sp_canonical(feat + 4 * nf);
+        nf++;
+    }
+    /* motion: canonical(past* (x) now) per input sensor, past = the frame hist->depth back (now
+     * itself without a history or before the stream's first frame: zero motion) */
+    for (int j = 0; j < h->n_motion; j++) {
+        const unsigned s = h->input_sensors[j];
+        const int16_t *past = hist != NULL ? sp_history_past(hist, hist->depth, s, sensors[s]) : sensors[s];
+        sp_qmul_conj(past, sensors[s], feat + 4 * nf);
         sp_canonical(feat + 4 * nf);
         nf++;
     }
@@ -85,6 +95,12 @@ static void run_half(const sp_model_desc *m, const sp_half_desc *h, const int16_
 
 int sp_infer(const int16_t sensors_q14[][4], int16_t pose_q14[SP_NUM_SEGMENTS][4], sp_workspace *ws)
 {
+    return sp_infer_stream(sensors_q14, NULL, pose_q14, ws);
+}
+
+int sp_infer_stream(const int16_t sensors_q14[][4], const sp_history *hist, int16_t pose_q14[SP_NUM_SEGMENTS][4],
+                    sp_workspace *ws)
+{
     if (sensors_q14 == NULL || pose_q14 == NULL || ws == NULL) return SP_ERR_NULL;
     const sp_model_desc *m = sp_model_desc_get();
     for (int s = 0; s < m->n_sensors; s++) {
@@ -93,8 +109,8 @@ int sp_infer(const int16_t sensors_q14[][4], int16_t pose_q14[SP_NUM_SEGMENTS][4
     }
     pose_q14[0][0] = SP_Q_ONE;
     pose_q14[0][1] = pose_q14[0][2] = pose_q14[0][3] = 0;
-    run_half(m, m->halves[0], sensors_q14, pose_q14, ws);
-    run_half(m, m->halves[1], sensors_q14, pose_q14, ws);
+    run_half(m, m->halves[0], sensors_q14, hist, pose_q14, ws);
+    run_half(m, m->halves[1], sensors_q14, hist, pose_q14, ws);
     return SP_OK;
 }
 
@@ -102,6 +118,6 @@ int sp_infer_half(int half, const int16_t sensors_q14[][4], int16_t pose_q14[SP_
 {
     if (sensors_q14 == NULL || pose_q14 == NULL || ws == NULL || half < 0 || half > 1) return SP_ERR_NULL;
     const sp_model_desc *m = sp_model_desc_get();
-    run_half(m, m->halves[half], sensors_q14, pose_q14, ws);
+    run_half(m, m->halves[half], sensors_q14, NULL, pose_q14, ws);
     return SP_OK;
 }
