@@ -3,10 +3,14 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
 from sparsepose.core import quaternion as qt
+from sparsepose.core import toy
+from sparsepose.core.dataset import save
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.model import DenseLayer
 from sparsepose.trainer.models import ensemble_cv
@@ -105,3 +109,30 @@ def test_cli_reports_bad_arguments_without_a_traceback(capsys: pytest.CaptureFix
     assert "error: --nested takes pairs" in capsys.readouterr().err
     assert ensemble_cv.main(["--data", str(tmp_path / "none.spd"), "--combos", "mlp+nns", "--out", out]) == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_cv_tool_on_toy_data_combines_cached_members(tmp_path) -> None:
+    ds = toy.generate(subjects=3, frames_per_subject=200, seed=6)
+    data = save(ds, tmp_path / "toy.spd")
+    out, cache = tmp_path / "r.json", tmp_path / "cache"
+    argv = ["--data", str(data), "--quick", "--inner-folds", "2", "--folds", ds.subjects[0], "--alphas", "0,0.5,1"]
+    argv += ["--combos", "mlp+mlp:s1", "--nested", "mlp+nns:p64", "--cache", str(cache), "--out", str(out)]
+    assert ensemble_cv.main(argv) == 0
+    r = json.loads(out.read_text())
+    (fold,) = r["folds"]
+    o = fold["outer"]
+    # α = 1 is the MLP alone, α = 0 the NNS alone, to the last digit
+    assert o["mlp+nns:p64:k20 @1"]["cm"] == o["mlp"]["cm"]
+    assert o["mlp+nns:p64:k20 @0"]["cm"] == o["nns:p64:k20"]["cm"]
+    inner = fold["inner_cm"]["mlp+nns:p64:k20"]
+    assert inner["@1"] == inner["mlp"] and inner["@0"] == inner["nns:p64:k20"]
+    chosen = fold["chosen_alpha"]["mlp+nns:p64:k20"]
+    assert inner[f"@{chosen:g}"] == min(inner[f"@{a:g}"] for a in (0, 0.5, 1))
+    assert o["mlp+nns:p64:k20 nested"]["cm"] == o[f"mlp+nns:p64:k20 @{chosen:g}"]["cm"]
+    assert o["mlp+mlp:s1"]["flash_data_bytes"] == 2 * o["mlp"]["flash_data_bytes"]
+    assert r["folds_lower_than_first_member"]["mlp+mlp:s1"] in (0, 1)
+    # a rerun trains nothing: every member's predictions come from the cache
+    files = {p: p.stat().st_mtime_ns for p in cache.iterdir()}
+    assert ensemble_cv.main(argv) == 0
+    assert {p: p.stat().st_mtime_ns for p in cache.iterdir()} == files
+    assert json.loads(out.read_text())["folds"] == r["folds"]

@@ -248,17 +248,19 @@ def outer_fold(
     preds = {lab: cache.get(m, set(rest), {test}, args.max_train_frames) for lab, m in members.items()}
     outer: dict[str, dict] = {}
 
-    def put(col: str, p: Prediction) -> None:
+    def put(col: str, p: Prediction, first: str | None = None) -> None:
         outer[col] = {
             **score(p.est, p.mean_rel, config, ds, test_trials),
             "flash_data_bytes": p.info["flash_data_bytes"],
         }
+        if first is not None:
+            outer[col]["first_member"] = first
 
     for lab, p in preds.items():
         put(lab, p)
     for c in combos + nested:
         w = [1.0 / len(c)] * len(c)
-        put(combo_label(c), combined([preds[m.label] for m in c], w))
+        put(combo_label(c), combined([preds[m.label] for m in c], w), c[0].label)
     inner: dict[str, dict[str, float]] = {}
     chosen: dict[str, float] = {}
     if nested:
@@ -277,7 +279,7 @@ def outer_fold(
             inner[name] = {k: pooled(v) for k, v in rows.items()}
             chosen[name] = min(args.alphas, key=lambda al: inner[name][f"@{al:g}"])
             for alpha in args.alphas:
-                put(f"{name} @{alpha:g}", combined([preds[m.label] for m in c], pair_weights(alpha)))
+                put(f"{name} @{alpha:g}", combined([preds[m.label] for m in c], pair_weights(alpha)), c[0].label)
             outer[f"{name} nested"] = {**outer[f"{name} @{chosen[name]:g}"], "alpha": chosen[name]}
             log(
                 f"[{test}] inner {name}: "
@@ -289,10 +291,15 @@ def outer_fold(
 
 
 def summarise(folds: list[dict], reference: str) -> dict:
-    """Pooled error and jitter per column, the folds where a column beats ``reference``, the largest
-    flash of its parameters over the folds."""
+    """Pooled error and jitter per column, the folds where a column beats ``reference`` and where a
+    combination beats its own first member (the same MLP alone), the largest flash of its parameters
+    over the folds."""
     cols = [k for k in folds[0]["outer"] if all(k in f["outer"] for f in folds)]
+    firsts = {k: folds[0]["outer"][k]["first_member"] for k in cols if "first_member" in folds[0]["outer"][k]}
     return {
+        "folds_lower_than_first_member": {
+            k: sum(f["outer"][k]["cm"] < f["outer"][m]["cm"] for f in folds) for k, m in firsts.items()
+        },
         "pooled_cm": {k: pooled([f["outer"][k] for f in folds]) for k in cols},
         "pooled_jitter_m_s3": {k: pooled([f["outer"][k] for f in folds], "jitter_m_s3") for k in cols},
         "folds_lower_than_reference": {
