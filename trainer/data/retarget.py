@@ -74,7 +74,10 @@ def kinematics(b: bvhmod.Bvh, m: Mapping, frames: slice | None = None, rest: boo
     for s, i in m.end_site.items():
         if s in m.copy:
             continue
-        tips[s] = bvhmod.end_site_positions(b, rot, pos, i)
+        end = bvhmod.end_site_positions(b, rot, pos, i)
+        if end is None:  # rigs only maps a leaf to a joint with an End Site; a hand-made Mapping may not
+            raise SparseposeError(f"{b.path}: joint {b.names[i]!r}, the end of {s}, has no End Site")
+        tips[s] = end
     return Kin(R, P, tips)
 
 
@@ -176,13 +179,12 @@ def _frame(primary: str, p: np.ndarray, secondary: str, s: np.ndarray) -> np.nda
     idx = "xyz"
     p = _unit(p)
     s = _unit(s - np.dot(s, p) * p)
-    cols = [None, None, None]
     i, j = idx.index(primary), idx.index(secondary)
-    cols[i], cols[j] = p, s
+    cols: dict[int, np.ndarray] = {i: p, j: s}
     k = 3 - i - j
     # right-handed: x = y cross z, y = z cross x, z = x cross y
     cols[k] = np.cross(cols[(k + 1) % 3], cols[(k + 2) % 3])
-    return np.stack(cols, axis=-1)
+    return np.stack([cols[0], cols[1], cols[2]], axis=-1)
 
 
 def segment_frames(k: Kin, frame: int, up: np.ndarray) -> dict[str, np.ndarray]:
@@ -258,7 +260,7 @@ def convert(b: bvhmod.Bvh, m: Mapping, align: dict[str, np.ndarray], frames: sli
     for s, G in k.rot.items():
         quat[:, SEGMENT_INDEX[s]] = qt.multiply(C, qt.multiply(G, align[s]))
     for s, (a, c, f) in m.interp.items():
-        quat[:, SEGMENT_INDEX[s]] = qt.slerp(quat[:, SEGMENT_INDEX[a]], quat[:, SEGMENT_INDEX[c]], f)
+        quat[:, SEGMENT_INDEX[s]] = qt.slerp(quat[:, SEGMENT_INDEX[a]], quat[:, SEGMENT_INDEX[c]], np.asarray(f))
     for s, src in m.copy.items():
         quat[:, SEGMENT_INDEX[s]] = quat[:, SEGMENT_INDEX[src]]
     quat = qt.canonical(qt.normalize(quat))
@@ -335,11 +337,11 @@ def find_reference(items: list[tuple[bvhmod.Bvh, Mapping, int]], threshold: floa
                 best = (float(n[f]), "npose-like-frame", b, m, start + f * step, None)
     if best is None:
         raise SparseposeError("no frames to choose a reference pose from")
-    score, kind, b, m, frame, k = best
+    score, kind, b, m, frame, rest_k = best
     if kind == "rest":
-        assert k is not None
-        up = up_axis(k)
-        align = alignment(k, 0, up)
+        assert rest_k is not None  # the "rest" candidate always carries its kinematics
+        up = up_axis(rest_k)
+        align = alignment(rest_k, 0, up)
     else:
         k = kinematics(b, m, frames=slice(frame, frame + 1))
         align = alignment(k, 0, _file_up(b, m))

@@ -8,7 +8,7 @@ noise, joint limits and the conversion to quaternions are applied by :mod:`.synt
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,7 +53,7 @@ class Ctx:
         reverse: bool = False,
         rest: np.ndarray | None = None,
         fade_s: float = 0.8,
-        override: dict[str, float] | None = None,
+        override: Mapping[str, float] | None = None,
     ) -> np.ndarray:
         """``n`` frames of a periodic pattern at ``freq`` cycles/s with tempo, phase and amplitude noise."""
         rng, rate = self.rng, self.rate
@@ -91,7 +91,7 @@ class Ctx:
 
     # -- keyframe scripts -------------------------------------------------------------------------------
     def keys(
-        self, n: int, seq: list[tuple[float, dict | np.ndarray]], vary: float = 1.0, close: bool = True
+        self, n: int, seq: Sequence[tuple[float, dict | np.ndarray]], vary: float = 1.0, close: bool = True
     ) -> np.ndarray:
         """Interpolate a script of ``(seconds to reach, pose)`` steps onto n frames.
 

@@ -16,6 +16,7 @@ Everything here is vectorised numpy; the per-trial arrays are small (one trial a
 from __future__ import annotations
 
 import zlib
+from collections.abc import Mapping
 
 import numpy as np
 from scipy.interpolate import CubicSpline, PchipInterpolator
@@ -136,7 +137,7 @@ def targets(key: str) -> list[tuple[int, float, str]]:
     if joint in _SHORT:
         name = _SHORT[joint]
         return [(channel(name, JOINT_DOFS[_joint_type(name)].index(dof)), 1.0, "C")]
-    sides = ("R", "L")
+    sides: tuple[str, ...] = ("R", "L")
     if joint[:2] in ("r_", "l_"):
         sides = (joint[0].upper(),)
         joint = joint[2:]
@@ -169,7 +170,7 @@ def mirror(x: np.ndarray) -> np.ndarray:
     return x[..., _MIRROR_PERM] * _MIRROR_SIGN
 
 
-def pose(base: np.ndarray, spec: dict[str, float]) -> np.ndarray:
+def pose(base: np.ndarray, spec: Mapping[str, float]) -> np.ndarray:
     """A channel vector: ``base`` with the addressed channels set (distributed keys share the value)."""
     v = np.array(base, dtype=float, copy=True)
     for key, val in spec.items():

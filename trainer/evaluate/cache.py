@@ -24,12 +24,16 @@ import ast
 import hashlib
 from dataclasses import asdict
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sparsepose.core.body import SensorConfiguration
 from sparsepose.core.dataset import Dataset
 from sparsepose.core.errors import SparseposeError
+
+if TYPE_CHECKING:  # annotations only: learners imports the training code, which the cache does not need
+    from .learners import LearnSettings
 
 #: Where the packages whose code a trained model depends on live (the trainer and the shared core).
 _PACKAGES = {
@@ -134,7 +138,7 @@ def data_hash(ds: Dataset) -> str:
     return h.hexdigest()
 
 
-def model_key(train_ds: Dataset, kind: str, config: SensorConfiguration, learn: object, sources: str) -> str:
+def model_key(train_ds: Dataset, kind: str, config: SensorConfiguration, learn: LearnSettings, sources: str) -> str:
     h = hashlib.sha256()
     for part in (data_hash(train_ds), kind, repr(tuple(config.segments)), repr(sorted(asdict(learn).items())),
                  sources):  # fmt: skip
@@ -153,7 +157,7 @@ class ModelCache:
         self.folder.mkdir(parents=True, exist_ok=True)
         self.sources = {kind: source_hash(kind) for kind in ("mlp", "nns")}
 
-    def key(self, train_ds: Dataset, kind: str, config: SensorConfiguration, learn: object) -> str:
+    def key(self, train_ds: Dataset, kind: str, config: SensorConfiguration, learn: LearnSettings) -> str:
         return model_key(train_ds, kind, config, learn, self.sources.get(kind) or source_hash(kind))
 
     def path(self, key: str) -> Path:

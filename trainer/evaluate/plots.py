@@ -5,6 +5,7 @@ Skeleton figures (Fig. 2) are drawn by ``trainer/data/view.py``'s ``draw_poses``
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import matplotlib
@@ -50,7 +51,7 @@ def grouped_bars(
 def lines(
     path: Path,
     x: np.ndarray | list[float],
-    series: dict[str, np.ndarray | list[float]],
+    series: Mapping[str, np.ndarray | list[float]],
     xlabel: str,
     ylabel: str,
     title: str,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -58,7 +59,7 @@ def fmt(v: object, digits: int = 2) -> str:
     return str(v)
 
 
-def table(headers: list[str], rows: list[list[object]], digits: int = 2) -> str:
+def table(headers: list[str], rows: Sequence[Sequence[object]], digits: int = 2) -> str:
     """A GitHub-flavoured markdown table."""
     lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
     lines += ["| " + " | ".join(fmt(c, digits) for c in row) + " |" for row in rows]

@@ -8,6 +8,7 @@ would measure; the truth is always the clean recording.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -103,7 +104,9 @@ def predict_all(
 ) -> np.ndarray:
     """Predictions for all frames, chunked to bound memory (NNS distance blocks); ``past``: the
     inputs Δ earlier, for a model with motion features (:func:`past_inputs`)."""
-    fn = model.predict_fake_quant if fake_quant else model.predict  # type: ignore[attr-defined]
+    # Callable[..., ...]: a model that gets ``past`` (and fake_quant) is a PoseModel, whose predict takes
+    # (world, past); the Predictor protocol only promises predict(world).
+    fn: Callable[..., np.ndarray] = model.predict_fake_quant if fake_quant else model.predict  # type: ignore[attr-defined]
     if past is None:
         parts = [np.asarray(fn(inputs[a : a + chunk]), dtype=np.float64) for a in range(0, len(inputs), chunk)]
     else:

@@ -11,6 +11,7 @@ with fewer subjects than folds every fold holds out exactly one subject (leave-o
 from __future__ import annotations
 
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -171,10 +172,10 @@ def _synth_table() -> dict[str, int]:
     return {name: trial for name, trial in _iter_activity_table(table)}
 
 
-def _iter_activity_table(table: object) -> list[tuple[str, int]]:
+def _iter_activity_table(table: dict | Iterable) -> list[tuple[str, int]]:
     """Accept the generator's table as {name: trial}, {name: obj with .paper_trial/.trial} or pairs."""
     out: list[tuple[str, int]] = []
-    items = table.items() if isinstance(table, dict) else enumerate(table)  # type: ignore[union-attr]
+    items = table.items() if isinstance(table, dict) else enumerate(table)
     for key, val in items:
         name = key if isinstance(key, str) else getattr(val, "name", None)
         trial = val if isinstance(val, int) else None

@@ -39,14 +39,16 @@ class Progress:
     def counter(self, name: str, unit: str = "it") -> Callable[[str, int, int], None]:
         """A ``(stage, done, total)`` callback (as :mod:`.quatcluster` reports) feeding this
         progress: a new stage ``"{name} {stage}"`` whenever ``stage`` changes."""
-        state = {"stage": None, "done": 0}
+        current: str | None = None  # the stage being reported
+        reported = 0  # its steps reported so far
 
         def report(stage: str, done: int, total: int) -> None:
-            if stage != state["stage"]:
+            nonlocal current, reported
+            if stage != current:
                 self.stage(f"{name} {stage}", total, unit if stage != "seeding" else "seed")
-                state["stage"], state["done"] = stage, 0
-            self.step(f"{done}/{total}", n=done - state["done"])
-            state["done"] = done
+                current, reported = stage, 0
+            self.step(f"{done}/{total}", n=done - reported)
+            reported = done
 
         return report
 

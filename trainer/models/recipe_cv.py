@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, replace
 from pathlib import Path
+from typing import TypedDict
 
 from sparsepose.core import dataset
 from sparsepose.core.body import sensor_configuration
@@ -59,8 +60,16 @@ def _stride(frames: int, cap: int | None) -> int:
     return 1 if cap is None or frames <= cap else int(math.ceil(frames / cap))
 
 
+class QuickOptions(TypedDict, total=False):
+    """The :class:`TrainOptions` fields that ``--quick`` sets (keyword arguments of the options)."""
+
+    hidden: tuple[int, ...]
+    max_epochs: int
+    qat_epochs: int
+
+
 #: ``--quick`` (tests, CI): a tiny MLP trained for a few epochs.
-QUICK = {"hidden": (16, 8), "max_epochs": 3, "qat_epochs": 1}
+QUICK: QuickOptions = {"hidden": (16, 8), "max_epochs": 3, "qat_epochs": 1}
 
 
 def fit_and_score(
@@ -77,13 +86,14 @@ def fit_and_score(
     """Train an MLP with ``recipe`` on ``train_subjects`` (with the ``extra`` databases mixed in, see
     :mod:`.mixing`), score it on ``test_subjects``."""
     train_ds = ds.select_trials(trials_of(ds, train_subjects))
+    settings: QuickOptions = QUICK if quick else {}
     opts = TrainOptions(
         kind="mlp",
         recipe=recipe,
         seed=seed,
         frame_stride=_stride(train_ds.frames, max_train_frames),
-        **(QUICK if quick else {}),
-    )  # type: ignore[arg-type]
+        **settings,
+    )
     model = train(train_ds, sensor_configuration(config), opts, mix=extra or ())
     test = trials_of(ds, test_subjects)
     data = gather(ds, test)

@@ -6,6 +6,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TypedDict
 
 import numpy as np
 
@@ -19,7 +20,18 @@ from .settings import Outcome, Settings
 from .tables import fold_info, headline, label, learner_table
 
 
-def storage_bytes(model: object) -> dict:
+class Cost(TypedDict):
+    """The ``cost`` entry of one learner in ``results.json``."""
+
+    training_seconds: float
+    training_cpu_seconds: float | None
+    training_frames: int
+    run_time: dict  # see _time_per_sample
+    storage_bytes: dict[str, int]  # see storage_bytes
+    model_file_bytes: int
+
+
+def storage_bytes(model: object) -> dict[str, int]:
     """Bytes of the parameters a device needs: float32, and in the integer scheme."""
     f32, quant = 0, 0
     halves = getattr(model, "halves", {})
@@ -70,7 +82,8 @@ def run(ds: Dataset, s: Settings, out: Path) -> Outcome:
     data = lab.test_data(fold)
     inputs = data.world[:, list(cfg.indices)]
     base = lab.baseline(fold, cfg)
-    costs, blocks = {}, {}
+    costs: dict[str, Cost] = {}
+    blocks = {}
     for k in s.learners:
         m = lab.model(fold, k, cfg)
         costs[k] = {

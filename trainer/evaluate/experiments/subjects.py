@@ -50,16 +50,16 @@ def run(ds: Dataset, s: Settings, out: Path) -> Outcome:
     rows = []
     for g in per[s.learners[0]]:
         for k in s.learners:
-            b = per[k][g]
-            hist = b["error_distribution"]
+            block = per[k][g]
+            hist = block["error_distribution"]
             mode = hist["edges_cm"][int(np.argmax(hist["counts"]))]
             rows.append(
                 [
                     g,
                     label(k),
-                    *report.error_row(b),
+                    *report.error_row(block),
                     f"{mode:g}-{mode + hist['bin_cm']:g}",
-                    b["baseline"]["joint_position_error_cm"]["mean"],
+                    block["baseline"]["joint_position_error_cm"]["mean"],
                 ]
             )
     pooled_rows = condition_rows(with_baseline({label(k): results["pooled"][k] for k in s.learners}))
