@@ -37,7 +37,8 @@ def tiny_dataset(folder: str | Path) -> Path:
 def tiny_model(folder: str | Path, kind: str = "mlp", config: str = "D") -> Path:
     """A small model trained on :func:`tiny_dataset` without the ``HELD_OUT`` subject.
 
-    ``mlp``: hidden layers 16-8, 3 epochs + 1 QAT epoch; ``nns``: 64 k-means prototypes, k = 8.
+    ``mlp``: hidden layers 16-8, 3 epochs + 1 QAT epoch; ``nns`` and ``nns-motion`` (the NNS with
+    motion features, Δ = 0.1 s): 64 k-means prototypes, k = 8.
     Saved as ``folder/tiny-<kind>-<config>.spz``.
     """
     from sparsepose.core.body import sensor_configuration
@@ -53,10 +54,10 @@ def tiny_model(folder: str | Path, kind: str = "mlp", config: str = "D") -> Path
         opts = train.TrainOptions(
             kind="mlp", hidden=(16, 8), max_epochs=3, qat_epochs=1, seed=1, exclude_subjects=HELD_OUT
         )
-    elif kind == "nns":
-        opts = train.TrainOptions(kind="nns", prototypes=64, k=8, seed=1, exclude_subjects=HELD_OUT)
+    elif kind in ("nns", "nns-motion"):
+        opts = train.TrainOptions(kind=kind, prototypes=64, k=8, seed=1, exclude_subjects=HELD_OUT)
     else:
-        raise ValueError(f"kind must be mlp or nns, not {kind!r}")
+        raise ValueError(f"kind must be mlp, nns or nns-motion, not {kind!r}")
     return save_model(train.train(ds, sensor_configuration(config), opts), path)
 
 

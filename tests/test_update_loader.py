@@ -35,11 +35,13 @@ HEADER = image.HEADER_SIZE
 # codegen/image.py section tags (the contract)
 DATA_TAGS = {image.T_INPUT_REF, image.T_OUTPUT_REF, image.T_WEIGHT, image.T_BIAS, image.T_MULT, image.T_SHIFT}
 DATA_TAGS |= {image.T_PROTO_IN, image.T_PROTO_OUT, image.T_ANGLE_TABLE, image.T_SELFTEST_IN, image.T_SELFTEST_OUT}
+DATA_TAGS |= {image.T_MOTION}  # Δ: a value the stateless self-test cannot see (streams do: test_nns_motion_device)
 SECTIONS, TOO_BIG, SELFTEST, INCOMPLETE = 37, 30, 38, 33
 # the two image models of each kind (both fit the tiny factory model's workspace)
 VARIANTS = {
     "mlp": ({"hidden": (12, 8), "seed": 2}, {"hidden": (16, 16), "seed": 3}),
     "nns": ({"prototypes": 48, "k": 6, "seed": 2}, {"prototypes": 64, "k": 4, "seed": 3}),
+    "nns-motion": ({"prototypes": 48, "k": 6, "seed": 2}, {"prototypes": 64, "k": 4, "seed": 3}),
 }
 N_VECTORS = {"host": 300, "mps2-an386": 200}
 
@@ -88,7 +90,7 @@ def folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return shared_folder(tmp_path_factory)
 
 
-@pytest.fixture(scope="module", params=["mlp", "nns"])
+@pytest.fixture(scope="module", params=["mlp", "nns", "nns-motion"])
 def case(request: pytest.FixtureRequest, folder: Path) -> Case:
     return Case(folder, request.param)
 
