@@ -161,3 +161,39 @@ def test_stream_bit_exact_on_qemu_an386(model_path: Path, folder: Path, trial) -
             c.close()
     assert r["passed"] and r["stream"]["bit_exact"] and r["stream"]["answered"] == 60, r["failures"]
     assert r["device"]["build_target"] == "mps2-an386"
+
+
+@pytest.mark.slow
+def test_raw_can_sets_feed_the_history(model_path: Path, folder: Path, im, trial) -> None:
+    """A raw-CAN stream (docs/protocol.md 5.3) answers each complete set with the golden stream's pose."""
+    import struct
+    import time
+
+    can = pytest.importorskip("can")
+    from sparsepose.host import emulator
+    from sparsepose.host.transports import open_transport
+
+    s = golden.sensors_from_world(im, trial.trial[:12]).astype(np.int64)
+    want = golden_history.infer_stream(im, s, 24)
+    assert np.any(want != golden.infer(im, s))  # a set that skipped the history would differ
+    binary = lf.built_device(model_path, "host", folder)
+    with emulator.start_device(binary, "host", "can", tcp=True) as dev:
+        tr = open_transport(can_interface="slcan", can_channel=dev.serial_url)
+        client = DeviceClient(tr, timeout=2.0)
+        try:
+            client.hello()
+            client.stream_start(24, raw_can=True)
+            for t, frame in enumerate(s):
+                for i, q in enumerate(frame):
+                    tr.send_can(0x100 + i, struct.pack("<4h", *(int(v) for v in q)))
+                got: dict[int, bytes] = {}
+                deadline = time.monotonic() + 3.0
+                while time.monotonic() < deadline and 0x140 not in got:
+                    m = tr.recv_can(0.2)
+                    if isinstance(m, can.Message):
+                        got[m.arbitration_id] = bytes(m.data)
+                pose = np.array([struct.unpack("<4h", got[0x120 + seg]) for seg in range(23)])
+                np.testing.assert_array_equal(pose, want[t], err_msg=f"set {t}")
+            assert client.stream_stop()["answered"] == len(s)
+        finally:
+            client.close()
