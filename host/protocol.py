@@ -205,7 +205,7 @@ INFER_ERROR_TEXT = {e.value: e.text for e in INFER_ERRORS if e.value != SP_OK}
 KIND_NAMES = {v: k for k, v in MODEL_KIND_IDS.items()}
 #: BAD_INPUT details of STREAM_START (SP_DETAIL_STREAM_* in firmware/src/sp_protocol.h), checked in this order
 STREAM_START_ERROR_TEXT = {
-    1: "rate_hz must be 1..1000",
+    1: "rate_hz must be 1..1000 (and, for a model with motion features, its Δ at most 8 frames: docs/protocol.md 3.4)",
     2: "flag bits 1-7 and the reserved byte must be 0",
     3: "raw-CAN mode needs the CAN link",
 }
