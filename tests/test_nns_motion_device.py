@@ -135,6 +135,21 @@ def test_infer_is_stateless_and_reset_clears_the_history(client, im, trial) -> N
     np.testing.assert_array_equal(client.infer(s[7]).pose, golden.infer(im, s[7:8])[0])  # zero motion
 
 
+def test_a_refused_frame_is_not_pushed(client, im, trial) -> None:
+    s = golden.sensors_from_world(im, trial.trial[:8]).astype(np.int64)
+    want = golden_history.infer_stream(im, s, 24)
+    client.stream_start(24)
+    got = []
+    for i, q in enumerate(s):
+        if i == 4:  # an all-zero (NaN-like) frame in between: ERROR BAD_INPUT, the history unchanged
+            with pytest.raises(DeviceRejected):
+                client.request(P.MsgType.STREAM_FRAME, P.pack_stream_frame(100, np.zeros_like(q)), retries=0)
+        frame = client.request(P.MsgType.STREAM_FRAME, P.pack_stream_frame(i, q), retries=0)
+        got.append(P.unpack_stream_pose(frame.payload).pose)
+    assert client.stream_stop()["bad_input"] == 1
+    np.testing.assert_array_equal(np.array(got), want)
+
+
 def test_stream_start_refuses_a_rate_the_history_cannot_hold(client) -> None:
     with pytest.raises(DeviceRejected) as exc:
         client.stream_start(85)
