@@ -2,7 +2,9 @@
 
 A recipe only changes what the learner is trained on (:mod:`.augment`), never the model it yields:
 every learner's model file is a standard ``mlp`` or ``nns`` model, so codegen, the golden model and
-the firmware run it unchanged. ``sparsepose train``'s learner choices are :func:`learner_names`.
+the firmware run it unchanged; ``nns-motion`` adds motion features to an ``nns`` model (format
+version 3, :mod:`sparsepose.core.motion`), which they run with the per-stream history.
+``sparsepose train``'s learner choices are :func:`learner_names`.
 
 * ``mlp``, ``nns`` — the paper's learners (Wouda et al. 2016), trained on the recording as it is.
 * ``mlp-aug`` — the paper's MLP (250-100, hardtanh, QAT) trained on the recording plus its left/right

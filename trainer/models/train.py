@@ -1,7 +1,8 @@
 """Train a :class:`PoseModel` (MLP or NNS, one learner per body half) from a movement database.
 
-``TrainOptions.kind`` names a learner of :mod:`.recipes` (``mlp``, ``nns``, ``mlp-aug`` or the alias
-``best``): a firmware kind plus a training recipe. The training frames are expanded by the recipe
+``TrainOptions.kind`` names a learner of :mod:`.recipes` (``mlp``, ``nns``, ``mlp-aug``, ``mlp-mix``,
+``nns-motion`` or the alias ``best``): a firmware kind plus a training recipe (and, for
+``nns-motion``, motion features: :mod:`.nns_motion`). The training frames are expanded by the recipe
 (:func:`expand_frames`), then each half is trained on them. The model also stores the mean pose of
 its (clean, unexpanded) training frames, the honest baseline ``sparsepose eval`` compares it with.
 """
