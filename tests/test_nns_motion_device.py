@@ -212,3 +212,36 @@ def test_raw_can_sets_feed_the_history(model_path: Path, folder: Path, im, trial
             assert client.stream_stop()["answered"] == len(s)
         finally:
             client.close()
+
+
+def test_c_motion_depth_is_the_golden_rule(tmp_path: Path) -> None:
+    """sp_motion_depth (sp_history.c) equals golden_history.delta_frames over Δ × rate_hz."""
+    import shutil
+    import subprocess
+
+    cc = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+    if cc is None:
+        pytest.skip("no C compiler")
+    from sparsepose.codegen import scheme
+
+    scheme.write(tmp_path / "sp_scheme.h")
+    driver = """#include <stdio.h>
+#include "sp_history.h"
+int main(void) {
+    unsigned long d; unsigned r;
+    while (scanf("%lu %u", &d, &r) == 2) printf("%u\\n", sp_motion_depth((uint32_t)d, (uint16_t)r));
+    return 0;
+}
+"""
+    (tmp_path / "d.c").write_text(driver)
+    flags = ["-std=c99", "-Wall", "-Wextra", "-Werror", f"-I{FW / 'src'}", f"-I{tmp_path}"]
+    srcs = [str(tmp_path / "d.c"), str(FW / "src" / "sp_history.c"), str(FW / "src" / "sp_fixed.c")]
+    subprocess.run([cc, *flags, *srcs, "-o", str(tmp_path / "d")], check=True, capture_output=True, text=True)
+    deltas, rates = (1, 16_667, 50_000, 100_000, 123_456, 1_000_000), (1, 24, 25, 30, 60, 84, 85, 1000)
+    cases = [(d, r) for d in deltas for r in rates]
+    text = "".join(f"{d} {r}\n" for d, r in cases)
+    out = subprocess.run([str(tmp_path / "d")], input=text, capture_output=True, text=True, check=True).stdout.split()
+    assert [int(v) for v in out] == [golden_history.delta_frames(d, r) for d, r in cases]
+    from sparsepose.core.motion import MotionFeatures  # the rule the learner trains with
+
+    assert [MotionFeatures(d / 1e6).frames(r) for d, r in cases] == [int(v) for v in out]
