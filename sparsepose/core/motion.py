@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sparsepose.core.dataset import Dataset
 from sparsepose.core.errors import SparseposeError
 
 #: Δ in 1 µs .. 1 s (the device computes Δ_µs · rate_hz in 32 bits: 10⁶ · 1000 < 2³²).
@@ -83,4 +84,18 @@ def past_rows(segments: Sequence[tuple[int, int]], n: int, d: int) -> np.ndarray
     out = idx.copy()
     for a, b in segments:
         out[a:b] = np.maximum(idx[a:b] - d, a)
+    return out
+
+
+def past_index(frames: np.ndarray, trial_start: np.ndarray, d: int) -> np.ndarray:
+    """Index of frame t − d for every frame t, clamped to its trial's first frame (zero motion there)."""
+    frames = np.asarray(frames, dtype=np.int64)
+    return np.maximum(frames - d, np.asarray(trial_start, dtype=np.int64))
+
+
+def trial_starts(ds: Dataset) -> np.ndarray:
+    """First frame of each frame's trial, (F,) int64 (−1 outside trials)."""
+    out = np.full(ds.frames, -1, dtype=np.int64)
+    for t in ds.trials:
+        out[t.start : t.stop] = t.start
     return out

@@ -88,11 +88,15 @@ class MLP(nn.Module):
         self.linears = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True))
         self.qat = False
 
+    def layers(self) -> list[nn.Linear]:
+        """The dense layers in order (``nn.ModuleList`` iterates as plain ``Module``s)."""
+        return [lin for lin in self.linears if isinstance(lin, nn.Linear)]
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         last = len(self.linears) - 1
         if self.qat:
             x = quantize_input(x)
-        for i, lin in enumerate(self.linears):
+        for i, lin in enumerate(self.layers()):
             hidden = i < last
             if self.qat:
                 w, s = fake_quant_weight(lin.weight)
@@ -112,7 +116,7 @@ class MLP(nn.Module):
                 lin.bias.detach().numpy().astype(np.float32).copy(),
                 i < last,
             )
-            for i, lin in enumerate(self.linears)
+            for i, lin in enumerate(self.layers())
         ]
 
 

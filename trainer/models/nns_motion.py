@@ -22,9 +22,7 @@ import numpy as np
 
 from sparsepose.core.dataset import Dataset
 from sparsepose.core.features import HalfLayout, motion_quaternions
-from sparsepose.core.motion import MotionFeatures
-
-from .temporal import past_index, trial_starts
+from sparsepose.core.motion import MotionFeatures, past_index, trial_starts
 
 #: Prototypes of each half's pruned database (the size measured in beyond-paper.md section 7).
 DEFAULT_PROTOTYPES = 1024

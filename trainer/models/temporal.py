@@ -43,6 +43,7 @@ from sparsepose.core.features import (
     to_reference,
 )
 from sparsepose.core.model import DenseLayer, MeanPose, mlp_forward, mlp_forward_fake_quant
+from sparsepose.core.motion import past_index, trial_starts
 from sparsepose.core.quantisation import Q_ONE
 
 from . import mlp
@@ -76,20 +77,6 @@ class MotionSpec:
             return "none"
         text = self.frame + ":" + "+".join(f"{d:g}" for d in self.deltas_s)
         return text + (f"/d{self.dropout:g}" if self.dropout else "")
-
-
-def past_index(frames: np.ndarray, trial_start: np.ndarray, d: int) -> np.ndarray:
-    """Index of frame t − d for every frame t, clamped to its trial's first frame (zero motion there)."""
-    frames = np.asarray(frames, dtype=np.int64)
-    return np.maximum(frames - d, np.asarray(trial_start, dtype=np.int64))
-
-
-def trial_starts(ds: Dataset) -> np.ndarray:
-    """First frame of each frame's trial, (F,) int64 (−1 outside trials)."""
-    out = np.full(ds.frames, -1, dtype=np.int64)
-    for t in ds.trials:
-        out[t.start : t.stop] = t.start
-    return out
 
 
 def motion_inputs(layout: HalfLayout, now: np.ndarray, pasts: list[np.ndarray], spec: MotionSpec) -> np.ndarray:

@@ -235,6 +235,7 @@ def train(
         samples = samples_from_world(layout, world, subject, source)
         past_in = None if past is None else samples_from_world(layout, past, subject, source).inputs
         in_ref, out_ref = _references(samples)
+        info: dict[str, object]
         if not layout.outputs:
             hm, info = HalfModel(layout, in_ref, out_ref), {"note": "no unsensed segments"}
         elif learner.kind == "mlp":

@@ -34,10 +34,11 @@ from sparsepose.core.features import (
     to_reference,
 )
 from sparsepose.core.model import MeanPose
+from sparsepose.core.motion import past_index, trial_starts
 
 from . import prototypes
 from .samples import select_frames
-from .temporal import MotionSpec, past_index, trial_starts
+from .temporal import MotionSpec
 
 #: Bytes of one (queries × database) float32 block of angles.
 BLOCK_BYTES = 32 << 20
