@@ -82,7 +82,7 @@ def scheme_groups() -> list[tuple[str, tuple[Macro, ...]]]:
         ),
         _group(
             "Model kinds (sp_model_signature.kind_id, INFO kind)",
-            *(Macro(f"SP_KIND_{name.upper()}", v, name) for name, v in q.MODEL_KIND_IDS.items()),
+            *(Macro(f"SP_KIND_{name.upper().replace('+', '_')}", v, name) for name, v in q.MODEL_KIND_IDS.items()),
         ),
         _group(
             "Body model",

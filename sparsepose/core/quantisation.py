@@ -80,8 +80,9 @@ SP_ERR_INPUT_NOT_UNIT = _CODES["ERR_INPUT_NOT_UNIT"]  # |q|^2 differs from 1 by 
 SP_ERR_INPUT_RANGE = _CODES["ERR_INPUT_RANGE"]  # a component's magnitude exceeds RANGE_MAX_Q14
 SP_ERR_NULL = _CODES["ERR_NULL"]
 
-#: Model kinds as the firmware and the INFO message number them.
-MODEL_KIND_IDS = {"mlp": 0, "nns": 1}
+#: Model kinds as the firmware and the INFO message number them (``mlp+nns``: both members per half,
+#: combined by :mod:`sparsepose.core.combine`; its C name is ``SP_KIND_MLP_NNS``).
+MODEL_KIND_IDS = {"mlp": 0, "nns": 1, "mlp+nns": 2}
 
 # --------------------------------------------------------------------------- pelvis inclination
 
