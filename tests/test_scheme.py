@@ -47,6 +47,7 @@ def expected() -> dict[str, int]:
         "SP_ERR_NULL": q.SP_ERR_NULL,
         "SP_KIND_MLP": q.MODEL_KIND_IDS["mlp"],
         "SP_KIND_NNS": q.MODEL_KIND_IDS["nns"],
+        "SP_KIND_MLP_NNS": q.MODEL_KIND_IDS["mlp+nns"],
         "SP_NUM_SEGMENTS": 23,
         "SP_INCL_BITS": q.INCL_BITS,
         "SP_INCL_SIN_FRAC_BITS": q.INCL_SIN_FRAC_BITS,
