@@ -4,7 +4,8 @@ Outputs, in the ``--out`` folder:
 
 * ``sp_model.h`` — sizes and constants the firmware library compiles against (workspace sizes,
   K_MAX, sensor count), the family header's name;
-* ``sp_mlp.h`` or ``sp_nns.h`` — the flash constants (weights, biases, multipliers, shifts or
+* ``sp_mlp.h``, ``sp_nns.h`` or ``sp_mlp_nns.h`` (kind ``mlp+nns``: both members per half and the
+  weight α, ``SPM_ALPHA_Q14``) — the flash constants (weights, biases, multipliers, shifts or
   prototypes, reference quaternions, segment and sensor tables, arccos table) and the descriptors
   and the binary signature (hash bytes, per-half layer widths) that ``firmware/src/sp_model.c``
   exposes;
@@ -147,7 +148,13 @@ def _env() -> jinja2.Environment:
     )
 
 
+#: The family header of each model kind.
+FAMILY = {"mlp": "sp_mlp.h", "nns": "sp_nns.h", golden.COMBINED: "sp_mlp_nns.h"}
+
+
 def workspace_sizes(im: IntegerModel) -> dict[str, int]:
+    """What sp_workspace must hold for ``im``: a combination needs both members' sizes (the MLP's
+    output stays in one activation buffer while the NNS blends into the other)."""
     act = 4
     for h in im.halves:
         act = max(act, pad4(4 * h.n_nns_features), pad4(4 * h.n_outputs))
@@ -157,9 +164,9 @@ def workspace_sizes(im: IntegerModel) -> dict[str, int]:
         "act_len": act,
         "max_inputs": max(len(h.input_sensors) for h in im.halves),
         "max_outputs": max(max(h.n_outputs for h in im.halves), 1),
-        "k_max": max(h.k for h in im.halves) if im.kind == "nns" else 1,
+        "k_max": max(h.k for h in im.halves) if im.kind != "mlp" else 1,
         "max_protos": max((h.proto_in.shape[0] for h in im.halves if h.proto_in is not None), default=1),
-        "hist_len": NNS_HIST_BINS if im.kind == "nns" else 1,
+        "hist_len": NNS_HIST_BINS if im.kind != "mlp" else 1,
     }
 
 
@@ -213,7 +220,7 @@ def _half_context(h: IntegerHalf) -> dict:
 def render(im: IntegerModel, command: str) -> dict[str, str]:
     """The generated files' names and text (pure: no file access)."""
     env = _env()
-    family = "sp_mlp.h" if im.kind == "mlp" else "sp_nns.h"
+    family = FAMILY[im.kind]
     ws = workspace_sizes(im)
     ctx = {
         "generator": GENERATOR,
@@ -221,6 +228,8 @@ def render(im: IntegerModel, command: str) -> dict[str, str]:
         "hash": im.content_hash,
         "kind": im.kind,
         "kind_id": MODEL_KIND_IDS[im.kind],
+        "kind_macro": scheme.kind_macro(im.kind),
+        "alpha_q14": im.alpha_q14,
         "hash_bytes": c_values(hash_bytes(im.content_hash)),
         "config": c_string(im.config),
         "config_text": im.config,
@@ -232,9 +241,9 @@ def render(im: IntegerModel, command: str) -> dict[str, str]:
         "ws": ws,
         "macs": im.macs,
         "halves": [_half_context(h) for h in im.halves],
-        "k": max(h.k for h in im.halves) if im.kind == "nns" else 0,
+        "k": max(h.k for h in im.halves) if im.kind != "mlp" else 0,
         "n_prototypes": int(im.halves[0].proto_in.shape[0]) if im.halves[0].proto_in is not None else 0,
-        "angle_table": c_values(golden.ANGLE_TABLE) if im.kind == "nns" else "",
+        "angle_table": c_values(golden.ANGLE_TABLE) if im.kind != "mlp" else "",
         "angle_len": len(golden.ANGLE_TABLE),
         "motion_delta_us": im.motion_delta_us,
         "segments": c_values(range(len(SEGMENTS))),

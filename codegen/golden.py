@@ -12,12 +12,15 @@ Pipeline for one frame (``docs/quantisation.md`` has the formats and rounding):
 2. per half: pelvis-relative ``r_s = q_p* ⊗ q_s`` (:func:`qmul`, Q28 sums, round half up, int16
    saturation), optionally the pelvis inclination (:func:`inclination`), then the reference
    transform ``x = canonical(ref* ⊗ r)``;
-3. MLP (``sparsepose.core.quantisation.run_layer`` per layer) or NNS (:func:`nns_half`); an NNS with
+3. MLP (``sparsepose.core.quantisation.run_layer`` per layer) or NNS (:func:`nns_half`), or both
+   (kind ``mlp+nns``: the MLP on the orientation features, the NNS on all of them, then
+   :func:`.golden_combine.combine_q14` with ``IntegerModel.alpha_q14``, already unit); an NNS with
    motion (``IntegerModel.motion_delta_us`` > 0) reads after the orientation features one more
    feature quaternion per input sensor of the half, ``m_s = canonical(past_s* ⊗ q_s)``
    (:func:`motion_q14`) with ``past`` the stream's sensor frame Δ earlier (:mod:`.golden_history`
    keeps it); a stateless call has ``past = now`` (zero motion);
-4. per output quaternion: integer normalisation (:func:`normalize`), ``canonical(ref ⊗ y)``;
+4. per output quaternion: integer normalisation (:func:`normalize`; a combination's output is
+   normalised by the rule), ``canonical(ref ⊗ y)``;
 5. the 23-segment pose: pelvis = identity, sensed segments = their pelvis-relative inputs.
 """
 
@@ -28,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sparsepose.core.body import SEGMENT_INDEX, SEGMENTS
+from sparsepose.core.combine import alpha_q14
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.quantisation import (
     ANGLE_DIRECT,
@@ -62,7 +66,12 @@ from sparsepose.core.quantisation import (
     run_layer,
 )
 
+from . import golden_combine  # the combination rule (it reads normalize from here at call time)
+
 NUM_SEGMENTS = len(SEGMENTS)
+#: The model kinds codegen writes: the two learners and their combination (sparsepose.core.combine).
+COMBINED = "mlp+nns"
+KINDS = ("mlp", "nns", COMBINED)
 K_MAX_DEFAULT = 1024  # the workspace holds exactly the model's k; this only bounds it
 #: The device's stream history (SP_HISTORY_MAX_DEPTH / SP_HISTORY_MAX_SENSORS of firmware/src/sp_history.h,
 #: checked by tests/test_nns_motion_golden.py): frames (Δ = 0.1 s at up to 84 Hz) and sensors per frame.
@@ -312,12 +321,12 @@ class IntegerHalf:
 
     @property
     def macs(self) -> int:
-        if self.layers:
-            return int(sum(layer.weight.size for layer in self.layers))
-        if self.proto_in is None:
-            return 0
-        # eq. 1: 4 per feature quaternion and prototype; eq. 2: 4 per output quaternion and neighbour
-        return int(self.proto_in.size + 4 * self.k * self.n_outputs)
+        """Multiply-accumulates of the half's learners (both members of a combination)."""
+        n = int(sum(layer.weight.size for layer in self.layers))
+        if self.proto_in is not None:
+            # eq. 1: 4 per feature quaternion and prototype; eq. 2: 4 per output quaternion and neighbour
+            n += int(self.proto_in.size + 4 * self.k * self.n_outputs)
+        return n
 
 
 @dataclass(frozen=True)
@@ -330,6 +339,7 @@ class IntegerModel:
     content_hash: str
     k_max: int
     motion_delta_us: int = 0  # motion Δ in µs (sparsepose.core.motion), 0 without motion
+    alpha_q14: int = 0  # mlp+nns: the MLP member's weight α in Q14 (sparsepose.core.combine), 0 otherwise
 
     @property
     def macs(self) -> int:
@@ -350,15 +360,15 @@ def _q14(x: np.ndarray | None, what: str) -> np.ndarray:
 def integer_model(model, k_max: int = K_MAX_DEFAULT) -> IntegerModel:
     """Quantise a ``PoseModel`` for the firmware; refuses what the firmware cannot run."""
     kind = str(model.kind)
-    if kind not in ("mlp", "nns"):
-        raise SparseposeError(f"unknown model kind {kind!r}; codegen supports 'mlp' and 'nns'")
+    if kind not in KINDS:
+        raise SparseposeError(f"unknown model kind {kind!r}; codegen supports {', '.join(map(repr, KINDS))}")
     segments = tuple(model.config.segments)
     if not segments or segments[0] != "Pelvis":
         raise SparseposeError("the sensor configuration must list the pelvis first")
     sensor_of = {s: i for i, s in enumerate(segments)}
     motion = getattr(model, "motion", None)
-    if motion is not None and kind != "nns":
-        raise SparseposeError(f"motion features are supported for nns models only, not {kind}")
+    if motion is not None and kind == "mlp":
+        raise SparseposeError(f"motion features are supported for nns and {COMBINED} models only, not {kind}")
     if motion is not None and len(segments) > HISTORY_MAX_SENSORS:
         raise SparseposeError(
             f"a model with motion features reads at most {HISTORY_MAX_SENSORS} sensors (the device's stream "
@@ -384,7 +394,7 @@ def integer_model(model, k_max: int = K_MAX_DEFAULT) -> IntegerModel:
         n_motion = len(inputs) if motion is not None and lay.outputs else 0
         if not lay.outputs:
             pass  # nothing to estimate in this half (every segment sensed)
-        elif kind == "mlp":
+        if lay.outputs and kind in ("mlp", COMBINED):
             layers = tuple(hm.quantized_layers())
             if not layers:
                 raise SparseposeError(f"{name} half: an MLP model without layers")
@@ -399,7 +409,7 @@ def integer_model(model, k_max: int = K_MAX_DEFAULT) -> IntegerModel:
                 check_accumulator(list(layers), input_max=RANGE_MAX_Q14)
             except SparseposeError as exc:
                 raise SparseposeError(f"{name} half: {exc}") from None
-        else:
+        if lay.outputs and kind in ("nns", COMBINED):
             proto_in = _q14(hm.prototype_inputs, f"{name} prototype_inputs")
             proto_out = _q14(hm.prototype_outputs, f"{name} prototype_outputs")
             n_all = n_feat + n_motion
@@ -441,6 +451,7 @@ def integer_model(model, k_max: int = K_MAX_DEFAULT) -> IntegerModel:
         content_hash=str(model.content_hash),
         k_max=int(k_max),
         motion_delta_us=0 if motion is None else int(motion.delta_us),
+        alpha_q14=alpha_q14(model.alpha) if kind == COMBINED else 0,
     )
 
 
@@ -538,8 +549,11 @@ def infer(im: IntegerModel, sensors: np.ndarray, past: np.ndarray | None = None)
         if h.n_motion:
             cols = list(h.input_sensors)
             x = np.concatenate([x, motion_q14(p[:, cols], s[:, cols])], axis=1)
-        y = mlp_half(h, x) if im.kind == "mlp" else nns_half(h, x)
-        out = canonical(qmul(_i64(h.output_ref)[None], normalize(y)))
+        if im.kind == COMBINED:
+            u = golden_combine.combine_q14(mlp_half(h, x[:, : h.n_features]), nns_half(h, x), im.alpha_q14)
+        else:
+            u = normalize(mlp_half(h, x) if im.kind == "mlp" else nns_half(h, x))
+        out = canonical(qmul(_i64(h.output_ref)[None], u))
         pose[:, list(h.output_segments)] = out
     return pose.astype(np.int16)
 

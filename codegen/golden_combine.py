@@ -21,7 +21,7 @@ import numpy as np
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.quantisation import Q_FRAC_BITS, Q_ONE, round_shift
 
-from .golden import normalize
+from . import golden  # normalize, read at call time (golden imports this module)
 
 
 def combine_q14(q_m: np.ndarray, q_n: np.ndarray, alpha_q14: int) -> np.ndarray:
@@ -29,8 +29,8 @@ def combine_q14(q_m: np.ndarray, q_n: np.ndarray, alpha_q14: int) -> np.ndarray:
     a = int(alpha_q14)
     if not 0 <= a <= Q_ONE:
         raise SparseposeError(f"the combination weight α = {a} / 2^14 is outside 0..{Q_ONE}")
-    u_m = normalize(q_m)
-    u_n = normalize(q_n)
+    u_m = golden.normalize(q_m)
+    u_n = golden.normalize(q_n)
     if a == Q_ONE:
         return u_m
     if a == 0:
@@ -38,4 +38,4 @@ def combine_q14(q_m: np.ndarray, q_n: np.ndarray, alpha_q14: int) -> np.ndarray:
     dot = np.sum(u_m * u_n, axis=-1, keepdims=True)
     u_n = np.where(dot < 0, -u_n, u_n)
     s = np.int64(a) * u_m + np.int64(Q_ONE - a) * u_n
-    return normalize(round_shift(s, Q_FRAC_BITS))
+    return golden.normalize(round_shift(s, Q_FRAC_BITS))

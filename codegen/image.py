@@ -16,7 +16,7 @@ offset size field
 0      4    magic ``b"SPMI"``
 4      2    image format version (``FORMAT_VERSION``)
 6      2    header size (``HEADER_SIZE``; the payload starts there, 8-byte aligned)
-8      1    model kind (``MODEL_KIND_IDS``: 0 MLP, 1 NNS)
+8      1    model kind (``MODEL_KIND_IDS``: 0 MLP, 1 NNS, 2 MLP + NNS)
 9      1    firmware ABI version (``ABI_VERSION``: the descriptor layout of sp_types.h and the
             integer scheme of sparsepose/core/quantisation.py the payload is written for)
 10     2    flags (bit 0: signed)
@@ -42,6 +42,13 @@ after ``T_WORKSPACE`` (Δ in µs) and its halves' ``n_motion`` in the byte of ``
 otherwise; ``T_PROTO_IN`` then holds n_features + n_motion quaternions per prototype. The image of
 a model without motion is unchanged (same format version): a loader from before motion refuses a
 motion image (unknown tag, non-zero byte) with IMAGE_SECTIONS.
+
+A combination (kind 2, ``mlp+nns``: :mod:`sparsepose.core.combine`) has a ``T_COMBINE`` section
+after ``T_WORKSPACE`` (and ``T_MOTION``): ``u16 alpha_q14`` (0..16384), 6 reserved bytes (0); each
+half carries both members: ``T_HALF`` with ``n_layers`` > 0 and ``n_protos`` > 0, the ``T_LAYER``
+groups (the MLP reads the n_features orientation features), then ``T_PROTO_IN``/``T_PROTO_OUT``; and
+the model-wide ``T_ANGLE_TABLE``. Images of the other kinds are unchanged; a loader from before the
+combination refuses kind 2 with IMAGE_KIND.
 """
 
 from __future__ import annotations
@@ -88,6 +95,7 @@ T_PROTO_IN, T_PROTO_OUT = 15, 16  # int16
 T_ANGLE_TABLE = 17  # uint16
 T_SELFTEST_IN, T_SELFTEST_OUT = 18, 19  # int16 (N, n_sensors, 4), int16 (N, 23, 4)
 T_MOTION = 20  # u32 delta_us, u8 frame (0: sensor), 3 reserved bytes (0); models with motion only
+T_COMBINE = 21  # u16 alpha_q14 (0..16384), 6 reserved bytes (0); mlp+nns models only
 
 
 @dataclass(frozen=True)
@@ -194,9 +202,11 @@ def sections(im: IntegerModel, n_selftest: int = SELFTEST_VECTORS) -> list[Secti
     ]
     if im.motion_delta_us:
         out.append(Section(T_MOTION, ANY_HALF, struct.pack("<IB3x", im.motion_delta_us, 0)))
+    if im.kind == golden.COMBINED:
+        out.append(Section(T_COMBINE, ANY_HALF, struct.pack("<H6x", im.alpha_q14)))
     for i, h in enumerate(im.halves):
         out.extend(_half_sections(i, h))
-    if im.kind == "nns":
+    if im.kind != "mlp":
         out.append(Section(T_ANGLE_TABLE, ANY_HALF, _arr(golden.ANGLE_TABLE, "u2")))
     inputs = selftest_inputs(im, n_selftest)
     poses = golden.infer(im, inputs.astype(np.int64))

@@ -49,6 +49,11 @@ class Macro:
         return f"({v})" if self.value < 0 else v
 
 
+
+def kind_macro(kind: str) -> str:
+    """The C name of a model kind id: ``SP_KIND_MLP``, ``SP_KIND_NNS``, ``SP_KIND_MLP_NNS`` (``mlp+nns``)."""
+    return "SP_KIND_" + kind.upper().replace("+", "_")
+
 def _group(title: str, *macros: Macro) -> tuple[str, tuple[Macro, ...]]:
     return title, macros
 
@@ -82,7 +87,7 @@ def scheme_groups() -> list[tuple[str, tuple[Macro, ...]]]:
         ),
         _group(
             "Model kinds (sp_model_signature.kind_id, INFO kind)",
-            *(Macro(f"SP_KIND_{name.upper().replace('+', '_')}", v, name) for name, v in q.MODEL_KIND_IDS.items()),
+            *(Macro(kind_macro(name), v, name) for name, v in q.MODEL_KIND_IDS.items()),
         ),
         _group(
             "Body model",

@@ -61,7 +61,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=cliargs.positive(1.0),
         default=None,
         metavar="S",
-        help="nns-motion: the motion features' Δ in seconds (default 0.1; max(1, round(Δ·rate)) frames)",
+        help="nns-motion (and the NNS member of mlp+nns): the motion features' Δ in seconds (nns-motion's "
+        "default 0.1; max(1, round(Δ·rate)) frames)",
+    )
+    p.add_argument(
+        "--alpha",
+        type=cliargs.probability(),
+        default=None,
+        metavar="A",
+        help="mlp+nns: the MLP member's weight α in [0, 1], the NNS's 1 − α (default 0.5)",
     )
     p.add_argument("--hidden", default="250,100", help="MLP hidden layer sizes (default: %(default)s)")
     p.add_argument(
@@ -173,8 +181,10 @@ def _train(args: argparse.Namespace) -> int:
     for name, value in (("--epochs", args.epochs), ("--k", args.k)):
         if value is not None and value < 1:
             raise SparseposeError(f"{name} must be at least 1, not {value}")
-    if args.prototypes is not None and resolve(args.learner).kind != "nns":
-        raise SparseposeError("--prototypes applies to the nns learners only (nns, nns-motion)")
+    if args.prototypes is not None and resolve(args.learner).kind not in ("nns", "mlp+nns"):
+        raise SparseposeError(
+            "--prototypes applies to the nns learners only (nns, nns-motion and the NNS member of mlp+nns)"
+        )
     if args.augment_heading_deg < 0:
         raise SparseposeError(f"--augment-heading-deg must not be negative, not {args.augment_heading_deg}")
     ds = load(args.data)
@@ -199,6 +209,7 @@ def _train(args: argparse.Namespace) -> int:
         k=args.k,
         prototypes=args.prototypes,
         motion_delta_s=args.motion_delta,
+        alpha=args.alpha,
         prototype_method=args.prototype_method,
         prototype_output=args.prototype_output,
         seed=args.seed,

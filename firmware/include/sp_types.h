@@ -30,10 +30,10 @@ typedef struct {
     const uint8_t *output_segments;
     const int16_t (*input_ref)[4];  /* n_features, Q14 */
     const int16_t (*output_ref)[4]; /* n_outputs, Q14 */
-    /* MLP */
+    /* MLP (and the MLP member of an mlp+nns half, on the n_features orientation features) */
     uint8_t n_layers;
     const sp_dense_layer *layers;
-    /* NNS */
+    /* NNS (and the NNS member of an mlp+nns half) */
     uint16_t n_protos;
     uint16_t k;
     const int16_t *proto_in;  /* n_protos * (n_features + n_motion) * 4, Q14 */
@@ -44,7 +44,7 @@ typedef struct {
 } sp_half_desc;
 
 typedef struct {
-    uint8_t kind; /* SP_KIND_MLP / SP_KIND_NNS */
+    uint8_t kind; /* SP_KIND_MLP / SP_KIND_NNS / SP_KIND_MLP_NNS (both members in every half) */
     uint8_t n_sensors;
     const sp_half_desc *halves[2]; /* upper, lower */
     const uint16_t *angle_table;   /* NNS: 2*arccos table (SP_ANGLE_TABLE_LEN entries), else NULL */
@@ -52,6 +52,9 @@ typedef struct {
 } sp_model_desc;
 
 const sp_model_desc *sp_model_desc_get(void);
+/* SP_KIND_MLP_NNS: the active model's weight of the MLP member in Q14 (0..2^14, src/sp_combine.h);
+ * 0 for the other kinds. */
+uint16_t sp_model_alpha_get(void);
 
 /* One half only (0 upper, 1 lower), without the input checks: for per-learner measurements. */
 struct sp_workspace;

@@ -13,7 +13,9 @@
  *     then the previous layer's clamp: the int32 accumulator never overflows (the bound of
  *     sparsepose/core/quantisation.py check_accumulator, over the padded rows and columns);
  *   - every half's input segments are its input sensors' segments (SENSOR_SEGMENTS), pelvis first;
- *   - motion features (NNS only): a half's n_motion is 0 or its n_inputs, n_features + n_motion <=
+ *   - a combination (SP_KIND_MLP_NNS): every half has both members (layers and prototypes), the
+ *     COMBINE section is there exactly for that kind, its alpha in 0..2^14, its reserved bytes 0;
+ *   - motion features (NNS and mlp+nns only): a half's n_motion is 0 or its n_inputs, n_features + n_motion <=
  *     SP_MAX_NNS_FEATURES, the MOTION section is there exactly when a half has motion, its delta in
  *     1..10^6 us, and the sensors fit the stream history (SP_HISTORY_MAX_SENSORS, else TOO_BIG 2);
  *   - weights of padded rows and columns and biases of padded rows zero (accumulator_fits);
@@ -64,8 +66,9 @@ enum {
     T_ANGLE_TABLE = 17,
     T_SELFTEST_IN = 18,
     T_SELFTEST_OUT = 19,
-    T_MOTION = 20, /* u32 delta_us, u8 frame (0: sensor), 3 reserved bytes (0) */
-    T_COUNT = 21
+    T_MOTION = 20,  /* u32 delta_us, u8 frame (0: sensor), 3 reserved bytes (0) */
+    T_COMBINE = 21, /* u16 alpha_q14 (0..2^14), 6 reserved bytes (0): mlp+nns only */
+    T_COUNT = 22
 };
 
 static uint16_t rd16(const uint8_t *p) { return (uint16_t)(p[0] | (p[1] << 8)); }
@@ -158,7 +161,7 @@ static int below8(const uint8_t *p, uint32_t n, uint32_t limit)
 
 /* What the parse collects beyond the descriptors: section indices for later details. */
 typedef struct {
-    int16_t model, sensor_segments, workspace, angle, st_in, st_out, motion;
+    int16_t model, sensor_segments, workspace, angle, st_in, st_out, motion, combine;
     int16_t half[2];
     int16_t half_tag[2][T_COUNT]; /* HALF-level sections seen (index), -1 absent */
     int16_t layer[2][SP_IMAGE_MAX_LAYERS];
@@ -198,9 +201,13 @@ static int section_half(const uint8_t *d, uint32_t len, uint8_t kind, sp_half_de
     h->k = rd16(d + 8);
     if (h->n_inputs < 1 || h->inclination > 1 || h->n_outputs > SP_NUM_SEGMENTS) return 0;
     if (h->n_features != h->n_inputs - 1 + h->inclination) return 0;
-    if (h->n_motion != 0 && (kind != SP_KIND_NNS || h->n_motion != h->n_inputs || h->n_outputs == 0)) return 0;
+    if (h->n_motion != 0 && (kind == SP_KIND_MLP || h->n_motion != h->n_inputs || h->n_outputs == 0)) return 0;
     if (kind == SP_KIND_MLP) {
         if (h->n_protos != 0 || h->k != 0 || (h->n_outputs > 0 && h->n_layers == 0)) return 0;
+        if (h->n_layers > SP_IMAGE_MAX_LAYERS) *too_big = 1;
+    } else if (kind == SP_KIND_MLP_NNS) { /* both members */
+        if (h->n_layers == 0 || h->n_protos == 0 || h->k == 0 || h->n_features + h->n_motion > SP_MAX_NNS_FEATURES)
+            return 0;
         if (h->n_layers > SP_IMAGE_MAX_LAYERS) *too_big = 1;
     } else {
         if (h->n_layers != 0 || h->n_protos == 0 || h->k == 0 || h->n_features + h->n_motion > SP_MAX_NNS_FEATURES)
@@ -346,9 +353,11 @@ static int finish(const parse_state *st, sp_loaded_model *m, int16_t *detail)
     const uint8_t kind = m->header.kind;
     if (st->model < 0 || st->sensor_segments < 0) return fail(SP_PERR_IMAGE_SECTIONS, n_sec, detail);
     if (st->workspace < 0 || st->st_in < 0 || st->st_out < 0) return fail(SP_PERR_IMAGE_SECTIONS, n_sec, detail);
-    if ((kind == SP_KIND_NNS) != (st->angle >= 0))
+    if ((kind != SP_KIND_MLP) != (st->angle >= 0))
         return fail(SP_PERR_IMAGE_SECTIONS, st->angle < 0 ? n_sec : st->angle, detail);
-    uint32_t need[6] = {4, 0, 1, 1, 1, kind == SP_KIND_NNS ? SP_NNS_HIST_BINS : 1u};
+    if ((kind == SP_KIND_MLP_NNS) != (st->combine >= 0))
+        return fail(SP_PERR_IMAGE_SECTIONS, st->combine < 0 ? n_sec : st->combine, detail);
+    uint32_t need[6] = {4, 0, 1, 1, 1, kind != SP_KIND_MLP ? SP_NNS_HIST_BINS : 1u};
     uint32_t macs = 0;
     const int motion = m->halves[0].n_motion != 0 || m->halves[1].n_motion != 0;
     if (motion != (st->motion >= 0)) return fail(SP_PERR_IMAGE_SECTIONS, st->motion < 0 ? n_sec : st->motion, detail);
@@ -368,7 +377,7 @@ static int finish(const parse_state *st, sp_loaded_model *m, int16_t *detail)
         need[0] = umax(need[0], umax(pad4(4u * (h->n_features + h->n_motion)), pad4(4u * h->n_outputs)));
         need[1] = umax(need[1], h->n_inputs);
         need[2] = umax(need[2], h->n_outputs);
-        if (kind == SP_KIND_NNS) {
+        if (kind != SP_KIND_MLP) {
             if (st->half_tag[i][T_PROTO_IN] < 0 || st->half_tag[i][T_PROTO_OUT] < 0 || h->k > st->k_max)
                 return fail(SP_PERR_IMAGE_SECTIONS, st->half[i], detail);
             need[3] = umax(need[3], h->k);
@@ -377,7 +386,8 @@ static int finish(const parse_state *st, sp_loaded_model *m, int16_t *detail)
             macs += 4u * h->n_protos * (uint32_t)(h->n_features + h->n_motion) + 4u * h->k * h->n_outputs;
             m->sig.halves[i].k = h->k;
             m->sig.halves[i].n_prototypes = h->n_protos;
-        } else {
+        }
+        if (kind != SP_KIND_NNS) {
             if (st->n_layers_seen[i] != h->n_layers) return fail(SP_PERR_IMAGE_SECTIONS, st->half[i], detail);
             int64_t x_max = INT16_MAX;
             for (int l = 0; l < h->n_layers; l++) {
@@ -401,7 +411,7 @@ static int finish(const parse_state *st, sp_loaded_model *m, int16_t *detail)
     for (int j = 0; j < 6; j++)
         if (need[j] != st->ws[j]) return fail(SP_PERR_IMAGE_SECTIONS, st->workspace, detail);
     m->sig.macs = macs;
-    m->sig.k_max = kind == SP_KIND_NNS ? (uint16_t)st->ws[3] : 0;
+    m->sig.k_max = kind != SP_KIND_MLP ? (uint16_t)st->ws[3] : 0;
     return 0;
 }
 
@@ -439,7 +449,8 @@ int sp_image_load(const uint8_t *image, uint32_t len, sp_loaded_model *m, int16_
             return fail(SP_PERR_IMAGE_SECTIONS, idx, detail);
         pos = d + padded;
         const int model_wide = tag == T_MODEL || tag == T_SENSOR_SEGMENTS || tag == T_WORKSPACE ||
-                               tag == T_ANGLE_TABLE || tag == T_SELFTEST_IN || tag == T_SELFTEST_OUT || tag == T_MOTION;
+                               tag == T_ANGLE_TABLE || tag == T_SELFTEST_IN || tag == T_SELFTEST_OUT ||
+                               tag == T_MOTION || tag == T_COMBINE;
         if (tag == 0 || tag >= T_COUNT || (model_wide ? half != ANY_HALF : half > 1))
             return fail(SP_PERR_IMAGE_SECTIONS, idx, detail);
         if (tag != T_MODEL && st.model < 0) return fail(SP_PERR_IMAGE_SECTIONS, idx, detail);
@@ -463,16 +474,23 @@ int sp_image_load(const uint8_t *image, uint32_t len, sp_loaded_model *m, int16_
             st.workspace = idx;
             break;
         case T_ANGLE_TABLE:
-            ok = st.angle < 0 && kind == SP_KIND_NNS && slen == 2u * SP_ANGLE_TABLE_LEN && aligned(d, 4);
+            ok = st.angle < 0 && kind != SP_KIND_MLP && slen == 2u * SP_ANGLE_TABLE_LEN && aligned(d, 4);
             for (uint32_t j = 0; ok && j <= SP_IMAGE_ANGLE_LAST; j++) ok = rd16(d + 2 * j) <= SP_IMAGE_ANGLE_MAX;
             m->desc.angle_table = (const uint16_t *)(const void *)d;
             st.angle = idx;
             break;
         case T_MOTION: {
             const uint32_t us = slen == 8 ? rd32(d) : 0u;
-            ok = st.motion < 0 && kind == SP_KIND_NNS && slen == 8 && us >= 1u && us <= 1000000u && all_zero(d + 4, 4);
+            ok = st.motion < 0 && kind != SP_KIND_MLP && slen == 8 && us >= 1u && us <= 1000000u && all_zero(d + 4, 4);
             m->desc.motion_delta_us = us;
             st.motion = idx;
+            break;
+        }
+        case T_COMBINE: {
+            const uint16_t a = slen == 8 ? rd16(d) : 0u;
+            ok = st.combine < 0 && kind == SP_KIND_MLP_NNS && slen == 8 && a <= SP_Q_ONE && all_zero(d + 2, 6);
+            m->alpha_q14 = a;
+            st.combine = idx;
             break;
         }
         case T_SELFTEST_IN:
@@ -492,7 +510,7 @@ int sp_image_load(const uint8_t *image, uint32_t len, sp_loaded_model *m, int16_
         case T_LAYER: {
             const int l = st.n_layers_seen[half];
             sp_half_desc *h = &m->halves[half];
-            ok = st.half[half] >= 0 && kind == SP_KIND_MLP && l < h->n_layers &&
+            ok = st.half[half] >= 0 && kind != SP_KIND_NNS && l < h->n_layers &&
                  (l == 0 || st.layer_parts[half][l - 1] == 0xF) && section_layer(d, slen, h, l, &m->layers[half][l]);
             if (ok) {
                 st.layer[half][l] = idx;
@@ -513,7 +531,7 @@ int sp_image_load(const uint8_t *image, uint32_t len, sp_loaded_model *m, int16_
         }
         default: /* HALF-level arrays */
             ok = st.half[half] >= 0 && st.half_tag[half][tag] < 0 &&
-                 (kind == SP_KIND_NNS || (tag != T_PROTO_IN && tag != T_PROTO_OUT)) &&
+                 (kind != SP_KIND_MLP || (tag != T_PROTO_IN && tag != T_PROTO_OUT)) &&
                  section_half_array(tag, d, slen, st.n_sensors, &m->halves[half]);
             st.half_tag[half][tag] = idx;
             break;
@@ -526,14 +544,14 @@ int sp_image_load(const uint8_t *image, uint32_t len, sp_loaded_model *m, int16_
     if (rc != 0) return rc;
 
     for (int i = 0; i < 2; i++) {
-        m->halves[i].layers = kind == SP_KIND_MLP ? m->layers[i] : NULL;
+        m->halves[i].layers = kind != SP_KIND_NNS ? m->layers[i] : NULL;
         m->desc.halves[i] = &m->halves[i];
     }
     m->desc.kind = kind;
     m->desc.n_sensors = st.n_sensors;
     m->sig.hash = m->header.hash;
     m->sig.kind_id = kind;
-    m->sig.kind = kind == SP_KIND_MLP ? "mlp" : "nns";
+    m->sig.kind = kind == SP_KIND_MLP ? "mlp" : kind == SP_KIND_NNS ? "nns" : "mlp+nns";
     m->sig.n_sensors = st.n_sensors;
     m->sig.n_segments = SP_NUM_SEGMENTS;
     m->sig.q_frac_bits = SP_Q_FRAC_BITS;

@@ -30,10 +30,11 @@ extern "C" {
 #define SP_IMAGE_FLAG_SIGNED    1u
 #define SP_IMAGE_MAX_LAYERS     7 /* per half: INFO carries at most SP_INFO_MAX_DIMS = 8 widths */
 
-/* Kinds whose kernels this build links: sp_infer.c calls both the MLP and the NNS kernels, so both
- * are always linked; a kind still needs a workspace big enough for it (IMAGE_TOO_BIG 2). */
+/* Kinds whose kernels this build links: sp_infer.c calls both the MLP and the NNS kernels (and the
+ * combination rule), so all three are always linked; a kind still needs a workspace big enough for it
+ * (IMAGE_TOO_BIG 2). */
 #ifndef SP_IMAGE_KINDS
-#define SP_IMAGE_KINDS ((1u << SP_KIND_MLP) | (1u << SP_KIND_NNS))
+#define SP_IMAGE_KINDS ((1u << SP_KIND_MLP) | (1u << SP_KIND_NNS) | (1u << SP_KIND_MLP_NNS))
 #endif
 
 /* The header fields (codegen/image.py's table). Pointers point into the header bytes given. */
@@ -62,6 +63,7 @@ typedef struct {
     uint16_t n_selftest;
     const int16_t *selftest_in;  /* n_selftest x n_sensors x 4, Q14 */
     const int16_t *selftest_out; /* n_selftest x SP_NUM_SEGMENTS x 4, Q14 */
+    uint16_t alpha_q14;          /* SP_KIND_MLP_NNS: the COMBINE section's weight (sp_model_alpha_get) */
 } sp_loaded_model;
 
 /* BEGIN-time checks of a 256-byte header, in the order of docs/protocol.md 3.12: IMAGE_HEADER (25:

@@ -1,14 +1,16 @@
-/* Pose assembly: input checks, per-half features, MLP or NNS, output transform, the 23-segment pose. */
+/* Pose assembly: input checks, per-half features, MLP or NNS or both (mlp+nns, combined by
+ * sp_combine.c), output transform, the 23-segment pose. */
 #include "sp_infer.h"
 
 #include <stddef.h>
 
+#include "sp_combine.h"
 #include "sp_fixed.h"
 #include "sp_history.h"
 #include "sp_kernels.h"
 #include "sp_types.h"
 
-#if SP_MODEL_KIND_ID == 1
+#if SP_MODEL_KIND_ID != 0
 typedef char sp_hist_size_check[(SP_WS_HIST_LEN == SP_NNS_HIST_BINS) ? 1 : -1];
 #endif
 
@@ -64,8 +66,9 @@ static void run_half(const sp_model_desc *m, const sp_half_desc *h, const int16_
         nf++;
     }
     if (h->n_outputs == 0) return;
-    const int16_t *y;
-    if (m->kind == SP_KIND_MLP) {
+    const int16_t *y = NULL;
+    const int16_t *yn = NULL; /* mlp+nns: the NNS member's output (y is the MLP's) */
+    if (m->kind != SP_KIND_NNS) {
         const int in_pad = h->layers[0].in_pad;
         for (int i = 4 * nf; i < in_pad; i++) feat[i] = 0;
         const int16_t *x = feat;
@@ -75,19 +78,29 @@ static void run_half(const sp_model_desc *m, const sp_half_desc *h, const int16_
             x = out;
         }
         y = x;
-    } else {
+    }
+    if (m->kind != SP_KIND_MLP) {
+        /* into the activation buffer the MLP's last layer did not write (act[0] for an NNS) */
+        int16_t *out = ws->act[h->n_layers & 1].v;
         int32_t dmax;
         uint16_t nearest;
         const int k = sp_nns_select(feat, (uint8_t)nf, h->proto_in, h->n_protos, h->k, m->angle_table, ws->dist,
                                     ws->hist, ws->sel, &dmax, &nearest);
         sp_nns_weights(ws->dist, ws->sel, (uint16_t)k, dmax, ws->w);
-        sp_nns_blend(h->proto_out, h->n_outputs, ws->sel, ws->w, (uint16_t)k, nearest, ws->acc, ws->act[0].v);
-        y = ws->act[0].v;
+        sp_nns_blend(h->proto_out, h->n_outputs, ws->sel, ws->w, (uint16_t)k, nearest, ws->acc, out);
+        if (y == NULL)
+            y = out;
+        else
+            yn = out;
     }
+    const uint16_t alpha = yn != NULL ? sp_model_alpha_get() : 0u;
     for (int o = 0; o < h->n_outputs; o++) {
         int16_t u[4];
         int16_t *dst = pose[h->output_segments[o]];
-        sp_normalize(y + 4 * o, u);
+        if (yn != NULL)
+            sp_combine(y + 4 * o, yn + 4 * o, alpha, u); /* already unit */
+        else
+            sp_normalize(y + 4 * o, u);
         sp_qmul_bounded(h->output_ref[o], u, dst);
         sp_canonical(dst);
     }

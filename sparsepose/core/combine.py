@@ -47,6 +47,11 @@ def alpha_q14(alpha: float) -> int:
     return int(math.floor(check_alpha(alpha) * Q_ONE + 0.5))
 
 
+def quantised_alpha(alpha: float) -> float:
+    """The device's α as a float (``alpha_q14(alpha) / 2^14``): what the fake-quantised prediction uses."""
+    return alpha_q14(alpha) / Q_ONE
+
+
 def combine_pair(q_m: np.ndarray, q_n: np.ndarray, alpha: float) -> np.ndarray:
     """The rule of the module doc on (..., 4) float quaternions (any norm > 0): unit (..., 4)."""
     a = check_alpha(alpha)

@@ -4,8 +4,9 @@ A :class:`PoseModel` holds one :class:`HalfModel` per body half. Each half maps 
 quaternions (see :mod:`.features`: pelvis-relative sensed segments, optionally the pelvis
 inclination, expressed relative to ``input_ref`` and sign-canonicalised) to its output segments
 (relative to ``output_ref``), either with an MLP (``layers``) or with the paper's NNS over a
-database of prototypes. :meth:`PoseModel.predict` combines both halves into a full 23-segment,
-pelvis-relative pose.
+database of prototypes, or (kind ``mlp+nns``) with both, their outputs combined by
+:mod:`.combine` with the model's weight ``alpha``. :meth:`PoseModel.predict` combines both halves
+into a full 23-segment, pelvis-relative pose.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sparsepose.core import fakequant, nns
+from sparsepose.core import combine, fakequant, nns
 from sparsepose.core import quaternion as qt
 from sparsepose.core.body import HALVES, NUM_SEGMENTS, SEGMENT_INDEX, SensorConfiguration
 from sparsepose.core.errors import SparseposeError
@@ -30,7 +31,9 @@ from sparsepose.core.motion import MotionFeatures
 from sparsepose.core.nnsindex import MIN_INDEXED
 from sparsepose.core.quantisation import QuantizedLayer, quantize_layer
 
-KINDS = ("mlp", "nns")
+KINDS = ("mlp", "nns", "mlp+nns")
+#: The combination kind: both members per half (:mod:`.combine`).
+COMBINED = "mlp+nns"
 #: Queries to a large NNS database before its cluster index is built (see HalfModel._database).
 INDEX_AFTER_QUERIES = 1000
 
@@ -132,23 +135,44 @@ class HalfModel:
             entry["scan"] = nns.as_database(entry["inputs"])
         return entry["scan"], entry["outputs"]
 
-    def predict_reference(self, feats: np.ndarray, quantized: bool = False) -> np.ndarray:
-        """Raw reference-relative outputs (N, n_out, 4) (unnormalised for the MLP)."""
+    def _mlp_reference(self, feats: np.ndarray, quantized: bool) -> np.ndarray:
+        """The MLP's raw outputs (N, n_out, 4) of the orientation features (the first n_features)."""
         n = feats.shape[0]
-        if self.layers:
-            x = feats.reshape(n, -1)
-            fwd = mlp_forward_fake_quant if quantized else mlp_forward
-            return fwd(self.layers, x).reshape(n, -1, 4)
-        if self.prototype_inputs is None or self.prototype_outputs is None:
-            raise SparseposeError(f"{self.layout.half} half has neither MLP layers nor NNS prototypes")
+        x = feats[:, : self.layout.n_features].reshape(n, -1)
+        fwd = mlp_forward_fake_quant if quantized else mlp_forward
+        return fwd(self.layers, x).reshape(n, -1, 4)
+
+    def _nns_reference(self, feats: np.ndarray, quantized: bool) -> np.ndarray:
         if quantized:
             feats = fakequant.fake_quant_input(feats)
         db, outs = self._database(quantized, len(feats))
         return nns.predict(feats, db, outs, self.k)
 
-    def predict(self, inputs: np.ndarray, quantized: bool = False, past: np.ndarray | None = None) -> np.ndarray:
-        """Pelvis-relative unit output quaternions (N, n_out, 4), w >= 0 (``past``: :meth:`features`)."""
-        y = self.predict_reference(self.features(inputs, past), quantized)
+    def predict_reference(self, feats: np.ndarray, quantized: bool = False, alpha: float | None = None) -> np.ndarray:
+        """Raw reference-relative outputs (N, n_out, 4) (unnormalised for the MLP).
+
+        ``alpha``: a combination half (MLP layers and NNS prototypes, kind ``mlp+nns``) returns
+        :func:`.combine.combine_pair` of both members' outputs with the MLP's weight ``alpha`` (quantised
+        to the device's Q14 weight when ``quantized``); None for a single learner.
+        """
+        has_protos = self.prototype_inputs is not None and self.prototype_outputs is not None
+        if alpha is not None:
+            if not self.layers or not has_protos:
+                raise SparseposeError(f"{self.layout.half} half of a combination needs MLP layers and NNS prototypes")
+            a = combine.quantised_alpha(alpha) if quantized else alpha
+            return combine.combine_pair(self._mlp_reference(feats, quantized), self._nns_reference(feats, quantized), a)
+        if self.layers:
+            return self._mlp_reference(feats, quantized)
+        if not has_protos:
+            raise SparseposeError(f"{self.layout.half} half has neither MLP layers nor NNS prototypes")
+        return self._nns_reference(feats, quantized)
+
+    def predict(
+        self, inputs: np.ndarray, quantized: bool = False, past: np.ndarray | None = None, alpha: float | None = None
+    ) -> np.ndarray:
+        """Pelvis-relative unit output quaternions (N, n_out, 4), w >= 0 (``past``: :meth:`features`;
+        ``alpha``: :meth:`predict_reference`)."""
+        y = self.predict_reference(self.features(inputs, past), quantized, alpha)
         return from_reference(y, self.output_ref)
 
 
@@ -195,6 +219,8 @@ class PoseModel:
     content_hash: str = ""
     baseline: MeanPose | None = None  # None: a model file from before format version 2
     motion: MotionFeatures | None = None  # None: the paper's single-frame features
+    #: ``mlp+nns``: the MLP member's weight α in [0, 1] (:mod:`.combine`); None for every other kind.
+    alpha: float | None = None
 
     def _sensed(self, world: np.ndarray) -> np.ndarray:
         """World orientations of the sensed segments, (N, len(config.segments), 4) in config order."""
@@ -232,7 +258,8 @@ class PoseModel:
             if not hm.layout.outputs:
                 continue
             cols = [col[s] for s in hm.layout.inputs]
-            pred = hm.predict(sensed[:, cols], quantized, None if sensed_past is None else sensed_past[:, cols])
+            past_cols = None if sensed_past is None else sensed_past[:, cols]
+            pred = hm.predict(sensed[:, cols], quantized, past_cols, self.alpha if self.kind == COMBINED else None)
             out[:, [SEGMENT_INDEX[s] for s in hm.layout.outputs]] = pred
         return out
 

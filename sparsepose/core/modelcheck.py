@@ -9,12 +9,13 @@ NaN weights or a ``k`` larger than its database hashes just as well and then fai
 
 * references: ``input_ref`` (n_features, 4), ``output_ref`` (n_out, 4), float, finite, unit norm;
 * the kind matches the arrays: an MLP half has layers and no prototypes, an NNS half prototypes
-  and no layers (a half with no outputs has neither);
+  and no layers, an ``mlp+nns`` half both (a half with no outputs has neither); a combination has
+  its weight α in [0, 1], no other kind has one;
 * MLP: weights ``W_i`` of shape (out_i, in_i) with ``in_0 = 4·n_features``, ``in_i = out_{i-1}``,
   ``out_last = 4·n_out``; biases (out_i,); hidden flags on all but the last layer; every hidden
   width within 1..``MAX_HIDDEN`` and at most ``MAX_LAYERS`` layers; all finite;
-* motion (:mod:`.motion`): NNS models only, one motion feature per input sensor of a half that
-  estimates segments;
+* motion (:mod:`.motion`): NNS and ``mlp+nns`` models only (the NNS member reads it), one motion
+  feature per input sensor of a half that estimates segments;
 * NNS: prototypes (P, n_features + n_motion, 4) and (P, n_out, 4) with the same P ≥ 1, components within
   [-1 - tol, 1 + tol], ``1 ≤ k ≤ P``;
 * the baseline mean pose, when present: (23, 4), finite, unit norm;
@@ -29,10 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sparsepose.core import npzcheck
+from sparsepose.core import combine, npzcheck
 from sparsepose.core.body import NUM_SEGMENTS
 from sparsepose.core.errors import SparseposeError
-from sparsepose.core.model import HalfModel, PoseModel
+from sparsepose.core.model import COMBINED, HalfModel, PoseModel
 from sparsepose.core.quantisation import quantize_layer
 
 MAX_LAYERS = 16
@@ -48,8 +49,17 @@ def check_model(
     arrays: dict[str, np.ndarray] | None = None,
 ) -> PoseModel:
     """Raise :class:`SparseposeError` naming the file, half and array at the first inconsistency."""
-    if model.motion is not None and model.kind != "nns":
-        raise SparseposeError(f"{source}: motion features are supported for nns models only, not {model.kind}")
+    if model.motion is not None and model.kind not in ("nns", COMBINED):
+        raise SparseposeError(
+            f"{source}: motion features are supported for nns and {COMBINED} models only, not {model.kind}"
+        )
+    if (model.alpha is not None) != (model.kind == COMBINED):
+        raise SparseposeError(f"{source}: a combination weight α belongs to {COMBINED} models only (kind {model.kind})")
+    if model.alpha is not None:
+        try:
+            combine.check_alpha(model.alpha)
+        except SparseposeError as exc:
+            raise SparseposeError(f"{source}: {exc}") from None
     for name, hm in model.halves.items():
         want = len(hm.layout.inputs) if model.motion is not None and hm.layout.outputs else 0
         if hm.n_motion != want:
@@ -74,6 +84,11 @@ def _check_half(where: str, kind: str, hm: HalfModel, entry: dict | None, arrays
         if not hm.layers or has_protos:
             raise SparseposeError(f"{where}: an mlp model needs layers and no prototypes")
         _check_layers(where, hm, entry, arrays)
+    elif kind == COMBINED:
+        if not hm.layers or hm.prototype_inputs is None or hm.prototype_outputs is None:
+            raise SparseposeError(f"{where}: an {COMBINED} model needs layers and prototypes")
+        _check_layers(where, hm, entry, arrays)
+        _check_prototypes(where, hm, entry)
     else:
         if hm.layers or hm.prototype_inputs is None or hm.prototype_outputs is None:
             raise SparseposeError(f"{where}: an nns model needs prototypes and no layers")

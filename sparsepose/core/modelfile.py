@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from sparsepose.core import modelcheck
+from sparsepose.core import combine, modelcheck
 from sparsepose.core.body import HALVES, SEGMENTS, SensorConfiguration, sensor_configuration
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.features import HalfLayout
 from sparsepose.core.fileio import atomic_path
-from sparsepose.core.model import KINDS, DenseLayer, HalfModel, MeanPose, PoseModel
+from sparsepose.core.model import COMBINED, KINDS, DenseLayer, HalfModel, MeanPose, PoseModel
 from sparsepose.core.motion import MotionFeatures
 from sparsepose.core.quantisation import (
     ACT_MAX,
@@ -35,10 +35,15 @@ FORMAT_NAME = "sparsepose-model"
 #: Version 2 added the ``baseline`` entry (the mean pose of the training data); version 1 files
 #: still load, without it. Version 3 adds ``motion`` (:mod:`.motion`) and each half's
 #: ``motion_segments``; it is written only for a model with motion (readers before it refuse such a
-#: file by its version), every other model is still written as version 2.
-FORMAT_VERSION = 3
+#: file by its version), every other model is still written as version 2. Version 4 adds
+#: ``combination`` (the ``mlp+nns`` kind: both members in every half, :mod:`.combine`'s weight α); it
+#: is written only for a combination model (with or without motion), so that readers before it
+#: refuse such a file by its version.
+FORMAT_VERSION = 4
+COMBINED_VERSION = 4
+MOTION_VERSION = 3
 PLAIN_VERSION = 2
-READABLE_VERSIONS = (1, 2, 3)
+READABLE_VERSIONS = (1, 2, 3, 4)
 BASELINE_MEMBER = "baseline/mean_pose.npy"
 MANIFEST = "model.json"
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
@@ -94,7 +99,7 @@ def to_manifest(model: PoseModel) -> tuple[dict, dict[str, np.ndarray]]:
     arrays: dict[str, np.ndarray] = {}
     manifest = {
         "format": FORMAT_NAME,
-        "version": FORMAT_VERSION if model.motion is not None else PLAIN_VERSION,
+        "version": _version(model),
         "kind": model.kind,
         "config": model.config.to_json(),
         "pelvis_inclination": bool(model.pelvis_inclination),
@@ -121,7 +126,22 @@ def to_manifest(model: PoseModel) -> tuple[dict, dict[str, np.ndarray]]:
     }
     if model.motion is not None:
         manifest["motion"] = model.motion.to_json()
+    if model.kind == COMBINED:
+        if model.alpha is None:
+            raise SparseposeError(f"an {COMBINED} model needs its combination weight α")
+        manifest["combination"] = {
+            "members": list(combine.MEMBERS),
+            "alpha": combine.check_alpha(model.alpha),
+            "rule": "sign-aligned weighted average of the members' raw outputs, normalised (docs/learners.md)",
+        }
     return manifest, arrays
+
+
+def _version(model: PoseModel) -> int:
+    """The oldest format version that holds the model (module constants)."""
+    if model.kind == COMBINED:
+        return COMBINED_VERSION
+    return MOTION_VERSION if model.motion is not None else PLAIN_VERSION
 
 
 def _baseline_manifest(base: MeanPose | None, arrays: dict[str, np.ndarray]) -> dict | None:
@@ -280,6 +300,23 @@ def _motion(path: Path, manifest: dict) -> MotionFeatures | None:
         raise SparseposeError(f"{path}: corrupt model manifest (motion: {exc})") from None
 
 
+def _alpha(path: Path, manifest: dict, kind: str) -> float | None:
+    """The combination weight of a version-4 ``mlp+nns`` file; None for every other kind."""
+    entry = manifest.get("combination")
+    if kind != COMBINED:
+        if entry is not None:
+            raise SparseposeError(f"{path}: corrupt model manifest (a combination entry in a {kind} model)")
+        return None
+    if manifest.get("version") != COMBINED_VERSION or not isinstance(entry, dict):
+        raise SparseposeError(f"{path}: corrupt model manifest (an {COMBINED} model without a version-4 combination)")
+    if entry.get("members") != list(combine.MEMBERS) or isinstance(entry.get("alpha"), bool):
+        raise SparseposeError(f"{path}: corrupt model manifest (combination members {entry.get('members')!r})")
+    try:
+        return combine.check_alpha(entry.get("alpha"))  # type: ignore[arg-type]
+    except (SparseposeError, TypeError, ValueError):
+        raise SparseposeError(f"{path}: corrupt model manifest (combination α {entry.get('alpha')!r})") from None
+
+
 def load_model(path: str | Path, expect_config: str | None = None) -> PoseModel:
     """Read and verify a model file; ``expect_config`` ("A".."F" or a segment list) must match."""
     path = Path(path)
@@ -296,9 +333,11 @@ def load_model(path: str | Path, expect_config: str | None = None) -> PoseModel:
             raise SparseposeError(f"{path}: unknown model kind {kind!r}")
         if manifest.get("segments") != list(SEGMENTS):
             raise SparseposeError(f"{path}: the model's segment list differs from the 23-segment model")
-        motion = _motion(path, manifest) if manifest.get("version") == 3 else None
-        if manifest.get("version") == 3 and motion is None:
+        version = manifest.get("version")
+        motion = _motion(path, manifest) if version in (MOTION_VERSION, COMBINED_VERSION) else None
+        if version == MOTION_VERSION and motion is None:
             raise SparseposeError(f"{path}: corrupt model manifest (format version 3 without a motion entry)")
+        alpha = _alpha(path, manifest, kind)
         halves = {h: _half(path, h, manifest["halves"][h], config, incl, arrays, motion) for h in HALVES}
         baseline = _baseline(path, manifest.get("baseline"), arrays)
         meta = dict(manifest.get("meta") or {})
@@ -311,5 +350,5 @@ def load_model(path: str | Path, expect_config: str | None = None) -> PoseModel:
                 f"{path}: the model was trained for sensor configuration {config.name} "
                 f"({', '.join(config.segments)}), not {want.name} ({', '.join(want.segments)})"
             )
-    model = PoseModel(kind, config, incl, halves, meta, str(stored), baseline, motion)
+    model = PoseModel(kind, config, incl, halves, meta, str(stored), baseline, motion, alpha)
     return modelcheck.check_model(model, path, manifest, arrays)

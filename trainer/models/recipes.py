@@ -18,6 +18,11 @@ version 3, :mod:`sparsepose.core.motion`), which they run with the per-stream hi
   extra, unweighted feature quaternions, pruned to 1024 k-means prototypes with k = 20
   (:mod:`.nns_motion`): an ``nns`` model file with a motion spec (format version 3), which the
   firmware runs with its per-stream history (docs/learners.md).
+* ``mlp+nns`` — the paper's MLP and an NNS pruned to 768 k-means prototypes (k = 20), trained on the
+  same frames, their outputs averaged with the MLP's weight α (``--alpha``, default 0.5) by the rule
+  of :mod:`sparsepose.core.combine` (:mod:`.combination` holds the defaults): an ``mlp+nns`` model
+  file (format version 4) that the firmware runs both members of; ``--motion-delta S`` gives the NNS
+  member motion features.
 * ``best`` — an alias of the most accurate deployable learner measured there.
 """
 
@@ -27,6 +32,7 @@ from dataclasses import dataclass, field
 
 from sparsepose.core.errors import SparseposeError
 
+from . import combination
 from .mixing import MIX_MAX_FRAMES
 from .nns_motion import DEFAULT_DELTA_S, DEFAULT_PROTOTYPES
 
@@ -72,6 +78,12 @@ class Learner:
     motion_delta_s: float | None = None
     #: Prototypes the database is pruned to unless ``--prototypes`` says otherwise (None: unpruned).
     default_prototypes: int | None = None
+    #: Neighbours unless ``--k`` says otherwise (None: train.py's defaults for the database).
+    default_k: int | None = None
+    #: A combination (kind ``mlp+nns``): the MLP member's default weight α; None otherwise.
+    default_alpha: float | None = None
+    #: Motion features only when ``--motion-delta`` is given (``motion_delta_s`` is then None).
+    optional_motion: bool = False
 
 
 #: The augmented MLP recipe (docs/results/beyond-paper.md has the measurements behind each value).
@@ -101,6 +113,17 @@ LEARNERS: dict[str, Learner] = {
         "features, 1024 k-means prototypes, k = 20 (an nns model file with motion)",
         motion_delta_s=DEFAULT_DELTA_S,
         default_prototypes=DEFAULT_PROTOTYPES,
+    ),
+    "mlp+nns": Learner(
+        "mlp+nns",
+        "mlp+nns",
+        f"the paper's MLP and an NNS of {combination.DEFAULT_PROTOTYPES} k-means prototypes (k = "
+        f"{combination.DEFAULT_K}) on the same data, outputs averaged with the MLP's weight --alpha "
+        f"(default {combination.DEFAULT_ALPHA}); --motion-delta gives the NNS motion features (an mlp+nns model file)",
+        default_prototypes=combination.DEFAULT_PROTOTYPES,
+        default_k=combination.DEFAULT_K,
+        default_alpha=combination.DEFAULT_ALPHA,
+        optional_motion=True,
     ),
 }
 #: ``best``: the most accurate deployable learner measured on held-out subjects (docs/results/beyond-paper.md):

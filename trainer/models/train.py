@@ -1,25 +1,28 @@
 """Train a :class:`PoseModel` (MLP or NNS, one learner per body half) from a movement database.
 
 ``TrainOptions.kind`` names a learner of :mod:`.recipes` (``mlp``, ``nns``, ``mlp-aug``, ``mlp-mix``,
-``nns-motion`` or the alias ``best``): a firmware kind plus a training recipe (and, for
-``nns-motion``, motion features: :mod:`.nns_motion`). The training frames are expanded by the recipe
-(:func:`expand_frames`), then each half is trained on them. The model also stores the mean pose of
-its (clean, unexpanded) training frames, the honest baseline ``sparsepose eval`` compares it with.
+``nns-motion``, ``mlp+nns`` or the alias ``best``): a firmware kind plus a training recipe (and, for
+``nns-motion``, motion features: :mod:`.nns_motion`). ``mlp+nns`` trains each half's MLP and NNS
+on the same frames and keeps both with the weight α (:mod:`.combination`). The training frames are
+expanded by the recipe (:func:`expand_frames`), then each half is trained on them. The model also
+stores the mean pose of its (clean, unexpanded) training frames, the honest baseline ``sparsepose
+eval`` compares it with.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
 from sparsepose.core.body import HALVES, SensorConfiguration
+from sparsepose.core.combine import check_alpha
 from sparsepose.core.dataset import Dataset
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.features import HalfLayout, input_quaternions, mean_pose, to_reference
-from sparsepose.core.model import KINDS, HalfModel, MeanPose, PoseModel
+from sparsepose.core.model import COMBINED, KINDS, HalfModel, MeanPose, PoseModel
 from sparsepose.core.modelfile import content_hash
 from sparsepose.core.motion import MotionFeatures
 
@@ -55,6 +58,7 @@ class TrainOptions:
     frame_stride: int = 1
     recipe: Recipe | None = None  # None: the learner's own recipe
     motion_delta_s: float | None = None  # None: the learner's own Δ (a learner with motion only)
+    alpha: float | None = None  # mlp+nns: the MLP member's weight (None: the learner's default)
     extra_meta: dict = field(default_factory=dict)
 
 
@@ -211,6 +215,9 @@ def train(
     recipe = opts.recipe if opts.recipe is not None else learner.recipe
     motion = _motion(learner, opts, recipe, mix)
     n_prototypes = opts.prototypes if opts.prototypes is not None else learner.default_prototypes
+    alpha = _alpha(learner, opts)
+    if opts.k is None and learner.default_k is not None:
+        opts = replace(opts, k=learner.default_k)
     t0 = time.perf_counter()
     frames = select_frames(ds, exclude_subjects=opts.exclude_subjects, stride=opts.frame_stride)
     past = None if motion is None else nns_motion.past_world(ds, frames, motion)
@@ -240,6 +247,12 @@ def train(
             hm, info = HalfModel(layout, in_ref, out_ref), {"note": "no unsensed segments"}
         elif learner.kind == "mlp":
             hm, info = _train_mlp_half(samples, in_ref, out_ref, opts, recipe, len(frames), report.prefixed(half))
+        elif learner.kind == COMBINED:
+            hm, info = _train_mlp_half(samples, in_ref, out_ref, opts, recipe, len(frames), report.prefixed(half))
+            nn, nn_info = _train_nns_half(samples, in_ref, out_ref, opts, report.prefixed(half), past_in, n_prototypes)
+            hm.prototype_inputs, hm.prototype_outputs = nn.prototype_inputs, nn.prototype_outputs
+            hm.k, hm.n_motion = nn.k, nn.n_motion
+            info = {"mlp": info, "nns": nn_info}
         else:
             hm, info = _train_nns_half(samples, in_ref, out_ref, opts, report.prefixed(half), past_in, n_prototypes)
         info["seconds"] = time.perf_counter() - t_half
@@ -260,9 +273,20 @@ def train(
         "training_seconds": time.perf_counter() - t0,
         **opts.extra_meta,
     }
-    model = PoseModel(learner.kind, config, opts.pelvis_inclination, halves, meta, baseline=baseline, motion=motion)
+    model = PoseModel(
+        learner.kind, config, opts.pelvis_inclination, halves, meta, baseline=baseline, motion=motion, alpha=alpha
+    )
     model.content_hash = content_hash(model)
     return model
+
+
+def _alpha(learner: recipes.Learner, opts: TrainOptions) -> float | None:
+    """The combination weight α (``opts.alpha`` or the learner's default); None for a single learner."""
+    if learner.default_alpha is None:
+        if opts.alpha is not None:
+            raise SparseposeError(f"--alpha applies to the combination learner {COMBINED}, not {learner.name}")
+        return None
+    return check_alpha(opts.alpha if opts.alpha is not None else learner.default_alpha)
 
 
 def _motion(
@@ -270,6 +294,8 @@ def _motion(
 ) -> MotionFeatures | None:
     """The learner's motion spec (``opts.motion_delta_s`` overriding its Δ), refusing what it cannot
     train on: frames without a trial around them (mixed-in or augmented copies)."""
+    if learner.optional_motion and opts.motion_delta_s is not None:
+        learner = replace(learner, motion_delta_s=opts.motion_delta_s)
     if learner.motion_delta_s is None:
         if opts.motion_delta_s is not None:
             raise SparseposeError(f"--motion-delta applies to learners with motion features, not {learner.name}")
