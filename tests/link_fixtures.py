@@ -38,7 +38,8 @@ def tiny_model(folder: str | Path, kind: str = "mlp", config: str = "D") -> Path
     """A small model trained on :func:`tiny_dataset` without the ``HELD_OUT`` subject.
 
     ``mlp``: hidden layers 16-8, 3 epochs + 1 QAT epoch; ``nns`` and ``nns-motion`` (the NNS with
-    motion features, Δ = 0.1 s): 64 k-means prototypes, k = 8.
+    motion features, Δ = 0.1 s): 64 k-means prototypes, k = 8; ``mlp+nns``: both of those members
+    (MLP 16-8, 64 prototypes, k = 8), α = 0.4.
     Saved as ``folder/tiny-<kind>-<config>.spz``.
     """
     from sparsepose.core.body import sensor_configuration
@@ -56,8 +57,20 @@ def tiny_model(folder: str | Path, kind: str = "mlp", config: str = "D") -> Path
         )
     elif kind in ("nns", "nns-motion"):
         opts = train.TrainOptions(kind=kind, prototypes=64, k=8, seed=1, exclude_subjects=HELD_OUT)
+    elif kind == "mlp+nns":
+        opts = train.TrainOptions(
+            kind=kind,
+            hidden=(16, 8),
+            max_epochs=3,
+            qat_epochs=1,
+            prototypes=64,
+            k=8,
+            seed=1,
+            alpha=0.4,
+            exclude_subjects=HELD_OUT,
+        )
     else:
-        raise ValueError(f"kind must be mlp, nns or nns-motion, not {kind!r}")
+        raise ValueError(f"kind must be mlp, nns, nns-motion or mlp+nns, not {kind!r}")
     return save_model(train.train(ds, sensor_configuration(config), opts), path)
 
 

@@ -24,6 +24,7 @@ from link_fixtures import shared_folder, tiny_dataset, tiny_model
 from sparsepose.codegen import build, golden, image
 from sparsepose.codegen.codegen import layer_dims, workspace_sizes
 from sparsepose.core.modelfile import load_model, save_model
+from sparsepose.core.quantisation import MODEL_KIND_IDS
 
 pytestmark = pytest.mark.slow  # trains models and builds firmware
 
@@ -36,12 +37,17 @@ HEADER = image.HEADER_SIZE
 DATA_TAGS = {image.T_INPUT_REF, image.T_OUTPUT_REF, image.T_WEIGHT, image.T_BIAS, image.T_MULT, image.T_SHIFT}
 DATA_TAGS |= {image.T_PROTO_IN, image.T_PROTO_OUT, image.T_ANGLE_TABLE, image.T_SELFTEST_IN, image.T_SELFTEST_OUT}
 DATA_TAGS |= {image.T_MOTION}  # Δ: a value the stateless self-test cannot see (streams do: test_nns_motion_device)
+DATA_TAGS |= {image.T_COMBINE}  # α: a small change may leave the 4 self-test poses as they are (test_combo_loader)
 SECTIONS, TOO_BIG, SELFTEST, INCOMPLETE = 37, 30, 38, 33
 # the two image models of each kind (both fit the tiny factory model's workspace)
 VARIANTS = {
     "mlp": ({"hidden": (12, 8), "seed": 2}, {"hidden": (16, 16), "seed": 3}),
     "nns": ({"prototypes": 48, "k": 6, "seed": 2}, {"prototypes": 64, "k": 4, "seed": 3}),
     "nns-motion": ({"prototypes": 48, "k": 6, "seed": 2}, {"prototypes": 64, "k": 4, "seed": 3}),
+    "mlp+nns": (  # tests/test_combo_loader.py
+        {"hidden": (12, 8), "prototypes": 48, "k": 6, "seed": 2, "alpha": 0.3},
+        {"hidden": (16, 16), "prototypes": 64, "k": 4, "seed": 3, "alpha": 0.7},
+    ),
 }
 N_VECTORS = {"host": 300, "mps2-an386": 200}
 
@@ -55,7 +61,7 @@ def train_variant(folder: Path, kind: str, i: int) -> Path:
     if path.exists():
         return path
     opts = dict(VARIANTS[kind][i])
-    extra = {"max_epochs": 3, "qat_epochs": 1} if kind == "mlp" else {}
+    extra = {"max_epochs": 3, "qat_epochs": 1} if kind in ("mlp", "mlp+nns") else {}
     o = train.TrainOptions(kind=kind, exclude_subjects=("toy2",), **opts, **extra)  # type: ignore[arg-type]
     return save_model(train.train(load(tiny_dataset(folder)), sensor_configuration("D"), o), path)
 
@@ -156,18 +162,18 @@ def expected_sig(im: golden.IntegerModel) -> dict[str, str]:
 
     def half(h: golden.IntegerHalf) -> str:
         protos = int(h.proto_in.shape[0]) if h.proto_in is not None else 0
-        k = h.k if im.kind == "nns" else 0
+        k = h.k if im.kind != "mlp" else 0
         return f"{h.n_features},{h.n_outputs},{k},{protos}," + ":".join(map(str, layer_dims(h)))
 
     return {
         "hash": im.content_hash,
         "kind": im.kind,
-        "kind_id": str(0 if im.kind == "mlp" else 1),
+        "kind_id": str(MODEL_KIND_IDS[im.kind]),
         "n_sensors": str(len(im.sensor_segments)),
         "config": im.config,
         "pelvis": str(int(im.pelvis_inclination)),
         "macs": str(im.macs),
-        "k_max": str(workspace_sizes(im)["k_max"] if im.kind == "nns" else 0),
+        "k_max": str(workspace_sizes(im)["k_max"] if im.kind != "mlp" else 0),
         "n_segments": "23",
         "q_frac_bits": "14",
         "segments": ",".join(map(str, im.sensor_segments)),
@@ -352,7 +358,7 @@ def test_header_checks_in_spec_order(case: Case, tmp_path: Path) -> None:
         (patched(48, struct.pack("<H", 0)), ("header", 25, 4)),
         (patched(50, struct.pack("<H", 0)), ("header", 25, 4)),
         (patched(4, struct.pack("<H", 2)), ("header", 26, 1)),
-        (patched(8, b"\2"), ("header", 27, 2)),
+        (patched(8, b"\3"), ("header", 27, 3)),  # a kind this firmware has no kernels for
         (patched(9, b"\2"), ("header", 28, 1)),
         (patched(12, b"cortex-m7\0"), ("header", 29, 1)),
         (patched(12, b"host\0"), ("ok", 0, 0)),  # this build's core
