@@ -49,10 +49,10 @@ class Macro:
         return f"({v})" if self.value < 0 else v
 
 
-
 def kind_macro(kind: str) -> str:
     """The C name of a model kind id: ``SP_KIND_MLP``, ``SP_KIND_NNS``, ``SP_KIND_MLP_NNS`` (``mlp+nns``)."""
     return "SP_KIND_" + kind.upper().replace("+", "_")
+
 
 def _group(title: str, *macros: Macro) -> tuple[str, tuple[Macro, ...]]:
     return title, macros
