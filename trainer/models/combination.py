@@ -7,9 +7,8 @@ file (format version 4); the firmware runs both and combines them (:mod:`sparsep
 docs/learners.md). ``--motion-delta S`` gives the NNS member motion features (the ``nns-motion``
 member); the MLP member reads the orientation features only.
 
-Measured on CMU leave-one-subject-out (trainer/models/ensemble_cv.py, /tmp/acc/ens/cmu.json):
-paper MLP 12.10 cm pooled; MLP + NNS (768 prototypes, k = 20) with α fixed at 0.5 11.84 cm, with α
-chosen by nested CV 11.76 cm (docs/results/beyond-paper.md section 9).
+Why these defaults, and what they measure on CMU leave one subject out: docs/learners.md
+"Combining an MLP and an NNS" and docs/results/beyond-paper.md section 9.
 """
 
 from __future__ import annotations
