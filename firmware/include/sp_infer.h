@@ -64,13 +64,13 @@ extern "C" {
 
 /* Return codes (SP_OK, SP_ERR_INPUT_NAN_LIKE, SP_ERR_INPUT_NOT_UNIT, SP_ERR_INPUT_RANGE, SP_ERR_NULL),
  * the input-check thresholds (SP_RANGE_MAX_Q14, SP_UNIT_TOL_Q28), SP_Q_FRAC_BITS / SP_Q_ONE,
- * SP_NUM_SEGMENTS and SP_KIND_MLP / SP_KIND_NNS come from sp_scheme.h. */
+ * SP_NUM_SEGMENTS and SP_KIND_MLP / SP_KIND_NNS / SP_KIND_MLP_NNS come from sp_scheme.h. */
 
 /* The shape of one half-body learner, as INFO reports it. */
 typedef struct {
     uint16_t n_features;   /* feature quaternions */
     uint16_t n_outputs;    /* estimated quaternions */
-    uint8_t n_dims;        /* MLP: layer widths in dims (input first); 0 for NNS */
+    uint8_t n_dims;        /* MLP (member): layer widths in dims (input first); 0 for NNS */
     const uint16_t *dims;  /* n_dims widths, e.g. {16, 250, 100, 48} */
     uint16_t k;            /* NNS neighbours (0 for MLP) */
     uint16_t n_prototypes; /* NNS prototypes (0 for MLP) */
@@ -79,8 +79,8 @@ typedef struct {
 /* What identifies the compiled-in model (docs/protocol.md 3.1): binary, written by codegen. */
 typedef struct {
     const uint8_t *hash;            /* the 32 bytes of the model file's sha256 content hash */
-    uint8_t kind_id;                /* SP_KIND_MLP or SP_KIND_NNS */
-    const char *kind;               /* "mlp" or "nns" (for printing) */
+    uint8_t kind_id;                /* SP_KIND_MLP, SP_KIND_NNS or SP_KIND_MLP_NNS */
+    const char *kind;               /* "mlp", "nns" or "mlp+nns" (for printing) */
     const char *config;             /* sensor configuration name ("D" or segment list) */
     uint8_t n_sensors;              /* sensors expected by sp_infer, pelvis first */
     const uint8_t *sensor_segments; /* body segment index (0..22) of each sensor */

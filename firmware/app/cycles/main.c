@@ -48,9 +48,9 @@ int main(void)
         sp_print_kv("ticks", (int32_t)dt);
         sp_print("\n");
     }
-    /* per dense layer (MLP): 8 repetitions to beat the tick granularity */
+    /* per dense layer (MLP, and the MLP member of mlp+nns): 8 repetitions to beat the tick granularity */
     const sp_model_desc *m = sp_model_desc_get();
-    for (int h = 0; h < 2 && m->kind == SP_KIND_MLP; h++) {
+    for (int h = 0; h < 2 && m->kind != SP_KIND_NNS; h++) {
         for (int l = 0; l < m->halves[h]->n_layers; l++) {
             const sp_dense_layer *L = &m->halves[h]->layers[l];
             memset(ws.act[0].v, 0, sizeof ws.act[0].v);
