@@ -136,3 +136,13 @@ def test_cv_tool_on_toy_data_combines_cached_members(tmp_path) -> None:
     assert ensemble_cv.main(argv) == 0
     assert {p: p.stat().st_mtime_ns for p in cache.iterdir()} == files
     assert json.loads(out.read_text())["folds"] == r["folds"]
+
+
+def test_two_member_rule_is_the_device_learners_rule() -> None:
+    # sparsepose.core.combine (the mlp+nns learner, golden model, firmware) is this rule for a pair
+    from sparsepose.core.combine import combine_pair
+
+    rng = np.random.default_rng(4)
+    a, b = _unit(rng, (100, 9)), _unit(rng, (100, 9))
+    for alpha in (0.25, 0.5, 0.75):
+        assert np.allclose(combine([a, b], [alpha, 1 - alpha]), combine_pair(a, b, alpha), atol=1e-12)
