@@ -69,6 +69,8 @@ static void run_half(const sp_model_desc *m, const sp_half_desc *h, const int16_
     const int16_t *y = NULL;
     const int16_t *yn = NULL; /* mlp+nns: the NNS member's output (y is the MLP's) */
     if (m->kind != SP_KIND_NNS) {
+        /* in_pad = 4 * n_features: the MLP (member) reads the orientation features only, so the
+         * motion features after them (an NNS member's) are neither read nor cleared here */
         const int in_pad = h->layers[0].in_pad;
         for (int i = 4 * nf; i < in_pad; i++) feat[i] = 0;
         const int16_t *x = feat;
