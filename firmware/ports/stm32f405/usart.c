@@ -64,6 +64,12 @@ int sp_port_read(uint8_t *buf, int max)
     return n;
 }
 
+/* Between two polls of a deadline's last stretch: 2 x 8000 instructions, about 0.1 ms on the part.
+ * Under qemu every read of a device register takes qemu's global lock, which its I/O thread needs
+ * to send what the UART wrote: polled back to back, frames left in bursts (CF gaps of 0 ms at
+ * STmin 1, docs/protocol.md section 7). */
+#define POLL_PAUSE_LOOPS 8000u
+
 /* Halt until a byte is in DR or SysTick wraps (see the top of the file). */
 static void sleep_until_input_or_wrap(void)
 {
@@ -87,7 +93,11 @@ int sp_port_wait_input(uint32_t timeout_ms)
     while (!(USART_SR & USART_SR_RXNE)) {
         const uint32_t spent = sp_port_cycles() - t0;
         if (spent >= span) return 0;
-        if (span - spent > SP_SYSTICK_PERIOD) sleep_until_input_or_wrap(); /* else poll: see the top */
+        if (span - spent > SP_SYSTICK_PERIOD) {
+            sleep_until_input_or_wrap();
+        } else {
+            sp_port_known_loop(POLL_PAUSE_LOOPS); /* poll, see the top; the pause spares qemu's I/O */
+        }
     }
     return 1;
 }
