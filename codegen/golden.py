@@ -145,7 +145,8 @@ def canonical(q: np.ndarray) -> np.ndarray:
 def normalize(y: np.ndarray) -> np.ndarray:
     """Integer normalisation of Q14 quaternions (int16 components) to unit length in Q14.
 
-    ``n2 = Σ y²`` (< 2**32, unsigned 32-bit in C), ``r = isqrt(n2)`` (the norm in Q14),
+    ``n2 = Σ y²`` (≤ 2**32: 2**32 only for four components of −32768, whose norm is exactly
+    2**16; 64-bit in C), ``r = isqrt(n2)`` (the norm in Q14),
     ``out = round_half_away(y · 2**14 / r)``; an all-zero ``y`` becomes the identity.
     """
     y = _i64(y)

@@ -83,8 +83,11 @@ def _cases(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray
     alpha[40:80] = Q_ONE
     alpha[80:120] = Q_ONE // 2
     extreme = [
-        # the largest norms sp_normalize takes (Σ y² < 2^32: not all four components -32768)
+        # the largest norms sp_normalize takes: Σ y² = 2^32 for four components of -32768 (it
+        # wrapped to 0 in a 32-bit sum, and the C gave the identity)
         ([32767, 32767, 32767, 32767], [-32768, -32768, -32768, 32767]),
+        ([-32768, -32768, -32768, -32768], [-32768, -32768, -32768, -32768]),
+        ([-32768, -32768, -32768, -32768], [16384, 0, 0, 0]),
         ([-32768, 0, 0, 0], [32767, 0, 0, 0]),
         ([0, 0, 0, 0], [0, 0, 0, 0]),  # zero outputs: identity members
         ([0, 0, 0, 0], [0, 16384, 0, 0]),

@@ -100,9 +100,11 @@ static int32_t div_round_away(int32_t a, int32_t b)
 
 void sp_normalize(const int16_t y[4], int16_t out[4])
 {
-    uint32_t n2 = 0;
-    for (int i = 0; i < 4; i++) n2 += (uint32_t)((int32_t)y[i] * (int32_t)y[i]); /* < 2^32 */
-    const uint32_t r = sp_isqrt32(n2);
+    uint64_t n2 = 0;
+    for (int i = 0; i < 4; i++) n2 += (uint64_t)((int32_t)y[i] * (int32_t)y[i]); /* <= 2^32 */
+    /* 2^32 only for (-32768, -32768, -32768, -32768), whose norm is exactly 2^16 (it wrapped to 0
+     * in 32 bits, and the identity came out where the golden model gives (-8192, ...)) */
+    const uint32_t r = n2 > 0xFFFFFFFFu ? 65536u : sp_isqrt32((uint32_t)n2);
     if (r == 0) {
         out[0] = SP_Q_ONE;
         out[1] = out[2] = out[3] = 0;
