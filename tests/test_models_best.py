@@ -91,7 +91,7 @@ def test_expand_frames_counts_and_keeps_subjects(ds) -> None:
 
 def test_learner_table_and_alias() -> None:
     assert recipes.resolve("best").name == recipes.ALIASES["best"]
-    assert recipes.resolve("best").kind in ("mlp", "nns")
+    assert recipes.resolve("best").kind in ("mlp", "nns", "mlp+nns")
     assert set(recipes.learner_names()) >= {"mlp", "nns", "mlp-aug", "best"}
     assert recipes.resolve("mlp").recipe.is_plain and not recipes.resolve("mlp-aug").recipe.is_plain
     with pytest.raises(SparseposeError, match="learners are"):

@@ -66,7 +66,6 @@ def test_model_has_motion_features(model) -> None:
         assert hm.n_motion == n_in
         assert hm.prototype_inputs.shape == (48, hm.layout.n_features + n_in, 4)
         assert hm.k == 6
-    assert recipes.resolve("best").name == "mlp"  # best stays the paper's MLP
 
 
 def test_default_prototypes_and_k(ds) -> None:

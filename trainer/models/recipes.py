@@ -126,11 +126,13 @@ LEARNERS: dict[str, Learner] = {
         optional_motion=True,
     ),
 }
-#: ``best``: the most accurate deployable learner measured on held-out subjects (docs/results/beyond-paper.md):
-#: still the paper's MLP — neither recipe beat it pooled over the CMU or the Bandai-Namco folds; the
-#: motion NNS (``nns-motion``) beats it on Bandai-Namco but is worse on CMU, whose held-out subjects are
-#: new people (docs/results/beyond-paper.md sections 6-8).
-ALIASES: dict[str, str] = {"best": "mlp"}
+#: ``best``: the most accurate deployable learner measured on held-out subjects (docs/results/beyond-paper.md
+#: section 9): the combination of the paper's MLP and a 768-prototype NNS (α = ½, fixed beforehand), the only
+#: learner below the paper's on both datasets — CMU LOSO (new people) 11.84 against 12.10 cm (11.80 ± 0.15
+#: over 6 seeds against 12.24 ± 0.28), Bandai-Namco 4.74 against 5.19. The motion NNS (``nns-motion``, 4.42
+#: on Bandai-Namco) is worse than the paper MLP on CMU (12.39), and a motion member limits the stream rate
+#: (Δ·rate ≤ 8 frames), so neither is the default.
+ALIASES: dict[str, str] = {"best": "mlp+nns"}
 
 
 def learner_names() -> tuple[str, ...]:
