@@ -16,7 +16,7 @@ from sparsepose.core.dataset import save
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.motion import MotionFeatures, past_rows
 from sparsepose.trainer.evaluate.runner import gather, past_inputs, predict_all, sensed_inputs
-from sparsepose.trainer.models import nns_motion, recipes
+from sparsepose.trainer.models import nns_motion
 from sparsepose.trainer.models.train import TrainOptions, train
 
 
