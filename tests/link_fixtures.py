@@ -88,6 +88,41 @@ def inproc_library(model: str | Path, folder: str | Path) -> Path:
     return library_for(model, Path(folder) / "build")
 
 
+def c_driver(folder: Path, source: str, units: tuple[str, ...]) -> Path:
+    """A C test driver (``source``) linked with firmware/src ``units`` and a generated sp_scheme.h,
+    built in ``folder`` with -Wall -Wextra -Werror -pedantic, under ASan/UBSan where the compiler has
+    them; skips when there is no C compiler."""
+    import shutil
+    import subprocess
+
+    import pytest
+
+    from sparsepose.codegen import scheme
+
+    cc = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+    if cc is None:
+        pytest.skip("no C compiler")
+    src = Path(__file__).resolve().parents[1] / "firmware" / "src"
+    scheme.write(folder / "sp_scheme.h")
+    (folder / "driver.c").write_text(source)
+    flags = ["-std=c99", "-O1", "-Wall", "-Wextra", "-Werror", "-pedantic", f"-I{src}", f"-I{folder}"]
+    srcs = [str(folder / "driver.c"), *(str(src / u) for u in units)]
+    out = folder / "driver"
+    san = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all"]
+    if subprocess.run([cc, *flags, *san, *srcs, "-o", str(out)], capture_output=True).returncode != 0:
+        subprocess.run([cc, *flags, *srcs, "-o", str(out)], check=True, capture_output=True, text=True)
+    return out
+
+
+def inproc_client(model: str | Path, folder: str | Path, timeout: float = 2.0, retries: int = 1):
+    """A DeviceClient on a fresh in-process device running ``model`` (built under ``folder/build``)."""
+    from sparsepose.host.client import DeviceClient
+    from sparsepose.host.transports.inproc import InprocDevice, InprocTransport
+
+    lib = inproc_library(model, folder)
+    return DeviceClient(InprocTransport(InprocDevice(lib), url=f"inproc://{model}"), timeout=timeout, retries=retries)
+
+
 def sample_device_info(**change: object):
     """A DeviceInfo of a plausible host device (an MLP of one or more sensors), with fields changed as
     given: for tests of INFO's layout and of what consumes a device's INFO without a device."""

@@ -90,10 +90,7 @@ def test_codegen_and_image_carry_both_members_and_alpha(im) -> None:
 
 @pytest.fixture(scope="module")
 def client(model_path: Path, folder: Path):
-    from sparsepose.host.transports.inproc import InprocDevice, InprocTransport
-
-    lib = lf.inproc_library(model_path, folder)
-    c = DeviceClient(InprocTransport(InprocDevice(lib), url=f"inproc://{model_path}"), timeout=2.0, retries=1)
+    c = lf.inproc_client(model_path, folder)
     yield c
     c.close()
 
@@ -107,13 +104,10 @@ def test_verify_bit_exact_in_process(client, model_path: Path, folder: Path) -> 
 
 
 def test_verify_streams_a_motion_member_bit_exact(folder: Path) -> None:
-    from sparsepose.host.transports.inproc import InprocDevice, InprocTransport
-
     path = _tiny(folder, motion=True)
     model = load_model(path)
     assert model.kind == "mlp+nns" and model.motion is not None
-    lib = lf.inproc_library(path, folder)
-    c = DeviceClient(InprocTransport(InprocDevice(lib), url=f"inproc://{path}"), timeout=2.0, retries=1)
+    c = lf.inproc_client(path, folder)
     try:
         r = V.verify(c, model, V.load_check_frames(model, str(lf.tiny_dataset(folder)), 60), pings=1)
     finally:

@@ -7,14 +7,13 @@ The C driver is built with -Wall -Wextra -Werror -pedantic, under ASan/UBSan whe
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from sparsepose.codegen import golden, scheme
+from sparsepose.codegen import golden
 from sparsepose.codegen.golden_combine import combine_q14
 from sparsepose.core import combine
 from sparsepose.core.errors import SparseposeError
@@ -46,19 +45,9 @@ int main(void)
 
 @pytest.fixture(scope="module")
 def driver(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    cc = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
-    if cc is None:
-        pytest.skip("no C compiler")
-    tmp = tmp_path_factory.mktemp("combine")
-    scheme.write(tmp / "sp_scheme.h")
-    (tmp / "driver.c").write_text(DRIVER)
-    flags = ["-std=c99", "-O1", "-Wall", "-Wextra", "-Werror", "-pedantic", f"-I{SRC}", f"-I{tmp}"]
-    srcs = [str(tmp / "driver.c"), str(SRC / "sp_combine.c"), str(SRC / "sp_fixed.c")]
-    out = tmp / "driver"
-    san = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all"]
-    if subprocess.run([cc, *flags, *san, *srcs, "-o", str(out)], capture_output=True).returncode != 0:
-        subprocess.run([cc, *flags, *srcs, "-o", str(out)], check=True, capture_output=True, text=True)
-    return out
+    import link_fixtures as lf
+
+    return lf.c_driver(tmp_path_factory.mktemp("combine"), DRIVER, ("sp_combine.c", "sp_fixed.c"))
 
 
 def run_c(driver: Path, alpha: np.ndarray, qm: np.ndarray, qn: np.ndarray) -> np.ndarray:

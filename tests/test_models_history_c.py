@@ -7,15 +7,12 @@ ASan/UBSan where the compiler has them.
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from sparsepose.codegen import golden_history as gh
-from sparsepose.codegen import scheme
 from sparsepose.core import quaternion as qt
 from sparsepose.core.quantisation import quantize_q14
 
@@ -59,24 +56,10 @@ int main(void)
 """
 
 
-def _compiler() -> str:
-    cc = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
-    if cc is None:
-        pytest.skip("no C compiler")
-    return cc
-
-
 def _build(tmp: Path) -> Path:
-    cc = _compiler()
-    scheme.write(tmp / "sp_scheme.h")
-    (tmp / "driver.c").write_text(DRIVER)
-    flags = ["-std=c99", "-O1", "-Wall", "-Wextra", "-Werror", "-pedantic", f"-I{SRC}", f"-I{tmp}"]
-    srcs = [str(tmp / "driver.c"), str(SRC / "sp_history.c"), str(SRC / "sp_fixed.c")]
-    out = tmp / "driver"
-    san = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all"]
-    if subprocess.run([cc, *flags, *san, *srcs, "-o", str(out)], capture_output=True).returncode != 0:
-        subprocess.run([cc, *flags, *srcs, "-o", str(out)], check=True, capture_output=True, text=True)
-    return out
+    import link_fixtures as lf
+
+    return lf.c_driver(tmp, DRIVER, ("sp_history.c", "sp_fixed.c"))
 
 
 def _frames(n: int, sensors: int, seed: int) -> np.ndarray:

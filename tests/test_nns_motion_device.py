@@ -98,10 +98,7 @@ def test_motion_needs_an_nns_and_few_sensors(model_path: Path) -> None:
 
 @pytest.fixture(scope="module")
 def client(model_path: Path, folder: Path):
-    from sparsepose.host.transports.inproc import InprocDevice, InprocTransport
-
-    lib = lf.inproc_library(model_path, folder)
-    c = DeviceClient(InprocTransport(InprocDevice(lib), url=f"inproc://{model_path}"), timeout=2.0, retries=1)
+    c = lf.inproc_client(model_path, folder)
     yield c
     c.close()
 

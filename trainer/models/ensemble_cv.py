@@ -52,7 +52,7 @@ from . import mlp
 from .ensemble import combine, mlp_data_bytes
 from .recipe_cv import QUICK, load_at_rate, trials_of
 from .temporal import TemporalOptions, train_temporal
-from .temporal_cv import parse_spec, pooled, score_trials, write_result
+from .temporal_cv import add_fold_args, parse_spec, pooled, score_trials, write_result
 from .train import TrainOptions, train
 from .weighted_nns import FeatureWeights, build, database_bytes, prune
 
@@ -315,16 +315,11 @@ def summarise(folds: list[dict], reference: str) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python3 -m sparsepose.trainer.models.ensemble_cv", description=__doc__)
-    p.add_argument("--data", required=True)
-    p.add_argument("--config", default="D")
+    add_fold_args(p)
     p.add_argument("--combos", default="", help="combinations with equal weights, comma-separated (A+B,...)")
     p.add_argument("--nested", default="", help="pairs whose α is also chosen on the inner folds (A+B,...)")
     p.add_argument("--alphas", default="0.25,0.5,0.75", help="the nested choices of α (the first member's weight)")
     p.add_argument("--reference", default="mlp", help="the member the folds are compared with")
-    p.add_argument("--inner-folds", type=int, default=3)
-    p.add_argument("--folds", default=None, help="only these outer folds (comma-separated subjects)")
-    p.add_argument("--max-train-frames", type=int, default=20_000)
-    p.add_argument("--inner-max-train-frames", type=int, default=8_000)
     p.add_argument("--quick", action="store_true", help="tiny MLPs for a few epochs (tests)")
     p.add_argument("--cache", default="/tmp/acc/ens/cache", help="folder of cached member predictions")
     p.add_argument("--out", required=True)

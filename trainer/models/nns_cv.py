@@ -32,7 +32,7 @@ from ..data.preprocess import relative_to_pelvis
 from ..evaluate import metrics
 from .recipe_cv import load_at_rate, trials_of
 from .temporal import MotionSpec
-from .temporal_cv import parse_spec, pooled, score_trials, write_result
+from .temporal_cv import add_fold_args, parse_spec, pooled, score_trials, write_result
 from .weighted_nns import FeatureWeights, WeightedNNSModel, build, database_bytes, prune
 
 PAPER = ("none", FeatureWeights())
@@ -156,16 +156,11 @@ def outer_fold(
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python3 -m sparsepose.trainer.models.nns_cv", description=__doc__)
-    p.add_argument("--data", required=True)
-    p.add_argument("--config", default="D")
+    add_fold_args(p)
     p.add_argument("--motion", default="none,0.1", help="motion specs (temporal_cv.parse_spec); none: no motion")
     p.add_argument("--orientation-weights", default="1:1,2:1,1:2", help="per-feature orientation weights")
     p.add_argument("--motion-weights", default="0.5,1,2,4")
     p.add_argument("--k", type=int, default=500)
-    p.add_argument("--inner-folds", type=int, default=3)
-    p.add_argument("--folds", default=None, help="only these outer folds (comma-separated subjects)")
-    p.add_argument("--max-train-frames", type=int, default=20_000)
-    p.add_argument("--inner-max-train-frames", type=int, default=8_000)
     p.add_argument("--inner-query-stride", type=int, default=4)
     p.add_argument("--reuse", default=None, help="a finished run's JSON: remeasure its choices (e.g. --prototypes)")
     p.add_argument("--fixed", default=None, help="no choice: the paper's NNS and this candidate (a label)")

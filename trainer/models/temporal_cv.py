@@ -167,15 +167,20 @@ def outer_fold(
     return {"test": test, "inner_cm": inner, "chosen": chosen.label, "outer": outer}
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python3 -m sparsepose.trainer.models.temporal_cv", description=__doc__)
+def add_fold_args(p: argparse.ArgumentParser) -> None:
+    """The options every nested-CV tool shares: the data, the configuration and the folds."""
     p.add_argument("--data", required=True)
     p.add_argument("--config", default="D")
-    p.add_argument("--candidates", default="none,0.033,0.1,0.2,0.033+0.2", help="motion specs (see parse_spec)")
     p.add_argument("--inner-folds", type=int, default=3)
     p.add_argument("--folds", default=None, help="only these outer folds (comma-separated subjects)")
     p.add_argument("--max-train-frames", type=int, default=20_000)
     p.add_argument("--inner-max-train-frames", type=int, default=8_000)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python3 -m sparsepose.trainer.models.temporal_cv", description=__doc__)
+    add_fold_args(p)
+    p.add_argument("--candidates", default="none,0.033,0.1,0.2,0.033+0.2", help="motion specs (see parse_spec)")
     p.add_argument("--outer-all", action="store_true", help="measure every candidate on the outer folds too")
     p.add_argument("--no-inner", action="store_true", help="no selection: measure the candidates on the outer folds")
     p.add_argument("--quick", action="store_true", help="a tiny MLP for a few epochs (tests)")
