@@ -20,6 +20,8 @@ $(BUILD)/obj/$(ED25519_REF)/%.o: CFLAGS += -Wno-sign-compare
 PUBKEY_H := $(BUILD)/sp_pubkey.h
 $(BUILD)/obj/src/sp_update.o $(BUILD)/obj/src/sp_sig.o: CFLAGS += -I$(FW)/$(ED25519_REF) -I$(BUILD)
 $(BUILD)/obj/src/sp_update.o: | $(PUBKEY_H)
+# their headers (sha512.h, ...) come with the fetch: a fresh checkout must fetch before compiling them
+$(BUILD)/obj/src/sp_update.o $(BUILD)/obj/src/sp_sig.o: | $(ED25519_FILES)
 
 # rewritten only when its text changes (a new key, or PUBKEY dropped), so it is checked every build
 .PHONY: sp-pubkey-check
