@@ -34,12 +34,17 @@ def tiny_dataset(folder: str | Path) -> Path:
     return path
 
 
+#: α of the tiny combination models: not ½, so that a device ignoring the image's α fails
+TINY_ALPHA = 0.4
+
+
 def tiny_model(folder: str | Path, kind: str = "mlp", config: str = "D") -> Path:
     """A small model trained on :func:`tiny_dataset` without the ``HELD_OUT`` subject.
 
     ``mlp``: hidden layers 16-8, 3 epochs + 1 QAT epoch; ``nns`` and ``nns-motion`` (the NNS with
     motion features, Δ = 0.1 s): 64 k-means prototypes, k = 8; ``mlp+nns``: both of those members
-    (MLP 16-8, 64 prototypes, k = 8), α = 0.4.
+    (MLP 16-8, 64 prototypes, k = 8), α = ``TINY_ALPHA``; ``mlp+nns-motion``: the same with the NNS
+    member's motion features (Δ = 0.1 s).
     Saved as ``folder/tiny-<kind>-<config>.spz``.
     """
     from sparsepose.core.body import sensor_configuration
@@ -57,20 +62,21 @@ def tiny_model(folder: str | Path, kind: str = "mlp", config: str = "D") -> Path
         )
     elif kind in ("nns", "nns-motion"):
         opts = train.TrainOptions(kind=kind, prototypes=64, k=8, seed=1, exclude_subjects=HELD_OUT)
-    elif kind == "mlp+nns":
+    elif kind in ("mlp+nns", "mlp+nns-motion"):
         opts = train.TrainOptions(
-            kind=kind,
+            kind="mlp+nns",
             hidden=(16, 8),
             max_epochs=3,
             qat_epochs=1,
             prototypes=64,
             k=8,
             seed=1,
-            alpha=0.4,
+            alpha=TINY_ALPHA,
+            motion_delta_s=0.1 if kind == "mlp+nns-motion" else None,
             exclude_subjects=HELD_OUT,
         )
     else:
-        raise ValueError(f"kind must be mlp, nns, nns-motion or mlp+nns, not {kind!r}")
+        raise ValueError(f"kind must be mlp, nns, nns-motion, mlp+nns or mlp+nns-motion, not {kind!r}")
     return save_model(train.train(ds, sensor_configuration(config), opts), path)
 
 

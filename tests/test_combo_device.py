@@ -12,34 +12,15 @@ import numpy as np
 import pytest
 
 from sparsepose.codegen import codegen, golden, golden_combine, image
-from sparsepose.core.body import sensor_configuration
-from sparsepose.core.dataset import load
-from sparsepose.core.modelfile import load_model, save_model
+from sparsepose.core.modelfile import load_model
 from sparsepose.host import verify as V
 from sparsepose.host.client import DeviceClient
-from sparsepose.trainer.models.train import TrainOptions, train
 
-ALPHA = 0.4  # not 0.5, so that a device ignoring the image's α fails
+ALPHA = lf.TINY_ALPHA
 
 
 def _tiny(folder: Path, motion: bool) -> Path:
-    path = folder / f"tiny-mlp+nns{'-motion' if motion else ''}-D.spz"
-    if not path.exists():
-        ds = load(lf.tiny_dataset(folder))
-        opts = TrainOptions(
-            kind="mlp+nns",
-            hidden=(16, 8),
-            max_epochs=3,
-            qat_epochs=1,
-            prototypes=64,
-            k=8,
-            seed=1,
-            alpha=ALPHA,
-            motion_delta_s=0.1 if motion else None,
-            exclude_subjects=lf.HELD_OUT,
-        )
-        save_model(train(ds, sensor_configuration("D"), opts), path)
-    return path
+    return lf.tiny_model(folder, "mlp+nns-motion" if motion else "mlp+nns")
 
 
 @pytest.fixture(scope="module")
