@@ -1,11 +1,19 @@
-"""Shared fixtures: the location of the third-party recordings in ``../shared/data``."""
+"""Shared fixtures: the location of the third-party recordings in ``../shared/data``; SIGINT delivered."""
 
 from __future__ import annotations
 
 import os
+import signal
 from pathlib import Path
 
 import pytest
+
+# A launcher without job control (`pytest ... &` in a script, nohup) starts the run with SIGINT
+# ignored, and an ignored signal stays ignored across exec: the Ctrl-C tests (the CLI's, the
+# executor's, the stream's) would see neither KeyboardInterrupt nor a child that stops. A handler,
+# unlike SIG_IGN, is reset to the default in every child.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def shared_data_dir() -> Path | None:
