@@ -121,6 +121,14 @@ def scheme_groups() -> list[tuple[str, tuple[Macro, ...]]]:
             Macro("SP_MAX_NNS_FEATURES", q.MAX_NNS_FEATURES, "feature quaternions the NNS supports"),
         ),
         _group(
+            "Stream output smoother (sp_smooth.h; codegen/golden_smooth.py)",
+            Macro("SP_SMOOTH_MIN_CUTOFF_MHZ", q.SMOOTH_MIN_CUTOFF_MHZ, "one-euro cutoff at rest (mHz)", "u"),
+            Macro("SP_SMOOTH_BETA_MHZ", q.SMOOTH_BETA_MHZ, "cutoff rise per rad/s of angular speed (mHz)", "u"),
+            Macro("SP_SMOOTH_SPEED_CUTOFF_MHZ", q.SMOOTH_SPEED_CUTOFF_MHZ, "the speed estimate's cutoff (mHz)", "u"),
+            Macro("SP_SMOOTH_ALPHA_MIN_Q14", q.SMOOTH_ALPHA_MIN_Q14, "smallest smoothing factor (1/2)", "u"),
+            Macro("SP_TWO_PI_Q16", q.TWO_PI_Q16, "2 pi in Q16", "u"),
+        ),
+        _group(
             "INFO payload layout (host/protocol.py INFO_FIELDS; docs/protocol.md 3.1)",
             Macro("SP_PROTO_INFO_SIZE", proto.INFO_SIZE, "bytes of the INFO payload", "u"),
             Macro("SP_INFO_MAX_DIMS", proto.INFO_MAX_DIMS, "layer widths per half shape"),

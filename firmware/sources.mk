@@ -7,7 +7,7 @@
 #   MODEL     sp_infer, the generated model description (needs MODEL_DIR: `sparsepose codegen`), the
 #             model loader (sp_image.c: a model run from a model image, the factory model otherwise),
 #             the per-stream history of the motion features (sp_history.c) and the combination rule of
-#             mlp+nns models (sp_combine.c)
+#             mlp+nns models (sp_combine.c), and the stream output smoother (sp_smooth.c)
 #   PROTOCOL  the wire codecs: CRC-16, COBS, frames, ISO-TP, SLCAN (docs/protocol.md)
 #   DEVICE    the device-side dispatcher on top of PROTOCOL and MODEL
 #   LINK      the board's device link: BOARD_LINK_SRCS of ports/<board>/board.mk
@@ -15,7 +15,7 @@
 #             and its Ed25519 verifier, SUPERCOP's ref sources fetched into ED25519_REF by
 #             third_party/fetch.sh (update.mk). Without it, DEVICE's sp_update_none.c answers NO_STORE.
 SP_KERNEL_SRCS := src/sp_fixed.c src/sp_mlp.c src/sp_nns.c src/sp_print.c
-SP_MODEL_SRCS := src/sp_infer.c src/sp_model.c src/sp_image.c src/sp_history.c src/sp_combine.c
+SP_MODEL_SRCS := src/sp_infer.c src/sp_model.c src/sp_image.c src/sp_history.c src/sp_combine.c src/sp_smooth.c
 SP_PROTOCOL_SRCS := src/crc16.c src/cobs.c src/protocol.c src/isotp.c src/slcan.c
 SP_DEVICE_SRCS := src/protocol_device.c src/sp_flash_none.c src/sp_calib_device.c src/sp_calib_msg.c src/sp_calstore.c \
 	src/sp_update_none.c

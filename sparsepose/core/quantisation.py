@@ -112,6 +112,18 @@ NNS_HIST_BINS = 1 << NNS_HIST_BITS
 NNS_DIST_BITS = 2 * NNS_HIST_BITS  # distances must stay below 2**18 ...
 MAX_NNS_FEATURES = 10  # ... which 10 feature quaternions of at most pi (25736 in Q13) guarantee
 
+# --------------------------------------------------------------------------- stream output smoother
+
+# The device's causal output smoother (codegen/golden_smooth.py, firmware/src/sp_smooth.c; the
+# float twin is trainer/evaluate/smoothing.py, whose defaults are these): a one-euro filter per
+# estimated segment, cutoff = SMOOTH_MIN_CUTOFF + SMOOTH_BETA * speed, smoothing factor
+# alpha = 2*pi*cutoff / (2*pi*cutoff + rate), never below SMOOTH_ALPHA_MIN (at most one frame of lag).
+SMOOTH_MIN_CUTOFF_MHZ = 1000  # 1 Hz
+SMOOTH_BETA_MHZ = 600  # cutoff rise per rad/s of filtered angular speed: 0.6 Hz
+SMOOTH_SPEED_CUTOFF_MHZ = 2000  # the speed estimate's own low-pass: 2 Hz
+SMOOTH_ALPHA_MIN_Q14 = Q_ONE // 2  # 0.5: the one-frame latency bound
+TWO_PI_Q16 = 411775  # round(2*pi * 2**16)
+
 # --------------------------------------------------------------------------- the rules, once
 
 
