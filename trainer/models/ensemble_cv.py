@@ -18,9 +18,16 @@ Members (``KIND[:OPTION...]``):
 * ``mlp[:hA x B][:sN][:mΔ]`` — :func:`.temporal.train_temporal`: the paper's MLP (250-100, QAT, early
   stopping) with hidden sizes ``hAxB``, seed ``sN`` (weights and validation subject) and motion
   inputs ``mΔ`` (a ``temporal_cv.parse_spec`` text, e.g. ``m0.1``); ``mlp`` alone is the paper's MLP.
-* ``nns[:pP][:kK][:mΔ][:sN]`` — :func:`.weighted_nns.build` then :func:`.weighted_nns.prune` to P
-  k-means prototypes per half (default 1024; ``p0``: the full database) with k neighbours (default
-  20), unweighted eq. 1 over the orientation and (with ``mΔ``) motion features, k-means seed ``sN``.
+* ``nns[:pP][:kK][:r1][:tN][:xNAME...][:nN][:mΔ][:sN]`` — :func:`.weighted_nns.build` then
+  :func:`.weighted_nns.prune` to P k-means prototypes per half (default 1024; ``p0``: the full
+  database) with k neighbours (default 20), unweighted eq. 1 over the orientation and (with ``mΔ``)
+  motion features, k-means seed ``sN``. More data for the database before pruning (:mod:`.nns_data`;
+  orientation features only, the model stays a P-prototype NNS): ``r1`` adds the left/right mirror
+  image of every frame, ``tN`` N pelvis-tilted copies of all of them (pitch σ 10°, roll σ 3°, the
+  ``mlp-aug`` recipe's), each ``xNAME`` mixes in whole trials of another database, at most ``nN``
+  frames each (default 8000, the ``mlp-mix`` recipe's): ``xsynth`` the synthetic default data at the
+  recording's rate, any other NAME a file given by ``--extra NAME=PATH`` (never the ``--data`` file:
+  a mixed-in database is never a test set). E.g. ``nns:p768:k20:r1``, ``nns:p768:k20:xbandai:n4000``.
 * ``mix[:sN]`` — the ``mlp-mix`` learner (:mod:`.recipes`; the synthetic default data mixed in).
 
 Combinations join members with ``+``; more than two members get equal weights. Every member's
@@ -48,7 +55,7 @@ from sparsepose.core.errors import SparseposeError
 from sparsepose.core.model import MeanPose
 
 from ..evaluate.runner import evaluate, gather
-from . import mlp
+from . import mlp, nns_data
 from .ensemble import combine, mlp_data_bytes
 from .recipe_cv import QUICK, load_at_rate, trials_of
 from .temporal import TemporalOptions, train_temporal
@@ -69,6 +76,15 @@ class Member:
     motion: str = "none"
     prototypes: int = 1024
     k: int = 20
+    mirror: bool = False
+    tilt: int = 0
+    mix: tuple[str, ...] = ()
+    mix_frames: int = nns_data.MIX_FRAMES
+
+    @property
+    def more_data(self) -> bool:
+        """Whether the NNS database takes more than the recording's frames (:mod:`.nns_data`)."""
+        return self.mirror or self.tilt > 0 or bool(self.mix)
 
     @property
     def label(self) -> str:
@@ -77,6 +93,10 @@ class Member:
             parts.append("h" + "x".join(str(h) for h in self.hidden))
         if self.kind == "nns":
             parts += [f"p{self.prototypes}", f"k{self.k}"]
+            parts += (["r1"] if self.mirror else []) + ([f"t{self.tilt}"] if self.tilt else [])
+            parts += [f"x{name}" for name in self.mix]
+            if self.mix and self.mix_frames != nns_data.MIX_FRAMES:
+                parts.append(f"n{self.mix_frames}")
         if self.motion != "none":
             parts.append("m" + self.motion)
         if self.seed:
@@ -90,7 +110,7 @@ def parse_member(text: str) -> Member:
     if kind not in KINDS:
         raise SparseposeError(f"bad member {text!r}: the kind must be one of {', '.join(KINDS)}")
     fields: dict = {"kind": kind}
-    allowed = {"mlp": "hsm", "nns": "pkms", "mix": "s"}[kind]
+    allowed = {"mlp": "hsm", "nns": "pkmsrtxn", "mix": "s"}[kind]
     for opt in opts:
         key, value = opt[:1], opt[1:]
         if key not in allowed or not value:
@@ -106,14 +126,29 @@ def parse_member(text: str) -> Member:
                 except SparseposeError as exc:
                     raise ValueError(str(exc)) from None
                 fields["motion"] = value
+            elif key == "x":
+                if not value.replace("_", "").replace("-", "").isalnum():
+                    raise ValueError("a mixed-in name is letters, digits, '-' and '_'")
+                fields["mix"] = fields.get("mix", ()) + (value,)
+            elif key == "r":
+                if value not in ("0", "1"):
+                    raise ValueError("r is r1 (mirror) or r0")
+                fields["mirror"] = value == "1"
             else:
                 number = int(value)
-                if number < (1 if key == "k" else 0):
-                    raise ValueError(f"{key} must be ≥ {1 if key == 'k' else 0}")
-                fields[{"s": "seed", "p": "prototypes", "k": "k"}[key]] = number
+                if number < (1 if key in "kn" else 0):
+                    raise ValueError(f"{key} must be ≥ {1 if key in 'kn' else 0}")
+                fields[{"s": "seed", "p": "prototypes", "k": "k", "t": "tilt", "n": "mix_frames"}[key]] = number
         except ValueError as exc:
             raise SparseposeError(f"bad member {text!r}: option {opt!r}: {exc}") from None
-    return Member(**fields)
+    member = Member(**fields)
+    if "mix_frames" in fields and not member.mix:
+        raise SparseposeError(f"bad member {text!r}: nN (frames per mixed-in database) needs an xNAME")
+    if len(set(member.mix)) != len(member.mix):
+        raise SparseposeError(f"bad member {text!r}: a database is mixed in twice")
+    if member.more_data and member.motion != "none":
+        raise SparseposeError(f"bad member {text!r}: r, t and x are for the orientation-only NNS (no mΔ)")
+    return member
 
 
 def parse_combo(text: str) -> tuple[Member, ...]:
@@ -157,7 +192,16 @@ def fit_predict(
         flash = sum(mlp_data_bytes(h.layers, h.layout.n_features, len(h.layout.outputs)) for h in tm.halves.values())
         mean = tm.baseline
     elif member.kind == "nns":
-        nm = build(part, config, parse_spec(member.motion), member.k, stride)
+        facts: dict = {}
+        if member.more_data:
+            names = [n for n in member.mix if n != nns_data.SYNTHETIC]
+            recipe = nns_data.nns_recipe(
+                member.mirror, member.tilt, nns_data.SYNTHETIC in member.mix, member.mix_frames
+            )
+            sets = [a.extra_sets[n] for n in names]
+            nm, facts = nns_data.build(part, config, recipe, member.k, stride, sets, names, member.seed)
+        else:
+            nm = build(part, config, parse_spec(member.motion), member.k, stride)
         if member.prototypes:
             nm = prune(nm, member.prototypes, member.k, member.seed)
         est = np.concatenate([nm.predict_trial(_world(ds, i), FeatureWeights(), quantized=True) for i in test])
@@ -171,7 +215,9 @@ def fit_predict(
         if pm.baseline is None:
             raise SparseposeError("the mlp-mix model has no stored mean pose")
         mean = pm.baseline
-    info = {"seconds": time.perf_counter() - t0, "flash_data_bytes": int(flash), "train_frames_stride": stride}
+    info: dict = {"seconds": time.perf_counter() - t0, "flash_data_bytes": int(flash), "train_frames_stride": stride}
+    if member.kind == "nns" and member.more_data:
+        info["database"] = facts
     return Prediction(est.astype(np.float32), np.asarray(mean.rel, dtype=np.float32), info)
 
 
@@ -199,6 +245,8 @@ class PredictionCache:
             cap,
             a.quick,
         ]
+        if member.mix:  # the mixed-in files (only for such members: the other keys stay as they were)
+            src.append([[n, a.extra_paths.get(n, n)] for n in member.mix])
         key = hashlib.sha256(json.dumps(src).encode()).hexdigest()[:24]
         npz, meta = self.root / f"{key}.npz", self.root / f"{key}.json"
         if npz.exists() and meta.exists():
@@ -313,6 +361,27 @@ def summarise(folds: list[dict], reference: str) -> dict:
     }
 
 
+def load_extras(text: str, data: str, labels: set[str]) -> tuple[dict[str, str], dict[str, Dataset]]:
+    """``--extra NAME=PATH,...``: the databases the members' ``xNAME`` mix in (resolved paths, loaded at
+    ≤ 30 Hz); every name a member uses must be given, none may be the ``--data`` file or ``synth``."""
+    paths: dict[str, str] = {}
+    for item in (t.strip() for t in text.split(",") if t.strip()):
+        name, eq, path = item.partition("=")
+        if not eq or not name or not path:
+            raise SparseposeError(f"bad --extra item {item!r}: NAME=PATH")
+        if name == nns_data.SYNTHETIC or name in paths:
+            raise SparseposeError(f"bad --extra item {item!r}: the name {name!r} is taken")
+        resolved = str(Path(path).resolve())
+        if resolved == str(Path(data).resolve()):
+            raise SparseposeError(f"bad --extra item {item!r}: the --data file is never mixed into its own folds")
+        paths[name] = resolved
+    used = {x for lab in labels for x in parse_member(lab).mix} - {nns_data.SYNTHETIC}
+    missing = sorted(used - set(paths))
+    if missing:
+        raise SparseposeError(f"members mix in {', '.join(missing)}: give --extra NAME=PATH for each")
+    return paths, {n: load_at_rate(paths[n]) for n in sorted(used)}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python3 -m sparsepose.trainer.models.ensemble_cv", description=__doc__)
     add_fold_args(p)
@@ -322,6 +391,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reference", default="mlp", help="the member the folds are compared with")
     p.add_argument("--quick", action="store_true", help="tiny MLPs for a few epochs (tests)")
     p.add_argument("--cache", default="/tmp/acc/ens/cache", help="folder of cached member predictions")
+    p.add_argument("--extra", default="", help="databases an NNS member may mix in (xNAME): NAME=PATH,...")
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
 
@@ -349,6 +419,7 @@ def main(argv: list[str] | None = None) -> int:
             if value < 1:
                 raise SparseposeError(f"{name} must be ≥ 1, got {value}")
         ds = load_at_rate(args.data)
+        args.extra_paths, args.extra_sets = load_extras(args.extra, args.data, labels)
         tests = ds.subjects if args.folds is None else [s.strip() for s in args.folds.split(",")]
         for s in tests:
             ds.subject_index(s)
