@@ -146,3 +146,23 @@ def test_two_member_rule_is_the_device_learners_rule() -> None:
     a, b = _unit(rng, (100, 9)), _unit(rng, (100, 9))
     for alpha in (0.25, 0.5, 0.75):
         assert np.allclose(combine([a, b], [alpha, 1 - alpha]), combine_pair(a, b, alpha), atol=1e-12)
+
+
+def test_choose_picks_the_candidate_with_the_lowest_inner_error(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
+    ds = toy.generate(subjects=4, frames_per_subject=160, seed=8)
+    data = save(ds, tmp_path / "toy.spd")
+    out, cache = tmp_path / "r.json", tmp_path / "cache"
+    argv = ["--data", str(data), "--quick", "--inner-folds", "3", "--folds", ds.subjects[0], "--cache", str(cache)]
+    argv += ["--choose", "nns:p32|nns:p32:r1|nns:p32+nns:p32:t1", "--reference", "nns:p32", "--out", str(out)]
+    assert ensemble_cv.main(argv) == 0
+    r = json.loads(out.read_text())
+    (fold,) = r["folds"]
+    inner = fold["inner_cm"]["choose1"]
+    assert set(inner) == {"nns:p32:k20", "nns:p32:k20:r1", "nns:p32:k20+nns:p32:k20:t1"}
+    pick = fold["chosen"]["choose1"]
+    assert inner[pick] == min(inner.values())
+    # the chosen candidate's outer number, measured once; every candidate's outer column is there too
+    assert fold["outer"]["choose1"]["cm"] == fold["outer"][pick]["cm"]
+    assert "nns:p32:k20+nns:p32:k20:t1" in fold["outer"] and "choose1" in r["pooled_cm"]
+    assert ensemble_cv.main(argv[:-6] + ["--choose", "nns:p32|nns:p32", "--out", str(out)]) == 2
+    assert "error: bad --choose set" in capsys.readouterr().err

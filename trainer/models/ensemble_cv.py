@@ -9,7 +9,10 @@ the first member is also chosen per outer fold from ``--alphas`` by the pooled e
 folds (the outer training subjects split into ``--inner-folds`` subject groups, each held out in
 turn, the members trained on the others with at most ``--inner-max-train-frames`` frames), then
 measured once on the held-out subject; the outer numbers of every α are written too (for the table;
-no choice reads them). Each number is scored by the same code as ``temporal_cv`` and ``nns_cv``
+no choice reads them). Each ``--choose`` set ``A|B|C`` (members or equal-weight combinations, e.g.
+the pair with each database recipe of its NNS) is a nested choice of the same kind: per outer fold the
+candidate with the lowest pooled error on the inner folds is measured once on the held-out subject
+(column ``chooseN``, the choice in the fold's ``chosen``). Each number is scored by the same code as ``temporal_cv`` and ``nns_cv``
 (joint position error with the test subject's own offsets, jitter against the recording's) against
 the mean pose of the first member's own training data.
 
@@ -158,6 +161,14 @@ def parse_combo(text: str) -> tuple[Member, ...]:
     return members
 
 
+def parse_choice(text: str) -> list[tuple[Member, ...]]:
+    """``A|B|C`` (members or combinations) → the candidates of one nested choice."""
+    cands = [parse_combo(t) if "+" in t else (parse_member(t),) for t in text.split("|") if t.strip()]
+    if len(cands) < 2 or len({combo_label(c) for c in cands}) != len(cands):
+        raise SparseposeError(f"bad --choose set {text!r}: it needs two or more different candidates joined by '|'")
+    return cands
+
+
 def combo_label(members: tuple[Member, ...]) -> str:
     return "+".join(m.label for m in members)
 
@@ -288,11 +299,13 @@ def outer_fold(
     nested: list[tuple[Member, ...]],
     args: argparse.Namespace,
     log: Callable[[str], None],
+    choices: list[list[tuple[Member, ...]]] | None = None,
 ) -> dict:
     ds, config = cache.ds, sensor_configuration(args.config)
     rest = [s for s in ds.subjects if s != test]
     test_trials = trials_of(ds, {test})
-    members = {m.label: m for c in combos + nested for m in c}
+    choices = choices or []
+    members = {m.label: m for c in combos + nested + [c for cs in choices for c in cs] for m in c}
     preds = {lab: cache.get(m, set(rest), {test}, args.max_train_frames) for lab, m in members.items()}
     outer: dict[str, dict] = {}
 
@@ -306,13 +319,15 @@ def outer_fold(
 
     for lab, p in preds.items():
         put(lab, p)
+    for c in [c for cs in choices for c in cs if len(c) > 1 and c not in combos + nested]:
+        put(combo_label(c), combined([preds[m.label] for m in c], [1.0 / len(c)] * len(c)), c[0].label)
     for c in combos + nested:
         w = [1.0 / len(c)] * len(c)
         put(combo_label(c), combined([preds[m.label] for m in c], w), c[0].label)
     inner: dict[str, dict[str, float]] = {}
     chosen: dict[str, float] = {}
+    groups = [rest[i :: args.inner_folds] for i in range(min(args.inner_folds, len(rest)))]
     if nested:
-        groups = [rest[i :: args.inner_folds] for i in range(min(args.inner_folds, len(rest)))]
         for c in nested:
             name = combo_label(c)
             rows: dict[str, list[dict]] = {}
@@ -334,8 +349,31 @@ def outer_fold(
                 + ", ".join(f"{k} {v:.2f}" for k, v in inner[name].items())
                 + f"; chosen α = {chosen[name]:g}"
             )
+    picked: dict[str, str] = {}
+    for i, cands in enumerate(choices):
+        name = choice_label(i)
+        rows = {}
+        for g in groups:
+            held = trials_of(ds, set(g))
+            for c in cands:
+                ps = [cache.get(m, set(rest) - set(g), set(g), args.inner_max_train_frames) for m in c]
+                p = combined(ps, [1.0 / len(c)] * len(c))
+                rows.setdefault(combo_label(c), []).append(score(p.est, p.mean_rel, config, ds, held))
+        inner[name] = {k: pooled(v) for k, v in rows.items()}
+        picked[name] = min(inner[name], key=lambda lab: inner[name][lab])
+        outer[name] = {**outer[picked[name]], "chosen": picked[name]}
+        log(
+            f"[{test}] inner {name}: "
+            + ", ".join(f"{k} {v:.2f}" for k, v in inner[name].items())
+            + f"; chosen {picked[name]}"
+        )
     log(f"[{test}] outer " + ", ".join(f"{k} {v['cm']:.2f}" for k, v in outer.items() if "@" not in k))
-    return {"test": test, "inner_cm": inner, "chosen_alpha": chosen, "outer": outer}
+    return {"test": test, "inner_cm": inner, "chosen_alpha": chosen, "chosen": picked, "outer": outer}
+
+
+def choice_label(i: int) -> str:
+    """The column of the ``i``-th ``--choose`` set (0-based): ``choose1``, ``choose2``, …."""
+    return f"choose{i + 1}"
 
 
 def summarise(folds: list[dict], reference: str) -> dict:
@@ -387,6 +425,12 @@ def main(argv: list[str] | None = None) -> int:
     add_fold_args(p)
     p.add_argument("--combos", default="", help="combinations with equal weights, comma-separated (A+B,...)")
     p.add_argument("--nested", default="", help="pairs whose α is also chosen on the inner folds (A+B,...)")
+    p.add_argument(
+        "--choose",
+        default="",
+        help="sets of candidates (members or equal-weight combinations) separated by '|', sets by ','; per "
+        "outer fold the candidate with the lowest pooled inner error is measured (column chooseN)",
+    )
     p.add_argument("--alphas", default="0.25,0.5,0.75", help="the nested choices of α (the first member's weight)")
     p.add_argument("--reference", default="mlp", help="the member the folds are compared with")
     p.add_argument("--quick", action="store_true", help="tiny MLPs for a few epochs (tests)")
@@ -401,8 +445,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         combos = [parse_combo(c) for c in args.combos.split(",") if c.strip()]
         nested = [parse_combo(c) for c in args.nested.split(",") if c.strip()]
-        if not combos and not nested:
-            raise SparseposeError("nothing to measure: give --combos and/or --nested")
+        choices = [parse_choice(c) for c in args.choose.split(",") if c.strip()]
+        if not combos and not nested and not choices:
+            raise SparseposeError("nothing to measure: give --combos, --nested and/or --choose")
         if any(len(c) != 2 for c in nested):
             raise SparseposeError("--nested takes pairs (two members each)")
         try:
@@ -411,7 +456,7 @@ def main(argv: list[str] | None = None) -> int:
             raise SparseposeError(f"bad --alphas: {exc}") from None
         if not args.alphas or any(not 0 <= al <= 1 for al in args.alphas):
             raise SparseposeError(f"--alphas must be values in [0, 1], got {args.alphas}")
-        labels = {m.label for c in combos + nested for m in c}
+        labels = {m.label for c in combos + nested + [c for cs in choices for c in cs] for m in c}
         reference = parse_member(args.reference).label
         if reference not in labels:
             raise SparseposeError(f"--reference {reference} is not a member of any combination")
@@ -425,7 +470,7 @@ def main(argv: list[str] | None = None) -> int:
             ds.subject_index(s)
         cache = PredictionCache(ds, args, log)
         t0 = time.perf_counter()
-        folds = [outer_fold(cache, t, combos, nested, args, log) for t in tests]
+        folds = [outer_fold(cache, t, combos, nested, args, log, choices) for t in tests]
     except (SparseposeError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
