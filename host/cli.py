@@ -172,6 +172,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
             tolerance_deg=args.tolerance_deg,
             progress=not args.json and sys.stderr.isatty(),
             prepare=prepare,
+            smooth=args.smooth,
         )
     finally:
         client.close()
@@ -243,6 +244,7 @@ def _stream(args: argparse.Namespace, closing) -> int:
             raw=args.raw,
             window=args.window,
             on_pose=None if view is None else view.on_pose,
+            smooth=args.smooth,
         )
     finally:
         client.close()
@@ -329,6 +331,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     ver.add_argument("--json", action="store_true", help="print one JSON object (docs/protocol.md 6.1)")
     ver.add_argument("--junit", help="also write a JUnit XML report")
     ver.add_argument("--force", action="store_true", help="overwrite an existing --junit file")
+    ver.add_argument(
+        "--smooth",
+        action="store_true",
+        help="also stream one trial with the device's output smoother on and compare it with the golden "
+        "smoother bit for bit (docs/protocol.md 3.4)",
+    )
     calibrate_cli.add_raw_args(ver)
     ver.set_defaults(func=_cmd_verify)
 
@@ -343,6 +351,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     st.add_argument("--raw", action="store_true", help="CAN links: raw streaming mode (docs/protocol.md 5.3)")
     st.add_argument("--window", type=cliargs.positive_int(1024), default=2, help="most frames in flight (default 2)")
+    st.add_argument(
+        "--smooth",
+        action="store_true",
+        help="the device smooths its answers: a causal one-euro filter per estimated segment, at most one "
+        "frame of lag (docs/protocol.md 3.4)",
+    )
     st.add_argument(
         "--view",
         action="store_true",

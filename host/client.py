@@ -294,9 +294,12 @@ class DeviceClient:
             raise SparseposeError(f"INFER needs ({self._n_sensors()}, 4) Q14 quaternions, got {q.shape}")
         return self._decode(self.request(P.MsgType.INFER, P.pack_quats(q)), P.unpack_pose, "POSE")
 
-    def stream_start(self, rate_hz: int, raw_can: bool = False) -> None:
-        frame = self.request(P.MsgType.STREAM_START, P.pack_stream_start(rate_hz, raw_can))
-        if frame.payload != P.pack_stream_start(rate_hz, raw_can):
+    def stream_start(self, rate_hz: int, raw_can: bool = False, smooth: bool = False) -> None:
+        """Start (or restart) a stream at ``rate_hz``; ``smooth``: the device smooths its answers
+        (docs/protocol.md 3.4, ``codegen/golden_smooth.py``)."""
+        request = P.pack_stream_start(rate_hz, raw_can, smooth)
+        frame = self.request(P.MsgType.STREAM_START, request)
+        if frame.payload != request:
             raise SparseposeError(f"device at {self.url} acknowledged another stream than it was asked for")
 
     def stream_stop(

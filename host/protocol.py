@@ -206,7 +206,7 @@ KIND_NAMES = {v: k for k, v in MODEL_KIND_IDS.items()}
 #: BAD_INPUT details of STREAM_START (SP_DETAIL_STREAM_* in firmware/src/sp_protocol.h), checked in this order
 STREAM_START_ERROR_TEXT = {
     1: "rate_hz must be 1..1000 (and, for a model with motion features, its Δ at most 8 frames: docs/protocol.md 3.4)",
-    2: "flag bits 1-7 and the reserved byte must be 0",
+    2: "flag bits 2-7 and the reserved byte must be 0 (an older firmware: bit 1, the smoother, too)",
     3: "raw-CAN mode needs the CAN link",
 }
 #: the i16 code of raw-CAN error frame 0x141 for an incomplete set (SP_CAN_RAW_INCOMPLETE); other
@@ -618,8 +618,14 @@ def unpack_stream_pose(payload: bytes) -> Pose:
     return Pose(cycles, unpack_quats(payload[8:], POSE_SEGMENTS), index)
 
 
-def pack_stream_start(rate_hz: int, raw_can: bool = False) -> bytes:
-    return struct.pack("<HBB", rate_hz, 1 if raw_can else 0, 0)
+#: STREAM_START flags (docs/protocol.md 3.4): bit 0 raw-CAN mode, bit 1 the output smoother
+STREAM_FLAG_RAW_CAN = 1
+STREAM_FLAG_SMOOTH = 2
+
+
+def pack_stream_start(rate_hz: int, raw_can: bool = False, smooth: bool = False) -> bytes:
+    flags = (STREAM_FLAG_RAW_CAN if raw_can else 0) | (STREAM_FLAG_SMOOTH if smooth else 0)
+    return struct.pack("<HBB", rate_hz, flags, 0)
 
 
 def pack_stream_frame(index: int, quats: np.ndarray) -> bytes:

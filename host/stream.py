@@ -182,10 +182,12 @@ def run_stream(
     raw: bool = False,
     window: int = 2,
     on_pose: PoseHook | None = None,
+    smooth: bool = False,
 ) -> StreamResult:
     """Stream (N, n_sensors, 4) Q14 frames; ``reference`` (N, 23, 4) pelvis-relative poses for the error display.
 
-    ``raw``: raw CAN mode (CAN links only); ``window``: most frames in flight (>= 1). ``on_pose(index,
+    ``raw``: raw CAN mode (CAN links only); ``window``: most frames in flight (>= 1); ``smooth``: the
+    device smooths its answers (STREAM_START flag bit 1, docs/protocol.md 3.4). ``on_pose(index,
     pose, rtt_s, result)`` is called in the stream's loop for every answered frame, after its unit
     pose (23, 4) is stored in ``result.poses`` and counted: it must return at once (the live view
     only puts the index into a latest-value slot), since the stream waits for it.
@@ -213,7 +215,7 @@ def run_stream(
     i = 0
     undo_sigterm = sigterm_raises()  # SIGTERM takes the Ctrl-C path below: the device is left idle
     try:
-        client.stream_start(rate, raw_can=raw)
+        client.stream_start(rate, raw_can=raw, smooth=smooth)
         t0 = time.perf_counter()  # the schedule starts once the device streams
         while i < n or pending:
             now = time.perf_counter()
@@ -240,7 +242,7 @@ def run_stream(
                             f"device stopped streaming at frame {r.index} (reset?); restarting the stream",
                             file=sys.stderr,
                         )
-                        client.stream_start(rate)
+                        client.stream_start(rate, smooth=smooth)
                     continue
                 assert r.pose is not None
                 cnt.answered += 1

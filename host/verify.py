@@ -3,8 +3,9 @@
 Checks, in order: the device's model signature equals the model file's (else a clear refusal);
 every test frame's device pose equals the golden integer model's bit for bit; the device poses are
 within ``tolerance_deg`` of the float model (quaternion angle; joint position delta reported); the
-link was healthy (CRC errors, retries, timeouts reported); for a model with motion features, one
-trial streamed through STREAM_FRAME equals the golden model with the golden history bit for bit
+link was healthy (CRC errors, retries, timeouts reported); for a model with motion features, or
+with ``smooth`` (the device's stream output smoother on), one trial streamed through STREAM_FRAME
+equals the golden model with the golden history (and the golden smoother) bit for bit
 (:mod:`.verify_stream`, the result's ``stream`` block). docs/protocol.md 6.1 has the JSON schema.
 """
 
@@ -110,9 +111,13 @@ def verify(
     pings: int = 20,
     progress: bool = False,
     prepare=None,
+    smooth: bool = False,
 ) -> dict:
     """``prepare(im) -> (inputs Q14, golden poses, float poses, kept frame indices)`` replaces the
-    calibrated-segment inputs (``--raw-sensors``: host/calibrate.py prepare_raw)."""
+    calibrated-segment inputs (``--raw-sensors``: host/calibrate.py prepare_raw); ``smooth``: the
+    stream check also runs for a model without motion, with the device's output smoother on."""
+    if smooth and prepare is not None:
+        raise SparseposeError("--smooth checks the stream of calibrated segments; it does not combine with --raw-sensors")
     from sparsepose.codegen import golden
     from sparsepose.core.kinematics import joint_positions
     from sparsepose.core.quaternion import angle_between
@@ -199,10 +204,10 @@ def verify(
     if not max_ang <= tolerance_deg:  # fail closed: a NaN angle is a failure, never a pass
         failures.append(f"max quaternion angle to the float model {max_ang:.3f} deg > tolerance {tolerance_deg} deg")
     stream = None
-    if getattr(model, "motion", None) is not None and prepare is None and frames.trial is not None:
+    if (smooth or getattr(model, "motion", None) is not None) and prepare is None and frames.trial is not None:
         from .verify_stream import stream_rate, verify_stream
 
-        stream = verify_stream(client, im, frames.trial, stream_rate(frames.rate_hz))
+        stream = verify_stream(client, im, frames.trial, stream_rate(frames.rate_hz), smooth=smooth)
         failures += stream["failures"]
     c = client.counters
     if c.timeouts:
@@ -300,7 +305,8 @@ def summary_text(r: dict) -> str:
         st = r["stream"]
         lines.append(
             f"  stream ({st['frames']} frames of one trial at {st['rate_hz']} Hz, motion over {st['history_frames']} "
-            f"frames): bit-exact vs golden model + history: {'yes' if st['bit_exact'] else 'NO'} "
+            f"frames{', smoothed' if st.get('smoothed') else ''}): bit-exact vs golden model + history"
+            f"{' + smoother' if st.get('smoothed') else ''}: {'yes' if st['bit_exact'] else 'NO'} "
             f"({st['mismatched_frames']} frames differ)"
         )
     lines += [f"  failure: {f}" for f in r["failures"]]

@@ -101,8 +101,8 @@ FRAME_CASES = [
         (E.BAD_INPUT, -1, T.STREAM_START, 1),
     ),
     Case(
-        "STREAM_START flag bit 1",
-        lambda n, s: P.build_raw(T.STREAM_START, s, b"\x3c\0\x02\0"),
+        "STREAM_START flag bit 2",
+        lambda n, s: P.build_raw(T.STREAM_START, s, b"\x3c\0\x04\0"),
         (E.BAD_INPUT, -1, T.STREAM_START, 2),
     ),
     Case(

@@ -15,6 +15,7 @@
 #include "sp_isotp.h"
 #include "sp_protocol.h"
 #include "sp_slcan.h"
+#include "sp_smooth.h"
 
 #define SP_FIRMWARE_VERSION  "0.1.0"
 #define SP_CAN_DEFAULT_RX_ID 0x6A0u /* host -> device */
@@ -68,6 +69,7 @@ typedef struct {
     uint32_t raw_mask;
     uint32_t raw_sets;
     bool motion; /* the model has motion features: frames read and feed sp_device.hist */
+    bool smooth; /* STREAM_START flag bit 1: answers pass through sp_device.smooth */
 } sp_stream_state;
 
 typedef struct sp_device {
@@ -92,8 +94,9 @@ typedef struct sp_device {
     int16_t sensors[SP_PROTO_MAX_SENSORS][4];
     int16_t pose[SP_NUM_SEGMENTS][4];
     sp_workspace ws;
-    sp_calib calib;  /* N-pose mounting offsets (sp_calib_device.h) */
-    sp_history hist; /* the stream's last frames, for a model with motion features (stream.motion) */
+    sp_calib calib;   /* N-pose mounting offsets (sp_calib_device.h) */
+    sp_history hist;  /* the stream's last frames, for a model with motion features (stream.motion) */
+    sp_smooth smooth; /* the stream's output smoother (stream.smooth) */
 } sp_device;
 
 void sp_device_init(sp_device *dev, const sp_device_config *cfg, sp_link_write_fn write, void *write_ctx,

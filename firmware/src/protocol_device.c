@@ -148,24 +148,46 @@ static sp_history *stream_history(sp_device *dev)
     return dev->stream.running && dev->stream.motion ? &dev->hist : NULL;
 }
 
+/* The stream's output smoother when STREAM_START asked for it (flag bit 1), else NULL. */
+static sp_smooth *stream_smoother(sp_device *dev)
+{
+    return dev->stream.running && dev->stream.smooth ? &dev->smooth : NULL;
+}
+
+/* The pose rows the smoother filters: every half's output segments (the estimated ones). */
+static uint32_t estimated_segments(const sp_model_desc *m)
+{
+    uint32_t mask = 0;
+    for (int h = 0; h < 2; h++) {
+        for (int o = 0; o < m->halves[h]->n_outputs; o++) mask |= 1ul << m->halves[h]->output_segments[o];
+    }
+    return mask;
+}
+
 /* A (re)started stream, or a new model during one: an empty history of the model's delta in frames
- * at the stream's rate (stream_start_check refused a rate whose delta does not fit). */
-static void start_history(sp_device *dev)
+ * at the stream's rate (stream_start_check refused a rate whose delta does not fit), and a fresh
+ * smoother over the model's estimated segments. */
+static void start_stream_state(sp_device *dev)
 {
     const sp_model_desc *m = sp_model_desc_get();
     dev->stream.motion =
         m->motion_delta_us != 0u &&
         sp_history_init(&dev->hist, sp_motion_depth(m->motion_delta_us, dev->stream.rate_hz), m->n_sensors) == 0;
+    sp_smooth_init(&dev->smooth, dev->stream.rate_hz, estimated_segments(m));
 }
 
-/* Runs sp_infer on dev->sensors (with the motion of hist, NULL: none); writes cycles + pose at out
- * (188 bytes); an answered frame is then pushed into hist. Returns the sp_infer code. */
-static int run_inference(sp_device *dev, uint8_t *out, sp_history *hist)
+/* Runs sp_infer on dev->sensors (with the motion of hist, NULL: none), then the stream smoother
+ * (NULL: none); writes cycles + pose at out (188 bytes); an answered frame is then pushed into hist.
+ * Returns the sp_infer code. */
+static int run_inference(sp_device *dev, uint8_t *out, sp_history *hist, sp_smooth *smooth)
 {
     uint32_t t0 = dev->cycles();
     int rc = sp_calib_apply(&dev->calib, dev->sensors, n_sensors()); /* raw readings -> segments */
     if (rc == SP_OK) {
         rc = sp_infer_stream((const int16_t(*)[4])dev->sensors, hist, dev->pose, &dev->ws);
+    }
+    if (rc == SP_OK && smooth != NULL) {
+        sp_smooth_step(smooth, dev->pose); /* counted in the cycles: it is part of the answer */
     }
     uint32_t t1 = dev->cycles();
     if (rc != SP_OK) {
@@ -191,6 +213,7 @@ static void reset_state(sp_device *dev)
 {
     memset(&dev->stream, 0, sizeof dev->stream);
     sp_history_reset(&dev->hist);
+    sp_smooth_reset(&dev->smooth);
     memset(dev->counters, 0, sizeof dev->counters);
     sp_frame_rx_init(&dev->rx);
     dev->isotp.rx_active = false;
@@ -226,7 +249,7 @@ static void on_stream_frame(sp_device *dev, int via, const sp_frame *f, uint8_t 
         st->out_of_order++;
     }
     load_sensors(dev, f->payload + 4, ns);
-    int rc = run_inference(dev, dev->payload + 4, stream_history(dev));
+    int rc = run_inference(dev, dev->payload + 4, stream_history(dev), stream_smoother(dev));
     if (rc != SP_OK) {
         st->bad_input++;
         send_error(dev, via, f->seq, SP_PERR_BAD_INPUT, f->type, (int16_t)rc);
@@ -262,7 +285,7 @@ static int request_size(uint8_t type, uint8_t ns, size_t *want)
 }
 
 /* STREAM_START's checks, in this order (docs/protocol.md 3.4): rate (1..1000, and for a model with
- * motion features a rate whose delta in frames fits the history), flag bits 1-7 and the reserved
+ * motion features a rate whose delta in frames fits the history), flag bits 2-7 and the reserved
  * byte (must be 0, so later versions can give them a meaning), raw mode off the CAN link. Returns 0
  * or the BAD_INPUT detail. */
 static int16_t stream_start_check(const sp_frame *f, int via)
@@ -273,7 +296,7 @@ static int16_t stream_start_check(const sp_frame *f, int via)
     if (rate == 0 || rate > 1000 || (delta_us != 0u && sp_motion_depth(delta_us, rate) > SP_HISTORY_MAX_DEPTH)) {
         return SP_DETAIL_STREAM_RATE;
     }
-    if ((flags & ~1u) != 0 || f->payload[3] != 0) {
+    if ((flags & ~3u) != 0 || f->payload[3] != 0) {
         return SP_DETAIL_STREAM_FLAGS;
     }
     if ((flags & 1u) != 0 && via != VIA_CAN) {
@@ -290,7 +313,7 @@ static void model_changed(sp_device *dev)
         sp_calib_init(&dev->calib, n_sensors());
     }
     if (dev->stream.running) {
-        start_history(dev); /* the new model's delta (a too long one: zero motion) */
+        start_stream_state(dev); /* the new model's delta (a too long one: zero motion) and outputs */
     }
 }
 
@@ -351,7 +374,7 @@ static void dispatch(sp_device *dev, int via, const sp_frame *f)
             return;
         }
         load_sensors(dev, f->payload, ns);
-        int rc = run_inference(dev, dev->payload, NULL); /* stateless: zero motion */
+        int rc = run_inference(dev, dev->payload, NULL, NULL); /* stateless: zero motion, unsmoothed */
         if (rc != SP_OK) {
             send_error(dev, via, f->seq, SP_PERR_BAD_INPUT, f->type, (int16_t)rc);
             return;
@@ -369,8 +392,9 @@ static void dispatch(sp_device *dev, int via, const sp_frame *f)
         memset(&dev->stream, 0, sizeof dev->stream); /* a running stream (either mode) restarts */
         dev->stream.running = true;
         dev->stream.raw_can = (f->payload[2] & 1u) != 0;
+        dev->stream.smooth = (f->payload[2] & 2u) != 0;
         dev->stream.rate_hz = sp_get_u16(f->payload);
-        start_history(dev);
+        start_stream_state(dev);
         memmove(dev->payload, f->payload, 4);
         send_message(dev, via, SP_MSG_STREAM_STARTED, f->seq, 4);
         return;
@@ -510,7 +534,8 @@ static void raw_can_frame(sp_device *dev, const sp_can_frame *cf)
         calib_raw_set(dev); /* a raw-CAN calibration window takes the set (docs/protocol.md 3.11) */
         return;
     }
-    int rc = complete ? run_inference(dev, dev->payload, stream_history(dev)) : SP_ERR_INPUT_NAN_LIKE;
+    int rc =
+        complete ? run_inference(dev, dev->payload, stream_history(dev), stream_smoother(dev)) : SP_ERR_INPUT_NAN_LIKE;
     if (!complete) {
         st->dropped++;
     } else if (rc != SP_OK) {
