@@ -117,7 +117,9 @@ def verify(
     calibrated-segment inputs (``--raw-sensors``: host/calibrate.py prepare_raw); ``smooth``: the
     stream check also runs for a model without motion, with the device's output smoother on."""
     if smooth and prepare is not None:
-        raise SparseposeError("--smooth checks the stream of calibrated segments; it does not combine with --raw-sensors")
+        raise SparseposeError(
+            "--smooth checks the stream of calibrated segments; it does not combine with --raw-sensors"
+        )
     from sparsepose.codegen import golden
     from sparsepose.core.kinematics import joint_positions
     from sparsepose.core.quaternion import angle_between

@@ -112,7 +112,8 @@ def test_cli_verify_and_stream_smooth(model_path: Path, folder: Path, capsys) ->
 
     url = f"inproc://{model_path}"
     data = str(lf.tiny_dataset(folder))
-    assert main(["verify", url, "--model", str(model_path), "--data", data, "--frames", "40", "--smooth", "--json"]) == 0
+    argv = ["verify", url, "--model", str(model_path), "--data", data, "--frames", "40", "--smooth", "--json"]
+    assert main(argv) == 0
     r = json.loads(capsys.readouterr().out)
     assert r["stream"]["smoothed"] and r["stream"]["bit_exact"]
     out = folder / f"smoothed-{model_path.stem}.npz"
