@@ -34,7 +34,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="Gaussian heading noise of X degrees on the test inputs",
     )
     renamed(p, "--noise-heading", "--noise-heading-deg")
-    p.add_argument("--smooth", action="store_true", help="apply the causal output smoother (≤ 1 frame latency)")
+    p.add_argument(
+        "--smooth",
+        action="store_true",
+        help="apply the causal output smoother (≤ 1 frame latency; the device's with `stream --smooth`, in float)",
+    )
     p.add_argument("--fake-quant", action="store_true", help="evaluate the integer scheme emulated in float")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_eval)

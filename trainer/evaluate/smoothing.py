@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sparsepose.core import quantisation as q
 from sparsepose.core import quaternion as qt
 from sparsepose.core.errors import SparseposeError
 
@@ -32,11 +33,13 @@ def _alpha(cutoff_hz: np.ndarray | float, rate: float) -> np.ndarray:
 class OneEuroQuaternion:
     """Streaming smoother of (S, 4) orientations, one call to :meth:`step` per frame."""
 
+    # Defaults: the device's smoother (sp_smooth.c, codegen/golden_smooth.py), whose integer form
+    # follows this one within 0.5 degrees (tests/test_smooth_rule.py).
     frame_rate: float
-    min_cutoff_hz: float = 1.0
-    beta: float = 0.6  # cutoff increase (Hz) per rad/s of angular speed
-    speed_cutoff_hz: float = 2.0
-    alpha_min: float = ALPHA_MIN_BOUND
+    min_cutoff_hz: float = q.SMOOTH_MIN_CUTOFF_MHZ / 1000
+    beta: float = q.SMOOTH_BETA_MHZ / 1000  # cutoff increase (Hz) per rad/s of angular speed
+    speed_cutoff_hz: float = q.SMOOTH_SPEED_CUTOFF_MHZ / 1000
+    alpha_min: float = q.SMOOTH_ALPHA_MIN_Q14 / q.Q_ONE
 
     def __post_init__(self) -> None:
         if not self.frame_rate > 0:
