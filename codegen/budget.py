@@ -290,6 +290,8 @@ class Measurement:
     simd: bool
     board: str = DEFAULT_BOARD
     kernel: str = "portable C"  # the kernel variant the measured build ran (kernel_label)
+    smooth_instructions: int = 0  # the stream output smoother, one frame (the slowest measured)
+    smooth_bytes: int = 0  # sizeof(sp_smooth): its per-stream state, inside the measured RAM
 
 
 def _portable(board: str, simd: bool) -> bool:
@@ -355,6 +357,7 @@ def measure(
 def _parse(out: str, elf: Path, build_dir: Path, simd: bool, board: str = DEFAULT_BOARD) -> Measurement:
     calib = infer = None
     ticks, halves, stack = [], {}, 0
+    smooth: dict[str, str] = {}
     portable = _portable(board, simd)
     for line in out.splitlines():
         kv = build.parse_kv(line)
@@ -366,6 +369,8 @@ def _parse(out: str, elf: Path, build_dir: Path, simd: bool, board: str = DEFAUL
                 ticks.append(int(kv["ticks"]))
         elif line.startswith("half"):
             halves[("upper", "lower")[int(kv["index"])]] = int(kv["ticks"])
+        elif line.startswith("smooth"):
+            smooth = kv
         elif line.startswith("stack"):
             stack = int(kv["used"])
             simd = simd and kv.get("simd", "1") == "1"  # what the build really ran (no DSP: portable C)
@@ -403,6 +408,8 @@ def _parse(out: str, elf: Path, build_dir: Path, simd: bool, board: str = DEFAUL
         simd=simd,
         board=board,
         kernel=kernel_label(board, portable, simd),
+        smooth_instructions=int(round(max(0, int(smooth.get("ticks", 0)) - empty) * ipt)) if smooth else 0,
+        smooth_bytes=int(smooth.get("bytes", 0)),
     )
 
 
@@ -448,6 +455,11 @@ def report(model, target: Target, m: Measurement) -> dict:
         "flash_model_data_by_half": m.model_data_bytes,
         "flash_code_bytes": m.code_bytes,
         "ram": m.ram,
+        "stream_smoother": {  # stream --smooth: added to every answered frame (docs/protocol.md 3.4)
+            "instructions_per_frame": int(m.smooth_instructions),
+            "latency_ms": round(m.smooth_instructions * target.cycles_per_instruction / target.clock_hz * 1000.0, 4),
+            "state_bytes": int(m.smooth_bytes),
+        },
         "stack_usage_bytes_per_function": m.stack_usage,
         "stack_bound_bytes": sum(m.stack_usage.values()),
     }
@@ -476,5 +488,11 @@ def format_report(r: dict) -> str:
             f"{name:8}{e['flash_bytes']:>10}{e['ram_bytes']:>9}{e['macs']:>9}"
             f"{e['instructions_per_inference']:>10}{ipm:>10}{e['latency_ms']:>9.3f}ms  "
             f"{'yes' if e['fits'] else 'NO'}"
+        )
+    sm = r.get("stream_smoother")
+    if sm and sm["state_bytes"]:
+        lines.append(
+            f"stream smoother (stream --smooth): {sm['instructions_per_frame']} instructions per frame "
+            f"({sm['latency_ms']:.3f} ms), state {sm['state_bytes']} B (in the RAM above)"
         )
     return "\n".join(lines)

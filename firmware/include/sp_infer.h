@@ -125,6 +125,10 @@ struct sp_history;
 int sp_infer_stream(const int16_t sensors_q14[][4], const struct sp_history *hist, int16_t pose_q14[SP_NUM_SEGMENTS][4],
                     sp_workspace *ws);
 
+/* The pose rows the active model estimates (bit s: segment s is an output of a half): what the
+ * stream output smoother filters (src/sp_smooth.h); the pelvis and the sensed segments are not. */
+uint32_t sp_infer_output_segments(void);
+
 #ifdef __cplusplus
 }
 #endif

@@ -154,16 +154,6 @@ static sp_smooth *stream_smoother(sp_device *dev)
     return dev->stream.running && dev->stream.smooth ? &dev->smooth : NULL;
 }
 
-/* The pose rows the smoother filters: every half's output segments (the estimated ones). */
-static uint32_t estimated_segments(const sp_model_desc *m)
-{
-    uint32_t mask = 0;
-    for (int h = 0; h < 2; h++) {
-        for (int o = 0; o < m->halves[h]->n_outputs; o++) mask |= 1ul << m->halves[h]->output_segments[o];
-    }
-    return mask;
-}
-
 /* A (re)started stream, or a new model during one: an empty history of the model's delta in frames
  * at the stream's rate (stream_start_check refused a rate whose delta does not fit), and a fresh
  * smoother over the model's estimated segments. */
@@ -173,7 +163,7 @@ static void start_stream_state(sp_device *dev)
     dev->stream.motion =
         m->motion_delta_us != 0u &&
         sp_history_init(&dev->hist, sp_motion_depth(m->motion_delta_us, dev->stream.rate_hz), m->n_sensors) == 0;
-    sp_smooth_init(&dev->smooth, dev->stream.rate_hz, estimated_segments(m));
+    sp_smooth_init(&dev->smooth, dev->stream.rate_hz, sp_infer_output_segments());
 }
 
 /* Runs sp_infer on dev->sensors (with the motion of hist, NULL: none), then the stream smoother

@@ -136,3 +136,13 @@ int sp_infer_half(int half, const int16_t sensors_q14[][4], int16_t pose_q14[SP_
     run_half(m, m->halves[half], sensors_q14, NULL, pose_q14, ws);
     return SP_OK;
 }
+
+uint32_t sp_infer_output_segments(void)
+{
+    const sp_model_desc *m = sp_model_desc_get();
+    uint32_t mask = 0;
+    for (int h = 0; h < 2; h++) {
+        for (int o = 0; o < m->halves[h]->n_outputs; o++) mask |= 1ul << m->halves[h]->output_segments[o];
+    }
+    return mask;
+}

@@ -4,6 +4,7 @@
  *   infer index=i rc=r ticks=T
  *   half index=h ticks=T            (each learner alone, first vector)
  *   layer half=h index=l macs=M ticks_x8=T   (MLP)
+ *   smooth ticks=T bytes=B          (the stream output smoother, one frame; its state's size)
  *   stack used=B simd=0|1
  */
 #include <stdint.h>
@@ -15,22 +16,31 @@
 #include "sp_kernels.h"
 #include "sp_port.h"
 #include "sp_print.h"
+#include "sp_smooth.h"
 #include "sp_types.h"
 
 static sp_workspace ws;
 static int16_t sensors[SP_GV_SENSORS][4];
 static int16_t pose[SP_NUM_SEGMENTS][4];
+static sp_smooth smooth;
 
 int main(void)
 {
     sp_port_init();
     sp_calib_print();
-    uint32_t t0;
+    uint32_t t0, smooth_max = 0;
     for (int i = 0; i < SP_GV_COUNT; i++) {
         memcpy(sensors, &sp_gv_inputs[i * SP_GV_SENSORS * 4], sizeof sensors);
         t0 = sp_port_cycles();
         const int rc = sp_infer((const int16_t(*)[4])sensors, pose, &ws);
         const uint32_t dt = sp_port_cycles() - t0;
+        /* the stream output smoother: the vectors' poses as one 60 Hz stream (the first frame only
+         * initialises); the slowest later frame is reported below */
+        if (i == 0) sp_smooth_init(&smooth, 60, sp_infer_output_segments());
+        t0 = sp_port_cycles();
+        sp_smooth_step(&smooth, pose);
+        const uint32_t ds = sp_port_cycles() - t0;
+        if (i > 0 && ds > smooth_max) smooth_max = ds;
         sp_print("infer");
         sp_print_kv("index", i);
         sp_print_kv("rc", rc);
@@ -65,6 +75,10 @@ int main(void)
             sp_print("\n");
         }
     }
+    sp_print("smooth");
+    sp_print_kv("ticks", (int32_t)smooth_max);
+    sp_print_kv("bytes", (int32_t)sizeof smooth);
+    sp_print("\n");
     sp_print("stack");
     sp_print_kv("used", (int32_t)sp_port_stack_used());
     sp_print_kv("simd", sp_dense_is_simd());
