@@ -136,3 +136,67 @@ def test_cv_tool_measures_an_nns_with_more_data(tmp_path, capsys: pytest.Capture
     bad = [a if a != f"other={other}" else "" for a in argv]
     assert ensemble_cv.main(bad) == 2
     assert "error: members mix in other" in capsys.readouterr().err
+
+
+# --- the deployable option: ``sparsepose train --nns-tilt-copies N`` -------------------------------------
+
+
+def test_tilted_nns_database_in_a_combination_model_round_trips_through_verify(tmp_path_factory, capsys) -> None:
+    import link_fixtures as lf
+
+    from sparsepose.cli import main
+    from sparsepose.core.dataset import load
+    from sparsepose.core.modelfile import load_model, save_model
+    from sparsepose.host import verify as V
+    from sparsepose.trainer.models import train
+
+    folder = lf.shared_folder(tmp_path_factory)
+    data = lf.tiny_dataset(folder)
+    plain = load_model(lf.tiny_model(folder, "mlp+nns"))  # the same options without the tilted copies
+    opts = train.TrainOptions(
+        kind="mlp+nns",
+        hidden=(16, 8),
+        max_epochs=3,
+        qat_epochs=1,
+        prototypes=64,
+        k=8,
+        seed=1,
+        alpha=lf.TINY_ALPHA,
+        exclude_subjects=lf.HELD_OUT,
+        nns_tilt_copies=2,
+    )
+    model = train.train(load(data), sensor_configuration("D"), opts)
+    path = save_model(model, folder / "tiny-mlp+nns-tilt2.spz")
+    assert model.meta["options"]["nns_tilt_copies"] == 2
+    frames = model.meta["training_frames"]
+    for name, hm in model.halves.items():
+        info = model.meta["halves"][name]
+        if not hm.layout.outputs:
+            continue
+        # the NNS's database: the training frames and two tilted copies; the model: still 64 prototypes
+        assert info["nns"]["database"] == 3 * frames and len(hm.prototype_inputs) == 64 and hm.k == 8
+        # the MLP member and the references are the plain model's, bit for bit
+        ref = plain.halves[name]
+        assert np.array_equal(hm.input_ref, ref.input_ref) and np.array_equal(hm.output_ref, ref.output_ref)
+        for a, b in zip(hm.layers, ref.layers, strict=True):
+            assert np.array_equal(a.weight, b.weight) and np.array_equal(a.bias, b.bias)
+        assert not np.array_equal(hm.prototype_inputs, ref.prototype_inputs)
+    client = lf.inproc_client(path, folder)
+    try:
+        r = V.verify(client, load_model(path), V.load_check_frames(load_model(path), str(data), 60), pings=1)
+    finally:
+        client.close()
+    # the device answers every frame as the golden model does, bit for bit. (Not r["passed"]: that also
+    # bounds the angle to the float model, and the 3-epoch MLP member here answers 41 (frame, segment)
+    # pairs about 180° from the NNS, |<u_m, u_n>| < 0.05, where the rule's sign flip may fall either way
+    # in float and Q14: one such pair is 135° off. The plain tiny model has the same 41 pairs.)
+    assert r["bit_exact"] and r["mismatched_frames"] == 0 and r["frames"] == 60, r["failures"]
+    assert r["mean_quat_angle_deg"] < 1.0 and r["device"]["kind"] == "mlp+nns"
+    # the command line: the option, and clear errors where it does not apply
+    out = folder / "cli-tilt.spz"
+    argv = ["train", "--data", str(data), "--config", "D", "--prototypes", "32", "--nns-tilt-copies", "1"]
+    assert main([*argv, "--learner", "nns", "--out", str(out), "--force"]) == 0
+    assert load_model(out).meta["halves"]["upper"]["database"] == 2 * load_model(out).meta["training_frames"]
+    for learner, msg in (("mlp", "applies to the nns learners"), ("nns-motion", "without motion features")):
+        assert main([*argv[:-4], "--nns-tilt-copies", "1", "--learner", learner, "--out", str(out), "--force"]) == 2
+        assert msg in capsys.readouterr().err

@@ -71,6 +71,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="A",
         help="mlp+nns: the MLP member's weight α in [0, 1], the NNS's 1 − α (default 0.5)",
     )
+    p.add_argument(
+        "--nns-tilt-copies",
+        type=cliargs.non_negative_int(16),
+        default=0,
+        metavar="N",
+        help="nns learners and the NNS member of mlp+nns (no motion features): add N copies of the training "
+        "frames with the pelvis tilted (pitch σ 10°, roll σ 3°) to the NNS's database before pruning; the "
+        "model and the MLP member stay as they are (default 0)",
+    )
     p.add_argument("--hidden", default="250,100", help="MLP hidden layer sizes (default: %(default)s)")
     p.add_argument(
         "--epochs", type=cliargs.positive_int(), default=1000, help="MLP maximum float epochs (default: %(default)s)"
@@ -210,6 +219,7 @@ def _train(args: argparse.Namespace) -> int:
         prototypes=args.prototypes,
         motion_delta_s=args.motion_delta,
         alpha=args.alpha,
+        nns_tilt_copies=args.nns_tilt_copies,
         prototype_method=args.prototype_method,
         prototype_output=args.prototype_output,
         seed=args.seed,

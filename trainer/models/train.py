@@ -59,6 +59,7 @@ class TrainOptions:
     recipe: Recipe | None = None  # None: the learner's own recipe
     motion_delta_s: float | None = None  # None: the learner's own Δ (a learner with motion only)
     alpha: float | None = None  # mlp+nns: the MLP member's weight (None: the learner's default)
+    nns_tilt_copies: int = 0  # nns / the NNS member of mlp+nns: pelvis-tilted copies in its database
     extra_meta: dict = field(default_factory=dict)
 
 
@@ -234,6 +235,7 @@ def train(
         opts.seed,
     )
     del clean, extra
+    nns_world = _nns_database(learner, opts, motion, world, subject, source)
     halves: dict[str, HalfModel] = {}
     half_info: dict[str, dict] = {}
     for half in HALVES:
@@ -242,6 +244,7 @@ def train(
         samples = samples_from_world(layout, world, subject, source)
         past_in = None if past is None else samples_from_world(layout, past, subject, source).inputs
         in_ref, out_ref = _references(samples)
+        nns_samples = samples if nns_world is None else samples_from_world(layout, *nns_world)
         info: dict[str, object]
         if not layout.outputs:
             hm, info = HalfModel(layout, in_ref, out_ref), {"note": "no unsensed segments"}
@@ -249,12 +252,14 @@ def train(
             hm, info = _train_mlp_half(samples, in_ref, out_ref, opts, recipe, len(frames), report.prefixed(half))
         elif learner.kind == COMBINED:
             hm, info = _train_mlp_half(samples, in_ref, out_ref, opts, recipe, len(frames), report.prefixed(half))
-            nn, nn_info = _train_nns_half(samples, in_ref, out_ref, opts, report.prefixed(half), past_in, n_prototypes)
+            nn, nn_info = _train_nns_half(
+                nns_samples, in_ref, out_ref, opts, report.prefixed(half), past_in, n_prototypes
+            )
             hm.prototype_inputs, hm.prototype_outputs = nn.prototype_inputs, nn.prototype_outputs
             hm.k, hm.n_motion = nn.k, nn.n_motion
             info = {"mlp": info, "nns": nn_info}
         else:
-            hm, info = _train_nns_half(samples, in_ref, out_ref, opts, report.prefixed(half), past_in, n_prototypes)
+            hm, info = _train_nns_half(nns_samples, in_ref, out_ref, opts, report.prefixed(half), past_in, n_prototypes)
         info["seconds"] = time.perf_counter() - t_half
         halves[half], half_info[half] = hm, info
     opt_meta = {k: v for k, v in asdict(opts).items() if k not in ("extra_meta", "recipe")}
@@ -278,6 +283,34 @@ def train(
     )
     model.content_hash = content_hash(model)
     return model
+
+
+def _nns_database(
+    learner: recipes.Learner,
+    opts: TrainOptions,
+    motion: MotionFeatures | None,
+    world: np.ndarray,
+    subject: np.ndarray,
+    source: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The NNS's own database when ``opts.nns_tilt_copies`` asks for one (None: the learner's frames):
+    the training frames, then that many copies of them with the pelvis tilted by pitch ~ N(0, 10°),
+    roll ~ N(0, 3°) (:func:`.augment.tilt_pelvis`, the ``mlp-aug`` recipe's σ). Only the NNS's
+    database grows (its prototypes are the k-means centres of it, so the model and the firmware stay
+    as they are); the MLP member and the references keep the training frames. Measured on unseen
+    people in docs/results/beyond-paper.md section 10."""
+    copies = opts.nns_tilt_copies
+    if copies == 0:
+        return None
+    if copies < 0:
+        raise SparseposeError(f"--nns-tilt-copies must not be negative, not {copies}")
+    if learner.kind not in ("nns", COMBINED):
+        raise SparseposeError(f"--nns-tilt-copies applies to the nns learners and mlp+nns, not {learner.name}")
+    if motion is not None:
+        raise SparseposeError(f"--nns-tilt-copies is for an NNS without motion features ({learner.name} has them)")
+    a = recipes.AUGMENTED
+    tilt = Recipe(tilt_copies=copies, tilt_pitch_deg=a.tilt_pitch_deg, tilt_roll_deg=a.tilt_roll_deg)
+    return expand_frames(world, subject, source, tilt, opts.seed)
 
 
 def _alpha(learner: recipes.Learner, opts: TrainOptions) -> float | None:
