@@ -305,10 +305,12 @@ def summary_text(r: dict) -> str:
     ]
     if "stream" in r:
         st = r["stream"]
+        motion, smoothed = st.get("motion", True), st.get("smoothed", False)
+        how = ([f"motion over {st['history_frames']} frames"] if motion else []) + (["smoothed"] if smoothed else [])
+        against = "golden model" + (" + history" if motion else "") + (" + smoother" if smoothed else "")
         lines.append(
-            f"  stream ({st['frames']} frames of one trial at {st['rate_hz']} Hz, motion over {st['history_frames']} "
-            f"frames{', smoothed' if st.get('smoothed') else ''}): bit-exact vs golden model + history"
-            f"{' + smoother' if st.get('smoothed') else ''}: {'yes' if st['bit_exact'] else 'NO'} "
+            f"  stream ({st['frames']} frames of one trial at {st['rate_hz']} Hz, {', '.join(how)}): bit-exact vs "
+            f"{against}: {'yes' if st['bit_exact'] else 'NO'} "
             f"({st['mismatched_frames']} frames differ)"
         )
     lines += [f"  failure: {f}" for f in r["failures"]]

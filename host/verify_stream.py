@@ -71,6 +71,7 @@ def verify_stream(client: DeviceClient, im, world: np.ndarray, rate_hz: int, smo
         "answered": int(answered.sum()),
         "rate_hz": int(rate_hz),
         "history_frames": golden_history.stream_depth(im, rate_hz),
+        "motion": bool(im.motion_delta_us),
         "smoothed": bool(smooth),
         "bit_exact": bool(answered.all()) and not bool(mismatch.any()),
         "mismatched_frames": int(mismatch.sum()),
