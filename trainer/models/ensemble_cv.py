@@ -10,11 +10,11 @@ folds (the outer training subjects split into ``--inner-folds`` subject groups, 
 turn, the members trained on the others with at most ``--inner-max-train-frames`` frames), then
 measured once on the held-out subject; the outer numbers of every α are written too (for the table;
 no choice reads them). Each ``--choose`` set ``A|B|C`` (members or equal-weight combinations, e.g.
-the pair with each database recipe of its NNS) is a nested choice of the same kind: per outer fold the
-candidate with the lowest pooled error on the inner folds is measured once on the held-out subject
-(column ``chooseN``, the choice in the fold's ``chosen``). Each number is scored by the same code as ``temporal_cv`` and ``nns_cv``
-(joint position error with the test subject's own offsets, jitter against the recording's) against
-the mean pose of the first member's own training data.
+the pair with each database recipe of its NNS) is a nested choice of the same kind: per outer fold
+the candidate with the lowest pooled error on the inner folds is measured once on the held-out
+subject (column ``chooseN``, the choice in the fold's ``chosen``). Each number is scored by the same
+code as ``temporal_cv`` and ``nns_cv`` (joint position error with the test subject's own offsets,
+jitter against the recording's) against the mean pose of the first member's own training data.
 
 Members (``KIND[:OPTION...]``):
 
