@@ -18,6 +18,11 @@ version 3, :mod:`sparsepose.core.motion`), which they run with the per-stream hi
   extra, unweighted feature quaternions, pruned to 1024 k-means prototypes with k = 20
   (:mod:`.nns_motion`): an ``nns`` model file with a motion spec (format version 3), which the
   firmware runs with its per-stream history (docs/learners.md).
+* ``nns-tilt`` — the paper's NNS with the pelvis inclination (``q_z(−yaw) ⊗ q_pelvis``) as one more
+  feature and one copy of the training frames with the pelvis tilted (pitch σ 10°, roll σ 3°, the
+  ``mlp-aug`` values) in its database, pruned to 1024 k-means prototypes with k = 20: a standard
+  ``nns`` model file with the inclination flag, which the firmware already runs. Chosen on every
+  CMU fold by nested cross-validation inside the training subjects (:mod:`.nns_recipe_cv`).
 * ``mlp+nns`` — the paper's MLP and an NNS pruned to 768 k-means prototypes (k = 20), trained on the
   same frames, their outputs averaged with the MLP's weight α (``--alpha``, default 0.5) by the rule
   of :mod:`sparsepose.core.combine` (:mod:`.combination` holds the defaults): an ``mlp+nns`` model
@@ -84,6 +89,10 @@ class Learner:
     default_alpha: float | None = None
     #: Motion features only when ``--motion-delta`` is given (``motion_delta_s`` is then None).
     optional_motion: bool = False
+    #: The pelvis inclination as an input feature (as ``--pelvis-inclination``).
+    pelvis_inclination: bool = False
+    #: Pelvis-tilted copies of the training frames in the NNS's database (``--nns-tilt-copies``).
+    nns_tilt_copies: int = 0
 
 
 #: The augmented MLP recipe (docs/results/beyond-paper.md has the measurements behind each value).
@@ -113,6 +122,15 @@ LEARNERS: dict[str, Learner] = {
         "features, 1024 k-means prototypes, k = 20 (an nns model file with motion)",
         motion_delta_s=DEFAULT_DELTA_S,
         default_prototypes=DEFAULT_PROTOTYPES,
+    ),
+    "nns-tilt": Learner(
+        "nns-tilt",
+        "nns",
+        "NNS with the pelvis inclination as a feature and one pelvis-tilted copy of the training frames in "
+        "its database, 1024 k-means prototypes, k = 20 (an nns model file)",
+        default_prototypes=DEFAULT_PROTOTYPES,
+        pelvis_inclination=True,
+        nns_tilt_copies=1,
     ),
     "mlp+nns": Learner(
         "mlp+nns",

@@ -214,6 +214,10 @@ def train(
     learner = recipes.resolve(opts.kind)
     assert learner.kind in KINDS
     recipe = opts.recipe if opts.recipe is not None else learner.recipe
+    if learner.pelvis_inclination and not opts.pelvis_inclination:
+        opts = replace(opts, pelvis_inclination=True)
+    if learner.nns_tilt_copies and not opts.nns_tilt_copies:
+        opts = replace(opts, nns_tilt_copies=learner.nns_tilt_copies)
     motion = _motion(learner, opts, recipe, mix)
     n_prototypes = opts.prototypes if opts.prototypes is not None else learner.default_prototypes
     alpha = _alpha(learner, opts)

@@ -1,0 +1,143 @@
+"""Nested cross-validation of the NNS's input and database recipes: pelvis inclination, tilted copies.
+
+``python3 -m sparsepose.trainer.models.nns_recipe_cv --data D.spd --out R.json`` measures, per outer
+fold (leave one subject out), the NNS learner of ``sparsepose train`` (``--prototypes P --k 20``,
+quantised: ``evaluate(..., fake_quant=True)``) with the candidate recipes
+
+* ``paper`` — the paper's features (the half's limb orientations relative to the pelvis);
+* ``incl`` — plus the pelvis inclination as a feature (``--pelvis-inclination``:
+  ``q_z(−yaw) ⊗ q_pelvis``, the pelvis's tilt against gravity without its heading);
+* ``t1`` — one copy of the training frames with the pelvis tilted (pitch σ 10°, roll σ 3°) added to
+  the database before pruning (``--nns-tilt-copies 1``);
+* ``t1+incl`` — both,
+
+and chooses one per outer fold by the pooled error of the **inner** folds (the outer training
+subjects in ``--inner-folds`` groups, each held out in turn, the NNS built on the others with at
+most ``--inner-max-train-frames`` frames), then measures the choice once on the held-out subject.
+``--outer-all`` also measures every candidate on the outer folds (for the table; no choice reads
+them). Why these two: a subject whose pelvis sits tilted unlike the training subjects' (CMU 005,
+~22° forward) is outside the database, and the paper's pelvis-relative features cannot tell a tilted
+pelvis from a bent trunk; the inclination says how the pelvis is tilted, the copies put tilted
+pelvises into the database. Both are inputs and training data of the existing ``nns`` model
+format, so the firmware runs the chosen recipe unchanged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from sparsepose.core.body import sensor_configuration
+from sparsepose.core.dataset import Dataset
+from sparsepose.core.errors import SparseposeError
+
+from ..evaluate.runner import evaluate, gather
+from .ensemble_cv import score
+from .recipe_cv import load_at_rate, trials_of
+from .temporal_cv import add_fold_args, pooled, write_result
+from .train import TrainOptions, train
+
+#: candidate -> (pelvis inclination, tilted copies)
+CANDIDATES = {"paper": (False, 0), "incl": (True, 0), "t1": (False, 1), "t1+incl": (True, 1)}
+
+
+def _stride(frames: int, cap: int) -> int:
+    return max(1, -(-frames // cap))
+
+
+def fit_score(
+    ds: Dataset, train_subjects: set[str], test_subjects: set[str], cand: str, cap: int, a: argparse.Namespace
+) -> dict:
+    """Build candidate ``cand`` on ``train_subjects`` (≤ ``cap`` frames) and score it on ``test_subjects``."""
+    incl, copies = CANDIDATES[cand]
+    cfg = sensor_configuration(a.config)
+    part = ds.select_trials(trials_of(ds, train_subjects))
+    opts = TrainOptions(
+        kind="nns",
+        prototypes=a.prototypes,
+        k=a.k,
+        pelvis_inclination=incl,
+        nns_tilt_copies=copies,
+        frame_stride=_stride(part.frames, cap),
+        seed=a.seed,
+    )
+    model = train(part, cfg, opts)
+    test = trials_of(ds, test_subjects)
+    est = evaluate(model, gather(ds, test), fake_quant=True)[1].astype(np.float32)
+    if model.baseline is None:
+        raise SparseposeError("the NNS model has no stored mean pose")
+    return score(est, model.baseline.rel, cfg, ds, test)
+
+
+def outer_fold(ds: Dataset, test: str, a: argparse.Namespace, log: Callable[[str], None]) -> dict:
+    rest = [s for s in ds.subjects if s != test]
+    groups = [rest[i :: a.inner_folds] for i in range(min(a.inner_folds, len(rest)))]
+    inner = {
+        c: pooled([fit_score(ds, set(rest) - set(g), set(g), c, a.inner_max_train_frames, a) for g in groups])
+        for c in a.candidates
+    }
+    chosen = min(a.candidates, key=lambda c: inner[c])
+    measured = a.candidates if a.outer_all else sorted({"paper", chosen})
+    outer = {c: fit_score(ds, set(rest), {test}, c, a.max_train_frames, a) for c in measured}
+    outer["nested"] = {**outer[chosen], "choice": chosen}
+    log(
+        f"[{test}] inner "
+        + ", ".join(f"{c} {v:.2f}" for c, v in inner.items())
+        + f"; chosen {chosen}; outer "
+        + ", ".join(f"{c} {v['cm']:.2f}" for c, v in outer.items())
+    )
+    return {"test": test, "inner_cm": inner, "chosen": chosen, "outer": outer}
+
+
+def summarise(folds: list[dict]) -> dict:
+    cols = [k for k in folds[0]["outer"] if all(k in f["outer"] for f in folds)]
+    return {
+        "pooled_cm": {k: pooled([f["outer"][k] for f in folds]) for k in cols},
+        "pooled_jitter_m_s3": {k: pooled([f["outer"][k] for f in folds], "jitter_m_s3") for k in cols},
+        "folds_lower_than_paper": {
+            k: sum(f["outer"][k]["cm"] < f["outer"]["paper"]["cm"] for f in folds) for k in cols if k != "paper"
+        },
+        "chosen": {f["test"]: f["chosen"] for f in folds},
+        "pooled_baseline_cm": pooled([f["outer"]["paper"] for f in folds], "baseline_cm"),
+        "pooled_truth_jitter_m_s3": pooled([f["outer"]["paper"] for f in folds], "truth_jitter_m_s3"),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python3 -m sparsepose.trainer.models.nns_recipe_cv", description=__doc__)
+    add_fold_args(p)
+    p.add_argument("--candidates", default=",".join(CANDIDATES), help=f"of {', '.join(CANDIDATES)}")
+    p.add_argument("--prototypes", type=int, default=1024, help="k-means prototypes per half (default 1024)")
+    p.add_argument("--k", type=int, default=20)
+    p.add_argument("--seed", type=int, default=0, help="k-means and tilt seed")
+    p.add_argument("--outer-all", action="store_true", help="measure every candidate on the outer folds too")
+    p.add_argument("--out", required=True)
+    args = p.parse_args(argv)
+
+    def log(m: str) -> None:
+        print(m, file=sys.stderr, flush=True)
+
+    try:
+        args.candidates = [c.strip() for c in args.candidates.split(",") if c.strip()]
+        bad = [c for c in args.candidates if c not in CANDIDATES]
+        if bad or "paper" not in args.candidates:
+            raise SparseposeError(f"--candidates must be among {', '.join(CANDIDATES)} and include paper: {bad}")
+        ds = load_at_rate(args.data)
+        tests = ds.subjects if args.folds is None else [s.strip() for s in args.folds.split(",")]
+        for s in tests:
+            ds.subject_index(s)
+        t0 = time.perf_counter()
+        folds = [outer_fold(ds, t, args, log) for t in tests]
+    except (SparseposeError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    write_result(p.prog, argv, args.out, folds, summarise(folds), t0)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
