@@ -82,6 +82,18 @@ def test_nested_tool_chooses_on_inner_folds(folder: Path, tmp_path: Path) -> Non
     assert all(np.isfinite(v["cm"]) for v in fold["outer"].values())
 
 
+def test_fixed_recipe_with_the_smoother(folder: Path, tmp_path: Path) -> None:
+    out = tmp_path / "f.json"
+    argv = ["--data", str(lf.tiny_dataset(folder)), "--prototypes", "16", "--k", "4", "--fixed", "t1+incl"]
+    argv += ["--folds", lf.HELD_OUT[0], "--smooth", "--out", str(out)]
+    assert nns_recipe_cv.main(argv) == 0
+    r = json.loads(out.read_text())
+    assert set(r["folds"][0]["outer"]) == {"paper", "t1+incl"} and r["folds"][0]["inner_cm"] == {}
+    sm = r["smoothed_pooled_jitter_m_s3"]
+    assert set(sm) == {"paper", "t1+incl"}
+    assert sm["paper"] < r["pooled_jitter_m_s3"]["paper"]  # the smoother lowers the jitter
+
+
 def test_nested_tool_refuses_unknown_candidates(folder: Path, tmp_path: Path, capsys) -> None:
     argv = ["--data", str(lf.tiny_dataset(folder)), "--candidates", "paper,wide", "--out", str(tmp_path / "r")]
     assert nns_recipe_cv.main(argv) == 2

@@ -15,8 +15,13 @@ and chooses one per outer fold by the pooled error of the **inner** folds (the o
 subjects in ``--inner-folds`` groups, each held out in turn, the NNS built on the others with at
 most ``--inner-max-train-frames`` frames), then measures the choice once on the held-out subject.
 ``--outer-all`` also measures every candidate on the outer folds (for the table; no choice reads
-them). Why these two: a subject whose pelvis sits tilted unlike the training subjects' (CMU 005,
-~22° forward) is outside the database, and the paper's pelvis-relative features cannot tell a tilted
+them); ``--fixed C`` skips the inner folds and measures ``paper`` and ``C`` on the outer folds (a
+recipe fixed beforehand). ``--smooth`` adds each outer score after the causal output smoother the
+device runs on a ``stream --smooth`` (the float filter, :mod:`..evaluate.smoothing`, whose defaults
+are the device's constants) as ``smoothed``.
+
+Why these two: a subject whose pelvis sits tilted unlike the training subjects' (CMU 005, ~22°
+forward) is outside the database, and the paper's pelvis-relative features cannot tell a tilted
 pelvis from a bent trunk; the inclination says how the pelvis is tilted, the copies put tilted
 pelvises into the database. Both are inputs and training data of the existing ``nns`` model
 format, so the firmware runs the chosen recipe unchanged.
@@ -35,7 +40,8 @@ from sparsepose.core.body import sensor_configuration
 from sparsepose.core.dataset import Dataset
 from sparsepose.core.errors import SparseposeError
 
-from ..evaluate.runner import evaluate, gather
+from ..evaluate.runner import estimated_columns, evaluate, gather
+from ..evaluate.smoothing import smooth_sequence
 from .ensemble_cv import score
 from .recipe_cv import load_at_rate, trials_of
 from .temporal_cv import add_fold_args, pooled, write_result
@@ -67,14 +73,23 @@ def fit_score(
     )
     model = train(part, cfg, opts)
     test = trials_of(ds, test_subjects)
-    est = evaluate(model, gather(ds, test), fake_quant=True)[1].astype(np.float32)
+    data = gather(ds, test)
+    est = evaluate(model, data, fake_quant=True)[1].astype(np.float32)
     if model.baseline is None:
         raise SparseposeError("the NNS model has no stored mean pose")
-    return score(est, model.baseline.rel, cfg, ds, test)
+    out = score(est, model.baseline.rel, cfg, ds, test)
+    if getattr(a, "smooth", False):
+        smoothed = smooth_sequence(est, data.frame_rate, data.segments, estimated_columns(cfg)).astype(np.float32)
+        out["smoothed"] = score(smoothed, model.baseline.rel, cfg, ds, test)
+    return out
 
 
 def outer_fold(ds: Dataset, test: str, a: argparse.Namespace, log: Callable[[str], None]) -> dict:
     rest = [s for s in ds.subjects if s != test]
+    if a.fixed is not None:
+        outer = {c: fit_score(ds, set(rest), {test}, c, a.max_train_frames, a) for c in sorted({"paper", a.fixed})}
+        log(f"[{test}] outer " + ", ".join(f"{c} {v['cm']:.2f}" for c, v in outer.items()))
+        return {"test": test, "inner_cm": {}, "chosen": a.fixed, "outer": outer}
     groups = [rest[i :: a.inner_folds] for i in range(min(a.inner_folds, len(rest)))]
     inner = {
         c: pooled([fit_score(ds, set(rest) - set(g), set(g), c, a.inner_max_train_frames, a) for g in groups])
@@ -95,8 +110,13 @@ def outer_fold(ds: Dataset, test: str, a: argparse.Namespace, log: Callable[[str
 
 def summarise(folds: list[dict]) -> dict:
     cols = [k for k in folds[0]["outer"] if all(k in f["outer"] for f in folds)]
+    smoothed = [k for k in cols if all("smoothed" in f["outer"][k] for f in folds)]
     return {
         "pooled_cm": {k: pooled([f["outer"][k] for f in folds]) for k in cols},
+        "smoothed_pooled_cm": {k: pooled([f["outer"][k]["smoothed"] for f in folds]) for k in smoothed},
+        "smoothed_pooled_jitter_m_s3": {
+            k: pooled([f["outer"][k]["smoothed"] for f in folds], "jitter_m_s3") for k in smoothed
+        },
         "pooled_jitter_m_s3": {k: pooled([f["outer"][k] for f in folds], "jitter_m_s3") for k in cols},
         "folds_lower_than_paper": {
             k: sum(f["outer"][k]["cm"] < f["outer"]["paper"]["cm"] for f in folds) for k in cols if k != "paper"
@@ -115,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--k", type=int, default=20)
     p.add_argument("--seed", type=int, default=0, help="k-means and tilt seed")
     p.add_argument("--outer-all", action="store_true", help="measure every candidate on the outer folds too")
+    p.add_argument("--fixed", default=None, help="no inner folds: measure paper and this candidate (a fixed recipe)")
+    p.add_argument("--smooth", action="store_true", help="also score the outer folds after the output smoother")
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
 
@@ -126,6 +148,8 @@ def main(argv: list[str] | None = None) -> int:
         bad = [c for c in args.candidates if c not in CANDIDATES]
         if bad or "paper" not in args.candidates:
             raise SparseposeError(f"--candidates must be among {', '.join(CANDIDATES)} and include paper: {bad}")
+        if args.fixed is not None and args.fixed not in CANDIDATES:
+            raise SparseposeError(f"--fixed must be one of {', '.join(CANDIDATES)}, not {args.fixed!r}")
         ds = load_at_rate(args.data)
         tests = ds.subjects if args.folds is None else [s.strip() for s in args.folds.split(",")]
         for s in tests:
