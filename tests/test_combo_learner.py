@@ -40,7 +40,6 @@ def test_learner_record_and_defaults() -> None:
     assert lr.kind == "mlp+nns" and lr.recipe.is_plain and lr.motion_delta_s is None and lr.optional_motion
     assert (lr.default_prototypes, lr.default_k, lr.default_alpha) == (768, 20, 0.5)
     assert (combination.DEFAULT_PROTOTYPES, combination.DEFAULT_K, combination.DEFAULT_ALPHA) == (768, 20, 0.5)
-    assert recipes.resolve("best") is lr  # the most accurate deployable learner (beyond-paper.md section 9)
     assert "mlp+nns" in recipes.learner_names()
 
 

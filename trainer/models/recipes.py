@@ -145,12 +145,11 @@ LEARNERS: dict[str, Learner] = {
     ),
 }
 #: ``best``: the most accurate deployable learner measured on held-out subjects (docs/results/beyond-paper.md
-#: section 9): the combination of the paper's MLP and a 768-prototype NNS (α = ½, fixed beforehand), the only
-#: learner below the paper's on both datasets — CMU LOSO (new people) 11.84 against 12.10 cm (11.80 ± 0.15
-#: over 6 seeds against 12.24 ± 0.28), Bandai-Namco 4.74 against 5.19. The motion NNS (``nns-motion``, 4.42
-#: on Bandai-Namco) is worse than the paper MLP on CMU (12.39), and a motion member limits the stream rate
-#: (Δ·rate ≤ 8 frames), so neither is the default.
-ALIASES: dict[str, str] = {"best": "mlp+nns"}
+#: section 11): ``nns-tilt``, chosen by nested cross-validation inside the training subjects on every CMU
+#: fold — CMU LOSO (new people) 10.84 against 12.10 cm for the paper's MLP and 11.84 for ``mlp+nns`` (the
+#: alias until then), Bandai-Namco 4.55 against 5.19 / 4.74. The motion NNS (``nns-motion``, 4.42 on
+#: Bandai-Namco) is worse on CMU (12.39) and limits the stream rate (Δ·rate ≤ 8 frames).
+ALIASES: dict[str, str] = {"best": "nns-tilt"}
 
 
 def learner_names() -> tuple[str, ...]:
