@@ -89,11 +89,15 @@ def test_member_options_round_trip_and_bad_ones_are_errors() -> None:
         m = ensemble_cv.parse_member(text)
         assert m.label == text and m.more_data
     assert ensemble_cv.parse_member("nns:p768:k20:xsynth:n8000").label == "nns:p768:k20:xsynth"
+    incl = ensemble_cv.parse_member("nns:p768:k20:i1:t1")
+    assert incl.label == "nns:p768:k20:i1:t1" and incl.inclination and incl.own_database
+    assert ensemble_cv.parse_member("nns:p768:k20:i1").own_database and not ensemble_cv.parse_member("nns").own_database
     assert not ensemble_cv.parse_member("nns:p768:k20:r0").more_data
     for bad, msg in (
         ("nns:n4000", "needs an xNAME"),
         ("nns:xa:xa", "twice"),
         ("nns:r1:m0.1", "orientation-only"),
+        ("nns:i1:m0.1", "orientation-only"),
         ("nns:r2", "r1"),
         ("nns:x/etc", "letters"),
         ("mlp:r1", "option"),
@@ -200,3 +204,17 @@ def test_tilted_nns_database_in_a_combination_model_round_trips_through_verify(t
     for learner, msg in (("mlp", "applies to the nns learners"), ("nns-motion", "without motion features")):
         assert main([*argv[:-4], "--nns-tilt-copies", "1", "--learner", learner, "--out", str(out), "--force"]) == 2
         assert msg in capsys.readouterr().err
+
+
+def test_the_inclination_is_one_more_feature_of_the_database() -> None:
+    ds = toy.generate(subjects=2, frames_per_subject=80, seed=9)
+    config = sensor_configuration("D")
+    model, _ = nns_data.build(ds, config, nns_data.nns_recipe(tilt_copies=1), 5, inclination=True)
+    plain, _ = nns_data.build(ds, config, nns_data.nns_recipe(tilt_copies=1), 5)
+    for name, hm in model.halves.items():
+        ref = plain.halves[name]
+        assert hm.layout.pelvis_inclination and hm.layout.n_features == ref.layout.n_features + 1
+        assert hm.prototype_inputs.shape == (2 * ds.frames, ref.prototype_inputs.shape[1] + 1, 4)
+        assert np.allclose(hm.prototype_inputs[:, :-1], ref.prototype_inputs, atol=1e-6)
+    est = model.predict_trial(np.asarray(ds.quat[:40]), ensemble_cv.FeatureWeights(), quantized=True)
+    assert est.shape == (40, 23, 4) and np.all(np.isfinite(est))

@@ -21,11 +21,12 @@ Members (``KIND[:OPTION...]``):
 * ``mlp[:hA x B][:sN][:mΔ]`` — :func:`.temporal.train_temporal`: the paper's MLP (250-100, QAT, early
   stopping) with hidden sizes ``hAxB``, seed ``sN`` (weights and validation subject) and motion
   inputs ``mΔ`` (a ``temporal_cv.parse_spec`` text, e.g. ``m0.1``); ``mlp`` alone is the paper's MLP.
-* ``nns[:pP][:kK][:r1][:tN][:xNAME...][:nN][:mΔ][:sN]`` — :func:`.weighted_nns.build` then
+* ``nns[:pP][:kK][:i1][:r1][:tN][:xNAME...][:nN][:mΔ][:sN]`` — :func:`.weighted_nns.build` then
   :func:`.weighted_nns.prune` to P k-means prototypes per half (default 1024; ``p0``: the full
-  database) with k neighbours (default 20), unweighted eq. 1 over the orientation and (with ``mΔ``)
-  motion features, k-means seed ``sN``. More data for the database before pruning (:mod:`.nns_data`;
-  orientation features only, the model stays a P-prototype NNS): ``r1`` adds the left/right mirror
+  database) with k neighbours (default 20), unweighted eq. 1 over the orientation (``i1``: plus the
+  pelvis inclination, ``--pelvis-inclination``) and (with ``mΔ``) motion features, k-means seed
+  ``sN``. More data for the database before pruning (:mod:`.nns_data`; orientation features only,
+  the model stays a P-prototype NNS): ``r1`` adds the left/right mirror
   image of every frame, ``tN`` N pelvis-tilted copies of all of them (pitch σ 10°, roll σ 3°, the
   ``mlp-aug`` recipe's), each ``xNAME`` mixes in whole trials of another database, at most ``nN``
   frames each (default 8000, the ``mlp-mix`` recipe's): ``xsynth`` the synthetic default data at the
@@ -80,6 +81,7 @@ class Member:
     prototypes: int = 1024
     k: int = 20
     mirror: bool = False
+    inclination: bool = False
     tilt: int = 0
     mix: tuple[str, ...] = ()
     mix_frames: int = nns_data.MIX_FRAMES
@@ -90,12 +92,18 @@ class Member:
         return self.mirror or self.tilt > 0 or bool(self.mix)
 
     @property
+    def own_database(self) -> bool:
+        """Whether the NNS is built by :mod:`.nns_data` (more data, or the pelvis inclination feature)."""
+        return self.more_data or self.inclination
+
+    @property
     def label(self) -> str:
         parts = [self.kind]
         if self.kind == "mlp" and tuple(self.hidden) != tuple(mlp.DEFAULT_HIDDEN):
             parts.append("h" + "x".join(str(h) for h in self.hidden))
         if self.kind == "nns":
             parts += [f"p{self.prototypes}", f"k{self.k}"]
+            parts += ["i1"] if self.inclination else []
             parts += (["r1"] if self.mirror else []) + ([f"t{self.tilt}"] if self.tilt else [])
             parts += [f"x{name}" for name in self.mix]
             if self.mix and self.mix_frames != nns_data.MIX_FRAMES:
@@ -113,7 +121,7 @@ def parse_member(text: str) -> Member:
     if kind not in KINDS:
         raise SparseposeError(f"bad member {text!r}: the kind must be one of {', '.join(KINDS)}")
     fields: dict = {"kind": kind}
-    allowed = {"mlp": "hsm", "nns": "pkmsrtxn", "mix": "s"}[kind]
+    allowed = {"mlp": "hsm", "nns": "pkmsritxn", "mix": "s"}[kind]
     for opt in opts:
         key, value = opt[:1], opt[1:]
         if key not in allowed or not value:
@@ -133,10 +141,10 @@ def parse_member(text: str) -> Member:
                 if not value.replace("_", "").replace("-", "").isalnum():
                     raise ValueError("a mixed-in name is letters, digits, '-' and '_'")
                 fields["mix"] = fields.get("mix", ()) + (value,)
-            elif key == "r":
+            elif key in "ri":
                 if value not in ("0", "1"):
-                    raise ValueError("r is r1 (mirror) or r0")
-                fields["mirror"] = value == "1"
+                    raise ValueError(f"{key} is {key}1 or {key}0")
+                fields["mirror" if key == "r" else "inclination"] = value == "1"
             else:
                 number = int(value)
                 if number < (1 if key in "kn" else 0):
@@ -149,8 +157,8 @@ def parse_member(text: str) -> Member:
         raise SparseposeError(f"bad member {text!r}: nN (frames per mixed-in database) needs an xNAME")
     if len(set(member.mix)) != len(member.mix):
         raise SparseposeError(f"bad member {text!r}: a database is mixed in twice")
-    if member.more_data and member.motion != "none":
-        raise SparseposeError(f"bad member {text!r}: r, t and x are for the orientation-only NNS (no mΔ)")
+    if member.own_database and member.motion != "none":
+        raise SparseposeError(f"bad member {text!r}: i, r, t and x are for the orientation-only NNS (no mΔ)")
     return member
 
 
@@ -204,13 +212,15 @@ def fit_predict(
         mean = tm.baseline
     elif member.kind == "nns":
         facts: dict = {}
-        if member.more_data:
+        if member.own_database:
             names = [n for n in member.mix if n != nns_data.SYNTHETIC]
             recipe = nns_data.nns_recipe(
                 member.mirror, member.tilt, nns_data.SYNTHETIC in member.mix, member.mix_frames
             )
             sets = [a.extra_sets[n] for n in names]
-            nm, facts = nns_data.build(part, config, recipe, member.k, stride, sets, names, member.seed)
+            nm, facts = nns_data.build(
+                part, config, recipe, member.k, stride, sets, names, member.seed, member.inclination
+            )
         else:
             nm = build(part, config, parse_spec(member.motion), member.k, stride)
         if member.prototypes:
@@ -227,7 +237,7 @@ def fit_predict(
             raise SparseposeError("the mlp-mix model has no stored mean pose")
         mean = pm.baseline
     info: dict = {"seconds": time.perf_counter() - t0, "flash_data_bytes": int(flash), "train_frames_stride": stride}
-    if member.kind == "nns" and member.more_data:
+    if member.kind == "nns" and member.own_database:
         info["database"] = facts
     return Prediction(est.astype(np.float32), np.asarray(mean.rel, dtype=np.float32), info)
 

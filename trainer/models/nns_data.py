@@ -106,10 +106,12 @@ def build(
     mix: Sequence[Dataset] = (),
     mix_names: Sequence[str] = (),
     seed: int = 0,
+    inclination: bool = False,
 ) -> tuple[WeightedNNSModel, dict]:
-    """The orientation-only NNS (eq. 1 unweighted) over the recipe's database of the (strided) trial
-    frames of ``ds`` plus ``mix``; references and baseline from the recording's frames. Returns the
-    model (prune it with :func:`.weighted_nns.prune`) and the database's facts."""
+    """The orientation-only NNS (eq. 1 unweighted; ``inclination``: with the pelvis inclination as one
+    more feature, as ``--pelvis-inclination``) over the recipe's database of the (strided) trial frames
+    of ``ds`` plus ``mix``; references and baseline from the recording's frames. Returns the model
+    (prune it with :func:`.weighted_nns.prune`) and the database's facts."""
     frames = select_frames(ds, stride=stride)
     clean = np.asarray(ds.quat[frames], dtype=np.float64)
     extra, info = mixed_in(float(ds.frame_rate), recipe, mix, mix_names, seed)
@@ -118,7 +120,7 @@ def build(
     spec = MotionSpec(())
     halves = {}
     for half in HALVES:
-        layout = HalfLayout.of(config, half, False)
+        layout = HalfLayout.of(config, half, inclination)
         in_ref = mean_pose(input_quaternions(layout, clean)).astype(np.float32)
         cols = [SEGMENT_INDEX[s] for s in layout.outputs]
         if cols:
