@@ -99,3 +99,37 @@ def test_nested_tool_refuses_unknown_candidates(folder: Path, tmp_path: Path, ca
     argv = ["--data", str(lf.tiny_dataset(folder)), "--candidates", "paper,wide", "--out", str(tmp_path / "r")]
     assert nns_recipe_cv.main(argv) == 2
     assert "--candidates must be among" in capsys.readouterr().err
+
+
+SMALL = {"hidden": (16, 8), "max_epochs": 3, "qat_epochs": 1, "prototypes": 64, "k": 8, "seed": 1}
+
+
+def test_pair_with_inclination_gives_it_to_the_nns_only(folder: Path) -> None:
+    """``mlp+nns --pelvis-inclination``: the NNS member reads the inclination, the MLP member is the
+    plain pair's MLP with zero weights for the inclination's four inputs (the same answers)."""
+    ds = load(lf.tiny_dataset(folder))
+    cfg = sensor_configuration("D")
+    incl = train(ds, cfg, TrainOptions(kind="mlp+nns", pelvis_inclination=True, exclude_subjects=lf.HELD_OUT, **SMALL))
+    plain = train(ds, cfg, TrainOptions(kind="mlp+nns", exclude_subjects=lf.HELD_OUT, **SMALL))
+    assert incl.pelvis_inclination and not plain.pelvis_inclination
+    for half in ("upper", "lower"):
+        a, b = incl.halves[half], plain.halves[half]
+        if not a.layers:
+            continue
+        w = a.layers[0].weight
+        assert w.shape[1] == 4 * a.layout.n_features == b.layers[0].weight.shape[1] + 4
+        assert not w[:, -4:].any()
+        np.testing.assert_array_equal(w[:, :-4], b.layers[0].weight)
+        for la, lb in zip(a.layers[1:], b.layers[1:], strict=True):
+            np.testing.assert_array_equal(la.weight, lb.weight)
+        np.testing.assert_array_equal(a.input_ref[:-1], b.input_ref)
+        assert a.prototype_inputs is not None and a.prototype_inputs.shape[1] == a.layout.n_features  # NNS: incl.
+    path = folder / "tiny-mlp+nns-incl-D.spz"
+    save_model(incl, path)
+    trial = V.load_check_frames(load_model(path), str(lf.tiny_dataset(folder)), 40)
+    c = lf.inproc_client(path, folder)
+    try:
+        r = V.verify(c, load_model(path), trial, pings=1)
+    finally:
+        c.close()
+    assert r["passed"] and r["bit_exact"], r["failures"]

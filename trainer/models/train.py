@@ -119,6 +119,33 @@ def _train_mlp_half(
     return HalfModel(samples.layout, in_ref, out_ref, layers=result.layers), info
 
 
+def _train_member_mlp(
+    samples: HalfSamples,
+    in_ref: np.ndarray,
+    out_ref: np.ndarray,
+    opts: TrainOptions,
+    recipe: Recipe,
+    n_clean: int,
+    progress: Progress,
+) -> tuple[HalfModel, dict]:
+    """The MLP member of an ``mlp+nns`` half: it reads the orientation features only, as with motion.
+
+    With the pelvis inclination (the half's last feature) the MLP is trained without it and its
+    first layer then gets zero weights for the inclination's four inputs, so it computes exactly
+    what it was trained to (int8 zeros; every row's scale, the largest |w|, is unchanged) while the
+    NNS member reads the inclination. Why: the inclination helps the NNS on new people and hurts the
+    MLP (docs/results/cmu-beyond: NNS −0.46, MLP +2.61 cm on CMU)."""
+    if not samples.layout.pelvis_inclination:
+        return _train_mlp_half(samples, in_ref, out_ref, opts, recipe, n_clean, progress)
+    plain = replace(samples, layout=replace(samples.layout, pelvis_inclination=False))
+    hm, info = _train_mlp_half(plain, in_ref[:-1], out_ref, opts, recipe, n_clean, progress)
+    first = hm.layers[0]
+    zeros = np.zeros((first.weight.shape[0], 4), dtype=first.weight.dtype)
+    layers = [replace(first, weight=np.concatenate([first.weight, zeros], axis=1)), *hm.layers[1:]]
+    info["inclination_weights"] = "zero (the MLP member reads the orientation features only)"
+    return HalfModel(samples.layout, in_ref, out_ref, layers=layers), info
+
+
 def _train_nns_half(
     samples: HalfSamples,
     in_ref: np.ndarray,
@@ -255,7 +282,7 @@ def train(
         elif learner.kind == "mlp":
             hm, info = _train_mlp_half(samples, in_ref, out_ref, opts, recipe, len(frames), report.prefixed(half))
         elif learner.kind == COMBINED:
-            hm, info = _train_mlp_half(samples, in_ref, out_ref, opts, recipe, len(frames), report.prefixed(half))
+            hm, info = _train_member_mlp(samples, in_ref, out_ref, opts, recipe, len(frames), report.prefixed(half))
             nn, nn_info = _train_nns_half(
                 nns_samples, in_ref, out_ref, opts, report.prefixed(half), past_in, n_prototypes
             )
