@@ -38,7 +38,7 @@ def model_path(folder: Path) -> Path:
 
 def test_learner_defaults() -> None:
     lr = recipes.resolve("nns-tilt")
-    assert lr.kind == "nns" and lr.pelvis_inclination and lr.nns_tilt_copies == 1
+    assert lr.kind == "nns" and lr.pelvis_inclination and lr.nns_tilt_copies == 2
     assert lr.default_prototypes == 1024 and "nns-tilt" in recipes.learner_names()
     assert recipes.resolve("best") is lr  # the most accurate deployable learner (beyond-paper.md section 11)
 
@@ -46,9 +46,9 @@ def test_learner_defaults() -> None:
 def test_model_has_the_inclination_and_a_doubled_database(model_path: Path) -> None:
     m = load_model(model_path)
     assert m.kind == "nns" and m.pelvis_inclination
-    assert m.meta["learner"] == "nns-tilt" and m.meta["options"]["nns_tilt_copies"] == 1
+    assert m.meta["learner"] == "nns-tilt" and m.meta["options"]["nns_tilt_copies"] == 2
     upper = m.meta["halves"]["upper"]
-    assert upper["database"] == 2 * m.meta["training_frames"]  # the frames and one tilted copy
+    assert upper["database"] == 3 * m.meta["training_frames"]  # the frames and two tilted copies
     assert upper["k"] == 20 and upper["pruning"]["prototypes"] == 64
     plain = train(
         load(lf.tiny_dataset(model_path.parent)),
@@ -77,7 +77,7 @@ def test_nested_tool_chooses_on_inner_folds(folder: Path, tmp_path: Path) -> Non
     assert nns_recipe_cv.main(argv) == 0
     r = json.loads(out.read_text())
     (fold,) = r["folds"]
-    assert set(fold["inner_cm"]) == set(nns_recipe_cv.CANDIDATES)
+    assert set(fold["inner_cm"]) == set(nns_recipe_cv.DEFAULT_CANDIDATES)
     assert fold["chosen"] == min(fold["inner_cm"], key=fold["inner_cm"].get)
     assert fold["outer"]["nested"]["cm"] == fold["outer"][fold["chosen"]]["cm"]
     assert all(np.isfinite(v["cm"]) for v in fold["outer"].values())

@@ -9,7 +9,7 @@ quantised: ``evaluate(..., fake_quant=True)``) with the candidate recipes
   ``q_z(−yaw) ⊗ q_pelvis``, the pelvis's tilt against gravity without its heading);
 * ``t1`` — one copy of the training frames with the pelvis tilted (pitch σ 10°, roll σ 3°) added to
   the database before pruning (``--nns-tilt-copies 1``);
-* ``t1+incl`` — both,
+* ``t1+incl`` — both (``t2+incl``: with two tilted copies),
 
 and chooses one per outer fold by the pooled error of the **inner** folds (the outer training
 subjects in ``--inner-folds`` groups, each held out in turn, the NNS built on the others with at
@@ -48,7 +48,9 @@ from .temporal_cv import add_fold_args, pooled, write_result
 from .train import TrainOptions, train
 
 #: candidate -> (pelvis inclination, tilted copies)
-CANDIDATES = {"paper": (False, 0), "incl": (True, 0), "t1": (False, 1), "t1+incl": (True, 1)}
+CANDIDATES = {"paper": (False, 0), "incl": (True, 0), "t1": (False, 1), "t1+incl": (True, 1), "t2+incl": (True, 2)}
+#: the candidates of a run without --candidates (``t2+incl``, two tilted copies, is asked for by name)
+DEFAULT_CANDIDATES = ("paper", "incl", "t1", "t1+incl")
 
 
 def _stride(frames: int, cap: int) -> int:
@@ -130,7 +132,7 @@ def summarise(folds: list[dict]) -> dict:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python3 -m sparsepose.trainer.models.nns_recipe_cv", description=__doc__)
     add_fold_args(p)
-    p.add_argument("--candidates", default=",".join(CANDIDATES), help=f"of {', '.join(CANDIDATES)}")
+    p.add_argument("--candidates", default=",".join(DEFAULT_CANDIDATES), help=f"of {', '.join(CANDIDATES)}")
     p.add_argument("--prototypes", type=int, default=1024, help="k-means prototypes per half (default 1024)")
     p.add_argument("--k", type=int, default=20)
     p.add_argument("--seed", type=int, default=0, help="k-means and tilt seed")

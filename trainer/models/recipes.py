@@ -19,7 +19,7 @@ version 3, :mod:`sparsepose.core.motion`), which they run with the per-stream hi
   (:mod:`.nns_motion`): an ``nns`` model file with a motion spec (format version 3), which the
   firmware runs with its per-stream history (docs/learners.md).
 * ``nns-tilt`` — the paper's NNS with the pelvis inclination (``q_z(−yaw) ⊗ q_pelvis``) as one more
-  feature and one copy of the training frames with the pelvis tilted (pitch σ 10°, roll σ 3°, the
+  feature and two copies of the training frames with the pelvis tilted (pitch σ 10°, roll σ 3°, the
   ``mlp-aug`` values) in its database, pruned to 1024 k-means prototypes with k = 20: a standard
   ``nns`` model file with the inclination flag, which the firmware already runs. Chosen on every
   CMU fold by nested cross-validation inside the training subjects (:mod:`.nns_recipe_cv`).
@@ -126,11 +126,11 @@ LEARNERS: dict[str, Learner] = {
     "nns-tilt": Learner(
         "nns-tilt",
         "nns",
-        "NNS with the pelvis inclination as a feature and one pelvis-tilted copy of the training frames in "
+        "NNS with the pelvis inclination as a feature and two pelvis-tilted copies of the training frames in "
         "its database, 1024 k-means prototypes, k = 20 (an nns model file)",
         default_prototypes=DEFAULT_PROTOTYPES,
         pelvis_inclination=True,
-        nns_tilt_copies=1,
+        nns_tilt_copies=2,
     ),
     "mlp+nns": Learner(
         "mlp+nns",
