@@ -1,7 +1,7 @@
 """The stream output smoother in integers: the golden twin of firmware/src/sp_smooth.c.
 
 Why: the learners' poses jitter more than the recordings (Bandai-Namco 178 m/s³ for ``mlp+nns``
-against 134 in the recording; docs/results/beyond-paper.md section 10); a causal one-euro filter
+against 134 in the recording; docs/results/beyond-paper.md section 11); a causal one-euro filter
 per estimated segment (the float twin is ``trainer/evaluate/smoothing.py``) brings it below the
 recording's for +0.0–0.04 cm. It runs on the device, in the stream only (STREAM_START flag bit 1,
 docs/protocol.md 3.4): it has state, and INFER stays stateless.
