@@ -89,9 +89,7 @@ def test_restart_reset_and_refused_frames(client, im, trial) -> None:
         if i == 6:  # a refused frame changes nothing
             with pytest.raises(DeviceRejected):
                 client.request(P.MsgType.STREAM_FRAME, P.pack_stream_frame(99, np.zeros_like(q)), retries=0)
-        got.append(
-            P.unpack_stream_pose(client.request(P.MsgType.STREAM_FRAME, P.pack_stream_frame(i, q)).payload).pose
-        )
+        got.append(P.unpack_stream_pose(client.request(P.MsgType.STREAM_FRAME, P.pack_stream_frame(i, q)).payload).pose)
     client.stream_stop()
     np.testing.assert_array_equal(np.asarray(got), want)
     client.reset()

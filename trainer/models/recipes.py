@@ -147,8 +147,9 @@ LEARNERS: dict[str, Learner] = {
 #: ``best``: the most accurate deployable learner measured on held-out subjects (docs/results/beyond-paper.md
 #: section 12): ``nns-tilt``, its steps chosen by nested cross-validation inside the training subjects on
 #: every CMU fold — CMU LOSO (new people) 10.64 cm (three seeds: mean 10.60) against 12.10 for the paper's
-#: MLP and 11.84 for ``mlp+nns`` (the alias until then), Bandai-Namco 4.54 against 5.19 / 4.74. The motion NNS (``nns-motion``, 4.42 on
-#: Bandai-Namco) is worse on CMU (12.39) and limits the stream rate (Δ·rate ≤ 8 frames).
+#: MLP and 11.84 for ``mlp+nns`` (the alias until then), Bandai-Namco 4.54 against 5.19 / 4.74. The motion
+#: NNS (``nns-motion``, 4.42 on Bandai-Namco) is worse on CMU (12.39) and limits the stream rate (Δ·rate ≤ 8
+#: frames).
 ALIASES: dict[str, str] = {"best": "nns-tilt"}
 
 
