@@ -127,14 +127,15 @@ def test_cli_verify_and_stream_smooth(model_path: Path, folder: Path, capsys) ->
 
 
 @pytest.mark.slow
-def test_smoothed_stream_bit_exact_on_qemu_an386(model_path: Path, folder: Path, trial) -> None:
+def test_smoothed_stream_bit_exact_on_qemu_an386(folder: Path) -> None:
+    """One model kind (the combination: both kernels and the smoother) on the Cortex-M4 build."""
     import shutil
 
     from sparsepose.host import emulator
     from sparsepose.host.transports.registry import open_url
 
-    if "mlp+nns" not in model_path.name:
-        pytest.skip("one model kind is enough on qemu")
+    model_path = lf.tiny_model(folder, "mlp+nns")
+    trial = V.load_check_frames(load_model(model_path), str(lf.tiny_dataset(folder)), 60)
     if not all(shutil.which(t) for t in ("make", "arm-none-eabi-gcc", "qemu-system-arm")):
         pytest.skip("needs make, arm-none-eabi-gcc and qemu-system-arm")
     elf = lf.built_device(model_path, "mps2-an386", folder)
