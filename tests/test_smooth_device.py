@@ -146,3 +146,10 @@ def test_smoothed_stream_bit_exact_on_qemu_an386(folder: Path) -> None:
         finally:
             c.close()
     assert r["passed"] and r["stream"]["bit_exact"] and r["stream"]["smoothed"], r["failures"]
+
+
+def test_smooth_does_not_combine_with_raw_sensors(client, model_path: Path, trial) -> None:
+    from sparsepose.core.errors import SparseposeError
+
+    with pytest.raises(SparseposeError, match="does not combine with --raw-sensors"):
+        V.verify(client, load_model(model_path), trial, pings=1, prepare=lambda im: None, smooth=True)
