@@ -44,7 +44,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import math
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -61,7 +60,7 @@ from sparsepose.core.model import MeanPose
 from ..evaluate.runner import evaluate, gather
 from . import mlp, nns_data
 from .ensemble import combine, mlp_data_bytes
-from .recipe_cv import QUICK, load_at_rate, trials_of
+from .recipe_cv import QUICK, frame_stride, load_at_rate, trials_of
 from .temporal import TemporalOptions, train_temporal
 from .temporal_cv import add_fold_args, parse_spec, pooled, score_trials, write_result
 from .train import TrainOptions, train
@@ -191,17 +190,13 @@ class Prediction:
     info: dict
 
 
-def _stride(frames: int, cap: int) -> int:
-    return 1 if frames <= cap else int(math.ceil(frames / cap))
-
-
 def fit_predict(
     member: Member, ds: Dataset, train_subjects: set[str], test: list[int], cap: int, a: argparse.Namespace
 ) -> Prediction:
     """Train ``member`` on ``train_subjects`` (strided to ≤ ``cap`` frames) and predict the ``test`` trials."""
     config = sensor_configuration(a.config)
     part = ds.select_trials(trials_of(ds, train_subjects))
-    stride = _stride(part.frames, cap)
+    stride = frame_stride(part.frames, cap)
     t0 = time.perf_counter()
     if member.kind == "mlp":
         quick = dict(QUICK) if a.quick else {"hidden": member.hidden}

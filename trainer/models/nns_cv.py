@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from collections.abc import Callable
@@ -30,7 +29,7 @@ from sparsepose.core.errors import SparseposeError
 
 from ..data.preprocess import relative_to_pelvis
 from ..evaluate import metrics
-from .recipe_cv import load_at_rate, trials_of
+from .recipe_cv import frame_stride, load_at_rate, trials_of
 from .temporal import MotionSpec
 from .temporal_cv import add_fold_args, parse_spec, pooled, score_trials, write_result
 from .weighted_nns import FeatureWeights, WeightedNNSModel, build, database_bytes, prune
@@ -54,13 +53,9 @@ def label(spec: str, w: FeatureWeights) -> str:
     return f"{spec} o={o}" + (f" m={w.motion:g}" if spec != "none" else "")
 
 
-def _stride(frames: int, cap: int) -> int:
-    return 1 if frames <= cap else int(math.ceil(frames / cap))
-
-
 def build_on(ds: Dataset, subjects: set[str], spec: MotionSpec, cap: int, config: str, k: int) -> WeightedNNSModel:
     part = ds.select_trials(trials_of(ds, subjects))
-    return build(part, sensor_configuration(config), spec, k, _stride(part.frames, cap))
+    return build(part, sensor_configuration(config), spec, k, frame_stride(part.frames, cap))
 
 
 def inner_errors(

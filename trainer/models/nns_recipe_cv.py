@@ -43,7 +43,7 @@ from sparsepose.core.errors import SparseposeError
 from ..evaluate.runner import estimated_columns, evaluate, gather
 from ..evaluate.smoothing import smooth_sequence
 from .ensemble_cv import score
-from .recipe_cv import load_at_rate, trials_of
+from .recipe_cv import frame_stride, load_at_rate, trials_of
 from .temporal_cv import add_fold_args, pooled, write_result
 from .train import TrainOptions, train
 
@@ -51,10 +51,6 @@ from .train import TrainOptions, train
 CANDIDATES = {"paper": (False, 0), "incl": (True, 0), "t1": (False, 1), "t1+incl": (True, 1), "t2+incl": (True, 2)}
 #: the candidates of a run without --candidates (``t2+incl``, two tilted copies, is asked for by name)
 DEFAULT_CANDIDATES = ("paper", "incl", "t1", "t1+incl")
-
-
-def _stride(frames: int, cap: int) -> int:
-    return max(1, -(-frames // cap))
 
 
 def fit_score(
@@ -70,7 +66,7 @@ def fit_score(
         k=a.k,
         pelvis_inclination=incl,
         nns_tilt_copies=copies,
-        frame_stride=_stride(part.frames, cap),
+        frame_stride=frame_stride(part.frames, cap),
         seed=a.seed,
     )
     model = train(part, cfg, opts)

@@ -56,7 +56,8 @@ def trials_of(ds: Dataset, subjects: set[str]) -> list[int]:
     return [i for i, t in enumerate(ds.trials) if ds.subjects[t.subject] in subjects]
 
 
-def _stride(frames: int, cap: int | None) -> int:
+def frame_stride(frames: int, cap: int | None) -> int:
+    """The even stride that leaves at most ``cap`` of ``frames`` training frames (1: all; None: no cap)."""
     return 1 if cap is None or frames <= cap else int(math.ceil(frames / cap))
 
 
@@ -91,7 +92,7 @@ def fit_and_score(
         kind="mlp",
         recipe=recipe,
         seed=seed,
-        frame_stride=_stride(train_ds.frames, max_train_frames),
+        frame_stride=frame_stride(train_ds.frames, max_train_frames),
         **settings,
     )
     model = train(train_ds, sensor_configuration(config), opts, mix=extra or ())
