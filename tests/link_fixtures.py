@@ -38,21 +38,24 @@ def tiny_dataset(folder: str | Path) -> Path:
 TINY_ALPHA = 0.4
 
 
-def tiny_model(folder: str | Path, kind: str = "mlp", config: str = "D") -> Path:
+def tiny_model(folder: str | Path, kind: str = "mlp", config: str = "D", nns_tilt_copies: int = 0) -> Path:
     """A small model trained on :func:`tiny_dataset` without the ``HELD_OUT`` subject.
 
     ``mlp``: hidden layers 16-8, 3 epochs + 1 QAT epoch; ``nns`` and ``nns-motion`` (the NNS with
     motion features, Δ = 0.1 s): 64 k-means prototypes, k = 8; ``mlp+nns``: both of those members
     (MLP 16-8, 64 prototypes, k = 8), α = ``TINY_ALPHA``; ``mlp+nns-motion``: the same with the NNS
-    member's motion features (Δ = 0.1 s).
-    Saved as ``folder/tiny-<kind>-<config>.spz``.
+    member's motion features (Δ = 0.1 s). ``nns_tilt_copies``: pelvis-tilted copies in the NNS's
+    database (``--nns-tilt-copies``; the nns kinds and the combinations).
+    Saved as ``folder/tiny-<kind>-<config>.spz`` (``-tiltN`` before ``.spz`` with copies).
     """
+    import dataclasses
+
     from sparsepose.core.body import sensor_configuration
     from sparsepose.core.dataset import load
     from sparsepose.core.modelfile import save_model
     from sparsepose.trainer.models import train
 
-    path = Path(folder) / f"tiny-{kind}-{config}.spz"
+    path = Path(folder) / f"tiny-{kind}-{config}{f'-tilt{nns_tilt_copies}' if nns_tilt_copies else ''}.spz"
     if path.exists():
         return path
     ds = load(tiny_dataset(folder))
@@ -77,6 +80,8 @@ def tiny_model(folder: str | Path, kind: str = "mlp", config: str = "D") -> Path
         )
     else:
         raise ValueError(f"kind must be mlp, nns, nns-motion, mlp+nns or mlp+nns-motion, not {kind!r}")
+    if nns_tilt_copies:
+        opts = dataclasses.replace(opts, nns_tilt_copies=nns_tilt_copies)
     return save_model(train.train(ds, sensor_configuration(config), opts), path)
 
 

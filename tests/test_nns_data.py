@@ -149,28 +149,14 @@ def test_tilted_nns_database_in_a_combination_model_round_trips_through_verify(t
     import link_fixtures as lf
 
     from sparsepose.cli import main
-    from sparsepose.core.dataset import load
-    from sparsepose.core.modelfile import load_model, save_model
+    from sparsepose.core.modelfile import load_model
     from sparsepose.host import verify as V
-    from sparsepose.trainer.models import train
 
     folder = lf.shared_folder(tmp_path_factory)
     data = lf.tiny_dataset(folder)
     plain = load_model(lf.tiny_model(folder, "mlp+nns"))  # the same options without the tilted copies
-    opts = train.TrainOptions(
-        kind="mlp+nns",
-        hidden=(16, 8),
-        max_epochs=3,
-        qat_epochs=1,
-        prototypes=64,
-        k=8,
-        seed=1,
-        alpha=lf.TINY_ALPHA,
-        exclude_subjects=lf.HELD_OUT,
-        nns_tilt_copies=2,
-    )
-    model = train.train(load(data), sensor_configuration("D"), opts)
-    path = save_model(model, folder / "tiny-mlp+nns-tilt2.spz")
+    path = lf.tiny_model(folder, "mlp+nns", nns_tilt_copies=2)
+    model = load_model(path)
     assert model.meta["options"]["nns_tilt_copies"] == 2
     frames = model.meta["training_frames"]
     for name, hm in model.halves.items():
