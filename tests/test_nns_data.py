@@ -187,9 +187,8 @@ def test_tilted_nns_database_in_a_combination_model_round_trips_through_verify(t
     argv = ["train", "--data", str(data), "--config", "D", "--prototypes", "32", "--nns-tilt-copies", "1"]
     assert main([*argv, "--learner", "nns", "--out", str(out), "--force"]) == 0
     assert load_model(out).meta["halves"]["upper"]["database"] == 2 * load_model(out).meta["training_frames"]
-    for learner, msg in (("mlp", "applies to the nns learners"), ("nns-motion", "without motion features")):
-        assert main([*argv[:-4], "--nns-tilt-copies", "1", "--learner", learner, "--out", str(out), "--force"]) == 2
-        assert msg in capsys.readouterr().err
+    assert main([*argv[:-4], "--nns-tilt-copies", "1", "--learner", "mlp", "--out", str(out), "--force"]) == 2
+    assert "applies to the nns learners" in capsys.readouterr().err
 
 
 def test_the_inclination_is_one_more_feature_of_the_database() -> None:

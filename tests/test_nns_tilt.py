@@ -96,9 +96,12 @@ def test_fixed_recipe_with_the_smoother(folder: Path, tmp_path: Path) -> None:
 
 
 def test_nested_tool_refuses_unknown_candidates(folder: Path, tmp_path: Path, capsys) -> None:
-    argv = ["--data", str(lf.tiny_dataset(folder)), "--candidates", "paper,wide", "--out", str(tmp_path / "r")]
+    argv = ["--data", str(lf.tiny_dataset(folder)), "--candidates", "paper,t2+wide", "--out", str(tmp_path / "r")]
     assert nns_recipe_cv.main(argv) == 2
-    assert "--candidates must be among" in capsys.readouterr().err
+    assert "step 'wide' is not incl, tN" in capsys.readouterr().err
+    argv[3] = "t1,incl"
+    assert nns_recipe_cv.main(argv) == 2
+    assert "must include paper" in capsys.readouterr().err
 
 
 SMALL = {"hidden": (16, 8), "max_epochs": 3, "qat_epochs": 1, "prototypes": 64, "k": 8, "seed": 1}

@@ -1,16 +1,20 @@
-"""Nested cross-validation of the NNS's input and database recipes: pelvis inclination, tilted copies.
+"""Nested cross-validation of the NNS's recipes: pelvis inclination, tilted copies, fitted outputs, motion.
 
 ``python3 -m sparsepose.trainer.models.nns_recipe_cv --data D.spd --out R.json`` measures, per outer
 fold (leave one subject out), the NNS learner of ``sparsepose train`` (``--prototypes P --k 20``,
-quantised: ``evaluate(..., fake_quant=True)``) with the candidate recipes
+quantised: ``evaluate(..., fake_quant=True)``) with the candidate recipes, each ``paper`` (the
+paper's features: the half's limb orientations relative to the pelvis) or steps joined by ``+``:
 
-* ``paper`` — the paper's features (the half's limb orientations relative to the pelvis);
-* ``incl`` — plus the pelvis inclination as a feature (``--pelvis-inclination``:
+* ``incl`` — the pelvis inclination as one more feature (``--pelvis-inclination``:
   ``q_z(−yaw) ⊗ q_pelvis``, the pelvis's tilt against gravity without its heading);
-* ``t1`` — one copy of the training frames with the pelvis tilted (pitch σ 10°, roll σ 3°) added to
-  the database before pruning (``--nns-tilt-copies 1``);
-* ``t1+incl`` — both (``t2+incl``: with two tilted copies),
+* ``tN`` — N copies of the training frames with the pelvis tilted (pitch σ 10°, roll σ 3°) added to
+  the database before pruning (``--nns-tilt-copies N``);
+* ``fX`` — the prototypes' outputs fitted to the database with ridge λ = X (``--nns-fit-ridge X``,
+  :mod:`.fitted_outputs`);
+* ``mX`` — each input sensor's rotation over the last X s as features (the ``nns-motion`` learner
+  with ``--motion-delta X``; with ``tN`` the past frames carry their frame's tilt),
 
+e.g. ``t2+incl`` (the ``nns-tilt`` learner) or ``t2+incl+f1+m0.1``,
 and chooses one per outer fold by the pooled error of the **inner** folds (the outer training
 subjects in ``--inner-folds`` groups, each held out in turn, the NNS built on the others with at
 most ``--inner-max-train-frames`` frames), then measures the choice once on the held-out subject.
@@ -20,11 +24,12 @@ recipe fixed beforehand). ``--smooth`` adds each outer score after the causal ou
 device runs on a ``stream --smooth`` (the float filter, :mod:`..evaluate.smoothing`, whose defaults
 are the device's constants) as ``smoothed``.
 
-Why these two: a subject whose pelvis sits tilted unlike the training subjects' (CMU 005, ~22°
+Why these steps: a subject whose pelvis sits tilted unlike the training subjects' (CMU 005, ~22°
 forward) is outside the database, and the paper's pelvis-relative features cannot tell a tilted
 pelvis from a bent trunk; the inclination says how the pelvis is tilted, the copies put tilted
-pelvises into the database. Both are inputs and training data of the existing ``nns`` model
-format, so the firmware runs the chosen recipe unchanged.
+pelvises into the database. The fit undoes the blur of averaging k prototypes; the motion features
+tell poses apart that look alike but move differently. All are inputs, training data or table values
+of the existing ``nns`` model format, so the firmware runs the chosen recipe unchanged.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ import argparse
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -47,25 +53,61 @@ from .recipe_cv import frame_stride, load_at_rate, trials_of
 from .temporal_cv import add_fold_args, pooled, write_result
 from .train import TrainOptions, train
 
-#: candidate -> (pelvis inclination, tilted copies)
-CANDIDATES = {"paper": (False, 0), "incl": (True, 0), "t1": (False, 1), "t1+incl": (True, 1), "t2+incl": (True, 2)}
-#: the candidates of a run without --candidates (``t2+incl``, two tilted copies, is asked for by name)
+
+@dataclass(frozen=True)
+class Candidate:
+    """One recipe: the pelvis inclination, tilted copies, the output fit's λ, motion Δ (s)."""
+
+    inclination: bool = False
+    tilt_copies: int = 0
+    fit_ridge: float | None = None
+    motion_delta_s: float | None = None
+
+
+#: the candidates of a run without --candidates
 DEFAULT_CANDIDATES = ("paper", "incl", "t1", "t1+incl")
+
+
+def candidate(name: str) -> Candidate:
+    """``paper``, or steps joined by ``+``: ``incl``, ``tN`` (N tilted copies), ``fX`` (outputs
+    fitted with ridge λ = X, :mod:`.fitted_outputs`), ``mX`` (motion features over Δ = X s)."""
+    if name == "paper":
+        return Candidate()
+    c = Candidate()
+    for step in name.split("+"):
+        try:
+            if step == "incl":
+                c = replace(c, inclination=True)
+            elif step[:1] == "t" and int(step[1:]) > 0:
+                c = replace(c, tilt_copies=int(step[1:]))
+            elif step[:1] == "f" and float(step[1:]) > 0:
+                c = replace(c, fit_ridge=float(step[1:]))
+            elif step[:1] == "m" and float(step[1:]) > 0:
+                c = replace(c, motion_delta_s=float(step[1:]))
+            else:
+                raise ValueError(step)
+        except ValueError:
+            raise SparseposeError(
+                f"candidate {name!r}: step {step!r} is not incl, tN (N ≥ 1), fX or mX (X > 0)"
+            ) from None
+    return c
 
 
 def fit_score(
     ds: Dataset, train_subjects: set[str], test_subjects: set[str], cand: str, cap: int, a: argparse.Namespace
 ) -> dict:
     """Build candidate ``cand`` on ``train_subjects`` (≤ ``cap`` frames) and score it on ``test_subjects``."""
-    incl, copies = CANDIDATES[cand]
+    c = candidate(cand)
     cfg = sensor_configuration(a.config)
     part = ds.select_trials(trials_of(ds, train_subjects))
     opts = TrainOptions(
-        kind="nns",
+        kind="nns" if c.motion_delta_s is None else "nns-motion",
         prototypes=a.prototypes,
         k=a.k,
-        pelvis_inclination=incl,
-        nns_tilt_copies=copies,
+        pelvis_inclination=c.inclination,
+        nns_tilt_copies=c.tilt_copies,
+        nns_fit_ridge=c.fit_ridge,
+        motion_delta_s=c.motion_delta_s,
         frame_stride=frame_stride(part.frames, cap),
         seed=a.seed,
     )
@@ -128,7 +170,11 @@ def summarise(folds: list[dict]) -> dict:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python3 -m sparsepose.trainer.models.nns_recipe_cv", description=__doc__)
     add_fold_args(p)
-    p.add_argument("--candidates", default=",".join(DEFAULT_CANDIDATES), help=f"of {', '.join(CANDIDATES)}")
+    p.add_argument(
+        "--candidates",
+        default=",".join(DEFAULT_CANDIDATES),
+        help="paper, or steps joined by +: incl, tN, fX, mX (e.g. t2+incl+f1)",
+    )
     p.add_argument("--prototypes", type=int, default=1024, help="k-means prototypes per half (default 1024)")
     p.add_argument("--k", type=int, default=20)
     p.add_argument("--seed", type=int, default=0, help="k-means and tilt seed")
@@ -143,11 +189,10 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         args.candidates = [c.strip() for c in args.candidates.split(",") if c.strip()]
-        bad = [c for c in args.candidates if c not in CANDIDATES]
-        if bad or "paper" not in args.candidates:
-            raise SparseposeError(f"--candidates must be among {', '.join(CANDIDATES)} and include paper: {bad}")
-        if args.fixed is not None and args.fixed not in CANDIDATES:
-            raise SparseposeError(f"--fixed must be one of {', '.join(CANDIDATES)}, not {args.fixed!r}")
+        for c in [*args.candidates, *([args.fixed] if args.fixed is not None else [])]:
+            candidate(c)
+        if "paper" not in args.candidates:
+            raise SparseposeError("--candidates must include paper (the reference of every table)")
         ds = load_at_rate(args.data)
         tests = ds.subjects if args.folds is None else [s.strip() for s in args.folds.split(",")]
         for s in tests:

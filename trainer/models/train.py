@@ -27,7 +27,7 @@ from sparsepose.core.modelfile import content_hash
 from sparsepose.core.motion import MotionFeatures
 
 from ..data.sensors import NoiseModel
-from . import augment, mixing, mlp, nns_motion, prototypes, recipes
+from . import augment, fitted_outputs, mixing, mlp, nns_motion, prototypes, recipes
 from .progress import Progress, as_progress
 from .recipes import Recipe
 from .samples import HalfSamples, samples_from_world, select_frames, validation_split
@@ -60,6 +60,7 @@ class TrainOptions:
     motion_delta_s: float | None = None  # None: the learner's own Δ (a learner with motion only)
     alpha: float | None = None  # mlp+nns: the MLP member's weight (None: the learner's default)
     nns_tilt_copies: int = 0  # nns / the NNS member of mlp+nns: pelvis-tilted copies in its database
+    nns_fit_ridge: float | None = None  # pruned NNS: prototype outputs fitted with this λ (.fitted_outputs)
     extra_meta: dict = field(default_factory=dict)
 
 
@@ -164,11 +165,12 @@ def _train_nns_half(
         feats, n_motion = np.concatenate([feats, motion], axis=1), motion.shape[1]
     outs = to_reference(samples.outputs, out_ref).astype(np.float32)
     info: dict = {"database": int(len(feats))}
+    db_feats, db_outs = feats, outs
     if n_prototypes is not None:
         name = "k-means" if opts.prototype_method == "kmeans" else "farthest points"
         feats, outs, pinfo = prototypes.select(
-            feats,
-            outs,
+            db_feats,
+            db_outs,
             n_prototypes,
             opts.prototype_method,
             opts.prototype_output,
@@ -183,6 +185,10 @@ def _train_nns_half(
         info["k_clipped_from"] = k
         k = len(feats)
     info["k"] = k
+    if opts.nns_fit_ridge is not None:
+        if n_prototypes is None:
+            raise SparseposeError("the output fit (--nns-fit-ridge) is for a pruned NNS (--prototypes P)")
+        outs, info["output_fit"] = fitted_outputs.fit(db_feats, db_outs, feats, outs, k, opts.nns_fit_ridge)
     hm = HalfModel(
         samples.layout, in_ref, out_ref, prototype_inputs=feats, prototype_outputs=outs, k=k, n_motion=n_motion
     )
@@ -266,7 +272,7 @@ def train(
         opts.seed,
     )
     del clean, extra
-    nns_world = _nns_database(learner, opts, motion, world, subject, source)
+    nns_world, nns_past = _nns_database(learner, opts, world, subject, source, past)
     halves: dict[str, HalfModel] = {}
     half_info: dict[str, dict] = {}
     for half in HALVES:
@@ -276,6 +282,8 @@ def train(
         past_in = None if past is None else samples_from_world(layout, past, subject, source).inputs
         in_ref, out_ref = _references(samples)
         nns_samples = samples if nns_world is None else samples_from_world(layout, *nns_world)
+        if nns_past is not None and nns_world is not None:
+            past_in = samples_from_world(layout, nns_past, *nns_world[1:]).inputs
         info: dict[str, object]
         if not layout.outputs:
             hm, info = HalfModel(layout, in_ref, out_ref), {"note": "no unsensed segments"}
@@ -319,29 +327,31 @@ def train(
 def _nns_database(
     learner: recipes.Learner,
     opts: TrainOptions,
-    motion: MotionFeatures | None,
     world: np.ndarray,
     subject: np.ndarray,
     source: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """The NNS's own database when ``opts.nns_tilt_copies`` asks for one (None: the learner's frames):
-    the training frames, then that many copies of them with the pelvis tilted by pitch ~ N(0, 10°),
-    roll ~ N(0, 3°) (:func:`.augment.tilt_pelvis`, the ``mlp-aug`` recipe's σ). Only the NNS's
-    database grows (its prototypes are the k-means centres of it, so the model and the firmware stay
-    as they are); the MLP member and the references keep the training frames. Measured on unseen
-    people in docs/results/beyond-paper.md section 10."""
+    past: np.ndarray | None,
+) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray] | None, np.ndarray | None]:
+    """The NNS's own database when ``opts.nns_tilt_copies`` asks for one ((None, None): the learner's
+    frames): the training frames, then that many copies of them with the pelvis tilted by pitch ~
+    N(0, 10°), roll ~ N(0, 3°) (:func:`.augment.tilt_pelvis`, the ``mlp-aug`` recipe's σ), and with
+    motion features the frames Δ earlier (``past``) tilted by the same rotation as their frame (the
+    same draws: one seed, one shape), so that a copy's motion is that of a pelvis held at its tilt.
+    Only the NNS's database grows (its prototypes are the k-means centres of it, so the model and the
+    firmware stay as they are); the MLP member and the references keep the training frames. Measured
+    on unseen people in docs/results/beyond-paper.md sections 10 and 13."""
     copies = opts.nns_tilt_copies
     if copies == 0:
-        return None
+        return None, None
     if copies < 0:
         raise SparseposeError(f"--nns-tilt-copies must not be negative, not {copies}")
     if learner.kind not in ("nns", COMBINED):
         raise SparseposeError(f"--nns-tilt-copies applies to the nns learners and mlp+nns, not {learner.name}")
-    if motion is not None:
-        raise SparseposeError(f"--nns-tilt-copies is for an NNS without motion features ({learner.name} has them)")
     a = recipes.AUGMENTED
     tilt = Recipe(tilt_copies=copies, tilt_pitch_deg=a.tilt_pitch_deg, tilt_roll_deg=a.tilt_roll_deg)
-    return expand_frames(world, subject, source, tilt, opts.seed)
+    tilted = expand_frames(world, subject, source, tilt, opts.seed)
+    tilted_past = None if past is None else expand_frames(past, subject, source, tilt, opts.seed)[0]
+    return tilted, tilted_past
 
 
 def _alpha(learner: recipes.Learner, opts: TrainOptions) -> float | None:

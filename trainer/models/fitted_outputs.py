@@ -1,0 +1,80 @@
+"""Prototype outputs fitted to the database by regularised least squares (the NNS's eq. 2 table).
+
+A pruned NNS answers a query with eq. 2, the eq. 3-weighted average of its k nearest prototypes'
+outputs. With each prototype's output the mean of its k-means cluster (:mod:`.prototypes`) that
+average blurs: k = 20 neighbours of a pose reach into the clusters around it, so every answer is
+pulled towards the poses around it, and the answer to a pose at the edge of the database towards
+its centre. The answers are linear in the outputs, so the outputs that make eq. 2 reproduce the
+database best are a least-squares solution. For the database frames ``x_i`` with targets ``y_i``
+(per output segment a unit quaternion in the output reference, sign-aligned to the nearest
+prototype's output), ``W`` the (N, P) matrix of their eq. 3 weights over their k nearest prototypes
+(each row sums to one), and ``P0`` the cluster means::
+
+    P* = argmin_P ||W P − Y||² + λ · m · ||P − P0||²,   m = trace(WᵀW) / P
+       = (WᵀW + λ m I)⁻¹ (WᵀY + λ m P0)
+
+``λ`` (``ridge``) pulls prototypes that few frames reach towards their cluster's mean (λ → ∞ gives
+the cluster means back); each row is then normalised to a unit quaternion per segment, since the
+model format stores unit quaternions and eq. 2 normalises the blend anyway. Only the table's values
+change: the prototypes, k, eqs. 1–3 and the firmware stay as they are. **Why**: the blur is a
+systematic error of every answer (the mean pose is what a wide average tends to); fitting removes
+the part of it the database shows. docs/results/beyond-paper.md section 13 measures it on unseen
+people, with λ chosen inside the training subjects.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sparsepose.core import nns
+from sparsepose.core import quaternion as qt
+from sparsepose.core.errors import SparseposeError
+
+
+def neighbour_weights(features: np.ndarray, proto_in: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 1 k nearest prototypes of each database frame and their eq. 3 weights: (N, k) each."""
+    db = nns.database(np.asarray(proto_in, dtype=np.float32))
+    idx, dist = nns.knn(np.asarray(features, dtype=np.float32), db, min(int(k), len(proto_in)))
+    return idx, nns.eq3_weights(dist)
+
+
+def gram(idx: np.ndarray, w: np.ndarray, p: int) -> np.ndarray:
+    """WᵀW (p, p) of the sparse weight matrix given as neighbour indices and weights (N, k)."""
+    n, k = idx.shape
+    rows = np.repeat(idx, k, axis=1).ravel()
+    cols = np.tile(idx, (1, k)).ravel()
+    vals = (w[:, :, None] * w[:, None, :]).ravel()
+    return np.bincount(rows * p + cols, weights=vals, minlength=p * p).reshape(p, p)
+
+
+def fit(
+    features: np.ndarray,
+    targets: np.ndarray,
+    proto_in: np.ndarray,
+    proto_out: np.ndarray,
+    k: int,
+    ridge: float,
+) -> tuple[np.ndarray, dict]:
+    """Fitted outputs (P, O, 4), unit per segment, for database ``features`` (N, S, 4) / ``targets``
+    (N, O, 4) and prototypes ``proto_in`` (P, S, 4) with cluster-mean outputs ``proto_out`` (P, O, 4)."""
+    if not np.isfinite(ridge) or ridge <= 0:
+        raise SparseposeError(f"the output fit's ridge λ must be a positive number, not {ridge}")
+    p, n_out = proto_out.shape[0], proto_out.shape[1]
+    if n_out == 0 or p < 2:
+        return np.asarray(proto_out, np.float32), {"note": "nothing to fit"}
+    idx, w = neighbour_weights(features, proto_in, k)
+    p0 = np.asarray(proto_out, dtype=np.float64)
+    y = np.asarray(targets, dtype=np.float64)
+    nearest = p0[idx[:, 0]]  # (N, O, 4)
+    y = np.where((y * nearest).sum(axis=-1, keepdims=True) < 0, -y, y)
+    a = gram(idx, w, p)
+    b = np.zeros((p, n_out * 4))
+    np.add.at(b, idx.ravel(), (w[:, :, None] * y.reshape(len(y), 1, -1)).reshape(-1, n_out * 4))
+    m = float(np.trace(a)) / p
+    a[np.diag_indices(p)] += ridge * m
+    b += ridge * m * p0.reshape(p, -1)
+    fitted = np.linalg.solve(a, b).reshape(p, n_out, 4)
+    fitted = qt.canonical(fitted / np.linalg.norm(fitted, axis=-1, keepdims=True))
+    moved = np.degrees(2 * np.arccos(np.clip(np.abs((fitted * p0).sum(axis=-1)), 0.0, 1.0)))
+    info = {"ridge": float(ridge), "mean_moved_deg": float(moved.mean()), "max_moved_deg": float(moved.max())}
+    return fitted.astype(np.float32), info
