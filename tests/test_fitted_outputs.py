@@ -17,7 +17,7 @@ from sparsepose.core.dataset import load
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.modelfile import load_model, save_model
 from sparsepose.host import verify as V
-from sparsepose.trainer.models import fitted_outputs, nns_recipe_cv, prototypes
+from sparsepose.trainer.models import fitted_outputs, nns_recipe_cv, prototypes, recipes
 from sparsepose.trainer.models.train import TrainOptions, train
 
 
@@ -139,3 +139,39 @@ def test_research_tool_measures_a_fitted_tilted_motion_recipe(folder: Path, tmp_
     (fold,) = json.loads(out.read_text())["folds"]
     assert set(fold["outer"]) == {"paper", "t1+incl+f1+m0.1"}
     assert all(np.isfinite(v["cm"]) and "smoothed" in v for v in fold["outer"].values())
+
+
+def test_fit_learners_and_their_defaults() -> None:
+    fit, motion = recipes.resolve("nns-fit"), recipes.resolve("nns-motion-fit")
+    for lr in (fit, motion):
+        assert lr.kind == "nns" and lr.pelvis_inclination and lr.nns_tilt_copies == 2
+        assert lr.nns_fit_ridge == "auto" and lr.default_prototypes == 1024
+    assert fit.motion_delta_s is None and motion.motion_delta_s == 0.1
+
+
+def test_auto_ridge_is_chosen_on_held_out_subjects() -> None:
+    ds = toy.generate(subjects=4, frames_per_subject=300, seed=4)
+    model = train(ds, sensor_configuration("D"), TrainOptions(kind="nns-fit", prototypes=32, k=8))
+    fit = model.meta["halves"]["upper"]["output_fit"]
+    inner = fit["selection"]["inner_error_deg"]
+    assert set(inner) == {str(v) for v in fitted_outputs.RIDGE_GRID}
+    assert fit["ridge"] == fit["selection"]["chosen"] == min(fitted_outputs.RIDGE_GRID, key=lambda v: inner[str(v)])
+    feats, outs = _database(400)
+    lam, info = fitted_outputs.select_ridge(feats, outs, np.zeros(400), 4, lambda f, o: (f[:16], o[:16]))
+    assert lam == 1.0 and "one training subject" in info["note"]
+
+
+def test_command_line_option(folder: Path, tmp_path: Path, capsys) -> None:
+    from sparsepose.cli import main
+
+    data, out = str(lf.tiny_dataset(folder)), str(tmp_path / "m.spz")
+    argv = ["train", "--data", data, "--config", "D", "--learner", "nns", "--prototypes", "16", "--out", out]
+    assert main([*argv, "--nns-fit-ridge", "auto"]) == 0
+    assert "selection" in load_model(out).meta["halves"]["upper"]["output_fit"]
+    assert main([*argv, "--nns-fit-ridge", "0.5", "--force"]) == 0
+    assert load_model(out).meta["halves"]["upper"]["output_fit"]["ridge"] == 0.5
+    capsys.readouterr()
+    assert main([*argv, "--nns-fit-ridge", "-1", "--force"]) == 2
+    assert "--nns-fit-ridge" in capsys.readouterr().err
+    assert main([*argv[:-6], "--learner", "nns", "--nns-fit-ridge", "1", "--out", out, "--force"]) == 2
+    assert "pruned NNS" in capsys.readouterr().err

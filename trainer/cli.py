@@ -76,9 +76,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=cliargs.non_negative_int(16),
         default=0,
         metavar="N",
-        help="nns learners and the NNS member of mlp+nns (no motion features): add N copies of the training "
-        "frames with the pelvis tilted (pitch σ 10°, roll σ 3°) to the NNS's database before pruning; the "
-        "model and the MLP member stay as they are (default 0)",
+        help="nns learners and the NNS member of mlp+nns: add N copies of the training frames with the pelvis "
+        "tilted (pitch σ 10°, roll σ 3°; motion features: the frame Δ earlier tilted alike) to the NNS's "
+        "database before pruning; the model and the MLP member stay as they are (default: the learner's)",
+    )
+    p.add_argument(
+        "--nns-fit-ridge",
+        type=_ridge,
+        default=None,
+        metavar="L|auto",
+        help="pruned nns learners and the NNS member of mlp+nns: fit the prototypes' outputs to the database "
+        "by least squares with ridge λ = L towards the cluster means; auto: λ chosen on held-out training "
+        "subjects (default: the learner's; none for nns)",
     )
     p.add_argument("--hidden", default="250,100", help="MLP hidden layer sizes (default: %(default)s)")
     p.add_argument(
@@ -118,6 +127,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--force", action="store_true", help="overwrite existing files in the folder")
     p.set_defaults(func=_export_onnx)
+
+
+def _ridge(text: str) -> float | str:
+    """``--nns-fit-ridge``: ``auto`` or a positive λ."""
+    return "auto" if text.strip().lower() == "auto" else cliargs.positive(1e6)(text)
 
 
 def parse_hidden(text: str) -> tuple[int, ...]:
@@ -220,6 +234,7 @@ def _train(args: argparse.Namespace) -> int:
         motion_delta_s=args.motion_delta,
         alpha=args.alpha,
         nns_tilt_copies=args.nns_tilt_copies,
+        nns_fit_ridge=args.nns_fit_ridge,
         prototype_method=args.prototype_method,
         prototype_output=args.prototype_output,
         seed=args.seed,

@@ -24,6 +24,8 @@ people, with λ chosen inside the training subjects.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+
 import numpy as np
 
 from sparsepose.core import nns
@@ -54,6 +56,8 @@ def fit(
     proto_out: np.ndarray,
     k: int,
     ridge: float,
+    pairs: np.ndarray | None = None,
+    smooth: float = 0.0,
 ) -> tuple[np.ndarray, dict]:
     """Fitted outputs (P, O, 4), unit per segment, for database ``features`` (N, S, 4) / ``targets``
     (N, O, 4) and prototypes ``proto_in`` (P, S, 4) with cluster-mean outputs ``proto_out`` (P, O, 4)."""
@@ -70,6 +74,15 @@ def fit(
     a = gram(idx, w, p)
     b = np.zeros((p, n_out * 4))
     np.add.at(b, idx.ravel(), (w[:, :, None] * y.reshape(len(y), 1, -1)).reshape(-1, n_out * 4))
+    if smooth > 0 and pairs is not None and len(pairs):
+        # the answers' change between consecutive frames should be the recording's: + μ ||D W P − D Y||²
+        i, j = pairs[:, 0], pairs[:, 1]
+        d_idx = np.concatenate([idx[j], idx[i]], axis=1)
+        d_w = np.concatenate([w[j], -w[i]], axis=1)
+        scale = smooth * len(idx) / len(pairs)
+        a += scale * gram(d_idx, d_w, p)
+        dy = (y[j] - y[i]).reshape(len(pairs), 1, -1)
+        np.add.at(b, d_idx.ravel(), scale * (d_w[:, :, None] * dy).reshape(-1, n_out * 4))
     m = float(np.trace(a)) / p
     a[np.diag_indices(p)] += ridge * m
     b += ridge * m * p0.reshape(p, -1)
@@ -78,3 +91,49 @@ def fit(
     moved = np.degrees(2 * np.arccos(np.clip(np.abs((fitted * p0).sum(axis=-1)), 0.0, 1.0)))
     info = {"ridge": float(ridge), "mean_moved_deg": float(moved.mean()), "max_moved_deg": float(moved.max())}
     return fitted.astype(np.float32), info
+
+
+#: The ridge values ``select_ridge`` chooses among (``--nns-fit-ridge auto``).
+RIDGE_GRID = (0.1, 0.3, 1.0, 3.0)
+#: Subject groups of the inner folds (each held out in turn).
+INNER_GROUPS = 3
+
+
+def held_out_error_deg(pred: np.ndarray, targets: np.ndarray) -> float:
+    """Mean angle (degrees) between predicted and target output quaternions."""
+    dots = np.abs((np.asarray(pred) * np.asarray(targets)).sum(axis=-1)).clip(0.0, 1.0)
+    return float(np.degrees(2 * np.arccos(dots)).mean())
+
+
+def select_ridge(
+    features: np.ndarray,
+    targets: np.ndarray,
+    subject: np.ndarray,
+    k: int,
+    build: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]],
+    grid: Sequence[float] = RIDGE_GRID,
+) -> tuple[float, dict]:
+    """λ of ``grid`` with the lowest error on held-out subjects: the training subjects in up to
+    ``INNER_GROUPS`` groups, each held out in turn; the prototypes (``build(features, targets)`` →
+    inputs, cluster-mean outputs) and the fit from the others, the error of eq. 2 on the held-out
+    rows (mean output angle). With one subject there is nothing to hold out: ``grid``'s middle value."""
+    names = np.unique(subject)
+    if len(names) < 2:
+        lam = float(sorted(grid)[len(grid) // 2])
+        return lam, {"chosen": lam, "note": "one training subject: no inner folds"}
+    groups = [names[i::INNER_GROUPS] for i in range(min(INNER_GROUPS, len(names)))]
+    errors = {lam: [] for lam in grid}
+    counts = []
+    for g in groups:
+        held = np.isin(subject, g)
+        pin, pout = build(features[~held], targets[~held])
+        kk = min(int(k), len(pin))
+        db = nns.as_database(pin)
+        for lam in grid:
+            fitted, _ = fit(features[~held], targets[~held], pin, pout, kk, lam)
+            errors[lam].append(held_out_error_deg(nns.predict(features[held], db, fitted, kk), targets[held]))
+        counts.append(int(held.sum()))
+    pooled = {lam: float(np.average(e, weights=counts)) for lam, e in errors.items()}
+    chosen = min(pooled, key=lambda lam: pooled[lam])
+    info = {"chosen": chosen, "inner_error_deg": {str(lam): round(v, 4) for lam, v in pooled.items()}}
+    return float(chosen), info

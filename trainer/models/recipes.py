@@ -93,12 +93,17 @@ class Learner:
     pelvis_inclination: bool = False
     #: Pelvis-tilted copies of the training frames in the NNS's database (``--nns-tilt-copies``).
     nns_tilt_copies: int = 0
+    #: The prototypes' outputs fitted with this ridge λ (``--nns-fit-ridge``, :mod:`.fitted_outputs`).
+    nns_fit_ridge: float | str | None = None
 
 
 #: The augmented MLP recipe (docs/results/beyond-paper.md has the measurements behind each value).
 AUGMENTED = Recipe(mirror=True, tilt_copies=1, tilt_pitch_deg=10.0, tilt_roll_deg=3.0, mount_deg=3.0)
 #: Other movement data mixed in: the step that nested CV kept on every CMU fold.
 MIXED = Recipe(synthetic=True)
+#: The ridge λ of the fitted-output learners: chosen on held-out training subjects (beyond-paper.md
+#: section 13: the nested runs chose 0.3 on every CMU fold, 1 on every Bandai-Namco style).
+FIT_RIDGE = "auto"
 
 LEARNERS: dict[str, Learner] = {
     "mlp": Learner("mlp", "mlp", "the paper's eager learner (MLP 250-100, QAT)"),
@@ -131,6 +136,27 @@ LEARNERS: dict[str, Learner] = {
         default_prototypes=DEFAULT_PROTOTYPES,
         pelvis_inclination=True,
         nns_tilt_copies=2,
+    ),
+    "nns-fit": Learner(
+        "nns-fit",
+        "nns",
+        "nns-tilt with the prototypes' outputs fitted to its database by least squares, the ridge λ chosen on "
+        "held-out training subjects (an nns model file)",
+        default_prototypes=DEFAULT_PROTOTYPES,
+        pelvis_inclination=True,
+        nns_tilt_copies=2,
+        nns_fit_ridge=FIT_RIDGE,
+    ),
+    "nns-motion-fit": Learner(
+        "nns-motion-fit",
+        "nns",
+        "nns-fit with each sensor's rotation over the last --motion-delta seconds (default 0.1) as extra features "
+        "(an nns model file with motion)",
+        motion_delta_s=DEFAULT_DELTA_S,
+        default_prototypes=DEFAULT_PROTOTYPES,
+        pelvis_inclination=True,
+        nns_tilt_copies=2,
+        nns_fit_ridge=FIT_RIDGE,
     ),
     "mlp+nns": Learner(
         "mlp+nns",

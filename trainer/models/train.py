@@ -60,7 +60,8 @@ class TrainOptions:
     motion_delta_s: float | None = None  # None: the learner's own Δ (a learner with motion only)
     alpha: float | None = None  # mlp+nns: the MLP member's weight (None: the learner's default)
     nns_tilt_copies: int = 0  # nns / the NNS member of mlp+nns: pelvis-tilted copies in its database
-    nns_fit_ridge: float | None = None  # pruned NNS: prototype outputs fitted with this λ (.fitted_outputs)
+    nns_fit_ridge: float | str | None = None  # pruned NNS: outputs fitted with this λ or "auto" (.fitted_outputs)
+    nns_fit_smooth: float = 0.0  # ... and this weight μ on matching the recording's frame-to-frame change
     extra_meta: dict = field(default_factory=dict)
 
 
@@ -188,11 +189,34 @@ def _train_nns_half(
     if opts.nns_fit_ridge is not None:
         if n_prototypes is None:
             raise SparseposeError("the output fit (--nns-fit-ridge) is for a pruned NNS (--prototypes P)")
-        outs, info["output_fit"] = fitted_outputs.fit(db_feats, db_outs, feats, outs, k, opts.nns_fit_ridge)
+        ridge, choice = _fit_ridge(opts, db_feats, db_outs, samples.subject, n_prototypes, k)
+        step = np.diff(samples.frames)
+        pairs = np.flatnonzero((step == opts.frame_stride) & (samples.subject[1:] == samples.subject[:-1]))
+        pairs = np.stack([pairs, pairs + 1], axis=1)
+        outs, info["output_fit"] = fitted_outputs.fit(
+            db_feats, db_outs, feats, outs, k, ridge, pairs, opts.nns_fit_smooth
+        )
+        if choice:
+            info["output_fit"]["selection"] = choice
     hm = HalfModel(
         samples.layout, in_ref, out_ref, prototype_inputs=feats, prototype_outputs=outs, k=k, n_motion=n_motion
     )
     return hm, info
+
+
+def _fit_ridge(
+    opts: TrainOptions, feats: np.ndarray, outs: np.ndarray, subject: np.ndarray, n_prototypes: int, k: int
+) -> tuple[float, dict]:
+    """The output fit's λ: ``opts.nns_fit_ridge``, or with ``"auto"`` the one of
+    :data:`.fitted_outputs.RIDGE_GRID` chosen on held-out training subjects (:func:`.fitted_outputs.select_ridge`)."""
+    if opts.nns_fit_ridge != "auto":
+        return float(opts.nns_fit_ridge), {}  # type: ignore[arg-type]
+
+    def build(f: np.ndarray, o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pin, pout, _ = prototypes.select(f, o, n_prototypes, opts.prototype_method, opts.prototype_output, opts.seed)
+        return pin, pout
+
+    return fitted_outputs.select_ridge(feats, outs, subject, k, build)
 
 
 def expand_frames(
@@ -251,6 +275,8 @@ def train(
         opts = replace(opts, pelvis_inclination=True)
     if learner.nns_tilt_copies and not opts.nns_tilt_copies:
         opts = replace(opts, nns_tilt_copies=learner.nns_tilt_copies)
+    if learner.nns_fit_ridge is not None and opts.nns_fit_ridge is None:
+        opts = replace(opts, nns_fit_ridge=learner.nns_fit_ridge)
     motion = _motion(learner, opts, recipe, mix)
     n_prototypes = opts.prototypes if opts.prototypes is not None else learner.default_prototypes
     alpha = _alpha(learner, opts)
