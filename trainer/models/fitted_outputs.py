@@ -122,7 +122,7 @@ def select_ridge(
         lam = float(sorted(grid)[len(grid) // 2])
         return lam, {"chosen": lam, "note": "one training subject: no inner folds"}
     groups = [names[i::INNER_GROUPS] for i in range(min(INNER_GROUPS, len(names)))]
-    errors = {lam: [] for lam in grid}
+    errors: dict[float, list[float]] = {lam: [] for lam in grid}
     counts = []
     for g in groups:
         held = np.isin(subject, g)
