@@ -58,6 +58,7 @@ def fit(
     ridge: float,
     pairs: np.ndarray | None = None,
     smooth: float = 0.0,
+    max_move_deg: float | None = None,
 ) -> tuple[np.ndarray, dict]:
     """Fitted outputs (P, O, 4), unit per segment, for database ``features`` (N, S, 4) / ``targets``
     (N, O, 4) and prototypes ``proto_in`` (P, S, 4) with cluster-mean outputs ``proto_out`` (P, O, 4)."""
@@ -87,11 +88,26 @@ def fit(
     a[np.diag_indices(p)] += ridge * m
     b += ridge * m * p0.reshape(p, -1)
     fitted = np.linalg.solve(a, b).reshape(p, n_out, 4)
-    fitted = qt.canonical(fitted / np.linalg.norm(fitted, axis=-1, keepdims=True))
+    fitted = fitted / np.linalg.norm(fitted, axis=-1, keepdims=True)
+    if max_move_deg is not None:
+        fitted = _limit_move(fitted, p0, np.radians(max_move_deg))
+    fitted = qt.canonical(fitted)
     moved = np.degrees(2 * np.arccos(np.clip(np.abs((fitted * p0).sum(axis=-1)), 0.0, 1.0)))
     info = {"ridge": float(ridge), "mean_moved_deg": float(moved.mean()), "max_moved_deg": float(moved.max())}
     return fitted.astype(np.float32), info
 
+
+def _limit_move(fitted: np.ndarray, means: np.ndarray, limit_rad: float) -> np.ndarray:
+    """Each fitted output rotated back towards its cluster mean until at most ``limit_rad`` from it."""
+    dot = (fitted * means).sum(axis=-1, keepdims=True)
+    fitted = np.where(dot < 0, -fitted, fitted)
+    angle = 2 * np.arccos(np.clip(np.abs(dot), 0.0, 1.0))
+    t = np.where(angle > limit_rad, limit_rad / np.maximum(angle, 1e-12), 1.0)
+    return qt.slerp(means, fitted, t[..., 0])
+
+
+#: How far (degrees) the learners let a fitted output move from its cluster's mean (``max_move_deg``).
+MAX_MOVE_DEG = 25.0
 
 #: The ridge values ``select_ridge`` chooses among (``--nns-fit-ridge auto``).
 RIDGE_GRID = (0.1, 0.3, 1.0, 3.0)
@@ -112,6 +128,7 @@ def select_ridge(
     k: int,
     build: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]],
     grid: Sequence[float] = RIDGE_GRID,
+    max_move_deg: float | None = MAX_MOVE_DEG,
 ) -> tuple[float, dict]:
     """λ of ``grid`` with the lowest error on held-out subjects: the training subjects in up to
     ``INNER_GROUPS`` groups, each held out in turn; the prototypes (``build(features, targets)`` →
@@ -130,7 +147,7 @@ def select_ridge(
         kk = min(int(k), len(pin))
         db = nns.as_database(pin)
         for lam in grid:
-            fitted, _ = fit(features[~held], targets[~held], pin, pout, kk, lam)
+            fitted, _ = fit(features[~held], targets[~held], pin, pout, kk, lam, max_move_deg=max_move_deg)
             errors[lam].append(held_out_error_deg(nns.predict(features[held], db, fitted, kk), targets[held]))
         counts.append(int(held.sum()))
     pooled = {lam: float(np.average(e, weights=counts)) for lam, e in errors.items()}

@@ -11,6 +11,8 @@ paper's features: the half's limb orientations relative to the pelvis) or steps 
   the database before pruning (``--nns-tilt-copies N``);
 * ``fX`` — the prototypes' outputs fitted to the database with ridge λ = X (``--nns-fit-ridge X``,
   :mod:`.fitted_outputs`);
+* ``fauto`` — the same with λ chosen on held-out training subjects (the learners' ``--nns-fit-ridge auto``);
+  ``sX`` — the fit also matches the recording's frame-to-frame change with weight μ = X;
 * ``mX`` — each input sensor's rotation over the last X s as features (the ``nns-motion`` learner
   with ``--motion-delta X``; with ``tN`` the past frames carry their frame's tilt),
 
@@ -60,8 +62,9 @@ class Candidate:
 
     inclination: bool = False
     tilt_copies: int = 0
-    fit_ridge: float | None = None
+    fit_ridge: float | str | None = None
     motion_delta_s: float | None = None
+    fit_smooth: float = 0.0
 
 
 #: the candidates of a run without --candidates
@@ -80,15 +83,19 @@ def candidate(name: str) -> Candidate:
                 c = replace(c, inclination=True)
             elif step[:1] == "t" and int(step[1:]) > 0:
                 c = replace(c, tilt_copies=int(step[1:]))
+            elif step == "fauto":
+                c = replace(c, fit_ridge="auto")
             elif step[:1] == "f" and float(step[1:]) > 0:
                 c = replace(c, fit_ridge=float(step[1:]))
+            elif step[:1] == "s" and float(step[1:]) > 0:
+                c = replace(c, fit_smooth=float(step[1:]))
             elif step[:1] == "m" and float(step[1:]) > 0:
                 c = replace(c, motion_delta_s=float(step[1:]))
             else:
                 raise ValueError(step)
         except ValueError:
             raise SparseposeError(
-                f"candidate {name!r}: step {step!r} is not incl, tN (N ≥ 1), fX or mX (X > 0)"
+                f"candidate {name!r}: step {step!r} is not incl, tN (N ≥ 1), fX, fauto, sX or mX (X > 0)"
             ) from None
     return c
 
@@ -107,6 +114,7 @@ def fit_score(
         pelvis_inclination=c.inclination,
         nns_tilt_copies=c.tilt_copies,
         nns_fit_ridge=c.fit_ridge,
+        nns_fit_smooth=c.fit_smooth,
         motion_delta_s=c.motion_delta_s,
         frame_stride=frame_stride(part.frames, cap),
         seed=a.seed,
@@ -173,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--candidates",
         default=",".join(DEFAULT_CANDIDATES),
-        help="paper, or steps joined by +: incl, tN, fX, mX (e.g. t2+incl+f1)",
+        help="paper, or steps joined by +: incl, tN, fX, fauto, sX, mX (e.g. t2+incl+f1)",
     )
     p.add_argument("--prototypes", type=int, default=1024, help="k-means prototypes per half (default 1024)")
     p.add_argument("--k", type=int, default=20)

@@ -62,6 +62,7 @@ class TrainOptions:
     nns_tilt_copies: int = 0  # nns / the NNS member of mlp+nns: pelvis-tilted copies in its database
     nns_fit_ridge: float | str | None = None  # pruned NNS: outputs fitted with this λ or "auto" (.fitted_outputs)
     nns_fit_smooth: float = 0.0  # ... and this weight μ on matching the recording's frame-to-frame change
+    nns_fit_max_move_deg: float | None = fitted_outputs.MAX_MOVE_DEG  # ... at most this far from its cluster mean
     extra_meta: dict = field(default_factory=dict)
 
 
@@ -194,7 +195,7 @@ def _train_nns_half(
         pairs = np.flatnonzero((step == opts.frame_stride) & (samples.subject[1:] == samples.subject[:-1]))
         pairs = np.stack([pairs, pairs + 1], axis=1)
         outs, info["output_fit"] = fitted_outputs.fit(
-            db_feats, db_outs, feats, outs, k, ridge, pairs, opts.nns_fit_smooth
+            db_feats, db_outs, feats, outs, k, ridge, pairs, opts.nns_fit_smooth, opts.nns_fit_max_move_deg
         )
         if choice:
             info["output_fit"]["selection"] = choice
@@ -216,7 +217,7 @@ def _fit_ridge(
         pin, pout, _ = prototypes.select(f, o, n_prototypes, opts.prototype_method, opts.prototype_output, opts.seed)
         return pin, pout
 
-    return fitted_outputs.select_ridge(feats, outs, subject, k, build)
+    return fitted_outputs.select_ridge(feats, outs, subject, k, build, max_move_deg=opts.nns_fit_max_move_deg)
 
 
 def expand_frames(
