@@ -147,6 +147,7 @@ def test_fit_learners_and_their_defaults() -> None:
         assert lr.kind == "nns" and lr.pelvis_inclination and lr.nns_tilt_copies == 2
         assert lr.nns_fit_ridge == "auto" and lr.default_prototypes == 1024
     assert fit.motion_delta_s is None and motion.motion_delta_s == 0.1
+    assert recipes.resolve("best") is motion  # the most accurate deployable learner (beyond-paper.md section 13)
 
 
 def test_auto_ridge_is_chosen_on_held_out_subjects() -> None:

@@ -40,7 +40,6 @@ def test_learner_defaults() -> None:
     lr = recipes.resolve("nns-tilt")
     assert lr.kind == "nns" and lr.pelvis_inclination and lr.nns_tilt_copies == 2
     assert lr.default_prototypes == 1024 and "nns-tilt" in recipes.learner_names()
-    assert recipes.resolve("best") is lr  # the most accurate deployable learner (beyond-paper.md section 11)
 
 
 def test_model_has_the_inclination_and_a_doubled_database(model_path: Path) -> None:

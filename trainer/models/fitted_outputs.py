@@ -15,7 +15,12 @@ prototype's output), ``W`` the (N, P) matrix of their eq. 3 weights over their k
 
 ``λ`` (``ridge``) pulls prototypes that few frames reach towards their cluster's mean (λ → ∞ gives
 the cluster means back); each row is then normalised to a unit quaternion per segment, since the
-model format stores unit quaternions and eq. 2 normalises the blend anyway. Only the table's values
+model format stores unit quaternions and eq. 2 normalises the blend anyway, and rotated back to at
+most ``MAX_MOVE_DEG`` from its cluster's mean: eq. 2 aligns signs to the nearest prototype, so the
+outputs of prototypes that are neighbours must stay within a hemisphere of each other, or a near tie
+of the two nearest (float against Q14) changes the answer by tens of degrees. ``select_ridge``
+chooses λ on held-out training subjects (``--nns-fit-ridge auto``). Optionally (``smooth`` μ, research)
+the fit also matches the recording's change between consecutive database frames. Only the table's values
 change: the prototypes, k, eqs. 1–3 and the firmware stay as they are. **Why**: the blur is a
 systematic error of every answer (the mean pose is what a wide average tends to); fitting removes
 the part of it the database shows. docs/results/beyond-paper.md section 13 measures it on unseen

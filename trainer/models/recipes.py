@@ -23,6 +23,12 @@ version 3, :mod:`sparsepose.core.motion`), which they run with the per-stream hi
   ``mlp-aug`` values) in its database, pruned to 1024 k-means prototypes with k = 20: a standard
   ``nns`` model file with the inclination flag, which the firmware already runs. Chosen on every
   CMU fold by nested cross-validation inside the training subjects (:mod:`.nns_recipe_cv`).
+* ``nns-fit`` — ``nns-tilt`` with the prototypes' outputs fitted to its database by ridge least squares
+  (:mod:`.fitted_outputs`: eq. 2 of the database frames as close to their poses as the k-means
+  prototypes allow, each output at most 25° from its cluster's mean), λ chosen on held-out training
+  subjects: the same ``nns`` model file, other table values.
+* ``nns-motion-fit`` — ``nns-fit`` with ``nns-motion``'s motion features (Δ = 0.1 s; in the tilted
+  copies the frame Δ earlier carries its frame's tilt): an ``nns`` model file with motion.
 * ``mlp+nns`` — the paper's MLP and an NNS pruned to 768 k-means prototypes (k = 20), trained on the
   same frames, their outputs averaged with the MLP's weight α (``--alpha``, default 0.5) by the rule
   of :mod:`sparsepose.core.combine` (:mod:`.combination` holds the defaults): an ``mlp+nns`` model
@@ -171,12 +177,11 @@ LEARNERS: dict[str, Learner] = {
     ),
 }
 #: ``best``: the most accurate deployable learner measured on held-out subjects (docs/results/beyond-paper.md
-#: section 12): ``nns-tilt``, its steps chosen by nested cross-validation inside the training subjects on
-#: every CMU fold — CMU LOSO (new people) 10.64 cm (three seeds: mean 10.60) against 12.10 for the paper's
-#: MLP and 11.84 for ``mlp+nns`` (the alias until then), Bandai-Namco 4.54 against 5.19 / 4.74. The motion
-#: NNS (``nns-motion``, 4.42 on Bandai-Namco) is worse on CMU (12.39) and limits the stream rate (Δ·rate ≤ 8
-#: frames).
-ALIASES: dict[str, str] = {"best": "nns-tilt"}
+#: section 13): ``nns-motion-fit``, its steps chosen by nested cross-validation inside the training
+#: subjects — CMU leave-one-subject-out (new people) 10.2 cm against 12.10 for the paper's MLP, lower on every
+#: fold; Bandai-Namco 4.1 against 4.71 for the paper's full-database NNS. ``nns-fit`` (no motion) is a
+#: little better on CMU and worse on Bandai-Namco, and has no stream-rate limit (a motion model: Δ·rate ≤ 8).
+ALIASES: dict[str, str] = {"best": "nns-motion-fit"}
 
 
 def learner_names() -> tuple[str, ...]:
