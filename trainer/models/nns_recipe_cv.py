@@ -12,7 +12,8 @@ paper's features: the half's limb orientations relative to the pelvis) or steps 
 * ``fX`` — the prototypes' outputs fitted to the database with ridge λ = X (``--nns-fit-ridge X``,
   :mod:`.fitted_outputs`);
 * ``fauto`` — the same with λ chosen on held-out training subjects (the learners' ``--nns-fit-ridge auto``);
-  ``sX`` — the fit also matches the recording's frame-to-frame change with weight μ = X;
+  ``sX`` — the fit also matches the recording's frame-to-frame change with weight μ = X; ``nocap`` —
+  fitted outputs not bounded to 25° from their cluster means (as first measured);
 * ``mX`` — each input sensor's rotation over the last X s as features (the ``nns-motion`` learner
   with ``--motion-delta X``; with ``tN`` the past frames carry their frame's tilt),
 
@@ -50,6 +51,7 @@ from sparsepose.core.errors import SparseposeError
 
 from ..evaluate.runner import estimated_columns, evaluate, gather
 from ..evaluate.smoothing import smooth_sequence
+from . import fitted_outputs
 from .ensemble_cv import score
 from .recipe_cv import frame_stride, load_at_rate, trials_of
 from .temporal_cv import add_fold_args, pooled, write_result
@@ -65,6 +67,7 @@ class Candidate:
     fit_ridge: float | str | None = None
     motion_delta_s: float | None = None
     fit_smooth: float = 0.0
+    fit_bounded: bool = True
 
 
 #: the candidates of a run without --candidates
@@ -87,6 +90,8 @@ def candidate(name: str) -> Candidate:
                 c = replace(c, fit_ridge="auto")
             elif step[:1] == "f" and float(step[1:]) > 0:
                 c = replace(c, fit_ridge=float(step[1:]))
+            elif step == "nocap":
+                c = replace(c, fit_bounded=False)
             elif step[:1] == "s" and float(step[1:]) > 0:
                 c = replace(c, fit_smooth=float(step[1:]))
             elif step[:1] == "m" and float(step[1:]) > 0:
@@ -95,7 +100,7 @@ def candidate(name: str) -> Candidate:
                 raise ValueError(step)
         except ValueError:
             raise SparseposeError(
-                f"candidate {name!r}: step {step!r} is not incl, tN (N ≥ 1), fX, fauto, sX or mX (X > 0)"
+                f"candidate {name!r}: step {step!r} is not incl, tN (N ≥ 1), fX, fauto, sX, nocap or mX (X > 0)"
             ) from None
     return c
 
@@ -115,6 +120,7 @@ def fit_score(
         nns_tilt_copies=c.tilt_copies,
         nns_fit_ridge=c.fit_ridge,
         nns_fit_smooth=c.fit_smooth,
+        nns_fit_max_move_deg=fitted_outputs.MAX_MOVE_DEG if c.fit_bounded else None,
         motion_delta_s=c.motion_delta_s,
         frame_stride=frame_stride(part.frames, cap),
         seed=a.seed,
