@@ -176,3 +176,5 @@ def test_command_line_option(folder: Path, tmp_path: Path, capsys) -> None:
     assert "--nns-fit-ridge" in capsys.readouterr().err
     assert main([*argv[:-6], "--learner", "nns", "--nns-fit-ridge", "1", "--out", out, "--force"]) == 2
     assert "pruned NNS" in capsys.readouterr().err
+    assert main([*argv[:-6], "--learner", "mlp", "--nns-fit-ridge", "1", "--out", out, "--force"]) == 2
+    assert "applies to the nns learners" in capsys.readouterr().err

@@ -191,9 +191,11 @@ def _train_nns_half(
         if n_prototypes is None:
             raise SparseposeError("the output fit (--nns-fit-ridge) is for a pruned NNS (--prototypes P)")
         ridge, choice = _fit_ridge(opts, db_feats, db_outs, samples.subject, n_prototypes, k)
-        step = np.diff(samples.frames)
-        pairs = np.flatnonzero((step == opts.frame_stride) & (samples.subject[1:] == samples.subject[:-1]))
-        pairs = np.stack([pairs, pairs + 1], axis=1)
+        pairs = None
+        if opts.nns_fit_smooth > 0:  # consecutive database rows: the next strided frame of the same subject
+            step = np.diff(samples.frames)
+            first = np.flatnonzero((step == opts.frame_stride) & (samples.subject[1:] == samples.subject[:-1]))
+            pairs = np.stack([first, first + 1], axis=1)
         outs, info["output_fit"] = fitted_outputs.fit(
             db_feats, db_outs, feats, outs, k, ridge, pairs, opts.nns_fit_smooth, opts.nns_fit_max_move_deg
         )
@@ -278,6 +280,8 @@ def train(
         opts = replace(opts, nns_tilt_copies=learner.nns_tilt_copies)
     if learner.nns_fit_ridge is not None and opts.nns_fit_ridge is None:
         opts = replace(opts, nns_fit_ridge=learner.nns_fit_ridge)
+    if opts.nns_fit_ridge is not None and learner.kind not in ("nns", COMBINED):
+        raise SparseposeError(f"--nns-fit-ridge applies to the nns learners and mlp+nns, not {learner.name}")
     motion = _motion(learner, opts, recipe, mix)
     n_prototypes = opts.prototypes if opts.prototypes is not None else learner.default_prototypes
     alpha = _alpha(learner, opts)
@@ -306,11 +310,13 @@ def train(
         t_half = time.perf_counter()
         layout = HalfLayout.of(config, half, opts.pelvis_inclination)
         samples = samples_from_world(layout, world, subject, source)
-        past_in = None if past is None else samples_from_world(layout, past, subject, source).inputs
         in_ref, out_ref = _references(samples)
         nns_samples = samples if nns_world is None else samples_from_world(layout, *nns_world)
-        if nns_past is not None and nns_world is not None:
+        past_in: np.ndarray | None
+        if nns_past is not None and nns_world is not None:  # the tilted copies' past, tilted alike
             past_in = samples_from_world(layout, nns_past, *nns_world[1:]).inputs
+        else:
+            past_in = None if past is None else samples_from_world(layout, past, subject, source).inputs
         info: dict[str, object]
         if not layout.outputs:
             hm, info = HalfModel(layout, in_ref, out_ref), {"note": "no unsensed segments"}
