@@ -178,9 +178,10 @@ LEARNERS: dict[str, Learner] = {
 }
 #: ``best``: the most accurate deployable learner measured on held-out subjects (docs/results/beyond-paper.md
 #: section 13): ``nns-motion-fit``, its steps chosen by nested cross-validation inside the training
-#: subjects — CMU leave-one-subject-out (new people) 10.2 cm against 12.10 for the paper's MLP, lower on every
-#: fold; Bandai-Namco 4.1 against 4.71 for the paper's full-database NNS. ``nns-fit`` (no motion) is a
-#: little better on CMU and worse on Bandai-Namco, and has no stream-rate limit (a motion model: Δ·rate ≤ 8).
+#: subjects — CMU leave-one-subject-out (new people) 10.11 cm (seed 1: 9.95) against 12.10 for the paper's
+#: MLP, lower on every fold; Bandai-Namco 4.09 against 4.71 for the paper's full-database NNS. ``nns-fit``
+#: (no motion) is better on CMU (9.82) and worse on Bandai-Namco (4.38), and limits no stream rate (a motion
+#: model needs Δ·rate ≤ 8 frames).
 ALIASES: dict[str, str] = {"best": "nns-motion-fit"}
 
 
