@@ -47,7 +47,7 @@ def neighbour_weights(features: np.ndarray, proto_in: np.ndarray, k: int) -> tup
 
 def gram(idx: np.ndarray, w: np.ndarray, p: int) -> np.ndarray:
     """WᵀW (p, p) of the sparse weight matrix given as neighbour indices and weights (N, k)."""
-    n, k = idx.shape
+    k = idx.shape[1]
     rows = np.repeat(idx, k, axis=1).ravel()
     cols = np.tile(idx, (1, k)).ravel()
     vals = (w[:, :, None] * w[:, None, :]).ravel()
