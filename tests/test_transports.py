@@ -236,7 +236,14 @@ def test_fast_slcan_reads_whole_chunks_and_splits_lines() -> None:
             time.sleep(0.02)
             conn.sendall(burst[7:])  # ... then the rest of the 29 in one segment
             conn.sendall(b"\x07t7FF0\r")  # an error bell, then a frame without data
-            done.wait(5)
+            # Read until the bus hangs up: closing with unread bytes (its "C\r") would send a reset,
+            # and the bus's own close would then fail on a dead socket.
+            conn.settimeout(5)
+            while not done.is_set():
+                chunk = conn.recv(64)
+                if not chunk:
+                    break
+                got_commands.extend(chunk)
 
     t = threading.Thread(target=device, daemon=True)
     t.start()
@@ -253,8 +260,8 @@ def test_fast_slcan_reads_whole_chunks_and_splits_lines() -> None:
         assert msgs[29].dlc == 0 and bus.recv(0.05) is None  # nothing left, and the wait is bounded
         assert b"S6\r" in got_commands  # the bit rate went out through python-can's own writer
     finally:
+        bus.shutdown()  # while the device still listens
         done.set()
-        bus.shutdown()
         t.join(timeout=5)
         srv.close()
 
