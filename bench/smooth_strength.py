@@ -29,6 +29,10 @@ from sparsepose.trainer.models.temporal_cv import pooled
 from sparsepose.trainer.models.train import TrainOptions, train
 
 ALPHAS = {"ema 1/2": 1 / 2, "ema 1/3": 1 / 3, "ema 1/4": 1 / 4, "ema 1/5": 1 / 5}
+# Two moving averages in a row, each with factor a: a lag of 2(1 − a)/a frames, and at the Nyquist
+# rate a gain of (a / (2 − a))² instead of one stage's α / (2 − α) — the third difference that
+# jitter measures is mostly the highest frequencies, so a cascade buys more jitter per frame of lag.
+CASCADES = {"cascade 2/3 (lag 1)": 2 / 3, "cascade 3/5 (lag 1.3)": 3 / 5, "cascade 1/2 (lag 2)": 1 / 2}
 
 
 def ema(est: np.ndarray, segments: list[tuple[int, int]], cols: list[int], alpha: float) -> np.ndarray:
@@ -66,6 +70,12 @@ def main(argv: list[str] | None = None) -> int:
         est = evaluate(model, data, fake_quant=True)[1]
         variants = {"raw": est, "device smoother (float)": smooth_sequence(est, data.frame_rate, data.segments, cols)}
         variants.update({name: ema(est, data.segments, cols, al) for name, al in ALPHAS.items()})
+        variants.update(
+            {name: ema(ema(est, data.segments, cols, a), data.segments, cols, a) for name, a in CASCADES.items()}
+        )
+        dev = variants["device smoother (float)"]
+        variants["device smoother twice"] = smooth_sequence(dev, data.frame_rate, data.segments, cols)
+        variants["device smoother + ema 1/2"] = ema(dev, data.segments, cols, 1 / 2)
         assert model.baseline is not None
         for name, v in variants.items():
             res.setdefault(name, []).append(score(v.astype(np.float32), model.baseline.rel, cfg, ds, test))

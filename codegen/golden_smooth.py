@@ -27,6 +27,9 @@ segments pass through) with the pose's unit Q14 quaternion ``x``:
    ``x``'s hemisphere — the ``mlp+nns`` rule of :mod:`.golden_combine` (``sp_combine``), here with
    the new frame as the first member; ``prev ← x``; ``y`` is answered.
 
+With STREAM_START flag bit 2 (``stages = 2``) a second filter, the same steps 1–5 with its own
+state, smooths the first one's answers ``y`` as its ``x``: at most two frames of lag.
+
 The float filter differs on purpose where the device would need trigonometry: slerp → nlerp and the
 rotation angle → twice the chord (within 1 % below 60° per frame).
 """
@@ -41,6 +44,7 @@ from sparsepose.core.quantisation import (
     Q_ONE,
     SMOOTH_ALPHA_MIN_Q14,
     SMOOTH_BETA_MHZ,
+    SMOOTH_MAX_STAGES,
     SMOOTH_MIN_CUTOFF_MHZ,
     SMOOTH_SPEED_CUTOFF_MHZ,
     TWO_PI_Q16,
@@ -68,30 +72,19 @@ def _nlerp(x: np.ndarray, y: np.ndarray, a: np.ndarray) -> np.ndarray:
     return np.where(a == Q_ONE, ux, mixed)
 
 
-class StreamSmoother:
-    """The smoother of one stream (module doc): :meth:`step` per answered frame, :meth:`reset` at a
-    (re)start. ``segments``: the pose rows it smooths (the others pass through)."""
+class _Stage:
+    """One filter of the module doc, over the smoothed rows only: steps 1–5 per frame."""
 
-    def __init__(self, rate_hz: int, segments: tuple[int, ...]) -> None:
-        if not 1 <= int(rate_hz) <= 1000:
-            raise SparseposeError(f"stream rate must be 1..1000 Hz, not {rate_hz}")
-        self.rate = int(rate_hz)
-        self.cols = np.asarray(sorted(set(segments)), dtype=np.int64)
-        self.speed_alpha = int(cutoff_alpha_q14(SMOOTH_SPEED_CUTOFF_MHZ, self.rate))
-        self.reset()
-
-    def reset(self) -> None:
+    def __init__(self, rate_hz: int, speed_alpha: int) -> None:
+        self.rate, self.speed_alpha = rate_hz, speed_alpha
         self.y: np.ndarray | None = None
-        self.prev = np.zeros((len(self.cols), 4), dtype=np.int64)
-        self.speed = np.zeros(len(self.cols), dtype=np.int64)
+        self.prev = np.zeros((0, 4), dtype=np.int64)
+        self.speed = np.zeros(0, dtype=np.int64)
 
-    def step(self, pose: np.ndarray) -> np.ndarray:
-        """One answered pose (23, 4) Q14 → the smoothed pose (23, 4) int64."""
-        out = np.asarray(pose, dtype=np.int64).copy()
-        x = out[self.cols]
+    def step(self, x: np.ndarray) -> np.ndarray:
         if self.y is None:
-            self.y, self.prev = x.copy(), x.copy()
-            return out
+            self.y, self.prev, self.speed = x.copy(), x.copy(), np.zeros(len(x), dtype=np.int64)
+            return x
         dot = np.sum(x * self.prev, axis=-1, keepdims=True)
         near = np.where(dot < 0, -self.prev, self.prev)
         chord = golden.isqrt(np.sum((x - near) ** 2, axis=-1))
@@ -101,7 +94,35 @@ class StreamSmoother:
         alpha = np.maximum(cutoff_alpha_q14(cutoff, self.rate), SMOOTH_ALPHA_MIN_Q14)
         self.y = golden.canonical(_nlerp(x, self.y, alpha))
         self.prev = x
-        out[self.cols] = self.y
+        return self.y
+
+
+class StreamSmoother:
+    """The smoother of one stream (module doc): :meth:`step` per answered frame, :meth:`reset` at a
+    (re)start. ``segments``: the pose rows it smooths (the others pass through); ``stages``: filters
+    in series (STREAM_START flag bit 2: 2), each smoothing the previous one's answer."""
+
+    def __init__(self, rate_hz: int, segments: tuple[int, ...], stages: int = 1) -> None:
+        if not 1 <= int(rate_hz) <= 1000:
+            raise SparseposeError(f"stream rate must be 1..1000 Hz, not {rate_hz}")
+        if not 1 <= int(stages) <= SMOOTH_MAX_STAGES:
+            raise SparseposeError(f"smoother stages must be 1..{SMOOTH_MAX_STAGES}, not {stages}")
+        self.rate = int(rate_hz)
+        self.stages = int(stages)
+        self.cols = np.asarray(sorted(set(segments)), dtype=np.int64)
+        self.speed_alpha = int(cutoff_alpha_q14(SMOOTH_SPEED_CUTOFF_MHZ, self.rate))
+        self.reset()
+
+    def reset(self) -> None:
+        self._stages = [_Stage(self.rate, self.speed_alpha) for _ in range(self.stages)]
+
+    def step(self, pose: np.ndarray) -> np.ndarray:
+        """One answered pose (23, 4) Q14 → the smoothed pose (23, 4) int64."""
+        out = np.asarray(pose, dtype=np.int64).copy()
+        x = out[self.cols]
+        for stage in self._stages:
+            x = stage.step(x)
+        out[self.cols] = x
         return out
 
 
@@ -110,7 +131,7 @@ def smoothed_segments(im: golden.IntegerModel) -> tuple[int, ...]:
     return tuple(sorted({s for h in im.halves for s in h.output_segments}))
 
 
-def smooth_stream(poses: np.ndarray, rate_hz: int, segments: tuple[int, ...]) -> np.ndarray:
+def smooth_stream(poses: np.ndarray, rate_hz: int, segments: tuple[int, ...], stages: int = 1) -> np.ndarray:
     """The smoothed answers of a fresh stream's poses (T, 23, 4) Q14: (T, 23, 4) int64."""
-    f = StreamSmoother(rate_hz, segments)
+    f = StreamSmoother(rate_hz, segments, stages)
     return np.stack([f.step(p) for p in np.asarray(poses)]) if len(poses) else np.asarray(poses, dtype=np.int64)

@@ -126,6 +126,7 @@ def scheme_groups() -> list[tuple[str, tuple[Macro, ...]]]:
             Macro("SP_SMOOTH_BETA_MHZ", q.SMOOTH_BETA_MHZ, "cutoff rise per rad/s of angular speed (mHz)", "u"),
             Macro("SP_SMOOTH_SPEED_CUTOFF_MHZ", q.SMOOTH_SPEED_CUTOFF_MHZ, "the speed estimate's cutoff (mHz)", "u"),
             Macro("SP_SMOOTH_ALPHA_MIN_Q14", q.SMOOTH_ALPHA_MIN_Q14, "smallest smoothing factor (1/2)", "u"),
+            Macro("SP_SMOOTH_MAX_STAGES", q.SMOOTH_MAX_STAGES, "filters in series (flag bit 2: the second)", "u"),
             Macro("SP_TWO_PI_Q16", q.TWO_PI_Q16, "2 pi in Q16", "u"),
         ),
         _group(

@@ -20,6 +20,22 @@ def _int_id(text: str) -> int:
         raise argparse.ArgumentTypeError(f"{text!r} is not a CAN identifier (e.g. 0x6A0)") from exc
 
 
+def _smooth_stages_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--smooth-stages",
+        type=int,
+        choices=(1, 2),
+        default=None,
+        help="the output smoother's filters in series (implies --smooth): 2 takes out more jitter, at most "
+        "two frames of lag (default 1)",
+    )
+
+
+def smooth_stages(args: argparse.Namespace) -> int:
+    """The smoother's filters in series that ``--smooth`` / ``--smooth-stages`` ask for (0: off)."""
+    return int(args.smooth_stages) if args.smooth_stages else (1 if args.smooth else 0)
+
+
 def _link_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("url", nargs="?", help="device URL: /dev/pts/N, socket://127.0.0.1:PORT, can://slcan/CHANNEL")
     p.add_argument("--can-interface", help="python-can interface (slcan, socketcan, pcan, ...)")
@@ -172,7 +188,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
             tolerance_deg=args.tolerance_deg,
             progress=not args.json and sys.stderr.isatty(),
             prepare=prepare,
-            smooth=args.smooth,
+            smooth=smooth_stages(args),
         )
     finally:
         client.close()
@@ -244,7 +260,7 @@ def _stream(args: argparse.Namespace, closing) -> int:
             raw=args.raw,
             window=args.window,
             on_pose=None if view is None else view.on_pose,
-            smooth=args.smooth,
+            smooth=smooth_stages(args),
         )
     finally:
         client.close()
@@ -337,6 +353,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="also stream one trial with the device's output smoother on and compare it with the golden "
         "smoother bit for bit (docs/protocol.md 3.4)",
     )
+    _smooth_stages_arg(ver)
     calibrate_cli.add_raw_args(ver)
     ver.set_defaults(func=_cmd_verify)
 
@@ -357,6 +374,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="the device smooths its answers: a causal one-euro filter per estimated segment, at most one "
         "frame of lag (docs/protocol.md 3.4)",
     )
+    _smooth_stages_arg(st)
     st.add_argument(
         "--view",
         action="store_true",

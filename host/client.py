@@ -294,9 +294,9 @@ class DeviceClient:
             raise SparseposeError(f"INFER needs ({self._n_sensors()}, 4) Q14 quaternions, got {q.shape}")
         return self._decode(self.request(P.MsgType.INFER, P.pack_quats(q)), P.unpack_pose, "POSE")
 
-    def stream_start(self, rate_hz: int, raw_can: bool = False, smooth: bool = False) -> None:
-        """Start (or restart) a stream at ``rate_hz``; ``smooth``: the device smooths its answers
-        (docs/protocol.md 3.4, ``codegen/golden_smooth.py``)."""
+    def stream_start(self, rate_hz: int, raw_can: bool = False, smooth: int = 0) -> None:
+        """Start (or restart) a stream at ``rate_hz``; ``smooth``: the device smooths its answers with
+        that many filters in series, 0 (off), 1 or 2 (docs/protocol.md 3.4, ``codegen/golden_smooth.py``)."""
         request = P.pack_stream_start(rate_hz, raw_can, smooth)
         frame = self.request(P.MsgType.STREAM_START, request)
         if frame.payload != request:

@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sparsepose.core.body import NUM_SEGMENTS, SEGMENTS
-from sparsepose.core.quantisation import INFER_ERRORS, MODEL_KIND_IDS, Q_ONE, SP_OK
+from sparsepose.core.errors import SparseposeError
+from sparsepose.core.quantisation import INFER_ERRORS, MODEL_KIND_IDS, Q_ONE, SMOOTH_MAX_STAGES, SP_OK
 
 PROTOCOL_VERSION = 1
 HEADER_SIZE = 6
@@ -206,7 +207,8 @@ KIND_NAMES = {v: k for k, v in MODEL_KIND_IDS.items()}
 #: BAD_INPUT details of STREAM_START (SP_DETAIL_STREAM_* in firmware/src/sp_protocol.h), checked in this order
 STREAM_START_ERROR_TEXT = {
     1: "rate_hz must be 1..1000 (and, for a model with motion features, its Δ at most 8 frames: docs/protocol.md 3.4)",
-    2: "flag bits 2-7 and the reserved byte must be 0 (an older firmware: bit 1, the smoother, too)",
+    2: "flag bits 3-7 and the reserved byte must be 0, bit 2 only with bit 1 "
+    "(an older firmware: bits 1-2, the smoother, too)",
     3: "raw-CAN mode needs the CAN link",
 }
 #: the i16 code of raw-CAN error frame 0x141 for an incomplete set (SP_CAN_RAW_INCOMPLETE); other
@@ -618,13 +620,20 @@ def unpack_stream_pose(payload: bytes) -> Pose:
     return Pose(cycles, unpack_quats(payload[8:], POSE_SEGMENTS), index)
 
 
-#: STREAM_START flags (docs/protocol.md 3.4): bit 0 raw-CAN mode, bit 1 the output smoother
+#: STREAM_START flags (docs/protocol.md 3.4): bit 0 raw-CAN mode, bit 1 the output smoother, bit 2
+#: its second filter in series (only with bit 1)
 STREAM_FLAG_RAW_CAN = 1
 STREAM_FLAG_SMOOTH = 2
+STREAM_FLAG_SMOOTH_SECOND = 4
 
 
-def pack_stream_start(rate_hz: int, raw_can: bool = False, smooth: bool = False) -> bytes:
-    flags = (STREAM_FLAG_RAW_CAN if raw_can else 0) | (STREAM_FLAG_SMOOTH if smooth else 0)
+def pack_stream_start(rate_hz: int, raw_can: bool = False, smooth: int = 0) -> bytes:
+    """``smooth``: the output smoother's filters in series, 0 (off), 1 or 2 (``True`` is 1)."""
+    stages = int(smooth)
+    if not 0 <= stages <= SMOOTH_MAX_STAGES:
+        raise SparseposeError(f"the stream smoother has 1..{SMOOTH_MAX_STAGES} stages (0: off), not {smooth}")
+    flags = (STREAM_FLAG_RAW_CAN if raw_can else 0) | (STREAM_FLAG_SMOOTH if stages else 0)
+    flags |= STREAM_FLAG_SMOOTH_SECOND if stages == 2 else 0
     return struct.pack("<HBB", rate_hz, flags, 0)
 
 

@@ -182,12 +182,13 @@ def run_stream(
     raw: bool = False,
     window: int = 2,
     on_pose: PoseHook | None = None,
-    smooth: bool = False,
+    smooth: int = 0,
 ) -> StreamResult:
     """Stream (N, n_sensors, 4) Q14 frames; ``reference`` (N, 23, 4) pelvis-relative poses for the error display.
 
     ``raw``: raw CAN mode (CAN links only); ``window``: most frames in flight (>= 1); ``smooth``: the
-    device smooths its answers (STREAM_START flag bit 1, docs/protocol.md 3.4). ``on_pose(index,
+    device smooths its answers with 1 or 2 filters in series (STREAM_START flag bits 1–2,
+    docs/protocol.md 3.4; 0: off). ``on_pose(index,
     pose, rtt_s, result)`` is called in the stream's loop for every answered frame, after its unit
     pose (23, 4) is stored in ``result.poses`` and counted: it must return at once (the live view
     only puts the index into a latest-value slot), since the stream waits for it.

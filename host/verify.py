@@ -111,11 +111,12 @@ def verify(
     pings: int = 20,
     progress: bool = False,
     prepare=None,
-    smooth: bool = False,
+    smooth: int = 0,
 ) -> dict:
     """``prepare(im) -> (inputs Q14, golden poses, float poses, kept frame indices)`` replaces the
     calibrated-segment inputs (``--raw-sensors``: host/calibrate.py prepare_raw); ``smooth``: the
-    stream check also runs for a model without motion, with the device's output smoother on."""
+    stream check also runs for a model without motion, with the device's output smoother on (that
+    many filters in series, 1 or 2)."""
     if smooth and prepare is not None:
         raise SparseposeError(
             "--smooth checks the stream of calibrated segments; it does not combine with --raw-sensors"
@@ -306,7 +307,10 @@ def summary_text(r: dict) -> str:
     if "stream" in r:
         st = r["stream"]
         motion, smoothed = st.get("motion", True), st.get("smoothed", False)
-        how = ([f"motion over {st['history_frames']} frames"] if motion else []) + (["smoothed"] if smoothed else [])
+        stages = " (2 filters)" if st.get("smoother_stages", 1) == 2 else ""
+        how = ([f"motion over {st['history_frames']} frames"] if motion else []) + (
+            [f"smoothed{stages}"] if smoothed else []
+        )
         against = "golden model" + (" + history" if motion else "") + (" + smoother" if smoothed else "")
         lines.append(
             f"  stream ({st['frames']} frames of one trial at {st['rate_hz']} Hz, {', '.join(how)}): bit-exact vs "

@@ -28,7 +28,7 @@ def stream_rate(frame_rate: float) -> int:
     return int(min(1000, max(1, round(float(frame_rate)))))
 
 
-def verify_stream(client: DeviceClient, im, world: np.ndarray, rate_hz: int, smooth: bool = False) -> dict:
+def verify_stream(client: DeviceClient, im, world: np.ndarray, rate_hz: int, smooth: int = 0) -> dict:
     """Stream ``world`` (T, 23 or n_sensors, 4) float orientations of one trial, in order, at
     ``rate_hz`` (``smooth``: with the device's output smoother); the result block ``stream`` of
     ``verify`` (its ``failures`` name what differed)."""
@@ -40,7 +40,7 @@ def verify_stream(client: DeviceClient, im, world: np.ndarray, rate_hz: int, smo
         raise SparseposeError("no valid stream frames (every frame has an invalid sensor quaternion)")
     expected = golden_history.infer_stream(im, sensors, rate_hz)  # refuses a Δ the device cannot hold
     if smooth:
-        expected = golden_smooth.smooth_stream(expected, rate_hz, golden_smooth.smoothed_segments(im))
+        expected = golden_smooth.smooth_stream(expected, rate_hz, golden_smooth.smoothed_segments(im), int(smooth))
     failures: list[str] = []
     device = np.zeros_like(expected)
     answered = np.zeros(len(sensors), dtype=bool)
@@ -73,6 +73,7 @@ def verify_stream(client: DeviceClient, im, world: np.ndarray, rate_hz: int, smo
         "history_frames": golden_history.stream_depth(im, rate_hz),
         "motion": bool(im.motion_delta_us),
         "smoothed": bool(smooth),
+        "smoother_stages": int(smooth),
         "bit_exact": bool(answered.all()) and not bool(mismatch.any()),
         "mismatched_frames": int(mismatch.sum()),
         "device_stats": stats,

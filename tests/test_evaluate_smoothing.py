@@ -1,4 +1,4 @@
-"""The causal output smoother: at most one frame of latency, less jitter."""
+"""The causal output smoother: at most one frame of latency (two with the second stage), less jitter."""
 
 from __future__ import annotations
 
@@ -31,13 +31,16 @@ def test_step_response_reaches_half_within_one_frame(rate: float) -> None:
     assert reached[-1] > 0.99  # and it settles
 
 
+@pytest.mark.parametrize("stages", [1, 2])
 @pytest.mark.parametrize("speed_deg", [1.0, 5.0, 20.0])
-def test_constant_speed_lag_is_at_most_one_frame(speed_deg: float) -> None:
+def test_constant_speed_lag_is_at_most_one_frame_per_stage(speed_deg: float, stages: int) -> None:
     angles = speed_deg * np.arange(60)
     q = about_z(angles % 360.0)[:, None, :]
-    out = smooth_sequence(q, 24.0)
+    out = smooth_sequence(q, 24.0, stages=stages)
     lag_deg = metrics.quaternion_angle_deg(out[20:, 0], q[20:, 0])
-    assert lag_deg.max() <= speed_deg + 1e-6
+    assert lag_deg.max() <= stages * speed_deg + 1e-6
+    if stages == 2 and speed_deg <= 5:  # slow: both filters sit at their floor, one frame of lag each
+        assert lag_deg.max() > 1.5 * speed_deg
 
 
 def test_smoother_reduces_jitter_of_noisy_estimates() -> None:
@@ -58,6 +61,10 @@ def test_smoother_reduces_jitter_of_noisy_estimates() -> None:
     err_raw = metrics.quaternion_angle_deg(noisy, clean).mean()
     err_smooth = metrics.quaternion_angle_deg(out, clean).mean()
     assert err_smooth < err_raw
+    twice = smooth_sequence(noisy, rate, stages=2)  # the second stage: less jitter again
+    assert jerk(twice) < 0.6 * jerk(out)
+    with pytest.raises(SparseposeError, match="stages must be 1..2"):
+        smooth_sequence(noisy, rate, stages=0)
 
 
 def test_columns_restart_and_passthrough() -> None:

@@ -138,5 +138,5 @@ def test_error_details_agree_with_the_firmware() -> None:
     dev = (fw / "include" / "sp_protocol_device.h").read_text()
     assert re.search(r"#define SP_CAN_RAW_INCOMPLETE\s+\((-\d+)\)", dev).group(1) == str(P.RAW_INCOMPLETE)
     text = P.DeviceError(P.ErrorCode.BAD_INPUT, P.MsgType.STREAM_START, 2).describe()
-    assert "flag bits 2-7 and the reserved byte must be 0" in text
+    assert "flag bits 3-7 and the reserved byte must be 0, bit 2 only with bit 1" in text
     assert "expects a 40-byte payload" in P.DeviceError(P.ErrorCode.BAD_LENGTH, P.MsgType.INFER, 40).describe()

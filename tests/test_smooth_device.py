@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from sparsepose.codegen import golden, golden_history, golden_smooth
+from sparsepose.core.errors import SparseposeError
 from sparsepose.core.modelfile import load_model
 from sparsepose.host import protocol as P
 from sparsepose.host import verify as V
@@ -48,7 +49,7 @@ def client(model_path: Path, folder: Path):
     c.close()
 
 
-def stream(client: DeviceClient, frames: np.ndarray, rate: int, smooth: bool) -> np.ndarray:
+def stream(client: DeviceClient, frames: np.ndarray, rate: int, smooth: int) -> np.ndarray:
     client.stream_start(rate, smooth=smooth)
     got = [
         P.unpack_stream_pose(client.request(P.MsgType.STREAM_FRAME, P.pack_stream_frame(i, q), retries=0).payload).pose
@@ -75,6 +76,9 @@ def test_smoothed_answers_are_the_golden_smoother_and_differ_from_raw(client, im
     assert np.any(got != raw)  # the check above would see a device that ignored the flag
     np.testing.assert_array_equal(stream(client, s, 30, smooth=False), raw)  # flag off: unchanged
     np.testing.assert_array_equal(got[0], raw[0])  # the first frame passes
+    twice = stream(client, s, 30, smooth=2)  # flag bit 2: the second filter on the first one's answers
+    np.testing.assert_array_equal(twice, golden_smooth.smooth_stream(want, 30, golden_smooth.smoothed_segments(im)))
+    assert np.any(twice != got)
 
 
 def test_restart_reset_and_refused_frames(client, im, trial) -> None:
@@ -99,10 +103,15 @@ def test_restart_reset_and_refused_frames(client, im, trial) -> None:
 def test_stream_start_flags(client) -> None:
     client.stream_start(30, smooth=True)
     client.stream_stop()
-    with pytest.raises(DeviceRejected) as exc:
-        client.request(P.MsgType.STREAM_START, bytes([30, 0, 4, 0]))  # bit 2: unknown, refused
-    assert exc.value.error.code == P.ErrorCode.BAD_INPUT and exc.value.error.detail == 2
-    assert "bits 2-7" in str(exc.value)
+    client.request(P.MsgType.STREAM_START, bytes([30, 0, 6, 0]))  # bits 1 + 2: two filters
+    client.stream_stop()
+    for flags in (4, 8, 0x80):  # bit 2 without the smoother; bits 3-7: unknown, refused
+        with pytest.raises(DeviceRejected) as exc:
+            client.request(P.MsgType.STREAM_START, bytes([30, 0, flags, 0]))
+        assert exc.value.error.code == P.ErrorCode.BAD_INPUT and exc.value.error.detail == 2
+        assert "bits 3-7" in str(exc.value) and "bit 2 only with bit 1" in str(exc.value)
+    with pytest.raises(SparseposeError, match="1..2 stages"):
+        P.pack_stream_start(30, smooth=3)
 
 
 def test_cli_verify_and_stream_smooth(model_path: Path, folder: Path, capsys) -> None:
@@ -110,10 +119,13 @@ def test_cli_verify_and_stream_smooth(model_path: Path, folder: Path, capsys) ->
 
     url = f"inproc://{model_path}"
     data = str(lf.tiny_dataset(folder))
-    argv = ["verify", url, "--model", str(model_path), "--data", data, "--frames", "40", "--smooth", "--json"]
-    assert main(argv) == 0
+    argv = ["verify", url, "--model", str(model_path), "--data", data, "--frames", "40", "--json"]
+    assert main([*argv, "--smooth"]) == 0
     r = json.loads(capsys.readouterr().out)
-    assert r["stream"]["smoothed"] and r["stream"]["bit_exact"]
+    assert r["stream"]["smoothed"] and r["stream"]["bit_exact"] and r["stream"]["smoother_stages"] == 1
+    assert main([*argv, "--smooth-stages", "2"]) == 0  # implies --smooth
+    r = json.loads(capsys.readouterr().out)
+    assert r["stream"]["smoothed"] and r["stream"]["bit_exact"] and r["stream"]["smoother_stages"] == 2
     out = folder / f"smoothed-{model_path.stem}.npz"
     args = ["stream", url, "--data", data, "--frames", "30", "--rate", "30", "--json", "--out", str(out)]
     assert main([*args, "--smooth", "--force"]) == 0

@@ -23,15 +23,15 @@ from sparsepose.core.errors import SparseposeError
 DRIVER = r"""
 #include <stdio.h>
 #include "sp_smooth.h"
-/* stdin: "rate mask frames" then per frame 23 x 4 ints, a frame of all 0 restarts (reset, not
+/* stdin: "rate mask frames stages" then per frame 23 x 4 ints, a frame of all 0 restarts (reset, not
  * answered); stdout: each answered frame's 92 ints on one line */
 int main(void)
 {
-    unsigned rate, mask, n;
+    unsigned rate, mask, n, stages;
     static sp_smooth s;
     static int16_t pose[SP_NUM_SEGMENTS][4];
-    if (scanf("%u %u %u", &rate, &mask, &n) != 3) return 1;
-    sp_smooth_init(&s, (uint16_t)rate, mask);
+    if (scanf("%u %u %u %u", &rate, &mask, &n, &stages) != 4) return 1;
+    sp_smooth_init(&s, (uint16_t)rate, mask, (uint8_t)stages);
     for (unsigned f = 0; f < n; f++) {
         int any = 0;
         for (int i = 0; i < SP_NUM_SEGMENTS; i++) {
@@ -64,9 +64,11 @@ def driver(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return lf.c_driver(tmp_path_factory.mktemp("smooth"), DRIVER, ("sp_smooth.c", "sp_combine.c", "sp_fixed.c"))
 
 
-def run_c(driver: Path, rate: int, segments: tuple[int, ...], frames: np.ndarray) -> np.ndarray:
+def run_c(driver: Path, rate: int, segments: tuple[int, ...], frames: np.ndarray, stages: int = 1) -> np.ndarray:
     mask = sum(1 << s for s in segments)
-    text = f"{rate} {mask} {len(frames)}\n" + "\n".join(" ".join(str(int(v)) for v in f.ravel()) for f in frames)
+    text = f"{rate} {mask} {len(frames)} {stages}\n" + "\n".join(
+        " ".join(str(int(v)) for v in f.ravel()) for f in frames
+    )
     res = subprocess.run([str(driver)], input=text + "\n", capture_output=True, text=True, check=True)
     return np.array([[int(t) for t in line.split()] for line in res.stdout.splitlines()]).reshape(-1, NUM_SEGMENTS, 4)
 
@@ -85,8 +87,8 @@ def walk(rng: np.random.Generator, frames: int, step_rad: np.ndarray) -> np.ndar
     return golden.canonical(q.quantize_q14(np.asarray(out)))
 
 
-def golden_answers(rate: int, segments: tuple[int, ...], frames: np.ndarray) -> np.ndarray:
-    f = StreamSmoother(rate, segments)
+def golden_answers(rate: int, segments: tuple[int, ...], frames: np.ndarray, stages: int = 1) -> np.ndarray:
+    f = StreamSmoother(rate, segments, stages)
     out = []
     for p in frames:
         if not p.any():
@@ -96,8 +98,9 @@ def golden_answers(rate: int, segments: tuple[int, ...], frames: np.ndarray) -> 
     return np.asarray(out)
 
 
+@pytest.mark.parametrize("stages", [1, 2])
 @pytest.mark.parametrize("rate", [1, 30, 60, 240, 1000])
-def test_c_matches_golden_bit_exact(driver: Path, rate: int) -> None:
+def test_c_matches_golden_bit_exact(driver: Path, rate: int, stages: int) -> None:
     rng = np.random.default_rng(rate)
     # rest, slow, fast (up to 2 rad per frame: far beyond any body segment), then a restart
     speed = np.concatenate([np.zeros(10), rng.uniform(0, 0.05, 40), rng.uniform(0.3, 2.0, 20), rng.uniform(0, 0.2, 30)])
@@ -105,7 +108,19 @@ def test_c_matches_golden_bit_exact(driver: Path, rate: int) -> None:
     frames[::7, 5] = -frames[::7, 5]  # −q is the same rotation: the filter must take the near hemisphere
     frames = np.concatenate([frames[:60], np.zeros((1, NUM_SEGMENTS, 4), dtype=np.int64), frames[60:]])
     segments = tuple(sorted(set(rng.choice(NUM_SEGMENTS, 14, replace=False).tolist()) - {0}))
-    np.testing.assert_array_equal(run_c(driver, rate, segments, frames), golden_answers(rate, segments, frames))
+    want = golden_answers(rate, segments, frames, stages)
+    np.testing.assert_array_equal(run_c(driver, rate, segments, frames, stages), want)
+    if stages == 2:  # the second filter smooths the first one's answers: not the one-stage answers
+        assert np.any(want != golden_answers(rate, segments, frames, 1))
+
+
+def test_second_stage_is_the_filter_applied_to_the_first_ones_answers() -> None:
+    frames = walk(np.random.default_rng(3), 50, np.full(50, 0.08))
+    segs = (2, 7, 11)
+    once = smooth_stream(frames, 30, segs)
+    np.testing.assert_array_equal(smooth_stream(frames, 30, segs, 2), smooth_stream(once, 30, segs))
+    with pytest.raises(SparseposeError, match="stages must be 1..2"):
+        StreamSmoother(30, segs, 3)
 
 
 def test_first_frame_and_other_rows_pass_through() -> None:
@@ -129,15 +144,15 @@ def test_alpha_rises_with_speed_and_is_bounded() -> None:
     np.testing.assert_array_equal(out[3:], np.repeat(out[2:3], 7, axis=0))
 
 
-def test_integer_filter_follows_the_float_one() -> None:
-    from sparsepose.trainer.evaluate.smoothing import OneEuroQuaternion
+@pytest.mark.parametrize("stages", [1, 2])
+def test_integer_filter_follows_the_float_one(stages: int) -> None:
+    from sparsepose.trainer.evaluate.smoothing import smooth_sequence
 
     rng = np.random.default_rng(7)
     frames = walk(rng, 120, np.abs(np.sin(np.arange(120) / 9.0)) * 0.15)
     segs = tuple(range(1, NUM_SEGMENTS))
-    ints = smooth_stream(frames, 60, segs)[:, 1:] / q.Q_ONE
-    flt = OneEuroQuaternion(60.0)
-    ref = np.stack([flt.step(f[1:] / q.Q_ONE) for f in frames])
+    ints = smooth_stream(frames, 60, segs, stages)[:, 1:] / q.Q_ONE
+    ref = smooth_sequence(frames[:, 1:] / q.Q_ONE, 60.0, stages=stages)
     assert float(np.max(qt.angle_between(ints, ref))) < np.radians(0.5)
     raw = float(np.max(qt.angle_between(frames[:, 1:] / q.Q_ONE, ref)))
     assert raw > np.radians(2)  # the filter does something the check above would see

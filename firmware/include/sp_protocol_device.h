@@ -68,8 +68,9 @@ typedef struct {
     uint32_t received, answered, dropped, out_of_order, bad_input;
     uint32_t raw_mask;
     uint32_t raw_sets;
-    bool motion; /* the model has motion features: frames read and feed sp_device.hist */
-    bool smooth; /* STREAM_START flag bit 1: answers pass through sp_device.smooth */
+    bool motion;           /* the model has motion features: frames read and feed sp_device.hist */
+    bool smooth;           /* STREAM_START flag bit 1: answers pass through sp_device.smooth */
+    uint8_t smooth_stages; /* 2 with flag bit 2 (a second filter in series), else 1 */
 } sp_stream_state;
 
 typedef struct sp_device {

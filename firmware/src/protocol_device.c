@@ -163,7 +163,7 @@ static void start_stream_state(sp_device *dev)
     dev->stream.motion =
         m->motion_delta_us != 0u &&
         sp_history_init(&dev->hist, sp_motion_depth(m->motion_delta_us, dev->stream.rate_hz), m->n_sensors) == 0;
-    sp_smooth_init(&dev->smooth, dev->stream.rate_hz, sp_infer_output_segments());
+    sp_smooth_init(&dev->smooth, dev->stream.rate_hz, sp_infer_output_segments(), dev->stream.smooth_stages);
 }
 
 /* Runs sp_infer on dev->sensors (with the motion of hist, NULL: none), then the stream smoother
@@ -275,9 +275,9 @@ static int request_size(uint8_t type, uint8_t ns, size_t *want)
 }
 
 /* STREAM_START's checks, in this order (docs/protocol.md 3.4): rate (1..1000, and for a model with
- * motion features a rate whose delta in frames fits the history), flag bits 2-7 and the reserved
- * byte (must be 0, so later versions can give them a meaning), raw mode off the CAN link. Returns 0
- * or the BAD_INPUT detail. */
+ * motion features a rate whose delta in frames fits the history), flag bits 3-7 and the reserved
+ * byte (must be 0, so later versions can give them a meaning) and bit 2 only with bit 1, raw mode off
+ * the CAN link. Returns 0 or the BAD_INPUT detail. */
 static int16_t stream_start_check(const sp_frame *f, int via)
 {
     uint16_t rate = sp_get_u16(f->payload);
@@ -286,7 +286,8 @@ static int16_t stream_start_check(const sp_frame *f, int via)
     if (rate == 0 || rate > 1000 || (delta_us != 0u && sp_motion_depth(delta_us, rate) > SP_HISTORY_MAX_DEPTH)) {
         return SP_DETAIL_STREAM_RATE;
     }
-    if ((flags & ~3u) != 0 || f->payload[3] != 0) {
+    /* bit 2 (the second smoother stage) only with bit 1 (the smoother) */
+    if ((flags & ~7u) != 0 || f->payload[3] != 0 || (flags & 6u) == 4u) {
         return SP_DETAIL_STREAM_FLAGS;
     }
     if ((flags & 1u) != 0 && via != VIA_CAN) {
@@ -383,6 +384,7 @@ static void dispatch(sp_device *dev, int via, const sp_frame *f)
         dev->stream.running = true;
         dev->stream.raw_can = (f->payload[2] & 1u) != 0;
         dev->stream.smooth = (f->payload[2] & 2u) != 0;
+        dev->stream.smooth_stages = (f->payload[2] & 4u) != 0 ? 2u : 1u;
         dev->stream.rate_hz = sp_get_u16(f->payload);
         start_stream_state(dev);
         memmove(dev->payload, f->payload, 4);

@@ -86,7 +86,7 @@ enum sp_proto_error {
 
 /* ERROR details that are neither a size nor an sp_infer code (docs/protocol.md 3.9). */
 #define SP_DETAIL_STREAM_RATE     1 /* STREAM_START rate_hz 0 or > 1000, or a motion delta above the history */
-#define SP_DETAIL_STREAM_FLAGS    2 /* STREAM_START flag bits 2-7 or the reserved byte not 0 */
+#define SP_DETAIL_STREAM_FLAGS    2 /* STREAM_START flag bits 3-7, bit 2 without bit 1, or the reserved byte not 0 */
 #define SP_DETAIL_STREAM_RAW_LINK 3 /* STREAM_START raw-CAN mode on the serial link */
 
 /* SP_PROTO_INFO_SIZE and the INFO field offsets are in the generated sp_scheme.h (host/protocol.py). */

@@ -122,6 +122,7 @@ SMOOTH_MIN_CUTOFF_MHZ = 1000  # 1 Hz
 SMOOTH_BETA_MHZ = 600  # cutoff rise per rad/s of filtered angular speed: 0.6 Hz
 SMOOTH_SPEED_CUTOFF_MHZ = 2000  # the speed estimate's own low-pass: 2 Hz
 SMOOTH_ALPHA_MIN_Q14 = Q_ONE // 2  # 0.5: the one-frame latency bound
+SMOOTH_MAX_STAGES = 2  # filters in series (STREAM_START flag bit 2): at most two frames of lag
 TWO_PI_Q16 = 411775  # round(2*pi * 2**16)
 
 # --------------------------------------------------------------------------- the rules, once

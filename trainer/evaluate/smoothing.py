@@ -20,6 +20,7 @@ import numpy as np
 from sparsepose.core import quantisation as q
 from sparsepose.core import quaternion as qt
 from sparsepose.core.errors import SparseposeError
+from sparsepose.core.quantisation import SMOOTH_MAX_STAGES
 
 ALPHA_MIN_BOUND = 0.5  # the one-frame-latency guarantee
 
@@ -78,11 +79,14 @@ def smooth_sequence(
     frame_rate: float,
     segments: list[tuple[int, int]] | None = None,
     columns: list[int] | None = None,
+    stages: int = 1,
     **params: float,
 ) -> np.ndarray:
     """Smooth (N, S, 4) orientations causally, restarting at every (start, stop) segment.
 
     ``columns``: which of the S orientations to smooth (default all); the others pass through.
+    ``stages``: filters in series, each smoothing the previous one's output (the device's STREAM_START
+    flag bit 2 runs 2: at most two frames of lag).
     """
     q = np.asarray(q, dtype=np.float64)
     if q.ndim != 3 or q.shape[-1] != 4:
@@ -91,9 +95,15 @@ def smooth_sequence(
     out = q.copy()
     if not cols:
         return out
-    filt = OneEuroQuaternion(frame_rate, **params)
+    if not 1 <= int(stages) <= SMOOTH_MAX_STAGES:
+        raise SparseposeError(f"smoother stages must be 1..{SMOOTH_MAX_STAGES}, not {stages}")
+    filters = [OneEuroQuaternion(frame_rate, **params) for _ in range(int(stages))]
     for a, b in segments if segments is not None else [(0, q.shape[0])]:
-        filt.reset()
+        for filt in filters:
+            filt.reset()
         for t in range(a, b):
-            out[t, cols] = filt.step(q[t, cols])
+            x = q[t, cols]
+            for filt in filters:
+                x = filt.step(x)
+            out[t, cols] = x
     return out

@@ -25,7 +25,8 @@ most ``--inner-max-train-frames`` frames), then measures the choice once on the 
 them); ``--fixed C`` skips the inner folds and measures ``paper`` and ``C`` on the outer folds (a
 recipe fixed beforehand). ``--smooth`` adds each outer score after the causal output smoother the
 device runs on a ``stream --smooth`` (the float filter, :mod:`..evaluate.smoothing`, whose defaults
-are the device's constants) as ``smoothed``.
+are the device's constants) as ``smoothed``, and after its two filters in series (``stream
+--smooth-stages 2``) as ``smoothed2``.
 
 Why these steps: a subject whose pelvis sits tilted unlike the training subjects' (CMU 005, ~22°
 forward) is outside the database, and the paper's pelvis-relative features cannot tell a tilted
@@ -133,8 +134,9 @@ def fit_score(
         raise SparseposeError("the NNS model has no stored mean pose")
     out = score(est, model.baseline.rel, cfg, ds, test)
     if getattr(a, "smooth", False):
-        smoothed = smooth_sequence(est, data.frame_rate, data.segments, estimated_columns(cfg)).astype(np.float32)
-        out["smoothed"] = score(smoothed, model.baseline.rel, cfg, ds, test)
+        for key, stages in (("smoothed", 1), ("smoothed2", 2)):
+            smoothed = smooth_sequence(est, data.frame_rate, data.segments, estimated_columns(cfg), stages)
+            out[key] = score(smoothed.astype(np.float32), model.baseline.rel, cfg, ds, test)
     return out
 
 
@@ -164,13 +166,12 @@ def outer_fold(ds: Dataset, test: str, a: argparse.Namespace, log: Callable[[str
 
 def summarise(folds: list[dict]) -> dict:
     cols = [k for k in folds[0]["outer"] if all(k in f["outer"] for f in folds)]
-    smoothed = [k for k in cols if all("smoothed" in f["outer"][k] for f in folds)]
-    return {
-        "pooled_cm": {k: pooled([f["outer"][k] for f in folds]) for k in cols},
-        "smoothed_pooled_cm": {k: pooled([f["outer"][k]["smoothed"] for f in folds]) for k in smoothed},
-        "smoothed_pooled_jitter_m_s3": {
-            k: pooled([f["outer"][k]["smoothed"] for f in folds], "jitter_m_s3") for k in smoothed
-        },
+    out: dict = {"pooled_cm": {k: pooled([f["outer"][k] for f in folds]) for k in cols}}
+    for key in ("smoothed", "smoothed2"):
+        have = [k for k in cols if all(key in f["outer"][k] for f in folds)]
+        out[f"{key}_pooled_cm"] = {k: pooled([f["outer"][k][key] for f in folds]) for k in have}
+        out[f"{key}_pooled_jitter_m_s3"] = {k: pooled([f["outer"][k][key] for f in folds], "jitter_m_s3") for k in have}
+    return out | {
         "pooled_jitter_m_s3": {k: pooled([f["outer"][k] for f in folds], "jitter_m_s3") for k in cols},
         "folds_lower_than_paper": {
             k: sum(f["outer"][k]["cm"] < f["outer"]["paper"]["cm"] for f in folds) for k in cols if k != "paper"

@@ -4,7 +4,7 @@
  *   infer index=i rc=r ticks=T
  *   half index=h ticks=T            (each learner alone, first vector)
  *   layer half=h index=l macs=M ticks_x8=T   (MLP)
- *   smooth ticks=T bytes=B          (the stream output smoother, one frame; its state's size)
+ *   smooth ticks=T bytes=B          (the stream output smoother with both stages, one frame; its state's size)
  *   stack used=B simd=0|1
  */
 #include <stdint.h>
@@ -35,8 +35,8 @@ int main(void)
         const int rc = sp_infer((const int16_t(*)[4])sensors, pose, &ws);
         const uint32_t dt = sp_port_cycles() - t0;
         /* the stream output smoother: the vectors' poses as one 60 Hz stream (the first frame only
-         * initialises); the slowest later frame is reported below */
-        if (i == 0) sp_smooth_init(&smooth, 60, sp_infer_output_segments());
+         * initialises), both stages (the slowest setting); the slowest later frame is reported below */
+        if (i == 0) sp_smooth_init(&smooth, 60, sp_infer_output_segments(), SP_SMOOTH_MAX_STAGES);
         t0 = sp_port_cycles();
         sp_smooth_step(&smooth, pose);
         const uint32_t ds = sp_port_cycles() - t0;
