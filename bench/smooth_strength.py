@@ -7,9 +7,11 @@ Per held-out subject the learner of ``sparsepose train`` (at most 20 000 trainin
 beyond-paper runs) is trained on the others and its quantised estimates are smoothed, per estimated
 segment and per trial, by an exponential moving average ``y ← nlerp(y, x, α)`` with α = ½, ⅓, ¼, ⅕
 (a lag of 1, 2, 3, 4 frames; α = ½ is the device smoother's floor, which at 30–120 Hz is what it
-does below fast motion) and by the device smoother's float twin (``trainer/evaluate/smoothing.py``).
-Scored by ``ensemble_cv.score``: joint position error, jitter, the recording's jitter. Nothing here
-is on the device: the device smoother's floor is α = ½ (docs/protocol.md 3.4).
+does below fast motion), by two such averages in series (``CASCADES``), by the device smoother's
+float twin (``trainer/evaluate/smoothing.py``), the same twice (the device's two filters, STREAM_START
+flag bit 2), and the device smoother followed by α = ½.
+Scored by ``ensemble_cv.score``: joint position error, jitter, the recording's jitter. Of these the
+device runs its smoother, once or twice (docs/protocol.md 3.4).
 """
 
 from __future__ import annotations

@@ -145,6 +145,7 @@ def test_smoothed_stream_bit_exact_on_qemu_an386(folder: Path) -> None:
 
     from sparsepose.host import emulator
     from sparsepose.host.transports.registry import open_url
+    from sparsepose.host.verify_stream import stream_rate, verify_stream
 
     model_path = lf.tiny_model(folder, "mlp+nns")
     trial = V.load_check_frames(load_model(model_path), str(lf.tiny_dataset(folder)), 60)
@@ -155,9 +156,12 @@ def test_smoothed_stream_bit_exact_on_qemu_an386(folder: Path) -> None:
         c = DeviceClient(open_url(dev.url), timeout=5.0, retries=1)
         try:
             r = V.verify(c, load_model(model_path), trial, pings=1, smooth=True)
+            im = golden.integer_model(load_model(model_path))
+            r2 = verify_stream(c, im, trial.trial, stream_rate(trial.rate_hz), smooth=2)  # both filters
         finally:
             c.close()
     assert r["passed"] and r["stream"]["bit_exact"] and r["stream"]["smoothed"], r["failures"]
+    assert r2["bit_exact"] and r2["smoother_stages"] == 2, r2["failures"]
 
 
 def test_smooth_does_not_combine_with_raw_sensors(client, model_path: Path, trial) -> None:
