@@ -290,7 +290,7 @@ class Measurement:
     simd: bool
     board: str = DEFAULT_BOARD
     kernel: str = "portable C"  # the kernel variant the measured build ran (kernel_label)
-    smooth_instructions: int = 0  # the stream output smoother, one frame (the slowest measured)
+    smooth_instructions: int = 0  # the stream output smoother with both filters, one frame (the slowest measured)
     smooth_bytes: int = 0  # sizeof(sp_smooth): its per-stream state, inside the measured RAM
 
 
@@ -455,7 +455,7 @@ def report(model, target: Target, m: Measurement) -> dict:
         "flash_model_data_by_half": m.model_data_bytes,
         "flash_code_bytes": m.code_bytes,
         "ram": m.ram,
-        "stream_smoother": {  # stream --smooth: added to every answered frame (docs/protocol.md 3.4)
+        "stream_smoother": {  # both filters (--smooth-stages 2): added to every answered frame (docs/protocol.md 3.4)
             "instructions_per_frame": int(m.smooth_instructions),
             "latency_ms": round(m.smooth_instructions * target.cycles_per_instruction / target.clock_hz * 1000.0, 4),
             "state_bytes": int(m.smooth_bytes),
@@ -492,7 +492,8 @@ def format_report(r: dict) -> str:
     sm = r.get("stream_smoother")
     if sm and sm["state_bytes"]:
         lines.append(
-            f"stream smoother (stream --smooth): {sm['instructions_per_frame']} instructions per frame "
+            f"stream smoother (stream --smooth-stages 2, both filters; one is half): "
+            f"{sm['instructions_per_frame']} instructions per frame "
             f"({sm['latency_ms']:.3f} ms), state {sm['state_bytes']} B (in the RAM above)"
         )
     return "\n".join(lines)
