@@ -92,6 +92,7 @@ def test_fixed_recipe_with_the_smoother(folder: Path, tmp_path: Path) -> None:
     sm = r["smoothed_pooled_jitter_m_s3"]
     assert set(sm) == {"paper", "t1+incl"}
     assert sm["paper"] < r["pooled_jitter_m_s3"]["paper"]  # the smoother lowers the jitter
+    assert r["smoothed2_pooled_jitter_m_s3"]["paper"] < sm["paper"]  # its second filter lowers it again
 
 
 def test_nested_tool_refuses_unknown_candidates(folder: Path, tmp_path: Path, capsys) -> None:
