@@ -56,6 +56,14 @@ def test_eval_json_has_the_schema_and_beats_the_baseline(
     assert out["frames"] > 100
     assert set(out["jitter"]) >= {"estimate_m_s3", "truth_m_s3"}
     assert out["joint_position_error_cm"]["mean"] < out["baseline"]["joint_position_error_cm"]["mean"]
+    assert not out["smoothed"] and out["smoother_stages"] == 0
+    jitter = {0: out["jitter"]["estimate_m_s3"]}
+    for flags, stages in ((["--smooth"], 1), (["--smooth-stages", "2"], 2)):
+        assert main(["eval", str(nns_model), "--data", str(synth_file), "--subject", "synth03", "--json", *flags]) == 0
+        sm = json.loads(capsys.readouterr().out)
+        assert sm["smoothed"] and sm["smoother_stages"] == stages
+        jitter[stages] = sm["jitter"]["estimate_m_s3"]
+    assert jitter[2] < jitter[1] < jitter[0]  # each filter takes jitter out
 
 
 def test_eval_errors_name_what_exists(

@@ -39,6 +39,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="apply the causal output smoother (≤ 1 frame latency; the device's with `stream --smooth`, in float)",
     )
+    p.add_argument(
+        "--smooth-stages",
+        type=int,
+        choices=(1, 2),
+        default=None,
+        help="the smoother's filters in series (implies --smooth; 2: the device's `stream --smooth-stages 2`, "
+        "≤ 2 frames latency)",
+    )
     p.add_argument("--fake-quant", action="store_true", help="evaluate the integer scheme emulated in float")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_eval)
@@ -88,7 +96,8 @@ def _eval(args: argparse.Namespace) -> int:
     tested = {ds.subjects[ds.trials[i].subject] for i in test}
     data = gather(ds, test, args.max_frames)
     noise = NoiseModel(heading_deg=args.noise_heading_deg) if args.noise_heading_deg > 0 else None
-    smooth = {"alpha_min": ALPHA_MIN_BOUND} if args.smooth else None
+    stages = int(args.smooth_stages) if args.smooth_stages else (1 if args.smooth else 0)
+    smooth = {"alpha_min": ALPHA_MIN_BOUND, "stages": stages} if stages else None
     err, _ = evaluate(model, data, noise=noise, smooth=smooth, fake_quant=args.fake_quant)
     # The mean-pose baseline: the model's own training mean (older files: fitted on --data, with a warning).
     base = for_model(model, ds, test, args.model)
@@ -109,7 +118,8 @@ def _eval(args: argparse.Namespace) -> int:
         "baseline_source": base.source,
         "subjects_seen_in_training": sorted(tested & trained_on),
         "noise_heading_deg": args.noise_heading_deg,
-        "smoothed": bool(args.smooth),
+        "smoothed": bool(stages),
+        "smoother_stages": stages,
         "fake_quant": bool(args.fake_quant),
     }
     if args.json:
