@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from sparsepose import cliopts
 from sparsepose.core import cliargs
 from sparsepose.core.errors import SparseposeError
 
@@ -18,22 +19,6 @@ def _int_id(text: str) -> int:
         return int(text, 0)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"{text!r} is not a CAN identifier (e.g. 0x6A0)") from exc
-
-
-def _smooth_stages_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--smooth-stages",
-        type=int,
-        choices=(1, 2),
-        default=None,
-        help="the output smoother's filters in series (implies --smooth): 2 takes out more jitter, at most "
-        "two frames of lag (default 1)",
-    )
-
-
-def smooth_stages(args: argparse.Namespace) -> int:
-    """The smoother's filters in series that ``--smooth`` / ``--smooth-stages`` ask for (0: off)."""
-    return int(args.smooth_stages) if args.smooth_stages else (1 if args.smooth else 0)
 
 
 def _link_args(p: argparse.ArgumentParser) -> None:
@@ -188,7 +173,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
             tolerance_deg=args.tolerance_deg,
             progress=not args.json and sys.stderr.isatty(),
             prepare=prepare,
-            smooth=smooth_stages(args),
+            smooth=cliopts.smoother_stages(args),
         )
     finally:
         client.close()
@@ -260,7 +245,7 @@ def _stream(args: argparse.Namespace, closing) -> int:
             raw=args.raw,
             window=args.window,
             on_pose=None if view is None else view.on_pose,
-            smooth=smooth_stages(args),
+            smooth=cliopts.smoother_stages(args),
         )
     finally:
         client.close()
@@ -347,13 +332,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     ver.add_argument("--json", action="store_true", help="print one JSON object (docs/protocol.md 6.1)")
     ver.add_argument("--junit", help="also write a JUnit XML report")
     ver.add_argument("--force", action="store_true", help="overwrite an existing --junit file")
-    ver.add_argument(
-        "--smooth",
-        action="store_true",
-        help="also stream one trial with the device's output smoother on and compare it with the golden "
-        "smoother bit for bit (docs/protocol.md 3.4)",
+    cliopts.smoother_options(
+        ver,
+        "also stream one trial with the device's output smoother on and compare it with the golden smoother bit "
+        "for bit (docs/protocol.md 3.4)",
     )
-    _smooth_stages_arg(ver)
     calibrate_cli.add_raw_args(ver)
     ver.set_defaults(func=_cmd_verify)
 
@@ -368,13 +351,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     st.add_argument("--raw", action="store_true", help="CAN links: raw streaming mode (docs/protocol.md 5.3)")
     st.add_argument("--window", type=cliargs.positive_int(1024), default=2, help="most frames in flight (default 2)")
-    st.add_argument(
-        "--smooth",
-        action="store_true",
-        help="the device smooths its answers: a causal one-euro filter per estimated segment, at most one "
-        "frame of lag (docs/protocol.md 3.4)",
+    cliopts.smoother_options(
+        st,
+        "the device smooths its answers: a causal one-euro filter per estimated segment, at most one frame of "
+        "lag (docs/protocol.md 3.4)",
     )
-    _smooth_stages_arg(st)
     st.add_argument(
         "--view",
         action="store_true",

@@ -1,5 +1,5 @@
 """Option *spellings* the command modules share: renamed options, deprecated aliases, options of a
-sibling command that this one does not take.
+sibling command that this one does not take, and the output smoother's pair (:func:`smoother_options`).
 
 Each answers its spelling by raising :class:`SparseposeError`, which ``sparsepose.cli.main`` prints
 as one ``error: ...`` line with exit status 2, naming the option and what to use instead. Value
@@ -69,6 +69,25 @@ class _Deprecated(argparse.Action):
 def deprecated_alias(parser: argparse.ArgumentParser, old: str, new: str, dest: str, **kwargs: object) -> None:
     """Accept ``old`` as ``new`` (same ``dest`` and ``kwargs``, e.g. choices) with a one-line warning."""
     parser.add_argument(old, action=_Deprecated, new=new, dest=dest, **kwargs)  # type: ignore[arg-type]
+
+
+def smoother_options(parser: argparse.ArgumentParser, smooth_help: str) -> None:
+    """``--smooth`` (one filter) and ``--smooth-stages 1|2`` (implies it): the output smoother of
+    docs/protocol.md 3.4, on the device or in float; :func:`smoother_stages` reads them."""
+    parser.add_argument("--smooth", action="store_true", help=smooth_help)
+    parser.add_argument(
+        "--smooth-stages",
+        type=int,
+        choices=(1, 2),
+        default=None,
+        help="the smoother's filters in series (implies --smooth): 2 takes out more jitter, at most two frames "
+        "of lag (default 1)",
+    )
+
+
+def smoother_stages(args: argparse.Namespace) -> int:
+    """The smoother's filters in series that ``--smooth`` / ``--smooth-stages`` ask for (0: off)."""
+    return int(args.smooth_stages) if args.smooth_stages else (1 if args.smooth else 0)
 
 
 def joined(values: Sequence[str]) -> str:

@@ -7,6 +7,7 @@ import json
 import shlex
 import sys
 
+from sparsepose import cliopts
 from sparsepose.cliopts import not_here, renamed
 from sparsepose.core import cliargs
 from sparsepose.core.errors import SparseposeError
@@ -34,18 +35,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="Gaussian heading noise of X degrees on the test inputs",
     )
     renamed(p, "--noise-heading", "--noise-heading-deg")
-    p.add_argument(
-        "--smooth",
-        action="store_true",
-        help="apply the causal output smoother (≤ 1 frame latency; the device's with `stream --smooth`, in float)",
-    )
-    p.add_argument(
-        "--smooth-stages",
-        type=int,
-        choices=(1, 2),
-        default=None,
-        help="the smoother's filters in series (implies --smooth; 2: the device's `stream --smooth-stages 2`, "
-        "≤ 2 frames latency)",
+    cliopts.smoother_options(
+        p, "apply the causal output smoother (≤ 1 frame latency; the device's with `stream --smooth`, in float)"
     )
     p.add_argument("--fake-quant", action="store_true", help="evaluate the integer scheme emulated in float")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -96,7 +87,7 @@ def _eval(args: argparse.Namespace) -> int:
     tested = {ds.subjects[ds.trials[i].subject] for i in test}
     data = gather(ds, test, args.max_frames)
     noise = NoiseModel(heading_deg=args.noise_heading_deg) if args.noise_heading_deg > 0 else None
-    stages = int(args.smooth_stages) if args.smooth_stages else (1 if args.smooth else 0)
+    stages = cliopts.smoother_stages(args)
     smooth = {"alpha_min": ALPHA_MIN_BOUND, "stages": stages} if stages else None
     err, _ = evaluate(model, data, noise=noise, smooth=smooth, fake_quant=args.fake_quant)
     # The mean-pose baseline: the model's own training mean (older files: fitted on --data, with a warning).
