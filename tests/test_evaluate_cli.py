@@ -80,7 +80,7 @@ def test_eval_errors_name_what_exists(
     assert "bad.spz" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("name", ["activities", "cost", "beyond", "subjects"])
+@pytest.mark.parametrize("name", ["activities", "cost", "beyond", "subjects", "configs"])
 def test_experiment_quick_writes_results_report_and_plots(name: str, synth_file: Path, tmp_path: Path) -> None:
     out = tmp_path / name
     args = ["experiment", name, "--data", str(synth_file), "--out", str(out), "--quick", "--quiet"]
@@ -104,6 +104,8 @@ def test_experiment_quick_writes_results_report_and_plots(name: str, synth_file:
     if name == "subjects":
         assert set(results["pooled"]) == {"mlp", "nns"}
         assert results["pooled"]["mlp"]["joint_position_error_cm"] == results["joint_position_error_cm"]
+    if name == "configs":  # the settings name the configurations it ran, not --config's default
+        assert "configs A, D, learners" in report
     if name == "beyond":
         cond = results["conditions"]
         assert cond["nns + smoother"]["jitter"]["estimate_m_s3"] < cond["nns faithful"]["jitter"]["estimate_m_s3"]

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from sparsepose.core.body import CONFIGURATION_SITES, sensor_configuration
+from sparsepose.core.body import sensor_configuration
 from sparsepose.core.dataset import Dataset
 
 from .. import plots, report
@@ -25,7 +25,7 @@ FIGURE_JOINTS = ("jT9T8", "jC1Head", "jRightShoulder", "jRightElbow", "jRightWri
 
 def run(ds: Dataset, s: Settings, out: Path) -> Outcome:
     """Fig. 4-5: sensor configurations A-F, both learners, leave-one-subject-out."""
-    configs = s.configs or (("A", "D") if s.quick else tuple(CONFIGURATION_SITES))
+    configs = s.configurations()
     folds = folds_for(ds, s)
     lab = Lab(ds, s)
     cond: dict[str, dict[str, dict]] = {}

@@ -96,8 +96,10 @@ def run(
     )
     settings_txt = io.StringIO()
     lr = s.learn
+    # the configs experiment runs its own list of configurations, not the one --config names
+    config_txt = f"configs {', '.join(s.configurations())}" if name == "configs" else f"config {s.config}"
     settings_txt.write(
-        f"config {s.config}, learners {', '.join(s.learners)}, split {s.split}, quick {s.quick}, "
+        f"{config_txt}, learners {', '.join(s.learners)}, split {s.split}, quick {s.quick}, "
         f"MLP hidden {lr.hidden} max epochs {lr.epochs} (QAT {lr.qat}, {lr.qat_epochs} epochs), "
         f"NNS k {lr.k}, max train frames {lr.max_train_frames}, max test frames {s.max_test_frames}"
         + (f", MLP time cap {lr.max_seconds:g} s per half" if lr.max_seconds else "")

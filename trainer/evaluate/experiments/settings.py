@@ -6,6 +6,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING
 
+from sparsepose.core.body import CONFIGURATION_SITES
 from sparsepose.core.errors import SparseposeError
 
 from ..learners import LearnSettings
@@ -65,6 +66,10 @@ class Settings:
                     raise SparseposeError(f"unknown experiment setting {k!r}")
                 setattr(s, k, v)
         return s
+
+    def configurations(self) -> tuple[str, ...]:
+        """The configs experiment's configurations: ``configs``, else A–F (``--quick``: A and D)."""
+        return self.configs or (("A", "D") if self.quick else tuple(CONFIGURATION_SITES))
 
     def to_json(self) -> dict:
         return {k: v for k, v in asdict(replace(self, progress=None, runtime=None)).items()
