@@ -13,6 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from sparsepose.core.errors import SparseposeError
+from sparsepose.core.quantisation import SMOOTH_MAX_STAGES
 
 
 class _Renamed(argparse.Action):
@@ -78,7 +79,7 @@ def smoother_options(parser: argparse.ArgumentParser, smooth_help: str) -> None:
     parser.add_argument(
         "--smooth-stages",
         type=int,
-        choices=(1, 2),
+        choices=tuple(range(1, SMOOTH_MAX_STAGES + 1)),
         default=None,
         help="the smoother's filters in series (implies --smooth): 2 takes out more jitter, at most two frames "
         "of lag (default 1)",
