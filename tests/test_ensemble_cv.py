@@ -91,10 +91,25 @@ def test_mlp_data_bytes_follow_the_codegen_layout() -> None:
 
 
 def test_member_labels_round_trip_and_bad_members_are_errors() -> None:
-    for text in ("mlp", "mlp:h160x64:s1", "mlp:m0.1", "nns:p768:k20", "nns:p512:k20:m0.1:s2", "mix:s1"):
+    for text in (
+        "mlp",
+        "mlp:h160x64:s1",
+        "mlp:m0.1",
+        "nns:p768:k20",
+        "nns:p512:k20:m0.1:s2",
+        "mix:s1",
+        "fit",
+        "fit:p640:s1",
+    ):
         assert ensemble_cv.parse_member(text).label == text
     assert ensemble_cv.parse_member("nns").label == "nns:p1024:k20"
-    for bad, msg in (("rnn", "kind"), ("mlp:p5", "option"), ("nns:kx", "option"), ("mlp:mfoo", "motion candidate")):
+    for bad, msg in (
+        ("rnn", "kind"),
+        ("mlp:p5", "option"),
+        ("nns:kx", "option"),
+        ("mlp:mfoo", "motion candidate"),
+        ("fit:k5", "option"),
+    ):
         with pytest.raises(SparseposeError, match=msg):
             ensemble_cv.parse_member(bad)
     with pytest.raises(SparseposeError, match="two or more different"):
@@ -166,3 +181,13 @@ def test_choose_picks_the_candidate_with_the_lowest_inner_error(tmp_path, capsys
     assert "nns:p32:k20+nns:p32:k20:t1" in fold["outer"] and "choose1" in r["pooled_cm"]
     assert ensemble_cv.main(argv[:-6] + ["--choose", "nns:p32|nns:p32", "--out", str(out)]) == 2
     assert "error: bad --choose set" in capsys.readouterr().err
+
+
+def test_the_fit_member_is_the_train_learner_with_its_prototypes(tmp_path) -> None:
+    ds = toy.generate(subjects=3, frames_per_subject=200, seed=6)
+    data = save(ds, tmp_path / "toy.spd")
+    out = tmp_path / "r.json"
+    argv = ["--data", str(data), "--quick", "--folds", ds.subjects[0], "--combos", "mlp+fit:p32"]
+    assert ensemble_cv.main([*argv, "--cache", str(tmp_path / "cache"), "--out", str(out)]) == 0
+    o = json.loads(out.read_text())["folds"][0]["outer"]
+    assert set(o) >= {"mlp", "fit:p32", "mlp+fit:p32"} and np.isfinite(o["fit:p32"]["cm"])

@@ -33,6 +33,10 @@ Members (``KIND[:OPTION...]``):
   recording's rate, any other NAME a file given by ``--extra NAME=PATH`` (never the ``--data`` file:
   a mixed-in database is never a test set). E.g. ``nns:p768:k20:r1``, ``nns:p768:k20:xbandai:n4000``.
 * ``mix[:sN]`` — the ``mlp-mix`` learner (:mod:`.recipes`; the synthetic default data mixed in).
+* ``fit[:pP][:sN]`` — the ``nns-motion-fit`` learner as ``sparsepose train`` builds it (pelvis
+  inclination, two tilted copies, motion over 0.1 s, outputs fitted with λ chosen on held-out training
+  subjects) with P prototypes per half (default 1024) and seed N: the NNS member of ``mlp+fit:p640``
+  is what ``train --learner mlp+nns`` builds with those options.
 
 Combinations join members with ``+``; more than two members get equal weights. Every member's
 predictions are cached per (data, configuration, member, training subjects, test subjects, frame cap)
@@ -66,7 +70,7 @@ from .temporal_cv import add_fold_args, parse_spec, pooled, score_trials, write_
 from .train import TrainOptions, train
 from .weighted_nns import FeatureWeights, build, database_bytes, prune
 
-KINDS = ("mlp", "nns", "mix")
+KINDS = ("mlp", "nns", "mix", "fit")
 
 
 @dataclass(frozen=True)
@@ -100,6 +104,8 @@ class Member:
         parts = [self.kind]
         if self.kind == "mlp" and tuple(self.hidden) != tuple(mlp.DEFAULT_HIDDEN):
             parts.append("h" + "x".join(str(h) for h in self.hidden))
+        if self.kind == "fit" and self.prototypes != 1024:
+            parts.append(f"p{self.prototypes}")
         if self.kind == "nns":
             parts += [f"p{self.prototypes}", f"k{self.k}"]
             parts += ["i1"] if self.inclination else []
@@ -120,7 +126,7 @@ def parse_member(text: str) -> Member:
     if kind not in KINDS:
         raise SparseposeError(f"bad member {text!r}: the kind must be one of {', '.join(KINDS)}")
     fields: dict = {"kind": kind}
-    allowed = {"mlp": "hsm", "nns": "pkmsritxn", "mix": "s"}[kind]
+    allowed = {"mlp": "hsm", "nns": "pkmsritxn", "mix": "s", "fit": "ps"}[kind]
     for opt in opts:
         key, value = opt[:1], opt[1:]
         if key not in allowed or not value:
@@ -223,13 +229,21 @@ def fit_predict(
         est = np.concatenate([nm.predict_trial(_world(ds, i), FeatureWeights(), quantized=True) for i in test])
         flash, mean = database_bytes(nm), nm.baseline
     else:
-        extra = dict(QUICK) if a.quick else {}
-        topts = TrainOptions(kind="mlp-mix", seed=member.seed, frame_stride=stride, **extra)  # type: ignore[arg-type]
+        extra = dict(QUICK) if a.quick and member.kind == "mix" else {}
+        if member.kind == "fit":
+            extra = {"prototypes": member.prototypes}
+        kind = "mlp-mix" if member.kind == "mix" else "nns-motion-fit"
+        topts = TrainOptions(kind=kind, seed=member.seed, frame_stride=stride, **extra)  # type: ignore[arg-type]
         pm = train(part, config, topts)
         est = evaluate(pm, gather(ds, test), fake_quant=True)[1]
-        flash = sum(mlp_data_bytes(h.layers, h.layout.n_features, len(h.layout.outputs)) for h in pm.halves.values())
+        if member.kind == "fit":
+            flash = sum(2 * (h.prototype_inputs.size + h.prototype_outputs.size) for h in pm.halves.values())
+        else:
+            flash = sum(
+                mlp_data_bytes(h.layers, h.layout.n_features, len(h.layout.outputs)) for h in pm.halves.values()
+            )
         if pm.baseline is None:
-            raise SparseposeError("the mlp-mix model has no stored mean pose")
+            raise SparseposeError(f"the {kind} model has no stored mean pose")
         mean = pm.baseline
     info: dict = {"seconds": time.perf_counter() - t0, "flash_data_bytes": int(flash), "train_frames_stride": stride}
     if member.kind == "nns" and member.own_database:

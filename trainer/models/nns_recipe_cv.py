@@ -14,6 +14,8 @@ paper's features: the half's limb orientations relative to the pelvis) or steps 
 * ``fauto`` — the same with λ chosen on held-out training subjects (the learners' ``--nns-fit-ridge auto``);
   ``sX`` — the fit also matches the recording's frame-to-frame change with weight μ = X; ``nocap`` —
   fitted outputs not bounded to 25° from their cluster means (as first measured);
+* ``gN`` — (with ``fX``/``fauto``) the prototype inputs tuned through eqs. 1–3 for N passes, then the
+  outputs refitted (:mod:`.tuned_prototypes`; research, measured not to help);
 * ``mX`` — each input sensor's rotation over the last X s as features (the ``nns-motion`` learner
   with ``--motion-delta X``; with ``tN`` the past frames carry their frame's tilt),
 
@@ -69,6 +71,7 @@ class Candidate:
     motion_delta_s: float | None = None
     fit_smooth: float = 0.0
     fit_bounded: bool = True
+    tune_epochs: int = 0
 
 
 #: the candidates of a run without --candidates
@@ -95,13 +98,15 @@ def candidate(name: str) -> Candidate:
                 c = replace(c, fit_bounded=False)
             elif step[:1] == "s" and float(step[1:]) > 0:
                 c = replace(c, fit_smooth=float(step[1:]))
+            elif step[:1] == "g" and int(step[1:]) > 0:
+                c = replace(c, tune_epochs=int(step[1:]))
             elif step[:1] == "m" and float(step[1:]) > 0:
                 c = replace(c, motion_delta_s=float(step[1:]))
             else:
                 raise ValueError(step)
         except ValueError:
             raise SparseposeError(
-                f"candidate {name!r}: step {step!r} is not incl, tN (N ≥ 1), fX, fauto, sX, nocap or mX (X > 0)"
+                f"candidate {name!r}: step {step!r} is not incl, tN, gN (N ≥ 1), fX, fauto, sX, nocap or mX (X > 0)"
             ) from None
     return c
 
@@ -123,6 +128,7 @@ def fit_score(
         nns_fit_smooth=c.fit_smooth,
         nns_fit_max_move_deg=fitted_outputs.MAX_MOVE_DEG if c.fit_bounded else None,
         motion_delta_s=c.motion_delta_s,
+        nns_tune_epochs=c.tune_epochs,
         frame_stride=frame_stride(part.frames, cap),
         seed=a.seed,
     )
@@ -188,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--candidates",
         default=",".join(DEFAULT_CANDIDATES),
-        help="paper, or steps joined by +: incl, tN, fX, fauto, sX, mX (e.g. t2+incl+f1)",
+        help="paper, or steps joined by +: incl, tN, fX, fauto, sX, gN, mX (e.g. t2+incl+f1)",
     )
     p.add_argument("--prototypes", type=int, default=1024, help="k-means prototypes per half (default 1024)")
     p.add_argument("--k", type=int, default=20)

@@ -27,7 +27,7 @@ from sparsepose.core.modelfile import content_hash
 from sparsepose.core.motion import MotionFeatures
 
 from ..data.sensors import NoiseModel
-from . import augment, fitted_outputs, mixing, mlp, nns_motion, prototypes, recipes
+from . import augment, fitted_outputs, mixing, mlp, nns_motion, prototypes, recipes, tuned_prototypes
 from .progress import Progress, as_progress
 from .recipes import Recipe
 from .samples import HalfSamples, samples_from_world, select_frames, validation_split
@@ -63,6 +63,7 @@ class TrainOptions:
     nns_fit_ridge: float | str | None = None  # pruned NNS: outputs fitted with this λ or "auto" (.fitted_outputs)
     nns_fit_smooth: float = 0.0  # ... and this weight μ on matching the recording's frame-to-frame change
     nns_fit_max_move_deg: float | None = fitted_outputs.MAX_MOVE_DEG  # ... at most this far from its cluster mean
+    nns_tune_epochs: int = 0  # fitted NNS: prototype inputs tuned through eqs. 1-3 this many passes (.tuned_prototypes)
     extra_meta: dict = field(default_factory=dict)
 
 
@@ -196,11 +197,21 @@ def _train_nns_half(
             step = np.diff(samples.frames)
             first = np.flatnonzero((step == opts.frame_stride) & (samples.subject[1:] == samples.subject[:-1]))
             pairs = np.stack([first, first + 1], axis=1)
+        means = outs
         outs, info["output_fit"] = fitted_outputs.fit(
-            db_feats, db_outs, feats, outs, k, ridge, pairs, opts.nns_fit_smooth, opts.nns_fit_max_move_deg
+            db_feats, db_outs, feats, means, k, ridge, pairs, opts.nns_fit_smooth, opts.nns_fit_max_move_deg
         )
+        if opts.nns_tune_epochs > 0:  # tuned inputs, then the outputs refitted to them (the fit's bound kept)
+            feats, _, info["tuning"] = tuned_prototypes.tune(
+                db_feats, db_outs, feats, outs, k, opts.nns_tune_epochs, opts.seed
+            )
+            outs, info["output_fit"] = fitted_outputs.fit(
+                db_feats, db_outs, feats, means, k, ridge, pairs, opts.nns_fit_smooth, opts.nns_fit_max_move_deg
+            )
         if choice:
             info["output_fit"]["selection"] = choice
+    elif opts.nns_tune_epochs > 0:
+        raise SparseposeError("prototype tuning (--nns-tune-epochs) refits the outputs: it needs --nns-fit-ridge")
     hm = HalfModel(
         samples.layout, in_ref, out_ref, prototype_inputs=feats, prototype_outputs=outs, k=k, n_motion=n_motion
     )
