@@ -33,10 +33,10 @@ Members (``KIND[:OPTION...]``):
   recording's rate, any other NAME a file given by ``--extra NAME=PATH`` (never the ``--data`` file:
   a mixed-in database is never a test set). E.g. ``nns:p768:k20:r1``, ``nns:p768:k20:xbandai:n4000``.
 * ``mix[:sN]`` — the ``mlp-mix`` learner (:mod:`.recipes`; the synthetic default data mixed in).
-* ``fit[:pP][:sN]`` — the ``nns-motion-fit`` learner as ``sparsepose train`` builds it (pelvis
+* ``fit[:pP][:fX][:sN]`` — the ``nns-motion-fit`` learner as ``sparsepose train`` builds it (pelvis
   inclination, two tilted copies, motion over 0.1 s, outputs fitted with λ chosen on held-out training
-  subjects) with P prototypes per half (default 1024) and seed N: the NNS member of ``mlp+fit:p640``
-  is what ``train --learner mlp+nns`` builds with those options.
+  subjects, or λ = X with ``fX``) with P prototypes per half (default 1024) and seed N: the NNS member
+  of ``mlp+fit:p640`` is what ``train --learner mlp+nns`` builds with those options.
 
 Combinations join members with ``+``; more than two members get equal weights. Every member's
 predictions are cached per (data, configuration, member, training subjects, test subjects, frame cap)
@@ -88,6 +88,7 @@ class Member:
     tilt: int = 0
     mix: tuple[str, ...] = ()
     mix_frames: int = nns_data.MIX_FRAMES
+    fit_ridge: float | None = None  # fit: the output fit's λ (None: "auto", as train chooses it)
 
     @property
     def more_data(self) -> bool:
@@ -106,6 +107,8 @@ class Member:
             parts.append("h" + "x".join(str(h) for h in self.hidden))
         if self.kind == "fit" and self.prototypes != 1024:
             parts.append(f"p{self.prototypes}")
+        if self.kind == "fit" and self.fit_ridge is not None:
+            parts.append(f"f{self.fit_ridge:g}")
         if self.kind == "nns":
             parts += [f"p{self.prototypes}", f"k{self.k}"]
             parts += ["i1"] if self.inclination else []
@@ -126,7 +129,7 @@ def parse_member(text: str) -> Member:
     if kind not in KINDS:
         raise SparseposeError(f"bad member {text!r}: the kind must be one of {', '.join(KINDS)}")
     fields: dict = {"kind": kind}
-    allowed = {"mlp": "hsm", "nns": "pkmsritxn", "mix": "s", "fit": "ps"}[kind]
+    allowed = {"mlp": "hsm", "nns": "pkmsritxn", "mix": "s", "fit": "psf"}[kind]
     for opt in opts:
         key, value = opt[:1], opt[1:]
         if key not in allowed or not value:
@@ -146,6 +149,10 @@ def parse_member(text: str) -> Member:
                 if not value.replace("_", "").replace("-", "").isalnum():
                     raise ValueError("a mixed-in name is letters, digits, '-' and '_'")
                 fields["mix"] = fields.get("mix", ()) + (value,)
+            elif key == "f":
+                fields["fit_ridge"] = float(value)
+                if not fields["fit_ridge"] > 0:
+                    raise ValueError("the ridge λ must be > 0")
             elif key in "ri":
                 if value not in ("0", "1"):
                     raise ValueError(f"{key} is {key}1 or {key}0")
@@ -231,13 +238,14 @@ def fit_predict(
     else:
         extra = dict(QUICK) if a.quick and member.kind == "mix" else {}
         if member.kind == "fit":
-            extra = {"prototypes": member.prototypes}
+            extra = {"prototypes": member.prototypes, "nns_fit_ridge": member.fit_ridge or "auto"}
         kind = "mlp-mix" if member.kind == "mix" else "nns-motion-fit"
         topts = TrainOptions(kind=kind, seed=member.seed, frame_stride=stride, **extra)  # type: ignore[arg-type]
         pm = train(part, config, topts)
         est = evaluate(pm, gather(ds, test), fake_quant=True)[1]
         if member.kind == "fit":
-            flash = sum(2 * (h.prototype_inputs.size + h.prototype_outputs.size) for h in pm.halves.values())
+            tables = [t for h in pm.halves.values() for t in (h.prototype_inputs, h.prototype_outputs) if t is not None]
+            flash = 2 * sum(int(t.size) for t in tables)  # Q14 int16 components
         else:
             flash = sum(
                 mlp_data_bytes(h.layers, h.layout.n_features, len(h.layout.outputs)) for h in pm.halves.values()

@@ -24,9 +24,14 @@ with 5 passes at 1e-4 / 3e-4, 3 at 2e-3 and 5 at 2e-3; ``normal`` 6.20 → 6.20.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from sparsepose.core.errors import SparseposeError
+
+if TYPE_CHECKING:
+    import torch
 
 #: Adam's step (unit-quaternion components) and the batch of database frames per step.
 LEARNING_RATE = 1e-4
@@ -71,8 +76,8 @@ def tune(
             loss.backward()
             opt.step()
             with torch.no_grad():
-                pin /= pin.norm(dim=-1, keepdim=True)
-                pout /= pout.norm(dim=-1, keepdim=True)
+                pin.div_(pin.norm(dim=-1, keepdim=True))
+                pout.div_(pout.norm(dim=-1, keepdim=True))
             total += float(loss.detach()) * len(rows)
         losses.append(total / n)
     moved = np.degrees(2 * np.arccos(np.clip(np.abs((pin.detach().numpy() * np.asarray(proto_in)).sum(-1)), 0.0, 1.0)))
@@ -85,7 +90,7 @@ def tune(
     return pin.detach().numpy().astype(np.float32), pout.detach().numpy().astype(np.float32), info
 
 
-def _loss(x, y, pin, pout, k: int):  # type: ignore[no-untyped-def]
+def _loss(x: torch.Tensor, y: torch.Tensor, pin: torch.Tensor, pout: torch.Tensor, k: int) -> torch.Tensor:
     """Mean 1 − |⟨ŷ, y⟩| over the batch's frames and output segments (eqs. 1–3 as in the module doc)."""
     import torch
 
