@@ -28,6 +28,7 @@ import numpy as np
 
 from sparsepose.core import fakequant, nns
 from sparsepose.core.body import SEGMENT_INDEX, sensor_configuration
+from sparsepose.core.combine import combine_pair
 from sparsepose.core.errors import SparseposeError
 from sparsepose.core.model import PoseModel
 from sparsepose.trainer.evaluate.runner import evaluate, gather, past_inputs, sensed_inputs
@@ -55,14 +56,14 @@ def nearest_distance(model: PoseModel, inputs: np.ndarray, past: np.ndarray | No
 
 
 def blend(e_mlp: np.ndarray, e_nns: np.ndarray, halves: dict[str, tuple], alpha_of) -> np.ndarray:  # type: ignore[no-untyped-def]
-    """The combination rule per half with a per-frame α (``alpha_of(distances, half)``)."""
-    est = e_nns.copy()
+    """The pair rule (:func:`sparsepose.core.combine.combine_pair`) per half with a per-frame α
+    (``alpha_of(distances, half)``); the other segments are the NNS's."""
+    est = np.array(e_nns, dtype=np.float64)
     for half, (dist, cols) in halves.items():
-        a = alpha_of(dist, half)[:, None, None]
-        m, n = e_mlp[:, cols], e_nns[:, cols]
-        n = np.where((m * n).sum(-1, keepdims=True) < 0, -n, n)
-        y = a * m + (1 - a) * n
-        est[:, cols] = y / np.linalg.norm(y, axis=-1, keepdims=True)
+        alpha = alpha_of(dist, half)
+        for a in np.unique(alpha):
+            rows = np.flatnonzero(alpha == a)[:, None]
+            est[rows, cols] = combine_pair(e_mlp[rows, cols], e_nns[rows, cols], float(a))
     return est.astype(np.float32)
 
 

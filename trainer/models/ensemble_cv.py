@@ -62,7 +62,7 @@ from sparsepose.core.errors import SparseposeError
 from sparsepose.core.model import MeanPose
 
 from ..evaluate.runner import evaluate, gather
-from . import mlp, nns_data
+from . import mlp, nns_data, nns_motion
 from .ensemble import combine, mlp_data_bytes
 from .recipe_cv import QUICK, frame_stride, load_at_rate, trials_of
 from .temporal import TemporalOptions, train_temporal
@@ -105,7 +105,7 @@ class Member:
         parts = [self.kind]
         if self.kind == "mlp" and tuple(self.hidden) != tuple(mlp.DEFAULT_HIDDEN):
             parts.append("h" + "x".join(str(h) for h in self.hidden))
-        if self.kind == "fit" and self.prototypes != 1024:
+        if self.kind == "fit" and self.prototypes != nns_motion.DEFAULT_PROTOTYPES:
             parts.append(f"p{self.prototypes}")
         if self.kind == "fit" and self.fit_ridge is not None:
             parts.append(f"f{self.fit_ridge:g}")
@@ -244,8 +244,7 @@ def fit_predict(
         pm = train(part, config, topts)
         est = evaluate(pm, gather(ds, test), fake_quant=True)[1]
         if member.kind == "fit":
-            tables = [t for h in pm.halves.values() for t in (h.prototype_inputs, h.prototype_outputs) if t is not None]
-            flash = 2 * sum(int(t.size) for t in tables)  # Q14 int16 components
+            flash = database_bytes(pm)
         else:
             flash = sum(
                 mlp_data_bytes(h.layers, h.layout.n_features, len(h.layout.outputs)) for h in pm.halves.values()

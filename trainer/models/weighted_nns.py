@@ -33,7 +33,7 @@ from sparsepose.core.features import (
     motion_quaternions,
     to_reference,
 )
-from sparsepose.core.model import MeanPose
+from sparsepose.core.model import MeanPose, PoseModel
 from sparsepose.core.motion import past_index, trial_starts
 
 from . import prototypes
@@ -198,6 +198,7 @@ def prune(model: WeightedNNSModel, p: int, k: int, seed: int = 0) -> WeightedNNS
     return WeightedNNSModel(model.config, model.spec, model.frame_rate, halves, model.baseline, k)
 
 
-def database_bytes(model: WeightedNNSModel) -> int:
-    """Bytes of the prototype tables as int16 (Q14) components, both halves."""
-    return sum(2 * (h.prototype_inputs.size + h.prototype_outputs.size) for h in model.halves.values())
+def database_bytes(model: WeightedNNSModel | PoseModel) -> int:
+    """Bytes of the prototype tables as int16 (Q14) components, both halves (an NNS ``PoseModel`` too)."""
+    tables = [t for h in model.halves.values() for t in (h.prototype_inputs, h.prototype_outputs) if t is not None]
+    return 2 * sum(int(t.size) for t in tables)
