@@ -33,7 +33,9 @@ from sparsepose.core.errors import SparseposeError
 from sparsepose.core.model import PoseModel
 from sparsepose.trainer.evaluate.runner import evaluate, gather, past_inputs, sensed_inputs
 from sparsepose.trainer.models.ensemble_cv import score
+from sparsepose.trainer.models.nns_motion import DEFAULT_PROTOTYPES
 from sparsepose.trainer.models.recipe_cv import frame_stride, load_at_rate, trials_of
+from sparsepose.trainer.models.temporal_cv import pooled
 from sparsepose.trainer.models.train import TrainOptions, train
 
 FIXED = (0.0, 0.125, 0.25, 0.5)
@@ -73,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--folds", required=True)
     p.add_argument("--config", default="D")
     p.add_argument("--hidden", default="250,100")
-    p.add_argument("--prototypes", type=int, default=1024)
+    p.add_argument("--prototypes", type=int, default=DEFAULT_PROTOTYPES)
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
     try:
@@ -106,10 +108,7 @@ def main(argv: list[str] | None = None) -> int:
             f["test"]: score(blend(f["e_mlp"], f["e_nns"], f["halves"], alpha_of), mean, cfg, ds, f["trials"])
             for f in folds
         }
-        n = sum(r["frames"] for r in per.values())
-        return {"cm": sum(r["cm"] * r["frames"] for r in per.values()) / n} | {
-            t: round(r["cm"], 3) for t, r in per.items()
-        }
+        return {"cm": pooled(list(per.values()))} | {t: round(r["cm"], 3) for t, r in per.items()}
 
     rows = {f"fixed α {al:g}": pooled_cm(lambda d, _h, al=al: np.full(len(d), al)) for al in FIXED}
     for q, lo, hi in GATES:

@@ -211,7 +211,9 @@ def _train_nns_half(
         if choice:
             info["output_fit"]["selection"] = choice
     elif opts.nns_tune_epochs > 0:
-        raise SparseposeError("prototype tuning (--nns-tune-epochs) refits the outputs: it needs --nns-fit-ridge")
+        raise SparseposeError(
+            "prototype tuning (nns_tune_epochs, the research step gN) refits the outputs: it needs --nns-fit-ridge"
+        )
     hm = HalfModel(
         samples.layout, in_ref, out_ref, prototype_inputs=feats, prototype_outputs=outs, k=k, n_motion=n_motion
     )

@@ -30,6 +30,8 @@ import numpy as np
 
 from sparsepose.core.errors import SparseposeError
 
+from . import fitted_outputs
+
 if TYPE_CHECKING:
     import torch
 
@@ -80,12 +82,11 @@ def tune(
                 pout.div_(pout.norm(dim=-1, keepdim=True))
             total += float(loss.detach()) * len(rows)
         losses.append(total / n)
-    moved = np.degrees(2 * np.arccos(np.clip(np.abs((pin.detach().numpy() * np.asarray(proto_in)).sum(-1)), 0.0, 1.0)))
     info = {
         "epochs": int(epochs),
         "lr": float(lr),
         "loss_per_epoch": [round(v, 6) for v in losses],
-        "mean_input_moved_deg": float(moved.mean()),
+        "mean_input_moved_deg": fitted_outputs.held_out_error_deg(pin.detach().numpy(), proto_in),
     }
     return pin.detach().numpy().astype(np.float32), pout.detach().numpy().astype(np.float32), info
 
